@@ -1,0 +1,25 @@
+"""rotclean: clean rotation animation in USD and glTF assets.
+
+    >>> import pipeline
+    >>> report = pipeline.clean_file("in.glb", "out.glb")          # doctest: +SKIP
+
+See README.md for the API.
+"""
+from .errors import *  # noqa: F401,F403
+from .model import RotationChannel  # noqa: F401
+from .options import CleanOptions, DEFAULTS  # noqa: F401
+from .report import ChannelReport, FileReport, Problem  # noqa: F401
+
+__version__ = "0.1.0"
+
+_API = ("read", "clean", "write", "clean_file", "inspect", "check", "clean_stage", "clean_gltf")
+
+
+def __getattr__(name):  # lazy: `import pipeline` stays cheap and works without pxr
+    if name in _API:
+        from . import api
+        return getattr(api, name)
+    if name == "core":
+        import importlib
+        return importlib.import_module(".core", __name__)
+    raise AttributeError(f"module 'pipeline' has no attribute {name!r}")

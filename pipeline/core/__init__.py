@@ -1,0 +1,23 @@
+"""rotclean's rotation math: numpy only, vectorized over keys.
+
+Quaternions are float64 arrays of shape (..., 4) in (x, y, z, w) order; times are float64
+seconds; angles are radians unless ``degrees=True``. Euler orders are scipy-style strings:
+lowercase = extrinsic (fixed axes), uppercase = intrinsic.
+
+This package never imports pxr, pygltflib or click.
+"""
+from .quat import (  # noqa: F401
+    normalize, fix_sign_flips, slerp, quat_dot, quat_multiply, quat_conjugate,
+    angle_between,
+)
+from .sampling import (  # noqa: F401
+    sample_slerp, sample_bezier, sample_step, sample_cubicspline, uniform_grid,
+)
+from .euler import (  # noqa: F401
+    quat_from_euler, euler_from_quat, unroll_euler, unwrap_angles, validate_order,
+)
+from .diagnostics import (  # noqa: F401
+    find_sign_flips, count_sign_flips, find_ambiguous_180, check_quats,
+    find_non_increasing_times, find_euler_jumps, diagnose_quats, diagnose_euler,
+)
+from .problems import Problem  # noqa: F401

@@ -1,0 +1,95 @@
+"""Atomic output: write to a temporary file in the destination folder, fsync, rename.
+
+A failure (exception, disk full, kill) never leaves a partial file at the final path.
+"""
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import tempfile
+from pathlib import Path
+from typing import Callable, Iterator
+
+from ..errors import RotcleanIOError, OutputExistsError
+
+TMP_MARKER = ".rotclean-tmp-"
+
+
+def check_writable(dst: Path, *, overwrite: bool) -> None:
+    dst = Path(dst)
+    if dst.exists() and not overwrite:
+        raise OutputExistsError("output exists; pass --overwrite to replace it", path=dst)
+    parent = dst.parent if str(dst.parent) else Path(".")
+    if not parent.is_dir():
+        raise RotcleanIOError(f"output folder {str(parent)!r} does not exist", path=dst)
+
+
+def temp_path_for(dst: Path) -> Path:
+    """A fresh, unused path next to ``dst`` that keeps ``dst``'s suffix (USD picks the
+    file format from the suffix)."""
+    dst = Path(dst)
+    fd, name = tempfile.mkstemp(prefix=f".{dst.stem}{TMP_MARKER}", suffix=dst.suffix,
+                                dir=str(dst.parent) if str(dst.parent) else ".")
+    os.close(fd)
+    return Path(name)
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _oserror(exc: OSError, dst) -> RotcleanIOError:
+    cause = exc.strerror or str(exc)
+    if exc.errno == errno.ENOSPC:
+        cause = "no space left on device"
+    return RotcleanIOError(f"cannot write output: {cause}", path=dst)
+
+
+@contextlib.contextmanager
+def atomic_outputs(dsts: list[Path], *, overwrite: bool = False) -> Iterator[list[Path]]:
+    """Yield temporary paths for ``dsts``; on success fsync and rename each onto its final
+    path (the last one last, so a .gltf appears only after its .bin); on any failure remove
+    the temporaries and leave the destinations untouched."""
+    dsts = [Path(d) for d in dsts]
+    for d in dsts:
+        check_writable(d, overwrite=overwrite)
+    tmps: list[Path] = []
+    try:
+        try:
+            for d in dsts:
+                tmps.append(temp_path_for(d))
+        except OSError as exc:
+            raise _oserror(exc, dsts[len(tmps)]) from exc
+        yield tmps
+        try:
+            for t in tmps:
+                _fsync(t)
+            for t, d in zip(tmps, dsts):
+                os.replace(t, d)
+            with contextlib.suppress(OSError):
+                dirfd = os.open(dsts[-1].parent if str(dsts[-1].parent) else ".", os.O_RDONLY)
+                try:
+                    os.fsync(dirfd)
+                finally:
+                    os.close(dirfd)
+        except OSError as exc:
+            raise _oserror(exc, dsts[0]) from exc
+    except BaseException:
+        for t in tmps:
+            with contextlib.suppress(OSError):
+                os.unlink(t)
+        raise
+
+
+def write_bytes_atomic(dst: Path, data: bytes, *, overwrite: bool = False) -> None:
+    with atomic_outputs([dst], overwrite=overwrite) as (tmp,):
+        try:
+            with open(tmp, "wb") as f:
+                f.write(data)
+        except OSError as exc:
+            raise _oserror(exc, dst) from exc

@@ -1,0 +1,113 @@
+"""The channel model shared by the core, the format modules and the API.
+
+A :class:`RotationChannel` is immutable: arrays are read-only and operations return new
+channels (``channel.replace(values=...)``).
+
+Conventions
+-----------
+* ``times``: float64 seconds, shape (N,).
+* ``values``: quaternions (N, 4) in **x, y, z, w** order, or Euler angles (N, k) in **radians**
+  where k == len(order) (k == 1 for single-axis ops such as USD ``rotateZ``).
+* Euler ``order``: scipy-style, lowercase = extrinsic (fixed axes), uppercase = intrinsic.
+  Values are packed in the order of the letters (for USD ``rotateXYZ``: X, Y, Z with order ``"xyz"``).
+* ``interpolation``: ``"STEP"``, ``"LINEAR"`` or ``"CUBICSPLINE"``; CUBICSPLINE carries
+  ``in_tangents``/``out_tangents`` of the same shape as ``values`` (glTF semantics: tangents are
+  per second, the Hermite formula scales them by the segment duration).
+* ``target``: a human-readable name of where the channel lives, USD-style
+  ``</Rig/Arm.xformOp:rotateXYZ>`` or glTF-style ``animations[0].channels[3] (node "arm")``.
+* ``key``: an opaque, format-specific handle the writer uses to put the channel back.
+* ``meta``: free-form, read-only facts the reader wants to pass on (e.g. ``"precision"``,
+  ``"component_type"``, ``"default_fps"``).
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, Mapping
+
+import numpy as np
+
+QUAT = "quat"
+EULER = "euler"
+REPRESENTATIONS = (QUAT, EULER)
+
+STEP = "STEP"
+LINEAR = "LINEAR"
+CUBICSPLINE = "CUBICSPLINE"
+INTERPOLATIONS = (STEP, LINEAR, CUBICSPLINE)
+
+__all__ = ["RotationChannel", "QUAT", "EULER", "STEP", "LINEAR", "CUBICSPLINE",
+           "REPRESENTATIONS", "INTERPOLATIONS"]
+
+
+def _frozen(a, ndim, name):
+    if a is None:
+        return None
+    arr = np.array(a, dtype=np.float64, copy=True)
+    if arr.ndim != ndim:
+        raise ValueError(f"Expected `{name}` to have {ndim} dimension(s), got shape {arr.shape}")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class RotationChannel:
+    target: str
+    times: np.ndarray
+    values: np.ndarray
+    representation: str = QUAT
+    order: str | None = None
+    interpolation: str = LINEAR
+    in_tangents: np.ndarray | None = None
+    out_tangents: np.ndarray | None = None
+    key: Any = None
+    meta: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self):
+        set_ = object.__setattr__
+        set_(self, "times", _frozen(self.times, 1, "times"))
+        set_(self, "values", _frozen(self.values, 2, "values"))
+        set_(self, "in_tangents", _frozen(self.in_tangents, 2, "in_tangents"))
+        set_(self, "out_tangents", _frozen(self.out_tangents, 2, "out_tangents"))
+        set_(self, "meta", MappingProxyType(dict(self.meta)))
+        if self.representation not in REPRESENTATIONS:
+            raise ValueError(f"Expected `representation` to be one of {REPRESENTATIONS}, "
+                             f"got {self.representation!r}")
+        if self.interpolation not in INTERPOLATIONS:
+            raise ValueError(f"Expected `interpolation` to be one of {INTERPOLATIONS}, "
+                             f"got {self.interpolation!r}")
+        n = self.times.shape[0]
+        if self.values.shape[0] != n:
+            raise ValueError(f"{self.target}: {n} times but {self.values.shape[0]} values")
+        if self.representation == QUAT:
+            if self.values.shape[1] != 4:
+                raise ValueError(f"{self.target}: quaternion values must have shape (N, 4), "
+                                 f"got {self.values.shape}")
+        else:
+            if not self.order or self.values.shape[1] != len(self.order):
+                raise ValueError(f"{self.target}: Euler values of order {self.order!r} must have "
+                                 f"shape (N, {len(self.order or '')}), got {self.values.shape}")
+        if self.interpolation == CUBICSPLINE:
+            for nm in ("in_tangents", "out_tangents"):
+                t = getattr(self, nm)
+                if t is None or t.shape != self.values.shape:
+                    raise ValueError(f"{self.target}: CUBICSPLINE needs `{nm}` of shape "
+                                     f"{self.values.shape}")
+
+    @property
+    def num_keys(self) -> int:
+        return int(self.times.shape[0])
+
+    @property
+    def is_quat(self) -> bool:
+        return self.representation == QUAT
+
+    def replace(self, **changes) -> "RotationChannel":
+        """A new channel with the given fields replaced."""
+        return dataclasses.replace(self, **changes)
+
+    def __repr__(self) -> str:
+        o = f" {self.order}" if self.order else ""
+        return (f"RotationChannel({self.target}, {self.representation}{o}, "
+                f"{self.interpolation}, {self.num_keys} keys)")

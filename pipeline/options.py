@@ -1,0 +1,58 @@
+"""Clean options: one typed dataclass and its defaults constant, shared by the API and CLI."""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+from .errors import OptionError
+
+RESAMPLE_METHODS = ("slerp", "bezier")
+STEP_MODES = ("hold", "interpolate")
+
+
+@dataclass(frozen=True)
+class CleanOptions:
+    #: None (keep keys), "slerp" or "bezier": resample every channel on a uniform grid.
+    resample: str | None = None
+    #: grid rate for ``resample`` in samples per second; None = the format's default
+    #: (glTF: 30, USD: the stage's timeCodesPerSecond, i.e. one sample per time code).
+    fps: float | None = None
+    #: fix quaternion sign flips (shortest-path rule).
+    fix_flips: bool = True
+    #: unroll Euler curves to the nearest equivalent angles (USD rotate ops).
+    euler_filter: bool = True
+    #: normalize non-unit quaternion keys.
+    normalize: bool = True
+    #: STEP channels under ``resample``: "hold" keeps step semantics, "interpolate" slerps.
+    step: str = "hold"
+    #: glTF: write normalized-integer rotation outputs as float instead of re-quantizing.
+    output_float: bool = False
+
+    def __post_init__(self):
+        if self.resample not in (None, *RESAMPLE_METHODS):
+            raise OptionError(f"Expected `resample` to be one of {RESAMPLE_METHODS} or None, "
+                              f"got {self.resample!r}")
+        if self.fps is not None:
+            try:
+                fps = float(self.fps)
+            except (TypeError, ValueError):
+                raise OptionError(f"Expected `fps` to be a positive number, got {self.fps!r}")
+            if not (fps > 0 and fps < 1e6):
+                raise OptionError(f"Expected `fps` to be a positive number below 1e6, got {self.fps!r}")
+            object.__setattr__(self, "fps", fps)
+        if self.step not in STEP_MODES:
+            raise OptionError(f"Expected `step` to be one of {STEP_MODES}, got {self.step!r}")
+
+    @classmethod
+    def from_kwargs(cls, **kwargs) -> "CleanOptions":
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(kwargs) - names)
+        if unknown:
+            raise OptionError(f"unknown clean option(s) {', '.join(unknown)}; expected some of "
+                              f"{', '.join(sorted(names))}")
+        return cls(**kwargs)
+
+    def replace(self, **kw) -> "CleanOptions":
+        return replace(self, **kw)
+
+
+DEFAULTS = CleanOptions()

@@ -1,0 +1,130 @@
+"""Reports: plain data objects that serialise to JSON.
+
+``ChannelReport`` per rotation channel, ``FileReport`` per file. Field names are a contract
+(the CLI's ``--json`` prints exactly ``FileReport.to_dict()``).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+from .core.problems import Problem, WARNING, ERROR, CODES
+
+__all__ = ["Problem", "ChannelReport", "FileReport"]
+
+
+@dataclass
+class ChannelReport:
+    target: str
+    representation: str
+    order: str | None
+    interpolation: str
+    keys_in: int
+    keys_out: int
+    time_range: tuple[float, float] | None = None
+    sign_flips_fixed: int = 0
+    euler_jumps_fixed: int = 0
+    non_unit_fixed: int = 0
+    samples_changed: int = 0
+    resampled: str | None = None
+    problems: list[Problem] = field(default_factory=list)
+
+    @property
+    def keys(self) -> int:
+        return self.keys_in
+
+    @property
+    def changed(self) -> bool:
+        return bool(self.samples_changed or self.sign_flips_fixed or self.euler_jumps_fixed
+                    or self.non_unit_fixed or self.resampled)
+
+    def counts(self) -> dict[str, int]:
+        """Problem counts by code (every code present, 0 when absent)."""
+        c = {code: 0 for code in CODES}
+        for p in self.problems:
+            c[p.code] = c.get(p.code, 0) + p.count
+        return c
+
+    def to_dict(self) -> dict[str, Any]:
+        counts = self.counts()
+        first = {p.code: [float(t) for t in p.first_times] for p in self.problems}
+        return {
+            "target": self.target,
+            "representation": self.representation,
+            "order": self.order,
+            "interpolation": self.interpolation,
+            "keys": self.keys_in,
+            "keys_in": self.keys_in,
+            "keys_out": self.keys_out,
+            "time_range": list(self.time_range) if self.time_range else None,
+            "sign_flips": counts["sign_flips"],
+            "euler_jumps": counts["euler_jumps"],
+            "non_unit": counts["non_unit"],
+            "ambiguous_180": counts["ambiguous_180"],
+            "unsupported": counts["unsupported"],
+            "first_times": first,
+            "sign_flips_fixed": self.sign_flips_fixed,
+            "euler_jumps_fixed": self.euler_jumps_fixed,
+            "non_unit_fixed": self.non_unit_fixed,
+            "samples_changed": self.samples_changed,
+            "resampled": self.resampled,
+            "problems": [p.to_dict() for p in self.problems],
+        }
+
+
+@dataclass
+class FileReport:
+    input: str
+    output: str | None = None
+    status: str = "ok"          # "ok" | "error"
+    error: str | None = None
+    format: str | None = None
+    channels: list[ChannelReport] = field(default_factory=list)
+    warnings: list[Problem] = field(default_factory=list)   # file-level (unsupported attrs...)
+    elapsed: float = 0.0
+    dry_run: bool = False
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def all_problems(self) -> list[Problem]:
+        out = list(self.warnings)
+        for c in self.channels:
+            out.extend(c.problems)
+        return out
+
+    def needs_fixing(self) -> bool:
+        """True when some problem is fixable by ``clean`` (or is an error)."""
+        return any(p.fixable or p.severity == ERROR for p in self.all_problems())
+
+    def has_warnings(self) -> bool:
+        return any(p.severity in (WARNING, ERROR) for p in self.all_problems())
+
+    @property
+    def summary(self) -> dict[str, int]:
+        return {
+            "channels": len(self.channels),
+            "sign_flips_fixed": sum(c.sign_flips_fixed for c in self.channels),
+            "euler_jumps_fixed": sum(c.euler_jumps_fixed for c in self.channels),
+            "non_unit_fixed": sum(c.non_unit_fixed for c in self.channels),
+            "channels_changed": sum(1 for c in self.channels if c.changed),
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "input": self.input,
+            "output": self.output,
+            "status": self.status,
+            "error": self.error,
+            "format": self.format,
+            "dry_run": self.dry_run,
+            "elapsed": round(self.elapsed, 6),
+            "summary": self.summary,
+            "warnings": [p.to_dict() for p in self.warnings],
+            "channels": [c.to_dict() for c in self.channels],
+        }
+
+    def to_json(self, **kw) -> str:
+        return json.dumps(self.to_dict(), **kw)
