@@ -1,0 +1,179 @@
+"""The Python API: read, clean, write, clean_file, inspect, check and the exporter hooks.
+
+Option names and defaults are those of :class:`pipeline.options.CleanOptions` (the CLI uses
+the same). Every function raises only :class:`pipeline.errors.RotcleanError` subclasses for
+bad input.
+"""
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+from . import io as _io
+from .asset import Asset
+from .clean import clean_channel, inspect_channel
+from .errors import RotcleanError, RotcleanIOError, OptionError, OutputExistsError
+from .options import CleanOptions, DEFAULTS
+from .report import FileReport
+
+__all__ = ["read", "clean", "write", "clean_file", "inspect", "check", "clean_stage",
+           "clean_gltf", "options_from"]
+
+
+def options_from(options: CleanOptions | None = None, **kwargs) -> CleanOptions:
+    """A CleanOptions from an existing one and/or keyword overrides."""
+    if options is not None and not isinstance(options, CleanOptions):
+        raise OptionError(f"Expected `options` to be a CleanOptions, got {type(options).__name__}")
+    base = options or DEFAULTS
+    if kwargs:
+        return CleanOptions.from_kwargs(**{**base.__dict__, **kwargs})
+    return base
+
+
+def _check_input(path) -> Path:
+    p = Path(path)
+    if not p.exists():
+        raise RotcleanIOError("file not found", path=p)
+    if p.is_dir():
+        raise RotcleanIOError("is a folder, expected a file", path=p)
+    if not os.access(p, os.R_OK):
+        raise RotcleanIOError("permission denied", path=p)
+    return p
+
+
+def read(path) -> Asset:
+    """Read the rotation channels of a glTF or USD file."""
+    p = _check_input(path)
+    mod = _io.module_for(p)
+    try:
+        return mod.read(p)
+    except RotcleanError as exc:
+        raise exc.with_path(p)
+
+
+def clean(asset: Asset, options: CleanOptions | None = None, **kwargs) -> FileReport:
+    """Clean every rotation channel of ``asset`` in memory; returns the report.
+
+    ``asset.channels`` is updated (channels that need no change stay the same objects)."""
+    opts = options_from(options, **kwargs)
+    t0 = time.perf_counter()
+    report = FileReport(input=str(asset.path) if asset.path else "<memory>", format=asset.format,
+                        warnings=list(asset.warnings))
+    try:
+        for i, ch in enumerate(asset.channels):
+            new, rep = clean_channel(ch, opts, default_fps=ch.meta.get("default_fps"))
+            asset.channels[i] = new
+            report.channels.append(rep)
+    except RotcleanError as exc:
+        if asset.path:
+            exc.with_path(asset.path)
+        raise
+    report.elapsed = time.perf_counter() - t0
+    return report
+
+
+def write(asset: Asset, path, *, overwrite: bool = False, options: CleanOptions | None = None,
+          **kwargs) -> None:
+    """Write ``asset`` to ``path`` (format from the suffix; must be the asset's own format)."""
+    opts = options_from(options, **kwargs)
+    dst = Path(path)
+    mod = _io.module_for(dst)
+    if mod.__name__.rsplit(".", 1)[-1] != asset.format:
+        raise OptionError(f"cannot write a {asset.format} asset as {dst.suffix}; rotclean keeps "
+                          f"the format (choose an output ending in the input's suffix)", path=dst)
+    try:
+        mod.write(asset, dst, overwrite=overwrite, options=opts)
+    except RotcleanError as exc:
+        raise exc.with_path(dst)
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve() or (b.exists() and os.path.samefile(a, b))
+    except OSError:
+        return False
+
+
+def clean_file(src, dst=None, *, in_place: bool = False, override=None, overwrite: bool = False,
+               dry_run: bool = False, options: CleanOptions | None = None, **kwargs) -> FileReport:
+    """Read ``src``, clean it and write the result.
+
+    Exactly one destination: ``dst`` (a new file), ``in_place=True`` (replace the input, or for
+    USD the layer holding the samples) or ``override`` (USD: a new layer sublayering the input
+    with only the cleaned opinions). ``dry_run`` reports without writing anything."""
+    opts = options_from(options, **kwargs)
+    t0 = time.perf_counter()
+    src = Path(src)
+    chosen = sum(x is not None and x is not False for x in (dst, override)) + bool(in_place)
+    if chosen != 1 and not (dry_run and chosen == 0):
+        raise OptionError("give exactly one of an output path, in_place=True or override=LAYER",
+                          path=src)
+    if dst is not None:
+        dst = Path(dst)
+        if _same_file(src, dst):
+            raise OptionError("output is the input; use --in-place to modify the input", path=src)
+        if dst.exists() and not overwrite and not dry_run:
+            raise OutputExistsError("output exists; pass --overwrite to replace it", path=dst)
+    asset = read(src)
+    report = clean(asset, opts)
+    report.input = str(src)
+    report.dry_run = dry_run
+    if not dry_run:
+        mod = _io.module_for(src)
+        try:
+            if in_place:
+                if hasattr(mod, "write_in_place"):
+                    mod.write_in_place(asset, options=opts)
+                else:
+                    mod.write(asset, src, overwrite=True, options=opts)
+                report.output = str(src)
+            elif override is not None:
+                if not hasattr(mod, "write_override"):
+                    raise OptionError("--override is for USD files (a layer that sublayers the "
+                                      "input); use -o for glTF", path=src)
+                mod.write_override(asset, Path(override), overwrite=overwrite)
+                report.output = str(override)
+            else:
+                write(asset, dst, overwrite=overwrite, options=opts)
+                report.output = str(dst)
+        except RotcleanError as exc:
+            raise exc.with_path(src)
+    report.elapsed = time.perf_counter() - t0
+    return report
+
+
+def inspect(path) -> FileReport:
+    """Report the rotation channels of a file and their problems, changing nothing."""
+    t0 = time.perf_counter()
+    asset = read(path)
+    report = FileReport(input=str(path), format=asset.format, warnings=list(asset.warnings),
+                        channels=[inspect_channel(ch) for ch in asset.channels])
+    report.elapsed = time.perf_counter() - t0
+    return report
+
+
+def check(path) -> FileReport:
+    """Lint a file: the same report as :func:`inspect`; ``report.needs_fixing()`` says whether
+    ``clean`` would change something (or something is an error)."""
+    return inspect(path)
+
+
+def clean_stage(stage, options: CleanOptions | None = None, **kwargs) -> FileReport:
+    """Exporter hook: clean the rotations of an open ``Usd.Stage`` in memory, authoring the
+    cleaned samples into its current edit target. Nothing is saved."""
+    from .io import usd as _usd
+    asset = _usd.from_stage(stage)
+    report = clean(asset, options, **kwargs)
+    _usd.apply(asset)
+    return report
+
+
+def clean_gltf(gltf, options: CleanOptions | None = None, **kwargs) -> FileReport:
+    """Exporter hook: clean the rotations of a ``pygltflib.GLTF2`` in memory (its buffers are
+    updated). Nothing is saved."""
+    from .io import gltf as _gltf
+    asset = _gltf.from_gltf(gltf)
+    report = clean(asset, options, **kwargs)
+    _gltf.apply(asset)
+    return report

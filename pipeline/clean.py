@@ -1,0 +1,187 @@
+"""Format-neutral cleaning of one rotation channel.
+
+``inspect_channel`` finds problems; ``clean_channel`` fixes what can be fixed and returns a new
+channel (or the *same object* when nothing changed, so writers can skip it) plus a report.
+
+What cleaning does, in order:
+
+1. Refuse data that is not a rotation track (NaN/inf, zero quaternions, non-increasing
+   times): :class:`~pipeline.errors.ChannelDataError` naming the target and key index.
+2. Quaternions: normalize keys whose norm is off by more than the diagnostic tolerance
+   (keys within storage precision are left bit-identical); fix sign flips with the
+   shortest-path rule (each key in the hemisphere of the previous one). Steps of about 180°
+   (|dot| < 1e-6) are *ambiguous*: they are reported and the sign relation across them is
+   kept as authored, never guessed. CUBICSPLINE tangents are negated with their value.
+3. Euler: ``core.unroll_euler`` with the channel's own order (360° unwraps and the
+   alternate solution), so every sample is the same rotation and the curve is continuous.
+4. Resample (optional) on a uniform grid from the first to the last key through the
+   quaternion form: slerp or C1 spherical Bézier for LINEAR channels, the glTF Hermite curve
+   for CUBICSPLINE, hold for STEP (unless ``step="interpolate"``). Euler channels are written
+   back as Euler of the same order, each sample the triple closest to the original curve.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import core
+from .core.problems import (ERROR, SIGN_FLIPS, EULER_JUMPS, NON_UNIT, AMBIGUOUS_180)
+from .errors import ChannelDataError
+from .model import RotationChannel, QUAT, EULER, STEP, LINEAR, CUBICSPLINE
+from .options import CleanOptions, DEFAULTS
+from .report import ChannelReport
+
+#: glTF's usual authoring rate; used for ``resample`` when neither ``fps`` nor the
+#: format gives a rate.
+FALLBACK_FPS = 30.0
+
+__all__ = ["inspect_channel", "clean_channel", "FALLBACK_FPS"]
+
+
+def _time_range(ch: RotationChannel):
+    if ch.num_keys == 0:
+        return None
+    return (float(ch.times[0]), float(ch.times[-1]))
+
+
+def inspect_channel(ch: RotationChannel) -> ChannelReport:
+    """Problems of ``ch`` as a report (nothing is changed, nothing raised)."""
+    if ch.is_quat:
+        problems = core.diagnose_quats(ch.times, ch.values, ch.target)
+    else:
+        problems = core.diagnose_euler(ch.times, ch.values, ch.order, ch.target)
+    return ChannelReport(
+        target=ch.target, representation=ch.representation, order=ch.order,
+        interpolation=ch.interpolation, keys_in=ch.num_keys, keys_out=ch.num_keys,
+        time_range=_time_range(ch), problems=list(problems))
+
+
+def _raise_on_errors(report: ChannelReport) -> None:
+    for p in report.problems:
+        if p.severity == ERROR:
+            where = ""
+            if p.first_indices:
+                idx = ", ".join(str(i) for i in p.first_indices[:3])
+                more = " ..." if p.count > 3 else ""
+                where = f" at key {idx}{more}"
+            what = {
+                "nan": "non-finite value (NaN or inf)",
+                "zero_quat": "zero-length quaternion (not a rotation)",
+                "non_increasing_times": "key times are not strictly increasing",
+            }.get(p.code, p.code)
+            raise ChannelDataError(f"{what}{where} ({p.count} key(s)); fix the export, "
+                                   f"rotclean does not guess", target=report.target)
+
+
+def _problem(report: ChannelReport, code: str):
+    return next((p for p in report.problems if p.code == code), None)
+
+
+def _fix_flips_keep_ambiguous(q: np.ndarray, ambiguous: np.ndarray) -> np.ndarray:
+    """Shortest-path sign fix, but never across an ambiguous (~180°) step: each run between
+    ambiguous steps is fixed on its own, its first key keeping its authored sign."""
+    if ambiguous.size == 0:
+        return core.fix_sign_flips(q)
+    out = np.empty_like(q)
+    bounds = [0, *sorted(int(i) for i in ambiguous), q.shape[0]]
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        if b > a:
+            out[a:b] = core.fix_sign_flips(q[a:b])
+    return out
+
+
+def _clean_quat(ch: RotationChannel, opts: CleanOptions, report: ChannelReport):
+    q = ch.values
+    changed = np.zeros(ch.num_keys, dtype=bool)
+    nu = _problem(report, NON_UNIT)
+    if opts.normalize and nu is not None:
+        norms = np.linalg.norm(q, axis=1)
+        idx = core.check_quats(q)["non_unit"]
+        q = q.copy()
+        q[idx] /= norms[idx, None]
+        changed[idx] = True
+        report.non_unit_fixed = int(len(idx))
+    in_t, out_t = ch.in_tangents, ch.out_tangents
+    if opts.fix_flips and ch.num_keys > 1:
+        amb = _problem(report, AMBIGUOUS_180)
+        amb_idx = np.asarray(core.find_ambiguous_180(q), dtype=np.intp) if amb else np.empty(0, np.intp)
+        fixed = _fix_flips_keep_ambiguous(q, amb_idx)
+        neg = np.signbit(np.einsum("ij,ij->i", fixed, q))  # keys whose sign was changed
+        if neg.any():
+            sign = np.where(neg, -1.0, 1.0)[:, None]
+            if ch.interpolation == CUBICSPLINE:
+                in_t, out_t = in_t * sign, out_t * sign
+            changed |= neg
+            flips = core.find_sign_flips(fixed)
+            before = core.find_sign_flips(q)
+            report.sign_flips_fixed = int(len(before) - len(flips))
+            q = fixed
+    return q, in_t, out_t, changed
+
+
+def _resample(ch: RotationChannel, q: np.ndarray, in_t, out_t, opts: CleanOptions,
+              default_fps: float | None):
+    """Sample the (cleaned) quaternion curve on the uniform grid. Returns (times, quats, interp)."""
+    fps = opts.fps or default_fps or ch.meta.get("default_fps") or FALLBACK_FPS
+    t = ch.times
+    grid = core.uniform_grid(float(t[0]), float(t[-1]), float(fps))
+    if ch.interpolation == STEP and opts.step == "hold":
+        return grid, core.sample_step(t, q, grid), STEP
+    if ch.interpolation == CUBICSPLINE:
+        return grid, core.sample_cubicspline(t, in_t, q, out_t, grid), LINEAR
+    if opts.resample == "bezier":
+        return grid, core.sample_bezier(t, q, grid), LINEAR
+    return grid, core.sample_slerp(t, q, grid), LINEAR
+
+
+def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
+                  default_fps: float | None = None) -> tuple[RotationChannel, ChannelReport]:
+    """Clean one channel. Returns ``(channel, report)``; ``channel is ch`` when nothing changed."""
+    report = inspect_channel(ch)
+    _raise_on_errors(report)
+    if ch.num_keys == 0:
+        return ch, report
+
+    if ch.is_quat:
+        q, in_t, out_t, changed = _clean_quat(ch, options, report)
+        if options.resample and ch.num_keys > 1:
+            times, values, interp = _resample(ch, q, in_t, out_t, options, default_fps)
+            report.resampled = options.resample
+            report.keys_out = int(times.shape[0])
+            report.samples_changed = report.keys_out
+            new = ch.replace(times=times, values=values, interpolation=interp,
+                             in_tangents=None, out_tangents=None)
+            return new, report
+        report.samples_changed = int(changed.sum())
+        if not changed.any():
+            return ch, report
+        return ch.replace(values=q, in_tangents=in_t, out_tangents=out_t), report
+
+    # Euler
+    a = ch.values
+    if options.euler_filter and ch.num_keys > 1:
+        un = core.unroll_euler(a, ch.order)
+        row_changed = np.any(np.abs(un - a) > 1e-12, axis=1)
+        if row_changed.any():
+            jumps = _problem(report, EULER_JUMPS)
+            report.euler_jumps_fixed = int(jumps.count) if jumps else 0
+            a = un
+    else:
+        row_changed = np.zeros(ch.num_keys, dtype=bool)
+    if options.resample and ch.num_keys > 1:
+        q = core.fix_sign_flips(core.quat_from_euler(a, ch.order))
+        times, values, interp = _resample(ch, q, None, None, options, default_fps)
+        # each resampled triple is the equivalent closest to the (continuous) original curve
+        ref = np.stack([np.interp(times, ch.times, a[:, k]) for k in range(a.shape[1])], axis=1)
+        if interp == STEP:
+            ref = core.sample_step(ch.times, a, times)
+        e = core.euler_from_quat(values, ch.order, reference=ref)
+        if options.euler_filter:
+            e = core.unroll_euler(e, ch.order)
+        report.resampled = options.resample
+        report.keys_out = int(times.shape[0])
+        report.samples_changed = report.keys_out
+        return ch.replace(times=times, values=e, interpolation=interp), report
+    report.samples_changed = int(row_changed.sum())
+    if not row_changed.any():
+        return ch, report
+    return ch.replace(values=a), report
