@@ -1,0 +1,627 @@
+"""glTF 2.0 (``.gltf`` + ``.bin``, data-URI ``.gltf``, ``.glb``): rotation channels in and out.
+
+Reading parses the JSON once (the GLB container is split here, zero-copy), loads every buffer
+(refusing URIs that leave the asset's folder) and decodes each ``rotation`` channel's sampler
+with ``np.frombuffer``: LINEAR, STEP and CUBICSPLINE (in-tangent, value, out-tangent triples),
+float or normalized (u)byte/(u)short outputs, sparse accessors, strided views.
+
+The returned :class:`GltfAsset` keeps the **original JSON document** (``asset.doc``) and the
+buffers next to ``asset.native`` (a ``pygltflib.GLTF2`` view of the same document). Writing
+starts from the original JSON, so properties pygltflib does not model (unknown extensions'
+content, extra keys) survive byte for byte in meaning. Only channels in
+``asset.changed_channels()`` are written back:
+
+* a changed sampler gets new output (and, when its times changed, input) accessor data;
+  a sampler shared by channels that now differ is split, an accessor shared by users that now
+  need different data is split (the ones keeping the old data keep the old accessor);
+* outputs keep their componentType (normalized integers are re-quantized) unless
+  ``options.output_float``; inputs get ``min``/``max``; new views have no ``byteStride``;
+* buffer views that only the old data used are dropped and their buffer compacted (kept
+  views keep their offset modulo 16, so every alignment survives); accessor indices are stable;
+* ``.glb`` stays GLB (BIN chunk written from memoryviews, never joined), external ``.bin``
+  buffers are written next to the output (named after it unless writing in place), data-URI
+  buffers stay embedded. The output and its ``.bin`` files are written atomically together.
+
+The generator string in ``asset.generator`` is left as it was.
+"""
+from __future__ import annotations
+
+import base64
+import copy
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+from pathlib import PurePosixPath
+from urllib.parse import quote, unquote
+
+import numpy as np
+
+from ..asset import Asset
+from ..core.problems import Problem, UNSUPPORTED, WARNING
+from ..errors import (ChannelDataError, FormatError, RotcleanError, RotcleanIOError,
+                      UnsupportedError)
+from ..model import CUBICSPLINE, INTERPOLATIONS, LINEAR, QUAT, RotationChannel
+from ..options import DEFAULTS, CleanOptions
+from . import gltf_binary as gb
+from .atomic import atomic_outputs, _oserror
+
+SUFFIXES = (".gltf", ".glb")
+FORMAT = "gltf"
+ROTATION_OUTPUT_TYPES = (gb.FLOAT, gb.BYTE, gb.UNSIGNED_BYTE, gb.SHORT, gb.UNSIGNED_SHORT)
+
+__all__ = ["SUFFIXES", "GltfAsset", "read", "from_gltf", "apply", "write", "to_bytes",
+           "channel_target"]
+
+
+@dataclass(repr=False)
+class GltfAsset(Asset):
+    """An :class:`Asset` that also holds the original glTF JSON and buffer bytes."""
+    doc: dict = field(default_factory=dict)          # the JSON document as read (never mutated)
+    buffers: list = field(default_factory=list)      # bytes/memoryview per buffer index
+    container: str = "gltf"                          # "glb" or "gltf" (the source's layout)
+
+
+# ============================================================================= reading
+def read(path) -> GltfAsset:
+    """Read every rotation channel of a ``.gltf``/``.glb`` file."""
+    path = Path(path)
+    if not path.is_file():
+        raise RotcleanIOError("no such file" if not path.exists() else "not a file", path=path)
+    data = gb.read_file_bytes(path, path, "input")
+    glb = data[:4] == gb.GLB_MAGIC
+    if glb:
+        json_chunk, bin_chunk = gb.parse_glb(data, path)
+    else:
+        if path.suffix.lower() == ".glb":
+            raise FormatError("not a GLB file (missing 'glTF' magic)", path=path)
+        json_chunk, bin_chunk = memoryview(data), None
+    doc = _parse_json(json_chunk, path)
+    buffers = _load_buffers(doc, path.parent, bin_chunk, path)
+    native = _native(json_chunk, path)
+    return _build(doc, buffers, path, native, container="glb" if glb else "gltf")
+
+
+def from_gltf(gltf, path=None) -> GltfAsset:
+    """An asset over an in-memory ``pygltflib.GLTF2`` (e.g. inside an exporter).
+
+    External buffers are resolved relative to ``path`` (the ``.gltf`` file); ``apply`` updates
+    ``gltf`` in place (JSON, GLB blob, data-URI buffers)."""
+    where = path if path is not None else "<GLTF2>"
+    try:
+        doc = json.loads(gltf.to_json())
+    except Exception as exc:  # pygltflib raises anything
+        raise FormatError(f"cannot serialise the GLTF2 object: {exc}", path=where) from None
+    _check_doc(doc, where)
+    blob = gltf.binary_blob() if hasattr(gltf, "binary_blob") else None
+    base = Path(path).parent if path is not None else None
+    buffers = _load_buffers(doc, base, memoryview(blob) if blob else None, where)
+    return _build(doc, buffers, Path(path) if path is not None else None, gltf,
+                  container="glb" if blob else "gltf")
+
+
+def _parse_json(chunk, path) -> dict:
+    try:
+        text = bytes(chunk).decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise FormatError(f"JSON is not UTF-8 (byte {exc.start})", path=path) from None
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise FormatError(f"invalid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}",
+                          path=path) from None
+    _check_doc(doc, path)
+    return doc
+
+
+def _check_doc(doc, path) -> None:
+    if not isinstance(doc, dict):
+        raise FormatError("glTF JSON root is not an object", path=path)
+    asset = doc.get("asset")
+    if not isinstance(asset, dict) or "version" not in asset:
+        raise FormatError("missing required `asset.version`; not a glTF 2.0 file", path=path)
+    if not str(asset["version"]).startswith("2."):
+        raise UnsupportedError(f"glTF version {asset['version']!r} is not supported (only 2.x)",
+                               path=path)
+    for key in ("animations", "accessors", "bufferViews", "buffers", "nodes"):
+        if key in doc and not isinstance(doc[key], list):
+            raise FormatError(f"`{key}` is not an array", path=path)
+
+
+def _native(json_chunk, path):
+    """The pygltflib view of the document (JSON only; binary stays in the asset)."""
+    import pygltflib
+    try:
+        return pygltflib.GLTF2.from_json(bytes(json_chunk).decode("utf-8-sig"))
+    except Exception as exc:  # dataclasses_json raises KeyError/TypeError/... on odd input
+        raise FormatError(f"pygltflib cannot read the document: {type(exc).__name__}: {exc}",
+                          path=path) from None
+
+
+def _load_buffers(doc, base_dir, bin_chunk, path) -> list:
+    out = []
+    for i, buf in enumerate(doc.get("buffers") or []):
+        what = f"buffers[{i}]"
+        if not isinstance(buf, dict):
+            raise FormatError(f"{what} is not an object", path=path)
+        length = buf.get("byteLength")
+        if isinstance(length, bool) or not isinstance(length, int) or length < 1:
+            raise FormatError(f"{what}: bad byteLength {length!r}", path=path)
+        uri = buf.get("uri")
+        if uri is None:
+            if i != 0 or bin_chunk is None:
+                raise FormatError(f"{what} has no uri and there is no GLB BIN chunk", path=path)
+            data = bin_chunk
+        elif not isinstance(uri, str):
+            raise FormatError(f"{what}: uri is not a string", path=path)
+        elif gb.is_data_uri(uri):
+            data = gb.decode_data_uri(uri, path, what)
+        else:
+            if base_dir is None:
+                raise FormatError(f"{what}: external uri {uri!r} but no file path given",
+                                  path=path)
+            full = gb.resolve_uri(uri, base_dir, path, what)
+            data = gb.read_file_bytes(full, path, what)
+        if len(data) < length:
+            raise FormatError(f"{what}: holds {len(data)} bytes, byteLength says {length}",
+                              path=path)
+        out.append(memoryview(data).cast("B")[:length])
+    return out
+
+
+def channel_target(doc, a: int, c: int, node) -> str:
+    """``animations[0].channels[3] (node "arm")`` (node index when unnamed)."""
+    nodes = doc.get("nodes") or []
+    name = None
+    if isinstance(node, int) and 0 <= node < len(nodes) and isinstance(nodes[node], dict):
+        name = nodes[node].get("name")
+    who = f'node "{name}"' if isinstance(name, str) and name else f"node {node}"
+    return f"animations[{a}].channels[{c}] ({who})"
+
+
+def _build(doc, buffers, path, native, *, container) -> GltfAsset:
+    where = path if path is not None else "<GLTF2>"
+    channels, warnings = [], []
+    decoded: dict[int, tuple] = {}  # accessor index -> (raw, accessor dict), shared users
+
+    def accessor(i, what):
+        if i not in decoded:
+            decoded[i] = gb.read_accessor(doc, buffers, i, where, what)
+        return decoded[i]
+
+    for a, anim in enumerate(doc.get("animations") or []):
+        if not isinstance(anim, dict):
+            raise FormatError(f"animations[{a}] is not an object", path=where)
+        samplers = anim.get("samplers") or []
+        for c, ch in enumerate(anim.get("channels") or []):
+            awhat = f"animations[{a}].channels[{c}]"
+            tgt = ch.get("target") if isinstance(ch, dict) else None
+            if not isinstance(tgt, dict):
+                raise FormatError(f"{awhat}: missing `target`", path=where)
+            if "node" not in tgt and "id" in tgt:
+                raise FormatError(f"{awhat}: channel target uses the legacy glTF 1.0 key \"id\" "
+                                  f"instead of \"node\"; not valid glTF 2.0", path=where)
+            if tgt.get("path") != "rotation":
+                continue
+            node = tgt.get("node")
+            target = channel_target(doc, a, c, node)
+            if node is None:
+                warnings.append(Problem(UNSUPPORTED, target, 1, WARNING,
+                                        "rotation channel without a target node (extension "
+                                        "target); left unchanged", fixable=False))
+                continue
+            if isinstance(node, bool) or not isinstance(node, int) or not (
+                    0 <= node < len(doc.get("nodes") or [])):
+                raise FormatError(f"{target}: target node {node!r} out of range", path=where)
+            s = ch.get("sampler")
+            if isinstance(s, bool) or not isinstance(s, int) or not 0 <= s < len(samplers):
+                raise FormatError(f"{target}: sampler {s!r} out of range", path=where)
+            channels.append(_read_channel(doc, samplers[s], a, c, s, node, target, accessor,
+                                          where))
+    return GltfAsset(path=path, format=FORMAT, channels=channels, native=native,
+                     warnings=warnings, doc=doc, buffers=buffers, container=container)
+
+
+def _read_channel(doc, sampler, a, c, s, node, target, accessor, where) -> RotationChannel:
+    interp = sampler.get("interpolation", LINEAR)
+    if interp not in INTERPOLATIONS:
+        raise FormatError(f"{target}: unknown interpolation {interp!r}", path=where)
+    ia, oa = sampler.get("input"), sampler.get("output")
+    try:
+        traw, tacc = accessor(ia, f"{target} input")
+        vraw, vacc = accessor(oa, f"{target} output")
+    except RotcleanError as exc:
+        if exc.target is None and target not in exc.message:
+            exc.message = f"{target}: {exc.message}"
+            exc.args = (str(exc),)
+        raise
+    if tacc.get("componentType") != gb.FLOAT or tacc.get("type") != "SCALAR":
+        raise FormatError(f"{target}: input accessor {ia} must be FLOAT SCALAR", path=where)
+    ctype, norm = vacc.get("componentType"), bool(vacc.get("normalized", False))
+    if vacc.get("type") != "VEC4" or ctype not in ROTATION_OUTPUT_TYPES or (
+            ctype != gb.FLOAT and not norm):
+        raise FormatError(f"{target}: output accessor {oa} must be VEC4 float or normalized "
+                          f"(u)byte/(u)short, got {vacc.get('type')} "
+                          f"{gb.COMPONENT_NAMES.get(ctype, ctype)}"
+                          f"{' normalized' if norm else ''}", path=where)
+    n = traw.shape[0]
+    per_key = 3 if interp == CUBICSPLINE else 1
+    if vraw.shape[0] != n * per_key:
+        raise FormatError(f"{target}: {n} input times need {n * per_key} output values for "
+                          f"{interp}, accessor {oa} has {vraw.shape[0]}", path=where)
+    times = traw[:, 0].astype(np.float64)
+    vals = gb.decode(vraw, ctype, norm)
+    tin = tout = None
+    if interp == CUBICSPLINE:
+        v3 = vals.reshape(n, 3, 4)
+        tin, vals, tout = v3[:, 0], v3[:, 1], v3[:, 2]
+    meta = {"component_type": ctype, "normalized": norm, "input_accessor": ia,
+            "output_accessor": oa, "animation": a, "channel": c, "sampler": s, "node": node,
+            "precision": gb.storage_precision(ctype, norm), "default_fps": 30.0}
+    return RotationChannel(target=target, times=times, values=vals, representation=QUAT,
+                           interpolation=interp, in_tangents=tin, out_tangents=tout,
+                           key=(a, c), meta=meta)
+
+
+# ============================================================================= planning
+def _same(x: RotationChannel | None, y: RotationChannel | None) -> bool:
+    if x is None or y is None:
+        return x is y
+    if x is y:
+        return True
+
+    def eq(p, q):
+        return (p is None and q is None) or (p is not None and q is not None
+                                              and p.shape == q.shape and np.array_equal(p, q))
+    return (x.interpolation == y.interpolation and eq(x.times, y.times)
+            and eq(x.values, y.values) and eq(x.in_tangents, y.in_tangents)
+            and eq(x.out_tangents, y.out_tangents))
+
+
+def _partition(items, same):
+    """Group ``(ref, value)`` pairs into classes of equal values, in first-seen order."""
+    classes: list[tuple[Any, list]] = []
+    for ref, val in items:
+        for rep, refs in classes:
+            if same(rep, val):
+                refs.append(ref)
+                break
+        else:
+            classes.append((val, [ref]))
+    return classes
+
+
+@dataclass
+class _Plan:
+    doc: dict                      # the new JSON document
+    buffers: list                  # per buffer: list of pieces (bytes/memoryview) in order
+    lengths: list                  # per buffer: total byte length
+    changed_buffers: set           # buffer indices whose bytes changed
+
+
+def _plan(asset: GltfAsset, options: CleanOptions = DEFAULTS) -> _Plan:
+    """The new document and buffer pieces for ``asset``'s changed channels (pure)."""
+    doc = asset.doc
+    changed = {c.key: c for c in asset.changed_channels()}
+    if not changed:
+        return _Plan(doc, [[b] for b in asset.buffers], [len(b) for b in asset.buffers], set())
+    where = asset.path if asset.path is not None else "<GLTF2>"
+    doc = copy.deepcopy(doc)
+    anims = doc["animations"]
+    accessors = doc.setdefault("accessors", [])
+    views = doc.setdefault("bufferViews", [])
+
+    # 1. sampler groups: split samplers whose channels now differ
+    groups: dict[tuple, list] = {}
+    for ch in asset.original.values():
+        a, s = ch.meta["animation"], ch.meta["sampler"]
+        groups.setdefault((a, s), []).append((ch.key, changed.get(ch.key)))
+    rewrites = []  # (a, s, new channel, original channel)
+    for (a, s), members in groups.items():
+        classes = _partition(members, _same)
+        classes.sort(key=lambda cl: cl[0] is not None)  # the unchanged class keeps the sampler
+        for k, (result, keys) in enumerate(classes):
+            if result is None:
+                continue
+            sidx = s
+            if k > 0:
+                sidx = len(anims[a]["samplers"])
+                anims[a]["samplers"].append(copy.deepcopy(anims[a]["samplers"][s]))
+                for key in keys:
+                    anims[key[0]]["channels"][key[1]]["sampler"] = sidx
+            rewrites.append((a, sidx, result, asset.original[keys[0]]))
+
+    # 2. payloads per (sampler, role)
+    requests = []  # (accessor index, (a, s, role), encoded array, is_input)
+    for a, s, ch, orig in rewrites:
+        smp = anims[a]["samplers"][s]
+        smp["interpolation"] = ch.interpolation
+        ctype, norm = orig.meta["component_type"], orig.meta["normalized"]
+        if options.output_float or ctype == gb.FLOAT:
+            ctype, norm = gb.FLOAT, False
+        if ch.interpolation == CUBICSPLINE:
+            vals = np.stack([ch.in_tangents, ch.values, ch.out_tangents], axis=1).reshape(-1, 4)
+        else:
+            vals = ch.values
+        requests.append((orig.meta["output_accessor"], (a, s, "output"),
+                         (gb.encode(vals, ctype, norm), ctype, norm), False))
+        if not (ch.times.shape == orig.times.shape and np.array_equal(ch.times, orig.times)):
+            t32 = np.ascontiguousarray(ch.times, dtype="<f4")
+            if t32.size > 1 and not np.all(np.diff(t32) > 0):
+                i = int(np.argmax(np.diff(t32) <= 0)) + 1
+                raise ChannelDataError(f"key times are not strictly increasing once stored as "
+                                       f"float32 (key {i}, t={ch.times[i]!r})", path=where,
+                                       target=ch.target)
+            requests.append((orig.meta["input_accessor"], (a, s, "input"),
+                             (t32.reshape(-1, 1), gb.FLOAT, False), True))
+
+    # 3. accessor users: every sampler reference + mesh/skin/other references
+    users: dict[int, int] = {}
+    for anim in anims:
+        for smp in anim.get("samplers") or []:
+            for role in ("input", "output"):
+                if isinstance(smp.get(role), int):
+                    users[smp[role]] = users.get(smp[role], 0) + 1
+    for i in _non_animation_accessor_refs(doc):
+        users[i] = users.get(i, 0) + 1
+
+    def same_payload(p, q):
+        return p[1] == q[1] and p[0].shape == q[0].shape and np.array_equal(p[0], q[0])
+
+    by_acc: dict[int, list] = {}
+    for acc_i, ref, payload, is_input in requests:
+        by_acc.setdefault(acc_i, []).append((ref, (payload, is_input)))
+    new_data: dict[int, np.ndarray] = {}   # new view index -> array
+    for acc_i, reqs in by_acc.items():
+        classes = _partition(reqs, lambda p, q: same_payload(p[0], q[0]))
+        in_place = len(reqs) == users.get(acc_i, 0)
+        old = accessors[acc_i]
+        for k, ((payload, is_input), refs) in enumerate(classes):
+            arr, ctype, norm = payload
+            buf = _buffer_of(doc, old)
+            vidx = len(views)
+            views.append({"buffer": buf, "byteLength": int(arr.nbytes)})
+            new_data[vidx] = arr
+            new = {key: v for key, v in old.items() if key not in (
+                "bufferView", "byteOffset", "sparse", "min", "max", "count", "componentType",
+                "normalized")}
+            new.update(bufferView=vidx, componentType=ctype, count=int(arr.shape[0]))
+            if norm:
+                new["normalized"] = True
+            if is_input or "min" in old or "max" in old:
+                conv = float if ctype == gb.FLOAT else int
+                new["min"] = [conv(x) for x in arr.min(axis=0)]
+                new["max"] = [conv(x) for x in arr.max(axis=0)]
+            if k == 0 and in_place:
+                accessors[acc_i] = new
+                target_i = acc_i
+            else:
+                target_i = len(accessors)
+                accessors.append(new)
+            for a, s, role in refs:
+                anims[a]["samplers"][s][role] = target_i
+
+    # 4. drop views that only old animation data used, compact their buffers
+    live_before = set(_view_refs(asset.doc))
+    live_after = set(_view_refs(doc))
+    dead = {v for v in live_before - live_after if v < len(asset.doc.get("bufferViews") or [])}
+    touched = {views[v]["buffer"] for v in dead} | {views[v]["buffer"] for v in new_data}
+    keep = [v for v in range(len(views)) if v not in dead]
+    remap = {old: new for new, old in enumerate(keep)}
+    _remap_view_refs(doc, remap)
+    doc["bufferViews"] = [views[v] for v in keep]
+
+    pieces, lengths = [], []
+    for b, data in enumerate(asset.buffers):
+        if b not in touched:
+            pieces.append([data])
+            lengths.append(len(data))
+            continue
+        out, cursor = [], 0
+
+        def put(chunk, start):
+            nonlocal cursor
+            if start > cursor:
+                out.append(bytes(start - cursor))
+            out.append(chunk)
+            cursor = start + len(chunk)
+
+        old_views = [(v, views[v]) for v in keep if views[v]["buffer"] == b and v not in new_data]
+        for lo, hi, members in _merge_ranges(old_views):
+            start = _align(cursor, 16) + lo % 16
+            put(data[lo:hi], start)
+            for v in members:
+                views[v]["byteOffset"] = views[v].get("byteOffset", 0) - lo + start
+        for v in keep:
+            if v in new_data and views[v]["buffer"] == b:
+                start = _align(cursor, 4)
+                put(memoryview(new_data[v]).cast("B"), start)
+                views[v]["byteOffset"] = start
+        for v in keep:
+            if views[v].get("byteOffset") == 0:
+                del views[v]["byteOffset"]
+        pieces.append(out)
+        lengths.append(cursor)
+        doc["buffers"][b]["byteLength"] = cursor
+    return _Plan(doc, pieces, lengths, touched)
+
+
+def _align(n: int, k: int) -> int:
+    return n + (-n % k)
+
+
+def _merge_ranges(views):
+    """Merge the byte ranges of ``[(index, view)]`` into ``[(lo, hi, [indices])]``."""
+    rng = sorted(((v.get("byteOffset", 0), v.get("byteOffset", 0) + v["byteLength"], i)
+                  for i, v in views))
+    out = []
+    for lo, hi, i in rng:
+        if out and lo <= out[-1][1]:
+            out[-1][1] = max(out[-1][1], hi)
+            out[-1][2].append(i)
+        else:
+            out.append([lo, hi, [i]])
+    return out
+
+
+def _buffer_of(doc, acc) -> int:
+    views = doc.get("bufferViews") or []
+    for v in (acc.get("bufferView"), (acc.get("sparse") or {}).get("values", {}).get("bufferView")):
+        if isinstance(v, int) and 0 <= v < len(views):
+            return views[v].get("buffer", 0)
+    if not doc.get("buffers"):
+        doc["buffers"] = [{"byteLength": 1}]
+    return 0
+
+
+def _walk(obj, fn, key=None):
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if fn(obj, k, v) is None:
+                _walk(v, fn, k)
+    elif isinstance(obj, list):
+        for v in obj:
+            _walk(v, fn, key)
+
+
+def _view_refs(doc):
+    """Every ``bufferView`` index referenced anywhere (accessors, sparse, images, extensions)."""
+    refs = []
+
+    def fn(parent, k, v):
+        if k == "bufferView" and isinstance(v, int) and not isinstance(v, bool):
+            refs.append(v)
+    for key, val in doc.items():
+        if key != "bufferViews":
+            _walk(val, fn)
+    return refs
+
+
+def _remap_view_refs(doc, remap):
+    def fn(parent, k, v):
+        if k == "bufferView" and isinstance(v, int) and not isinstance(v, bool) and v in remap:
+            parent[k] = remap[v]
+    for key, val in doc.items():
+        if key != "bufferViews":
+            _walk(val, fn)
+
+
+def _non_animation_accessor_refs(doc):
+    """Accessor indices used by meshes, skins and extensions (anything but samplers)."""
+    refs = []
+    for mesh in doc.get("meshes") or []:
+        for prim in (mesh or {}).get("primitives") or []:
+            refs.extend((prim.get("attributes") or {}).values())
+            refs.extend(x for t in prim.get("targets") or [] for x in (t or {}).values())
+            if "indices" in prim:
+                refs.append(prim["indices"])
+    for skin in doc.get("skins") or []:
+        if "inverseBindMatrices" in (skin or {}):
+            refs.append(skin["inverseBindMatrices"])
+    return [r for r in refs if isinstance(r, int)]
+
+
+# ============================================================================= writing
+def apply(asset: GltfAsset, *, options: CleanOptions = DEFAULTS) -> None:
+    """Put the changed channels back into ``asset.native`` (a ``pygltflib.GLTF2``) in memory:
+    accessors, bufferViews, buffers and animations are replaced; for an asset from
+    :func:`from_gltf` the GLB blob and data-URI buffers are updated too. Idempotent."""
+    plan = _plan(asset, options)
+    native = asset.native
+    if native is None or not plan.changed_buffers and plan.doc is asset.doc:
+        return
+    import pygltflib
+    new = pygltflib.GLTF2.from_json(json.dumps(plan.doc))
+    for name in ("accessors", "bufferViews", "buffers", "animations"):
+        setattr(native, name, getattr(new, name))
+    for b in plan.changed_buffers:
+        data = b"".join(bytes(p) for p in plan.buffers[b])
+        uri = plan.doc["buffers"][b].get("uri")
+        if uri is None:
+            native.set_binary_blob(data)
+        elif gb.is_data_uri(uri):
+            native.buffers[b].uri = gb.data_uri_prefix(uri) + base64.b64encode(data).decode("ascii")
+
+
+def _json_bytes(doc, *, pretty: bool) -> bytes:
+    if pretty:
+        return (json.dumps(doc, indent=2, ensure_ascii=False) + "\n").encode("utf-8")
+    return json.dumps(doc, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
+
+
+def _layout(asset: GltfAsset, plan: _Plan, dst: Path):
+    """Decide where each buffer goes: ``("glb",)``, ``("data", prefix)`` or ``("file", uri)``;
+    returns (layout list, new doc with buffer URIs set)."""
+    doc = plan.doc if plan.doc is not asset.doc else copy.deepcopy(asset.doc)
+    glb = dst.suffix.lower() == ".glb"
+    in_place = asset.path is not None and Path(asset.path).resolve() == dst.resolve()
+
+    def as_file(i, uri):
+        return (uri is None and not (glb and i == 0)) or (uri is not None and not gb.is_data_uri(uri))
+    files = [i for i, b in enumerate(doc.get("buffers") or []) if as_file(i, b.get("uri"))]
+    layout = []
+    for i, buf in enumerate(doc.get("buffers") or []):
+        uri = buf.get("uri")
+        if uri is None and glb and i == 0:
+            layout.append(("glb",))
+        elif uri is not None and gb.is_data_uri(uri):
+            layout.append(("data", gb.data_uri_prefix(uri)))
+        else:
+            if in_place and uri is not None:
+                name = uri
+            else:
+                name = quote(f"{dst.stem}.bin" if len(files) == 1 else f"{dst.stem}_{i}.bin")
+            buf["uri"] = name
+            layout.append(("file", name))
+    return layout, doc
+
+
+def to_bytes(asset: GltfAsset, dst_suffix: str = ".glb", *, options: CleanOptions = DEFAULTS):
+    """The file bytes ``write`` would produce for a self-contained output (GLB or data-URI
+    ``.gltf``); external buffers are not allowed here."""
+    plan = _plan(asset, options)
+    return b"".join(bytes(p) for p in _file_pieces(asset, plan, Path("x" + dst_suffix),
+                                                  embed=True)[0])
+
+
+def _file_pieces(asset, plan, dst: Path, *, embed=False):
+    layout, doc = _layout(asset, plan, dst)
+    side = []  # (file name, pieces)
+    bin_pieces, bin_len = None, 0
+    for i, kind in enumerate(layout):
+        if kind[0] == "glb":
+            bin_pieces, bin_len = plan.buffers[i], plan.lengths[i]
+        elif kind[0] == "data" or embed:
+            prefix = kind[1] if kind[0] == "data" else "data:application/octet-stream;base64,"
+            data = b"".join(bytes(p) for p in plan.buffers[i])
+            doc["buffers"][i]["uri"] = prefix + base64.b64encode(data).decode("ascii")
+        else:
+            side.append((kind[1], plan.buffers[i]))
+    if dst.suffix.lower() == ".glb":
+        main = gb.glb_pieces(_json_bytes(doc, pretty=False), bin_pieces, bin_len)
+    else:
+        main = [_json_bytes(doc, pretty=True)]
+    return main, side
+
+
+def write(asset: GltfAsset, dst, *, overwrite: bool = False,
+          options: CleanOptions = DEFAULTS) -> None:
+    """Write ``asset`` to ``dst`` (``.gltf`` or ``.glb``), atomically with its ``.bin`` files."""
+    dst = Path(dst)
+    if dst.suffix.lower() not in SUFFIXES:
+        raise UnsupportedError(f"cannot write glTF to a {dst.suffix or 'suffix-less'} file; "
+                               f"use .gltf or .glb", path=dst)
+    if not isinstance(asset, GltfAsset):
+        raise UnsupportedError("not a glTF asset (read it with pipeline.io.gltf)", path=dst)
+    plan = _plan(asset, options)
+    main, side = _file_pieces(asset, plan, dst)
+    targets = [dst.parent / Path(*PurePosixPath(unquote(name)).parts) for name, _ in side] + [dst]
+    with atomic_outputs(targets, overwrite=overwrite) as tmps:
+        for tmp, pieces in zip(tmps, [p for _, p in side] + [main]):
+            try:
+                with open(tmp, "wb") as f:
+                    for p in pieces:
+                        f.write(p)
+            except OSError as exc:
+                raise _oserror(exc, dst) from exc
