@@ -1,0 +1,60 @@
+"""USD diagnostics -> rotclean errors.
+
+USD reports problems three ways: it raises ``Tf.ErrorException``, it returns ``None`` /
+``False``, and it prints warnings and errors to stderr through its diagnostic manager.
+:func:`usd_call` traps all three (``Tf.DiagnosticTrap`` keeps USD's own diagnostics off
+stderr) and turns failures into one-line :class:`~pipeline.errors.RotcleanError` messages
+naming the file and the cause.
+"""
+from __future__ import annotations
+
+import contextlib
+from typing import Iterator
+
+from pxr import Tf
+
+from ..errors import FormatError, RotcleanError
+
+__all__ = ["usd_call", "tf_message", "Trapped"]
+
+
+def tf_message(exc: BaseException) -> str:
+    """The human part of a ``Tf.ErrorException`` (its errors' commentary), one line."""
+    parts = []
+    for arg in getattr(exc, "args", ()):
+        text = getattr(arg, "commentary", None)
+        parts.append(str(text if text is not None else arg))
+    msg = "; ".join(p.strip() for p in parts if p and p.strip()) or type(exc).__name__
+    return " ".join(msg.split())
+
+
+class Trapped:
+    """What a :func:`usd_call` block trapped: USD warnings and (non-raised) errors."""
+
+    def __init__(self):
+        self.warnings: list[str] = []
+        self.errors: list[str] = []
+
+
+@contextlib.contextmanager
+def usd_call(path, action: str, error_cls: type[RotcleanError] = FormatError,
+             *, fail_on_errors: bool = True) -> Iterator[Trapped]:
+    """Run a block of USD calls with its diagnostics trapped.
+
+    A ``Tf.ErrorException`` (or a USD error posted without raising, when ``fail_on_errors``)
+    becomes ``error_cls("<action>: <cause>", path=path)``. USD warnings are collected in the
+    yielded :class:`Trapped` and kept off stderr.
+    """
+    trapped = Trapped()
+    with Tf.DiagnosticTrap() as trap:
+        try:
+            yield trapped
+        except Tf.ErrorException as exc:
+            trap.Clear()
+            raise error_cls(f"{action}: {tf_message(exc)}", path=path) from None
+        finally:
+            trapped.warnings = [" ".join(str(w.commentary).split()) for w in trap.GetWarnings()]
+            trapped.errors = [" ".join(str(e.commentary).split()) for e in trap.GetErrors()]
+            trap.Clear()
+    if fail_on_errors and trapped.errors:
+        raise error_cls(f"{action}: {trapped.errors[0]}", path=path)
