@@ -39,6 +39,11 @@ class ChannelReport:
         return bool(self.samples_changed or self.sign_flips_fixed or self.euler_jumps_fixed
                     or self.non_unit_fixed or self.resampled)
 
+    def unfixable_warnings(self) -> list[Problem]:
+        """Problems ``clean`` cannot fix (``ambiguous_180``, ``unsupported``...): they remain
+        in the output and are worth a look."""
+        return [p for p in self.problems if p.severity == WARNING and not p.fixable]
+
     def counts(self) -> dict[str, int]:
         """Problem counts by code (every code present, 0 when absent)."""
         c = {code: 0 for code in CODES}
@@ -70,6 +75,7 @@ class ChannelReport:
             "samples_changed": self.samples_changed,
             "resampled": self.resampled,
             "problems": [p.to_dict() for p in self.problems],
+            "warnings": [str(p) for p in self.unfixable_warnings()],
         }
 
 
