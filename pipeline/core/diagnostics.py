@@ -1,0 +1,200 @@
+"""Find problems in rotation tracks: index arrays, and :class:`Problem` records for reports.
+
+Index conventions: a *step* i goes from key i-1 to key i and is reported by the index i of the
+key it arrives at (so step indices are >= 1); a *key* problem is reported by the key's index.
+
+A step of about 180 degrees (``|dot| < ambiguous_tol`` of the normalized keys) has no shortest
+path: its dot may come out as -4e-11 or +4e-11 depending on rounding. Such steps are reported
+ONLY as ``ambiguous_180``; they are excluded from ``sign_flips`` even when their dot is negative.
+Keys that are NaN/inf or (near) zero are reported as such and take part in no step check.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import problems as P
+from .euler import unroll_euler, validate_order
+
+__all__ = ["find_sign_flips", "count_sign_flips", "find_ambiguous_180", "check_quats",
+           "find_non_increasing_times", "find_euler_jumps", "diagnose_quats", "diagnose_euler",
+           "AMBIGUOUS_TOL", "NON_UNIT_TOL", "ZERO_NORM", "MAX_SHOWN"]
+
+#: |dot| of consecutive normalized keys below which the shortest path is ambiguous.
+AMBIGUOUS_TOL = 1e-6
+#: Default |norm - 1| above which a key is non-unit. Storage precision must not trip it:
+#: glTF normalized BYTE quaternions (KHR_mesh_quantization) are off by up to 4 * 0.5/127 in L1,
+#: i.e. |norm - 1| <= 2 * 0.5/127 ~ 0.0079; half floats ~1e-3; float32 ~1e-7. Callers that know the
+#: storage (float32/float64) should pass a tighter tolerance, e.g. 1e-5.
+NON_UNIT_TOL = 1e-2
+#: Norm below which a key is not a rotation at all.
+ZERO_NORM = 1e-12
+#: How many first times/indices a Problem carries.
+MAX_SHOWN = 5
+
+
+def _as_quats(quats) -> np.ndarray:
+    q = np.asarray(quats, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] != 4:
+        raise ValueError(f"Expected `quats` to have shape (N, 4), got {q.shape}")
+    return q
+
+
+def _step_dots(q):
+    """Normalized dots of consecutive keys (N-1,), NaN where either key is non-finite or zero."""
+    norm = np.linalg.norm(q, axis=1)
+    valid = np.isfinite(q).all(axis=1) & (norm >= ZERO_NORM)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = q / np.where(valid, norm, np.nan)[:, None]
+    return np.einsum("ij,ij->i", n[:-1], n[1:])
+
+
+def find_ambiguous_180(quats, tol: float = AMBIGUOUS_TOL) -> np.ndarray:
+    """Step indices i where ``|dot(q[i-1], q[i])| < tol`` (normalized): a ~180 degree step."""
+    d = _step_dots(_as_quats(quats))
+    return np.flatnonzero(np.abs(d) < tol) + 1
+
+
+def find_sign_flips(quats, *, ambiguous_tol: float = AMBIGUOUS_TOL) -> np.ndarray:
+    """Step indices i where ``dot(q[i-1], q[i]) < 0``, excluding ambiguous ~180 degree steps."""
+    d = _step_dots(_as_quats(quats))
+    return np.flatnonzero(d <= -ambiguous_tol) + 1
+
+
+def count_sign_flips(quats, *, ambiguous_tol: float = AMBIGUOUS_TOL) -> int:
+    """Number of steps :func:`find_sign_flips` reports."""
+    return int(find_sign_flips(quats, ambiguous_tol=ambiguous_tol).size)
+
+
+def check_quats(quats, tol: float = NON_UNIT_TOL) -> dict[str, np.ndarray]:
+    """Key indices of bad quaternions: ``{'nan': ..., 'zero': ..., 'non_unit': ...}``.
+
+    ``nan``: any non-finite component; ``zero``: norm < ZERO_NORM; ``non_unit``:
+    ``|norm - 1| > tol`` among the other keys (see NON_UNIT_TOL for the default).
+    """
+    q = _as_quats(quats)
+    finite = np.isfinite(q).all(axis=1)
+    norm = np.where(finite, np.linalg.norm(np.where(finite[:, None], q, 0.0), axis=1), np.nan)
+    zero = finite & (norm < ZERO_NORM)
+    non_unit = finite & ~zero & (np.abs(norm - 1.0) > tol)
+    return {"nan": np.flatnonzero(~finite), "zero": np.flatnonzero(zero),
+            "non_unit": np.flatnonzero(non_unit)}
+
+
+def find_non_increasing_times(times) -> np.ndarray:
+    """Key indices of bad times: every non-finite time, and every i >= 1 with finite
+    ``t[i] <= t[i-1]`` (a step next to a non-finite time is not compared)."""
+    t = np.asarray(times, dtype=np.float64)
+    if t.ndim != 1:
+        raise ValueError(f"Expected `times` to have shape (N,), got {t.shape}")
+    finite = np.isfinite(t)
+    bad = ~finite
+    bad[1:] |= finite[1:] & finite[:-1] & (t[1:] <= t[:-1])
+    return np.flatnonzero(bad)
+
+
+def find_euler_jumps(angles, order: str, *, degrees: bool = False,
+                     atol: float = 1e-9) -> np.ndarray:
+    """Step indices i that :func:`~pipeline.core.euler.unroll_euler` would change.
+
+    A step is a jump when the unrolled track's step differs from the input's by more than
+    ``atol`` (radians, or degrees with ``degrees=True``) in some component: typically a step
+    over pi in one component, or a step the alternate Euler solution makes shorter.
+    Angles must be finite (``unroll_euler`` raises ValueError otherwise).
+    """
+    order = validate_order(order)
+    a = np.asarray(angles, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != len(order):
+        raise ValueError(f"Expected `angles` of order {order!r} to have shape "
+                         f"(N, {len(order)}), got {a.shape}")
+    if a.shape[0] < 2:
+        return np.zeros(0, dtype=np.int64)
+    out = unroll_euler(a, order, degrees=degrees)
+    diff = np.abs(np.diff(out, axis=0) - np.diff(a, axis=0)).max(axis=1)
+    return np.flatnonzero(diff > atol) + 1
+
+
+# ---------------------------------------------------------------- Problem records
+
+def _problem(code, target, idx, times, severity, fixable, message):
+    idx = np.asarray(idx, dtype=np.int64)
+    shown = idx[:MAX_SHOWN]
+    t = np.asarray(times, dtype=np.float64)
+    return P.Problem(code=code, target=target, count=int(idx.size), severity=severity,
+                     message=message, first_times=tuple(float(x) for x in t[shown]),
+                     first_indices=tuple(int(i) for i in shown), fixable=fixable)
+
+
+def _time_problems(times, target, n_values):
+    """NaN-time keys and non-increasing steps, shared by both diagnose functions."""
+    t = np.asarray(times, dtype=np.float64)
+    if t.ndim != 1 or t.shape[0] != n_values:
+        raise ValueError(f"{target}: {t.shape} times for {n_values} values")
+    nan_t = ~np.isfinite(t)
+    bad = find_non_increasing_times(t)
+    bad = bad[~nan_t[bad]]
+    return nan_t, bad
+
+
+def diagnose_quats(times, quats, target: str, *, non_unit_tol: float = NON_UNIT_TOL,
+                   ambiguous_tol: float = AMBIGUOUS_TOL) -> list[P.Problem]:
+    """Problems of a quaternion track, in a stable order (only codes that occur):
+
+    ``nan`` (non-finite value or time; ERROR), ``zero_quat`` (ERROR), ``non_increasing_times``
+    (ERROR) -- all not fixable -- then ``non_unit`` (WARNING, fixable by normalizing),
+    ``ambiguous_180`` (WARNING, not fixable: no shortest path exists) and ``sign_flips``
+    (WARNING, fixable). Step problems name the arriving key.
+    """
+    q = _as_quats(quats)
+    nan_t, non_inc = _time_problems(times, target, q.shape[0])
+    bad = check_quats(q, non_unit_tol)
+    nan_keys = np.flatnonzero(nan_t | ~np.isfinite(q).all(axis=1))
+    out = []
+    if nan_keys.size:
+        out.append(_problem(P.NAN_VALUES, target, nan_keys, times, P.ERROR, False,
+                            "keys with NaN/inf values or times"))
+    if bad["zero"].size:
+        out.append(_problem(P.ZERO_QUAT, target, bad["zero"], times, P.ERROR, False,
+                            "zero-length quaternion keys are not rotations"))
+    if non_inc.size:
+        out.append(_problem(P.NON_INCREASING_TIMES, target, non_inc, times, P.ERROR, False,
+                            "key times not strictly increasing"))
+    if bad["non_unit"].size:
+        out.append(_problem(P.NON_UNIT, target, bad["non_unit"], times, P.WARNING, True,
+                            f"keys with |norm - 1| > {non_unit_tol:g}"))
+    amb = find_ambiguous_180(q, ambiguous_tol)
+    if amb.size:
+        out.append(_problem(P.AMBIGUOUS_180, target, amb, times, P.WARNING, False,
+                            "steps of ~180 deg: the shortest path is undefined"))
+    flips = find_sign_flips(q, ambiguous_tol=ambiguous_tol)
+    if flips.size:
+        out.append(_problem(P.SIGN_FLIPS, target, flips, times, P.WARNING, True,
+                            "steps with negative quaternion dot (long way round)"))
+    return out
+
+
+def diagnose_euler(times, angles, order: str, target: str, *,
+                   degrees: bool = False) -> list[P.Problem]:
+    """Problems of an Euler track (N, k): ``nan`` (ERROR), ``non_increasing_times`` (ERROR),
+    both not fixable, and ``euler_jumps`` (WARNING, fixable by ``unroll_euler``; only checked
+    when all values are finite)."""
+    order = validate_order(order)
+    a = np.asarray(angles, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != len(order):
+        raise ValueError(f"{target}: Euler values of order {order!r} must have shape "
+                         f"(N, {len(order)}), got {a.shape}")
+    nan_t, non_inc = _time_problems(times, target, a.shape[0])
+    finite_v = np.isfinite(a).all(axis=1)
+    nan_keys = np.flatnonzero(nan_t | ~finite_v)
+    out = []
+    if nan_keys.size:
+        out.append(_problem(P.NAN_VALUES, target, nan_keys, times, P.ERROR, False,
+                            "keys with NaN/inf values or times"))
+    if non_inc.size:
+        out.append(_problem(P.NON_INCREASING_TIMES, target, non_inc, times, P.ERROR, False,
+                            "key times not strictly increasing"))
+    if finite_v.all():
+        jumps = find_euler_jumps(a, order, degrees=degrees)
+        if jumps.size:
+            out.append(_problem(P.EULER_JUMPS, target, jumps, times, P.WARNING, True,
+                                "Euler steps that an equivalent triple makes shorter"))
+    return out
