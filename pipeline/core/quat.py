@@ -1,0 +1,208 @@
+"""Quaternion basics: numpy only, vectorized, float64, **x, y, z, w** order.
+
+All functions broadcast over leading axes ``(..., 4)`` unless stated otherwise. The product is
+Hamilton's, matching scipy's composition: ``R(quat_multiply(p, q)) == R(p) * R(q)``.
+
+Numerics
+--------
+* Angles are computed with ``atan2`` of a sine-like and a cosine-like quantity, never with
+  ``acos`` of a dot product, so they are accurate to ~1e-16 rad at 0 and near 180 degrees.
+* :func:`slerp` uses the Gram-Schmidt form ``p cos(u w) + r sin(u w)`` with
+  ``r = (q - (p.q) p) / |q - (p.q) p|`` and ``w = atan2(|q - (p.q) p|, p.q)``: no division by a
+  vanishing ``sin(w)``, exact endpoints, unit result to rounding.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["normalize", "fix_sign_flips", "slerp", "quat_dot", "quat_multiply", "quat_conjugate",
+           "angle_between", "quat_exp", "quat_log", "as_quats"]
+
+#: rows per chunk for streaming passes (keeps temporaries in cache)
+_CHUNK = 1 << 14
+#: floor for a sine before dividing by it (0/_TINY == 0, x/_TINY finite for |x| <= 1)
+_TINY = 1e-300
+
+
+def as_quats(quats, name: str = "quats", *, ndim: int | None = 2) -> np.ndarray:
+    """``quats`` as a float64 array of shape (N, 4) (or (..., 4) with ``ndim=None``).
+
+    Raises ``ValueError("Expected `quats` to have shape (N, 4), got (3, 3)")`` otherwise.
+    Returns the input itself when it already is a float64 array (no copy).
+    """
+    q = np.asarray(quats, dtype=np.float64)
+    if ndim == 2:
+        if q.ndim != 2 or q.shape[1] != 4:
+            raise ValueError(f"Expected `{name}` to have shape (N, 4), got {q.shape}")
+    elif q.ndim < 1 or q.shape[-1] != 4:
+        raise ValueError(f"Expected `{name}` to have shape (..., 4), got {q.shape}")
+    return q
+
+
+def quat_dot(p, q) -> np.ndarray:
+    """4D dot product over the last axis, broadcasting: shape ``broadcast(p, q).shape[:-1]``."""
+    p = as_quats(p, "p", ndim=None)
+    q = as_quats(q, "q", ndim=None)
+    return np.einsum("...i,...i->...", p, q)
+
+
+def normalize(q) -> np.ndarray:
+    """Unit quaternions ``q / |q|`` (new array, shape (..., 4)).
+
+    Raises ``ValueError`` naming the first offending index for zero-norm or non-finite input.
+    """
+    q = as_quats(q, "q", ndim=None)
+    n = np.sqrt(np.einsum("...i,...i->...", q, q))
+    bad = ~(n > 0) | ~np.isfinite(n)
+    if bad.any():
+        i = np.unravel_index(int(np.argmax(bad)), n.shape)
+        where = f" at index {i[0] if len(i) == 1 else tuple(int(k) for k in i)}" if n.ndim else ""
+        what = "zero norm" if n[i] == 0 else "non-finite"
+        raise ValueError(f"Found {what} quaternion{where}: {q[i].tolist()}")
+    return q / n[..., None]
+
+
+def quat_conjugate(q) -> np.ndarray:
+    """Conjugate ``(-x, -y, -z, w)``: the inverse rotation of a unit quaternion."""
+    q = as_quats(q, "q", ndim=None)
+    out = -q
+    out[..., 3] = q[..., 3]
+    return out
+
+
+def quat_multiply(p, q) -> np.ndarray:
+    """Hamilton product ``p q`` (xyzw), broadcasting; ``R(p q) = R(p) R(q)`` as in scipy."""
+    p = as_quats(p, "p", ndim=None)
+    q = as_quats(q, "q", ndim=None)
+    px, py, pz, pw = np.moveaxis(p, -1, 0)
+    qx, qy, qz, qw = np.moveaxis(q, -1, 0)
+    return np.stack([
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy - px * qz + py * qw + pz * qx,
+        pw * qz + px * qy - py * qx + pz * qw,
+        pw * qw - px * qx - py * qy - pz * qz,
+    ], axis=-1)
+
+
+def angle_between(p, q) -> np.ndarray:
+    """Rotation angle (radians, in [0, pi]) of ``p^-1 q``, broadcasting; q ~ -q.
+
+    Uses ``2 atan2(|v|, |w|)`` of the relative quaternion, accurate near 0 and near pi;
+    inputs need not be unit (the ratio is scale free).
+    """
+    r = quat_multiply(quat_conjugate(p), q)
+    v = np.sqrt(np.einsum("...i,...i->...", r[..., :3], r[..., :3]))
+    return 2.0 * np.arctan2(v, np.abs(r[..., 3]))
+
+
+def quat_exp(v) -> np.ndarray:
+    """Unit quaternion ``exp(v)`` of pure quaternions ``v`` (..., 3): ``(sin|v| v/|v|, cos|v|)``.
+
+    ``|v|`` is the half rotation angle (the arc length on S3), so ``exp(rotvec / 2)`` is the
+    rotation of ``rotvec``. Stable at ``v = 0``.
+    """
+    v = np.asarray(v, dtype=np.float64)
+    th = np.sqrt(np.einsum("...i,...i->...", v, v))
+    out = np.empty(v.shape[:-1] + (4,))
+    out[..., :3] = v * (np.sin(th) / np.maximum(th, _TINY))[..., None]
+    out[..., 3] = np.cos(th)
+    return out
+
+
+def quat_log(q) -> np.ndarray:
+    """Pure-quaternion log (..., 3) of unit quaternions: ``atan2(|v|, w) v / |v|`` (0 at identity).
+
+    Inverse of :func:`quat_exp` for ``|log| < pi``. The magnitude is the half rotation angle
+    (arc length on S3), in [0, pi]; ``q`` with ``w < 0`` gives the long way round.
+    """
+    q = as_quats(q, "q", ndim=None)
+    v = q[..., :3]
+    s = np.sqrt(np.einsum("...i,...i->...", v, v))
+    return v * (np.arctan2(s, q[..., 3]) / np.maximum(s, _TINY))[..., None]
+
+
+def fix_sign_flips(quats) -> np.ndarray:
+    """Continuous copy of a quaternion track (N, 4): each key in the hemisphere of the previous.
+
+    Only signs change (``q`` and ``-q`` are the same rotation), so every key keeps its rotation.
+    Key ``i`` is negated when the number of negative dots ``q[j-1] . q[j]`` for ``j <= i``
+    (computed on the *input*) is odd; a dot of exactly 0 (or NaN) counts as the same hemisphere.
+
+    No Python loop per key: the track is streamed in cache-sized chunks; per chunk the dots
+    are a multiply plus column sums, the parity is ``logical_xor.accumulate`` (carried from
+    chunk to chunk) and the output is written column by column as ``q * (1 - 2 parity)``
+    (branch free, so the speed does not depend on how many keys flip). The only O(N)
+    allocation is the output; temporaries are a few chunk-sized buffers.
+    """
+    q = as_quats(quats)
+    n = q.shape[0]
+    out = np.empty((n, 4))
+    if n == 0:
+        return out
+    out[0] = q[0]
+    c = min(_CHUNK, n)
+    prod = np.empty((c, 4))
+    d = np.empty(c)
+    neg = np.empty(c, dtype=bool)
+    sign = np.empty(c)
+    parity = False
+    for s in range(1, n, c):
+        e = min(s + c, n)
+        m = e - s
+        pp, dd, nn, g = prod[:m], d[:m], neg[:m], sign[:m]
+        np.multiply(q[s - 1:e - 1], q[s:e], out=pp)
+        np.add(pp[:, 0], pp[:, 1], out=dd)
+        dd += pp[:, 2]
+        dd += pp[:, 3]
+        np.less(dd, 0.0, out=nn)
+        if parity:  # xor the first step with the parity carried from the previous chunk
+            nn[0] = not nn[0]
+        np.logical_xor.accumulate(nn, out=nn)
+        parity = bool(nn[-1])
+        np.multiply(nn, -2.0, out=g)
+        g += 1.0
+        for k in range(4):  # 1-D column ops: no slow (m, 4) x (m, 1) broadcast
+            np.multiply(q[s:e, k], g, out=out[s:e, k])
+    return out
+
+
+def slerp(p, q, u) -> np.ndarray:
+    """Spherical linear interpolation from ``p`` (u=0) to ``q`` (u=1), shortest path.
+
+    ``p``, ``q``: (..., 4), normalized here; ``u``: scalar or array broadcasting with
+    ``p.shape[:-1]``. ``q`` is negated where ``p . q < 0`` (the shorter arc; at exactly 180
+    degrees, ``p . q == 0``, ``q`` is kept). Stable for tiny angles (the Gram-Schmidt form never
+    divides by ``sin`` of the angle) and near 180 degrees; the result is unit to rounding.
+    ``u`` outside [0, 1] extrapolates along the same great circle.
+    """
+    p = normalize(p)
+    q = normalize(q)
+    u = np.asarray(u, dtype=np.float64)
+    c = np.einsum("...i,...i->...", p, q)
+    sgn = np.where(c < 0, -1.0, 1.0)
+    q = q * sgn[..., None]
+    c = c * sgn
+    return _slerp_unit(p, q, c, u)
+
+
+def _slerp_unit(p, q, c, u):
+    """Great-circle slerp of unit ``p``, ``q`` with ``c = p . q`` (no sign handling)."""
+    r = q - c[..., None] * p
+    s = np.sqrt(np.einsum("...i,...i->...", r, r))
+    w = np.arctan2(s, c)
+    uw = u * w
+    return p * np.cos(uw)[..., None] + r * (np.sin(uw) / np.maximum(s, _TINY))[..., None]
+
+
+def _slerp_basis(p, q):
+    """Per-pair great-circle frame ``(r, w)`` with ``slerp(p, q, u) = p cos(u w) + r sin(u w)``.
+
+    ``p``, ``q`` unit (N, 4), no sign handling; ``r`` is the unit tangent at ``p`` toward ``q``
+    (zero when ``p == q``), ``w`` the arc length in [0, pi].
+    """
+    c = np.einsum("ij,ij->i", p, q)
+    r = q - c[:, None] * p
+    s = np.sqrt(np.einsum("ij,ij->i", r, r))
+    w = np.arctan2(s, c)
+    r /= np.maximum(s, _TINY)[:, None]
+    return r, w
