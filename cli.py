@@ -1,13 +1,14 @@
-"""rotclean command line: each command parses options and calls one library function.
+"""rotclean command line. Each command parses its options and calls one library function.
 
-Exit codes: 0 success / nothing to fix, 1 failures / something to fix, 2 usage errors.
-Reports go to stdout (``--json``: one JSON object per file, JSON lines); progress and
-messages go to stderr.
+Exit codes: 0 success / nothing to fix; 1 a file failed / something needs fixing; 2 usage
+errors (click's own). Reports go to stdout (``--json``: one JSON object per file, JSON
+lines); errors, progress and the summary line go to stderr. A user error is one line,
+``rotclean: error: <file>: <target>: <cause>``, never a traceback.
 """
 from __future__ import annotations
 
+import functools
 import json
-import os
 import sys
 import time
 
@@ -15,27 +16,47 @@ import click
 
 from pipeline import batch
 from pipeline.errors import RotcleanError, OptionError
-from pipeline.options import CleanOptions, DEFAULTS, RESAMPLE_METHODS
+from pipeline.options import CleanOptions, DEFAULTS, RESAMPLE_METHODS, STEP_MODES
 from pipeline.report import FileReport
 
 CONTEXT = dict(help_option_names=["-h", "--help"], max_content_width=100)
 
+#: problem codes shown by ``inspect`` (and counted in the JSON channels), in this order
+SHOWN_CODES = ("sign_flips", "euler_jumps", "non_unit", "ambiguous_180", "unsupported")
 
+
+# --------------------------------------------------------------------------- helpers
 def _err(msg: str) -> None:
+    click.echo(f"rotclean: error: {msg}", err=True)
+
+
+def _note(msg: str) -> None:
     click.echo(f"rotclean: {msg}", err=True)
 
 
-def _progress_wanted(as_json: bool) -> bool:
-    return not as_json and sys.stderr.isatty()
+def _user_errors(f):
+    """Turn a RotcleanError escaping a command into one stderr line and exit 1 (usage-type
+    OptionErrors into click's usage error, exit 2)."""
+    @functools.wraps(f)
+    def wrapper(*args, **kwargs):
+        try:
+            return f(*args, **kwargs)
+        except OptionError as exc:
+            raise click.UsageError(str(exc))
+        except RotcleanError as exc:
+            _err(str(exc))
+            sys.exit(1)
+    return wrapper
 
 
 class _Progress:
-    """click's progress bar on stderr, only for interactive batches."""
+    """click's progress bar on stderr, only for interactive batches of several files."""
 
     def __init__(self, total: int, enabled: bool, label: str):
         self.bar = None
         if enabled and total > 1:
-            self.bar = click.progressbar(length=total, label=label, file=sys.stderr)
+            self.bar = click.progressbar(length=total, label=label, file=sys.stderr,
+                                         show_pos=True)
             self.bar.__enter__()
 
     def step(self, _report=None):
@@ -45,28 +66,49 @@ class _Progress:
     def close(self):
         if self.bar is not None:
             self.bar.__exit__(None, None, None)
+            self.bar = None
+
+
+def _progress_wanted(as_json: bool) -> bool:
+    return not as_json and sys.stderr.isatty()
 
 
 def _fmt_times(ts, n=3):
     return ", ".join(f"{t:g}s" for t in list(ts)[:n])
 
 
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 'es' if word.endswith(('x', 's')) else 's'}"
+
+
+def _summary(reports: list[FileReport], started: float, *, fixes: bool) -> str:
+    """``files, channels, fixes (or problems), failures, time`` for the end of a batch."""
+    failed = sum(1 for r in reports if r.status != "ok")
+    chans = sum(len(r.channels) for r in reports)
+    if fixes:
+        n = sum(r.summary["sign_flips_fixed"] + r.summary["euler_jumps_fixed"]
+                + r.summary["non_unit_fixed"] for r in reports)
+        what = _plural(n, "fix")
+    else:
+        n = sum(p.count for r in reports for p in r.all_problems() if p.code in SHOWN_CODES)
+        what = _plural(n, "problem")
+    return (f"{_plural(len(reports), 'file')}, {_plural(chans, 'channel')}, {what}, "
+            f"{_plural(failed, 'failure')}, {time.perf_counter() - started:.2f}s")
+
+
 def _problem_summary(ch: dict) -> str:
     parts = []
-    for code in ("sign_flips", "euler_jumps", "non_unit", "ambiguous_180", "unsupported"):
+    for code in SHOWN_CODES:
         if ch.get(code):
             first = ch["first_times"].get(code) or []
-            at = f" @{_fmt_times(first, 2)}" if first else ""
+            at = f" @ {_fmt_times(first, 2)}" if first else ""
             parts.append(f"{code} {ch[code]}{at}")
-    return "; ".join(parts) or "-"
+    return "; ".join(parts) or "ok"
 
 
 def _print_inspect(rep: FileReport) -> None:
     d = rep.to_dict()
-    if rep.status != "ok":
-        click.echo(f"{rep.input}: error: {rep.error}")
-        return
-    click.echo(f"{rep.input} ({rep.format}, {len(rep.channels)} rotation channel(s))")
+    click.echo(f"{rep.input} ({rep.format}, {_plural(len(rep.channels), 'rotation channel')})")
     rows = [("TARGET", "REPR", "INTERP", "KEYS", "TIME", "PROBLEMS")]
     for ch in d["channels"]:
         rep_ = ch["representation"] + (f" {ch['order']}" if ch["order"] else "")
@@ -82,25 +124,24 @@ def _print_inspect(rep: FileReport) -> None:
 
 
 def _clean_line(rep: FileReport) -> str:
-    if rep.status != "ok":
-        return f"error {rep.error}"
     s = rep.summary
-    dest = rep.output or ("(dry run)" if rep.dry_run else "-")
+    dest = rep.output or "(dry run, nothing written)"
     resampled = sum(1 for c in rep.channels if c.resampled)
     extra = f", {resampled} resampled" if resampled else ""
-    return (f"ok    {rep.input} -> {dest}: {s['channels']} channel(s), "
+    warn = len(rep.warnings) + sum(len(c.unfixable_warnings()) for c in rep.channels)
+    wtxt = f", {_plural(warn, 'warning')}" if warn else ""
+    return (f"{rep.input} -> {dest}: {_plural(s['channels'], 'channel')}, "
             f"{s['channels_changed']} changed, {s['sign_flips_fixed']} sign flip(s) fixed, "
-            f"{s['euler_jumps_fixed']} Euler jump(s) fixed, {s['non_unit_fixed']} non-unit "
-            f"key(s) normalized{extra}")
+            f"{s['euler_jumps_fixed']} Euler jump(s) fixed, {s['non_unit_fixed']} key(s) "
+            f"normalized{extra}{wtxt}")
 
 
-@click.group(context_settings=CONTEXT)
-@click.version_option(package_name="rotclean", prog_name="rotclean")
-def main():
-    """Clean rotation animation in USD and glTF assets: fix quaternion sign flips, unroll
-    Euler curves, resample with slerp or C1 spherical Bezier."""
+def _no_files(paths) -> None:
+    _err("no glTF or USD files found in " + ", ".join(paths))
+    sys.exit(1)
 
 
+# --------------------------------------------------------------------------- options
 paths_arg = click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=str))
 json_opt = click.option("--json", "as_json", is_flag=True,
                         help="One JSON object per file on stdout (JSON lines).")
@@ -110,52 +151,105 @@ jobs_opt = click.option("-j", "--jobs", type=click.IntRange(min=1), default=None
                         help="Worker processes (default: number of CPUs).")
 
 
-def _summary(reports, started, kind="files"):
-    failed = sum(1 for r in reports if r.status != "ok")
-    chans = sum(len(r.channels) for r in reports)
-    fixes = sum(r.summary["sign_flips_fixed"] + r.summary["euler_jumps_fixed"]
-                + r.summary["non_unit_fixed"] for r in reports)
-    return (f"{len(reports)} file(s), {chans} channel(s), {fixes} fix(es), {failed} failure(s), "
-            f"{time.perf_counter() - started:.2f}s")
+def clean_option_params():
+    """The click options for every :class:`CleanOptions` field, defaults from ``DEFAULTS``
+    (parameter names are the field names, so ``CleanOptions(**those)`` is the result)."""
+    return [
+        click.option("--resample", type=click.Choice(RESAMPLE_METHODS), default=DEFAULTS.resample,
+                     help="Resample every channel on a uniform grid (slerp, or C1 spherical "
+                          "Bezier through the keys)."),
+        click.option("--fps", type=float, default=DEFAULTS.fps, metavar="N",
+                     help="Grid rate for --resample, samples per second (default: glTF 30, "
+                          "USD the stage's timeCodesPerSecond)."),
+        click.option("--fix-flips/--no-fix-flips", "fix_flips", default=DEFAULTS.fix_flips,
+                     help="Fix quaternion sign flips (shortest-path rule).", show_default=True),
+        click.option("--euler-filter/--no-euler-filter", "euler_filter",
+                     default=DEFAULTS.euler_filter, show_default=True,
+                     help="Unroll Euler curves (USD rotate ops) to the nearest equivalent "
+                          "angles."),
+        click.option("--normalize/--no-normalize", "normalize", default=DEFAULTS.normalize,
+                     show_default=True, help="Normalize non-unit quaternion keys."),
+        click.option("--step", type=click.Choice(STEP_MODES), default=DEFAULTS.step,
+                     show_default=True,
+                     help="STEP channels under --resample: hold the keys or interpolate."),
+        click.option("--output-float", "output_float", is_flag=True,
+                     default=DEFAULTS.output_float,
+                     help="glTF: write quantized (normalized integer) rotations as float."),
+    ]
 
 
-@main.command(context_settings=CONTEXT)
+CLEAN_OPTION_NAMES = ("resample", "fps", "fix_flips", "euler_filter", "normalize", "step",
+                      "output_float")
+
+
+def _clean_options(f):
+    for o in reversed(clean_option_params()):
+        f = o(f)
+    return f
+
+
+def _options_from_params(params: dict) -> CleanOptions:
+    kw = {k: params.pop(k) for k in CLEAN_OPTION_NAMES}
+    if kw["fps"] is not None and kw["resample"] is None:
+        raise click.UsageError("--fps needs --resample slerp|bezier")
+    try:
+        return CleanOptions(**kw)
+    except OptionError as exc:
+        raise click.UsageError(str(exc))
+
+
+# --------------------------------------------------------------------------- commands
+@click.group(context_settings=CONTEXT)
+@click.version_option(package_name="rotclean", prog_name="rotclean")
+def main():
+    """Clean rotation animation in USD and glTF assets: fix quaternion sign flips, unroll
+    Euler curves, resample with slerp or C1 spherical Bezier, keep everything else."""
+
+
+def _run_inspect(paths, glob, jobs, as_json, label):
+    started = time.perf_counter()
+    n = len(batch.discover(paths, glob=glob))
+    if n == 0:
+        _no_files(paths)
+    progress = _Progress(n, _progress_wanted(as_json), label)
+    try:
+        reps = batch.run_inspect(paths, glob=glob, jobs=jobs, on_result=progress.step)
+    finally:
+        progress.close()
+    return reps, started
+
+
+@main.command(context_settings=CONTEXT, short_help="List rotation channels and their problems.")
 @paths_arg
 @json_opt
 @glob_opt
 @jobs_opt
+@_user_errors
 def inspect(paths, as_json, glob, jobs):
-    """Show each rotation channel and the problems found."""
-    started = time.perf_counter()
-    reps = batch.run_inspect(paths, glob=glob, jobs=jobs or 1)
-    if not reps:
-        _err("no glTF or USD files found in " + ", ".join(paths))
-        sys.exit(1)
+    """Show each rotation channel and the problems found (changes nothing)."""
+    reps, started = _run_inspect(paths, glob, jobs, as_json, "inspecting")
     for rep in reps:
         if as_json:
             click.echo(rep.to_json())
-        else:
+        elif rep.status == "ok":
             _print_inspect(rep)
-    if any(r.status != "ok" for r in reps):
-        if not as_json:
-            for r in reps:
-                if r.status != "ok":
-                    _err(f"error: {r.error}")
-        sys.exit(1)
+    for rep in reps:
+        if rep.status != "ok":
+            _err(rep.error)
+    _note(_summary(reps, started, fixes=False))
+    sys.exit(1 if any(r.status != "ok" for r in reps) else 0)
 
 
-@main.command(context_settings=CONTEXT)
+@main.command(context_settings=CONTEXT, short_help="Lint: exit 1 when something needs fixing.")
 @paths_arg
 @json_opt
+@click.option("--strict", is_flag=True, help="Also fail (exit 1) on warnings.")
 @glob_opt
 @jobs_opt
-@click.option("--strict", is_flag=True, help="Also fail (exit 1) on warnings.")
-def check(paths, as_json, glob, jobs, strict):
+@_user_errors
+def check(paths, as_json, strict, glob, jobs):
     """Lint for pipeline gates: exit 0 when nothing needs fixing, 1 when something does."""
-    reps = batch.run_inspect(paths, glob=glob, jobs=jobs or 1)
-    if not reps:
-        _err("no glTF or USD files found in " + ", ".join(paths))
-        sys.exit(1)
+    reps, started = _run_inspect(paths, glob, jobs, as_json, "checking")
     failing = False
     for rep in reps:
         bad = rep.status != "ok" or rep.needs_fixing() or (strict and rep.has_warnings())
@@ -166,86 +260,89 @@ def check(paths, as_json, glob, jobs, strict):
             click.echo(json.dumps(d))
             continue
         if rep.status != "ok":
-            click.echo(f"{rep.error}")
             continue
         for p in rep.all_problems():
             if p.fixable or strict or p.severity == "error":
                 click.echo(f"{rep.input}: {p}")
+    for rep in reps:
+        if rep.status != "ok":
+            _err(rep.error)
+    _note(_summary(reps, started, fixes=False))
     sys.exit(1 if failing else 0)
 
 
-def _clean_options(f):
-    opts = [
-        click.option("--resample", type=click.Choice(RESAMPLE_METHODS), default=None,
-                     help="Resample every channel on a uniform grid."),
-        click.option("--fps", type=click.FloatRange(min=0, min_open=True, max=1e6), default=None,
-                     help="Grid rate for --resample (default: glTF 30, USD timeCodesPerSecond)."),
-        click.option("--no-euler-filter", "no_euler_filter", is_flag=True,
-                     help="Leave Euler curves as authored (no unroll)."),
-        click.option("--float-output", "output_float", is_flag=True,
-                     help="glTF: write quantized rotation outputs as float."),
-    ]
-    for o in reversed(opts):
-        f = o(f)
-    return f
-
-
-@main.command(context_settings=CONTEXT)
+@main.command(context_settings=CONTEXT, short_help="Fix flips and Euler wraps; write cleaned files.")
 @paths_arg
 @click.option("-o", "--output", "out", type=click.Path(path_type=str), default=None,
-              help="Output file, or folder for several inputs / a folder input.")
+              metavar="OUT", help="Output file, or folder for several inputs / a folder input "
+                                  "(mirrors the input tree).")
 @_clean_options
-@click.option("--in-place", is_flag=True, help="Modify the inputs (USD: the layer holding the samples).")
+@click.option("--in-place", is_flag=True,
+              help="Modify the inputs (USD: the layer holding the samples).")
 @click.option("--override", type=click.Path(path_type=str), default=None, metavar="LAYER",
-              help="USD: write a new layer that sublayers the input with only the cleaned opinions.")
+              help="USD: write a new layer that sublayers the input with only the cleaned "
+                   "opinions.")
 @click.option("--overwrite", is_flag=True, help="Replace existing outputs.")
-@click.option("--dry-run", is_flag=True, help="Report what would change; write nothing.")
+@click.option("--dry-run", is_flag=True,
+              help="Report what would change and what would fail; write nothing.")
 @glob_opt
 @jobs_opt
 @json_opt
-def clean(paths, out, resample, fps, no_euler_filter, output_float, in_place, override,
-          overwrite, dry_run, glob, jobs, as_json):
+@_user_errors
+def clean(paths, out, in_place, override, overwrite, dry_run, glob, jobs, as_json, **params):
     """Fix flips and wraps, optionally resample, and write cleaned files."""
-    given = sum(x for x in (out is not None, in_place, override is not None))
+    options = _options_from_params(params)
+    given = (out is not None) + in_place + (override is not None)
     if given > 1:
-        raise click.UsageError("use only one of -o/--output, --in-place, --override")
+        raise click.UsageError("use only one of -o/--output, --in-place and --override")
     if given == 0 and not dry_run:
         raise click.UsageError("give -o/--output OUT, --in-place or --override LAYER")
-    if fps is not None and resample is None:
-        raise click.UsageError("--fps needs --resample slerp|bezier")
-    try:
-        options = DEFAULTS.replace(resample=resample, fps=fps, euler_filter=not no_euler_filter,
-                                   output_float=output_float)
-    except OptionError as exc:
-        raise click.UsageError(str(exc))
     started = time.perf_counter()
-    total = len(batch.plan(paths, out, in_place=True, glob=glob))
-    if total == 0:
-        _err("no glTF or USD files found in " + ", ".join(paths))
-        sys.exit(1)
-    progress = _Progress(total, _progress_wanted(as_json), "cleaning")
+    planned = batch.plan(paths, out, in_place=in_place or override is not None, glob=glob)
+    if not planned:
+        _no_files(paths)
+    progress = _Progress(len(planned), _progress_wanted(as_json), "cleaning")
     try:
         reps = batch.run_clean(paths, out, in_place=in_place, override=override,
-                               overwrite=overwrite, dry_run=dry_run, glob=glob,
-                               jobs=jobs, options=options, on_result=progress.step)
-    except OptionError as exc:
-        progress.close()
-        raise click.UsageError(str(exc))
+                               overwrite=overwrite, dry_run=dry_run, glob=glob, jobs=jobs,
+                               options=options, on_result=progress.step, planned=planned)
     except KeyboardInterrupt:
         progress.close()
         _err("interrupted")
         sys.exit(130)
-    progress.close()
+    finally:
+        progress.close()
     for rep in reps:
         if as_json:
             click.echo(rep.to_json())
         elif rep.status == "ok":
             click.echo(_clean_line(rep))
-        else:
-            _err(f"error: {rep.error}")
-    if not as_json:
-        _err(_summary(reps, started))
+    for rep in reps:
+        if rep.status != "ok":
+            _err(rep.error)
+    _note(_summary(reps, started, fixes=True))
     sys.exit(1 if any(r.status != "ok" for r in reps) else 0)
+
+
+@main.command(context_settings=CONTEXT, short_help="Plot channels before/after cleaning to a PNG.")
+@click.argument("path", type=click.Path(path_type=str))
+@click.option("-o", "--output", "out", type=click.Path(path_type=str), required=True,
+              metavar="FILE.png", help="PNG to write.")
+@click.option("-t", "--target", "targets", multiple=True, metavar="T",
+              help="Channel to plot: its target, a glob ('*Arm*') or a substring. Repeatable. "
+                   "Default: the channels that change, up to 6.")
+@_clean_options
+@click.option("--overwrite", is_flag=True, help="Replace an existing PNG.")
+@_user_errors
+def plot(path, out, targets, overwrite, **params):
+    """Plot channels before/after cleaning: curves and angular speed, flips marked."""
+    options = _options_from_params(params)
+    from pipeline.plot import plot_file
+    rep = plot_file(path, out, targets=list(targets) or None, overwrite=overwrite,
+                    options=options)
+    n = len(rep.channels)
+    click.echo(f"{path} -> {out}: {_plural(n, 'channel')} read, "
+               f"{rep.summary['channels_changed']} changed by cleaning")
 
 
 if __name__ == "__main__":

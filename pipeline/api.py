@@ -97,42 +97,55 @@ def _same_file(a: Path, b: Path) -> bool:
 
 def clean_file(src, dst=None, *, in_place: bool = False, override=None, overwrite: bool = False,
                dry_run: bool = False, options: CleanOptions | None = None, **kwargs) -> FileReport:
-    """Read ``src``, clean it and write the result.
+    """Read ``src``, clean it and write the result; returns the report.
 
-    Exactly one destination: ``dst`` (a new file), ``in_place=True`` (replace the input, or for
-    USD the layer holding the samples) or ``override`` (USD: a new layer sublayering the input
-    with only the cleaned opinions). ``dry_run`` reports without writing anything."""
+    Exactly one destination: ``dst`` (a new file, same format family as ``src``),
+    ``in_place=True`` (replace the input; for USD, the layer holding the samples) or
+    ``override`` (USD: a new layer that sublayers the input and holds only the cleaned
+    opinions). An existing output is refused without ``overwrite=True``; the input is never
+    modified unless ``in_place``. ``dry_run=True`` does everything but write (so it fails
+    where the real run would, e.g. on an existing output) and ``dst`` may then be omitted.
+    Clean options (``resample``, ``fps``, ``euler_filter`` ...) as in :func:`clean`."""
     opts = options_from(options, **kwargs)
     t0 = time.perf_counter()
     src = Path(src)
-    chosen = sum(x is not None and x is not False for x in (dst, override)) + bool(in_place)
-    if chosen != 1 and not (dry_run and chosen == 0):
+    chosen = (dst is not None) + bool(in_place) + (override is not None)
+    if chosen > 1 or (chosen == 0 and not dry_run):
         raise OptionError("give exactly one of an output path, in_place=True or override=LAYER",
                           path=src)
+    src_mod = _io.module_for(src)
     if dst is not None:
         dst = Path(dst)
+        if _io.module_for(dst) is not src_mod:
+            raise OptionError(f"cannot write {src.suffix} input as {dst.suffix}; rotclean keeps "
+                              f"the format (choose an output ending in {src.suffix})", path=src)
         if _same_file(src, dst):
             raise OptionError("output is the input; use --in-place to modify the input", path=src)
-        if dst.exists() and not overwrite and not dry_run:
+        if dst.exists() and not overwrite:
             raise OutputExistsError("output exists; pass --overwrite to replace it", path=dst)
+    if override is not None:
+        override = Path(override)
+        if not hasattr(src_mod, "write_override"):
+            raise OptionError("--override is for USD files (a layer that sublayers the input); "
+                              "use -o for glTF", path=src)
+        if _same_file(src, override):
+            raise OptionError("the override layer cannot be the input", path=src)
+        if override.exists() and not overwrite:
+            raise OutputExistsError("output exists; pass --overwrite to replace it", path=override)
     asset = read(src)
     report = clean(asset, opts)
     report.input = str(src)
     report.dry_run = dry_run
     if not dry_run:
-        mod = _io.module_for(src)
         try:
             if in_place:
-                if hasattr(mod, "write_in_place"):
-                    mod.write_in_place(asset, options=opts)
+                if hasattr(src_mod, "write_in_place"):
+                    src_mod.write_in_place(asset, options=opts)
                 else:
-                    mod.write(asset, src, overwrite=True, options=opts)
+                    src_mod.write(asset, src, overwrite=True, options=opts)
                 report.output = str(src)
             elif override is not None:
-                if not hasattr(mod, "write_override"):
-                    raise OptionError("--override is for USD files (a layer that sublayers the "
-                                      "input); use -o for glTF", path=src)
-                mod.write_override(asset, Path(override), overwrite=overwrite)
+                src_mod.write_override(asset, override, overwrite=overwrite)
                 report.output = str(override)
             else:
                 write(asset, dst, overwrite=overwrite, options=opts)
@@ -163,17 +176,25 @@ def clean_stage(stage, options: CleanOptions | None = None, **kwargs) -> FileRep
     """Exporter hook: clean the rotations of an open ``Usd.Stage`` in memory, authoring the
     cleaned samples into its current edit target. Nothing is saved."""
     from .io import usd as _usd
+    opts = options_from(options, **kwargs)
     asset = _usd.from_stage(stage)
-    report = clean(asset, options, **kwargs)
+    report = clean(asset, opts)
     _usd.apply(asset)
     return report
 
 
-def clean_gltf(gltf, options: CleanOptions | None = None, **kwargs) -> FileReport:
-    """Exporter hook: clean the rotations of a ``pygltflib.GLTF2`` in memory (its buffers are
-    updated). Nothing is saved."""
+def clean_gltf(gltf, options: CleanOptions | None = None, *, path=None,
+               **kwargs) -> FileReport:
+    """Exporter hook: clean the rotations of a ``pygltflib.GLTF2`` in memory (its animation
+    accessors and buffers are updated). Nothing is saved.
+
+    External ``.bin`` buffers are read relative to ``path`` (the ``.gltf`` file); by default
+    the file ``GLTF2.load`` read the document from, when it did."""
     from .io import gltf as _gltf
-    asset = _gltf.from_gltf(gltf)
-    report = clean(asset, options, **kwargs)
-    _gltf.apply(asset)
+    opts = options_from(options, **kwargs)
+    if path is None and getattr(gltf, "_path", None) and getattr(gltf, "_name", None):
+        path = Path(gltf._path) / gltf._name
+    asset = _gltf.from_gltf(gltf, path)
+    report = clean(asset, opts)
+    _gltf.apply(asset, options=opts)
     return report

@@ -1,21 +1,30 @@
-"""Batch runs over files and folders: discovery, output mapping, a process pool, and a
-report per file. A bad file never stops the batch: its report has ``status="error"``."""
+"""Batch runs over files and folders: discovery, output mapping, a process pool, and one
+report per file.
+
+A bad file never stops a batch: its :class:`~pipeline.report.FileReport` has
+``status="error"`` and ``error`` is the one-line message. Results come back in input order
+whatever the number of workers, and each file is processed by the very same function
+(:func:`pipeline.api.clean_file` / :func:`pipeline.api.inspect`), so ``jobs=N`` gives the same
+reports and the same output bytes as ``jobs=1``.
+"""
 from __future__ import annotations
 
 import fnmatch
+import multiprocessing
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable, Sequence
+from typing import Callable, Sequence
 
 from .errors import RotcleanError, OptionError, RotcleanIOError
 from .io import SUFFIXES
+from .io.atomic import TMP_MARKER
 from .options import CleanOptions, DEFAULTS
 from .report import FileReport
 
-__all__ = ["Job", "discover", "plan", "run_clean", "run_inspect"]
+__all__ = ["Job", "discover", "plan", "run_clean", "run_inspect", "default_jobs"]
 
 
 @dataclass(frozen=True)
@@ -24,68 +33,160 @@ class Job:
     dst: Path | None
 
 
+def default_jobs() -> int:
+    """Worker processes when none are asked for: the CPUs this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
 def _is_asset(p: Path) -> bool:
-    return p.suffix.lower() in SUFFIXES and ".rotclean-tmp-" not in p.name
+    return p.suffix.lower() in SUFFIXES and TMP_MARKER not in p.name
 
 
-def discover(paths: Sequence, *, glob: str | None = None) -> list[tuple[Path, Path, Path]]:
-    """Expand files and folders (recursive) into ``(src, root, rel)`` triples, sorted per
-    folder. Files given directly are kept whatever their suffix (the reader then says what is
-    wrong); folder contents are filtered by suffix and ``glob`` (matched on the relative path
-    and the file name)."""
-    out = []
+def _inside(p: Path, folder: Path) -> bool:
+    try:
+        p.resolve().relative_to(folder.resolve())
+        return True
+    except ValueError:
+        return False
+
+
+def discover(paths: Sequence, *, glob: str | None = None,
+             exclude: Path | None = None) -> list[tuple[Path, Path, Path]]:
+    """Expand files and folders into ``(src, root, rel)`` triples.
+
+    Folders are walked recursively in sorted order, skipping hidden folders, rotclean's own
+    temporary files, files whose suffix is not one of :data:`pipeline.io.SUFFIXES`, and
+    everything under ``exclude`` (the output folder, when it lies inside an input folder).
+    ``glob`` filters folder contents, matched on the path relative to the folder and on the
+    file name. Files given directly are always kept, whatever their suffix, so the reader
+    can say what is wrong with them. A file reached twice is listed once."""
+    out, seen = [], set()
     for raw in paths:
         p = Path(raw)
         if p.is_dir():
-            found = []
             for dirpath, dirnames, filenames in os.walk(p):
-                dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+                d = Path(dirpath)
+                dirnames[:] = sorted(n for n in dirnames if not n.startswith(".")
+                                     and not (exclude is not None and _inside(d / n, exclude)))
                 for fn in sorted(filenames):
-                    f = Path(dirpath) / fn
+                    f = d / fn
                     if not _is_asset(f):
                         continue
                     rel = f.relative_to(p)
-                    if glob and not (fnmatch.fnmatch(str(rel), glob) or fnmatch.fnmatch(fn, glob)):
+                    if glob and not (fnmatch.fnmatch(rel.as_posix(), glob)
+                                     or fnmatch.fnmatch(fn, glob)):
                         continue
-                    found.append((f, p, rel))
-            out.extend(found)
+                    key = os.path.abspath(f)
+                    if key not in seen:
+                        seen.add(key)
+                        out.append((f, p, rel))
         else:
-            out.append((p, p.parent, Path(p.name)))
+            key = os.path.abspath(p)
+            if key not in seen:
+                seen.add(key)
+                out.append((p, p.parent, Path(p.name)))
     return out
 
 
-def plan(paths: Sequence, out=None, *, in_place: bool = False, glob: str | None = None) -> list[Job]:
-    """Map inputs to outputs. One file and an ``out`` that is not a folder: ``out`` is the file.
-    Otherwise ``out`` is a folder mirroring the input tree."""
-    found = discover(paths, glob=glob)
+def _out_is_folder(paths: Sequence, out: Path) -> bool:
+    """One input file and an ``out`` that is not an existing folder and has a file suffix:
+    ``out`` is the output file. Anything else: ``out`` is a folder."""
+    single_file = len(paths) == 1 and not Path(paths[0]).is_dir()
+    if not single_file:
+        return True
+    if out.is_dir():
+        return True
+    return str(out).endswith(("/", os.sep)) or not out.suffix
+
+
+def plan(paths: Sequence, out=None, *, in_place: bool = False,
+         glob: str | None = None) -> list[Job]:
+    """Map inputs to outputs.
+
+    * ``in_place`` or no ``out``: every job has ``dst=None``.
+    * one input file and ``out`` a file name: ``out`` is the output.
+    * otherwise ``out`` is a folder mirroring each input folder's tree (files given directly
+      land at its top).
+
+    Raises :class:`OptionError` when an output would be an input or two inputs would write
+    the same output."""
+    if not paths:
+        raise OptionError("no input paths given")
     if in_place or out is None:
-        return [Job(src, None) for src, _, _ in found]
+        return [Job(src, None) for src, _, _ in discover(paths, glob=glob)]
     out = Path(out)
-    single = len(paths) == 1 and not Path(paths[0]).is_dir()
-    if single and not out.is_dir():
-        return [Job(found[0][0], out)]
-    return [Job(src, out / rel) for src, _, rel in found]
+    if not _out_is_folder(paths, out):
+        (src, _, _), = discover(paths, glob=glob)
+        jobs = [Job(src, out)]
+    else:
+        found = discover(paths, glob=glob, exclude=out)
+        jobs = [Job(src, out / rel) for src, _, rel in found]
+    srcs = {os.path.abspath(j.src): j.src for j in jobs}
+    dsts: dict[str, Path] = {}
+    for j in jobs:
+        d = os.path.abspath(j.dst)
+        if d in srcs:
+            raise OptionError(f"output {str(j.dst)!r} is an input; write to another folder or "
+                              f"use --in-place", path=j.src)
+        if d in dsts:
+            raise OptionError(f"{str(dsts[d])!r} and {str(j.src)!r} would both be written to "
+                              f"{str(j.dst)!r}; clean them in separate runs", path=j.src)
+        dsts[d] = j.src
+    return jobs
+
+
+def _error_report(src, msg: str, t0: float, **kw) -> FileReport:
+    return FileReport(input=str(src), output=None, status="error", error=msg,
+                      elapsed=time.perf_counter() - t0, **kw)
+
+
+def _make_parents(folder: Path) -> list[Path]:
+    """Create ``folder`` and missing parents; return the ones created, deepest first."""
+    missing = []
+    f = folder
+    while not f.exists() and f != f.parent:
+        missing.append(f)
+        f = f.parent
+    folder.mkdir(parents=True, exist_ok=True)
+    return missing
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    for f in folders:  # deepest first; stops at the first folder another file now uses
+        try:
+            f.rmdir()
+        except OSError:
+            return
 
 
 def _clean_one(job: Job, opts: CleanOptions, in_place: bool, override, overwrite: bool,
                dry_run: bool) -> FileReport:
+    """Clean one file; never raises for a bad file (the report says what went wrong)."""
     from .api import clean_file
     t0 = time.perf_counter()
+    made: list[Path] = []
     try:
-        if job.dst is not None and not dry_run:
-            job.dst.parent.mkdir(parents=True, exist_ok=True)
-        return clean_file(job.src, job.dst, in_place=in_place, override=override,
-                          overwrite=overwrite, dry_run=dry_run, options=opts)
+        try:
+            if job.dst is not None and not dry_run:
+                made = _make_parents(job.dst.parent)
+            return clean_file(job.src, job.dst, in_place=in_place, override=override,
+                              overwrite=overwrite, dry_run=dry_run, options=opts)
+        except BaseException:
+            _remove_empty(made)  # a failed file leaves no empty folders behind
+            raise
     except RotcleanError as exc:
-        msg = str(exc)
+        msg = str(exc.with_path(job.src))
     except OSError as exc:  # mkdir and other plain OS failures
         msg = str(RotcleanIOError(exc.strerror or str(exc), path=exc.filename or job.src))
     except MemoryError:
         msg = f"{job.src}: out of memory"
     except Exception as exc:  # a bug must not stop a batch; say so plainly
-        msg = f"{job.src}: internal error ({type(exc).__name__}: {exc}); please report this file"
-    return FileReport(input=str(job.src), output=None, status="error", error=msg,
-                      elapsed=time.perf_counter() - t0, dry_run=dry_run)
+        msg = (f"{job.src}: internal error ({type(exc).__name__}: "
+               f"{' '.join(str(exc).split())}); please report this file")
+    return _error_report(job.src, msg, t0, dry_run=dry_run)
 
 
 def _inspect_one(src: Path) -> FileReport:
@@ -94,50 +195,79 @@ def _inspect_one(src: Path) -> FileReport:
     try:
         return inspect(src)
     except RotcleanError as exc:
-        msg = str(exc)
+        msg = str(exc.with_path(src))
+    except MemoryError:
+        msg = f"{src}: out of memory"
     except Exception as exc:
-        msg = f"{src}: internal error ({type(exc).__name__}: {exc}); please report this file"
-    return FileReport(input=str(src), status="error", error=msg, elapsed=time.perf_counter() - t0)
+        msg = (f"{src}: internal error ({type(exc).__name__}: "
+               f"{' '.join(str(exc).split())}); please report this file")
+    return _error_report(src, msg, t0)
 
 
-def _pool_map(fn, items, jobs: int | None, on_result: Callable | None):
+def _mp_context():
+    """Workers start from a clean interpreter (forkserver, else spawn), never by forking a
+    parent that may hold USD/TBB threads or open stages."""
+    methods = multiprocessing.get_all_start_methods()
+    return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+
+
+def _pool_map(fn, items: list[tuple], jobs: int | None,
+              on_result: Callable | None) -> list[FileReport]:
+    """``[fn(*it) for it in items]``, in a process pool when ``jobs > 1`` and there is more
+    than one item; results in input order, ``on_result`` called as each one finishes."""
     n = len(items)
-    jobs = jobs or os.cpu_count() or 1
-    results = []
-    if jobs <= 1 or n <= 1:
+    jobs = default_jobs() if jobs is None else int(jobs)
+    if jobs < 1:
+        raise OptionError(f"Expected `jobs` to be at least 1, got {jobs}")
+    if jobs == 1 or n <= 1:
+        results = []
         for it in items:
             r = fn(*it)
             results.append(r)
             if on_result:
                 on_result(r)
         return results
-    with ProcessPoolExecutor(max_workers=min(jobs, n)) as ex:
+    results: list[FileReport | None] = [None] * n
+    with ProcessPoolExecutor(max_workers=min(jobs, n), mp_context=_mp_context()) as ex:
+        futures = {ex.submit(fn, *it): i for i, it in enumerate(items)}
         try:
-            for r in ex.map(fn, *zip(*items), chunksize=max(1, min(16, n // (jobs * 8) or 1))):
-                results.append(r)
+            for fut in as_completed(futures):
+                r = fut.result()
+                results[futures[fut]] = r
                 if on_result:
                     on_result(r)
-        except KeyboardInterrupt:
-            ex.shutdown(wait=True, cancel_futures=True)
+        except BaseException:
+            for f in futures:
+                f.cancel()
             raise
-    return results
+    return results  # type: ignore[return-value]
 
 
 def run_clean(paths: Sequence, out=None, *, in_place: bool = False, override=None,
               overwrite: bool = False, dry_run: bool = False, glob: str | None = None,
               jobs: int | None = 1, options: CleanOptions = DEFAULTS,
-              on_result: Callable[[FileReport], None] | None = None) -> list[FileReport]:
-    """Clean every file under ``paths``; one report per file, in input order."""
+              on_result: Callable[[FileReport], None] | None = None,
+              planned: list[Job] | None = None) -> list[FileReport]:
+    """Clean every file under ``paths``; one report per file, in input order.
+
+    Exactly one destination: ``out`` (file or folder, see :func:`plan`), ``in_place`` or
+    ``override`` (one USD file); with ``dry_run`` none is needed. ``planned`` reuses the jobs
+    of an earlier :func:`plan` call with the same arguments."""
+    given = (out is not None) + bool(in_place) + (override is not None)
+    if given > 1:
+        raise OptionError("use only one of an output (-o), --in-place and --override")
+    if given == 0 and not dry_run:
+        raise OptionError("give -o OUT, --in-place or --override LAYER")
     if override is not None and (len(paths) != 1 or Path(paths[0]).is_dir()):
         raise OptionError("--override takes exactly one input file")
-    if not in_place and override is None and out is None and not dry_run:
-        raise OptionError("give -o OUT, --in-place or --override LAYER")
-    jobs_ = plan(paths, out, in_place=in_place or override is not None, glob=glob)
+    jobs_ = planned if planned is not None else \
+        plan(paths, out, in_place=in_place or override is not None, glob=glob)
     items = [(j, options, in_place, override, overwrite, dry_run) for j in jobs_]
     return _pool_map(_clean_one, items, jobs, on_result)
 
 
 def run_inspect(paths: Sequence, *, glob: str | None = None, jobs: int | None = 1,
                 on_result: Callable[[FileReport], None] | None = None) -> list[FileReport]:
+    """Inspect every file under ``paths``; one report per file, in input order."""
     items = [(src,) for src, _, _ in discover(paths, glob=glob)]
     return _pool_map(_inspect_one, items, jobs, on_result)
