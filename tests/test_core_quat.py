@@ -1,0 +1,236 @@
+"""pipeline.core.quat: products, angles, sign fixing, slerp (scipy as the oracle)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from scipy.spatial.transform import Rotation as R
+
+from conftest import assert_same_rotation
+from pipeline.core import quat
+from pipeline.core.quat import (angle_between, fix_sign_flips, normalize, quat_conjugate, quat_dot,
+                                quat_exp, quat_log, quat_multiply, slerp)
+
+seeds = st.integers(0, 2**32 - 1)
+
+
+def random_quats(rng, n):
+    q = rng.normal(size=(n, 4))
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def smooth_track(rng, n, step=0.05):
+    """A mocap-like continuous track: small random rotation increments."""
+    rv = np.cumsum(rng.normal(0.0, step, (n, 3)), axis=0)
+    return R.from_rotvec(rv).as_quat()
+
+
+def loop_fix(q):
+    """Reference: the shortest-path rule applied key by key."""
+    out = np.array(q, dtype=np.float64)
+    for i in range(1, len(out)):
+        if np.dot(out[i - 1], out[i]) < 0:
+            out[i] = -out[i]
+    return out
+
+
+# ----------------------------------------------------------------------------- basics
+
+def test_multiply_matches_scipy_composition(rng):
+    p, q = random_quats(rng, 200), random_quats(rng, 200)
+    assert_same_rotation(quat_multiply(p, q), (R.from_quat(p) * R.from_quat(q)).as_quat(), 1e-12)
+
+
+def test_multiply_broadcasts_and_has_identity(rng):
+    p = random_quats(rng, 12).reshape(3, 4, 4)
+    ident = np.array([0.0, 0.0, 0.0, 1.0])
+    np.testing.assert_allclose(quat_multiply(p, ident), p, atol=1e-15)
+    np.testing.assert_allclose(quat_multiply(ident, p), p, atol=1e-15)
+    assert quat_multiply(p[:, :1], p).shape == (3, 4, 4)
+
+
+def test_conjugate_is_inverse(rng):
+    p = random_quats(rng, 50)
+    assert_same_rotation(quat_multiply(p, quat_conjugate(p)), np.tile([0, 0, 0, 1.0], (50, 1)), 1e-12)
+    assert_same_rotation(quat_conjugate(p), R.from_quat(p).inv().as_quat(), 1e-12)
+
+
+def test_dot_broadcasts(rng):
+    p, q = random_quats(rng, 5), random_quats(rng, 1)
+    np.testing.assert_allclose(quat_dot(p, q), p @ q[0], atol=1e-15)
+
+
+def test_angle_between_matches_scipy(rng):
+    p, q = random_quats(rng, 300), random_quats(rng, 300)
+    want = (R.from_quat(p).inv() * R.from_quat(q)).magnitude()
+    np.testing.assert_allclose(angle_between(p, q), want, atol=1e-12)
+    np.testing.assert_allclose(angle_between(p, -q), want, atol=1e-12)  # q ~ -q
+    assert np.all((angle_between(p, q) >= 0) & (angle_between(p, q) <= np.pi))
+
+
+@pytest.mark.parametrize("angle", [1e-12, 1e-8, 1e-4, np.pi - 1e-9, np.pi])
+def test_angle_between_is_accurate_at_extremes(rng, angle):
+    p = random_quats(rng, 20)
+    axes = rng.normal(size=(20, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    q = (R.from_quat(p) * R.from_rotvec(axes * angle)).as_quat()
+    np.testing.assert_allclose(angle_between(p, q), angle, rtol=1e-6, atol=1e-15)
+
+
+def test_normalize_and_its_errors():
+    q = normalize([[0, 0, 0, 2.0], [1.0, 1.0, 1.0, 1.0]])
+    np.testing.assert_allclose(q, [[0, 0, 0, 1], [0.5, 0.5, 0.5, 0.5]])
+    with pytest.raises(ValueError, match=r"zero norm quaternion at index 1"):
+        normalize([[0, 0, 0, 1.0], [0, 0, 0, 0.0]])
+    with pytest.raises(ValueError, match=r"non-finite quaternion at index 2"):
+        normalize([[0, 0, 0, 1.0], [0, 0, 0, 1.0], [np.nan, 0, 0, 1.0]])
+
+
+def test_shape_errors_are_scipy_style():
+    with pytest.raises(ValueError, match=r"^Expected `quats` to have shape \(N, 4\), got \(3, 3\)$"):
+        fix_sign_flips(np.zeros((3, 3)))
+    with pytest.raises(ValueError, match=r"Expected `p` to have shape \(\.\.\., 4\), got \(2, 3\)"):
+        quat_multiply(np.zeros((2, 3)), np.zeros((2, 4)))
+
+
+@given(seeds)
+@settings(max_examples=60, deadline=None)
+def test_exp_log_round_trip(seed):
+    rng = np.random.default_rng(seed)
+    axes = rng.normal(size=(40, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    v = axes * rng.choice([0.0, 1e-12, 1e-6, 0.5, 1.5, 3.1], size=(40, 1))  # |v| < pi
+    np.testing.assert_allclose(quat_log(quat_exp(v)), v, atol=1e-13)
+    # |v| is half the rotation angle: exp(rotvec / 2) is the rotation of rotvec
+    assert_same_rotation(quat_exp(v), R.from_rotvec(2 * v).as_quat(), 1e-12)
+    assert np.all(quat_log([0, 0, 0, 1.0]) == 0)
+
+
+# ----------------------------------------------------------------------------- sign flips
+
+@given(seeds, st.integers(1, 300), st.floats(0.0, 1.0))
+@settings(max_examples=80, deadline=None)
+def test_fix_never_changes_a_rotation_and_leaves_no_negative_dot(seed, n, flip_rate):
+    rng = np.random.default_rng(seed)
+    q = random_quats(rng, n)
+    q[rng.random(n) < flip_rate] *= -1
+    out = fix_sign_flips(q)
+    assert out.shape == q.shape
+    assert_same_rotation(out, q, 1e-15)
+    # only signs changed, exactly
+    assert np.array_equal(np.abs(out), np.abs(q))
+    assert np.all(np.einsum("ij,ij->i", out[1:], out[:-1]) >= 0)
+    assert np.array_equal(out[0], q[0])  # the first key is the reference
+    assert np.array_equal(out, loop_fix(q))
+    assert np.array_equal(fix_sign_flips(out), out)  # idempotent
+
+
+def test_fix_restores_mocap_track_with_runs_of_flips(rng):
+    truth = smooth_track(rng, 5000)
+    truth[0] *= np.sign(truth[0, 3])
+    q = truth.copy()
+    # runs of flipped keys of random lengths, like an exporter that canonicalizes w >= 0
+    starts = np.sort(rng.choice(np.arange(1, 5000), size=80, replace=False))
+    for s in starts:
+        q[s:s + rng.integers(1, 200)] *= -1
+    assert (np.einsum("ij,ij->i", q[1:], q[:-1]) < 0).sum() > 50
+    assert np.array_equal(fix_sign_flips(q), truth)
+
+
+def test_fix_canonical_w_positive_export(rng):
+    truth = smooth_track(rng, 2000, step=0.2)   # travels far: w changes sign many times
+    exported = truth * np.where(truth[:, 3] < 0, -1.0, 1.0)[:, None]
+    fixed = fix_sign_flips(exported)
+    assert np.array_equal(fixed, truth * np.sign(truth[0, 3]))
+
+
+def test_fix_carries_parity_across_chunks(rng, monkeypatch):
+    monkeypatch.setattr(quat, "_CHUNK", 7)
+    q = random_quats(rng, 1000)
+    q[rng.random(1000) < 0.5] *= -1
+    assert np.array_equal(fix_sign_flips(q), loop_fix(q))
+
+
+def test_fix_tie_keeps_sign_and_small_inputs():
+    q = np.array([[0, 0, 0, 1.0], [1.0, 0, 0, 0], [0, 0, 0, -1.0]])  # dots 0, then 0
+    assert np.array_equal(fix_sign_flips(q), q)
+    assert fix_sign_flips(np.zeros((0, 4))).shape == (0, 4)
+    assert np.array_equal(fix_sign_flips([[0, 0, 0, -1.0]]), [[0, 0, 0, -1.0]])
+
+
+def test_fix_does_not_modify_input(rng):
+    q = random_quats(rng, 100)
+    q[::3] *= -1
+    before = q.copy()
+    fix_sign_flips(q)
+    assert np.array_equal(q, before)
+
+
+# ----------------------------------------------------------------------------- slerp
+
+def test_slerp_endpoints_and_scipy(rng):
+    p, q = random_quats(rng, 200), random_quats(rng, 200)
+    np.testing.assert_allclose(slerp(p, q, 0.0), p, atol=1e-15)
+    assert_same_rotation(slerp(p, q, 1.0), q, 1e-14)
+    for u in (0.1, 0.5, 0.77):
+        want = np.array([(R.from_quat(a) * R.from_rotvec(
+            u * (R.from_quat(a).inv() * R.from_quat(b)).as_rotvec())).as_quat() for a, b in zip(p, q)])
+        assert_same_rotation(slerp(p, q, u), want, 1e-12)
+
+
+def test_slerp_takes_the_short_way(rng):
+    p, q = random_quats(rng, 100), random_quats(rng, 100)
+    full = angle_between(p, q)
+    for u in (0.25, 0.5):
+        s = slerp(p, q, u)
+        np.testing.assert_allclose(angle_between(p, s), u * full, atol=1e-12)
+        np.testing.assert_allclose(angle_between(s, q), (1 - u) * full, atol=1e-12)
+    assert np.all(quat_dot(p, slerp(p, q, 0.5)) >= 0)
+
+
+@given(seeds, st.floats(0.0, 1.0))
+@settings(max_examples=80, deadline=None)
+def test_slerp_unit_and_proportional(seed, u):
+    rng = np.random.default_rng(seed)
+    p, q = random_quats(rng, 30), random_quats(rng, 30)
+    s = slerp(p, q, u)
+    np.testing.assert_allclose(np.linalg.norm(s, axis=1), 1.0, atol=1e-15)
+    np.testing.assert_allclose(angle_between(p, s), u * angle_between(p, q), atol=1e-12)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-300, 1e-15, 1e-10, 1e-6])
+def test_slerp_tiny_angles(rng, angle):
+    p = random_quats(rng, 10)
+    axes = rng.normal(size=(10, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    q = (R.from_quat(p) * R.from_rotvec(axes * angle)).as_quat()
+    u = np.linspace(0, 1, 10)
+    s = slerp(p, q, u)
+    assert np.all(np.isfinite(s))
+    np.testing.assert_allclose(np.linalg.norm(s, axis=1), 1.0, atol=1e-15)
+    # at tiny angles slerp is the normalized linear blend
+    lin = (1 - u)[:, None] * p + u[:, None] * q
+    np.testing.assert_allclose(s, lin / np.linalg.norm(lin, axis=1, keepdims=True), atol=1e-15)
+
+
+@pytest.mark.parametrize("eps", [0.0, 1e-17, 1e-12, 1e-8])
+def test_slerp_near_180_degrees(eps):
+    p = np.array([0, 0, 0, 1.0])
+    q = normalize([1.0, 0, 0, eps])   # rotation of ~180 deg about x: p . q = eps
+    for u in (0.0, 0.3, 0.5, 1.0):
+        s = slerp(p, q, u)
+        assert abs(np.linalg.norm(s) - 1) < 1e-15
+        np.testing.assert_allclose(angle_between(p, s), u * angle_between(p, q), atol=1e-12)
+    # exactly 180 deg (dot 0): q is kept, the path goes through +x
+    if eps == 0.0:
+        np.testing.assert_allclose(slerp(p, q, 0.5), [np.sqrt(0.5), 0, 0, np.sqrt(0.5)], atol=1e-15)
+
+
+def test_slerp_broadcasts(rng):
+    p = random_quats(rng, 1)[0]
+    q = random_quats(rng, 6).reshape(2, 3, 4)
+    u = np.linspace(0, 1, 3)
+    out = slerp(p, q, u)
+    assert out.shape == (2, 3, 4)
+    assert_same_rotation(out[1, 2], q[1, 2], 1e-14)
+    np.testing.assert_allclose(out[:, 0], np.broadcast_to(p, (2, 4)), atol=1e-15)
