@@ -2,6 +2,7 @@
 a second geometry reader (trimesh) and a reference glTF player (shortest-path slerp)."""
 from __future__ import annotations
 
+import base64
 import copy
 import json
 import shutil
@@ -116,8 +117,8 @@ def accessor_values(path, index):
     for i, b in enumerate(g.buffers):
         if b.uri is None:
             bufs.append(g.binary_blob())
-        elif b.uri.startswith("data:"):
-            bufs.append(g.decode_data_uri(b.uri))
+        elif b.uri.startswith("data:"):  # pygltflib only knows application/octet-stream
+            bufs.append(base64.b64decode(b.uri.split(",", 1)[1]))
         else:
             bufs.append((Path(path).parent / b.uri).read_bytes())
     raw, acc = gb.read_accessor(doc, bufs, index, path, "test")
