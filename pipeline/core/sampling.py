@@ -41,7 +41,7 @@ def _check_times(times, name="times") -> np.ndarray:
         if not (dt > 0).all():
             i = int(np.argmax(~(dt > 0))) + 1
             raise ValueError(f"Expected `{name}` to be strictly increasing, got {name}[{i}] = "
-                             f"{t[i]!r} <= {name}[{i - 1}] = {t[i - 1]!r}")
+                             f"{float(t[i])!r} <= {name}[{i - 1}] = {float(t[i - 1])!r}")
     return t
 
 
@@ -394,7 +394,8 @@ def uniform_grid(t0, t1, fps) -> np.ndarray:
     but never a near-duplicate). The tolerance is ``max(1e-6 / fps, 2.4e-7 * max(|t0|, |t1|))``:
     a millionth of a frame, or two float32 ulps of the times (glTF stores times as float32, so
     a key authored at frame 61 of 30 fps arrives as ``2.0333333015``, not ``61/30``).
-    ``t0 == t1`` gives ``[t0]``.
+    ``t0 == t1`` gives ``[t0]``; a span shorter than the tolerance gives ``[t0, t1]`` (both
+    endpoints are always kept).
     """
     t0 = float(t0)
     t1 = float(t1)

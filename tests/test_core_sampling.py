@@ -1,0 +1,315 @@
+"""pipeline.core.sampling: slerp / Bezier / step / cubic-spline samplers and uniform grids."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from scipy.spatial.transform import Rotation as R, Slerp
+
+from conftest import assert_same_rotation
+from pipeline.core import sampling
+from pipeline.core.quat import angle_between, fix_sign_flips, normalize, quat_dot, slerp
+from pipeline.core.sampling import (bezier_control_points, sample_bezier, sample_cubicspline,
+                                    sample_slerp, sample_step, uniform_grid)
+
+seeds = st.integers(0, 2**32 - 1)
+
+
+def track(rng, n, step=0.4, flip_rate=0.3, dt=(0.05, 2.0)):
+    """Random non-uniform key times and a wandering rotation track with random sign flips."""
+    times = np.cumsum(rng.uniform(*dt, n)) - 1.0
+    rv = np.cumsum(rng.normal(0.0, step, (n, 3)), axis=0)
+    q = R.from_rotvec(rv).as_quat()
+    q[rng.random(n) < flip_rate] *= -1
+    return times, q
+
+
+def world_velocity(f, t, h):
+    """World-frame angular velocity (rad/s) of the sampler ``f`` at ``t`` by a one-sided difference
+    over ``h`` (h < 0: left side)."""
+    a, b = R.from_quat(f(t)), R.from_quat(f(t + h))
+    return (b * a.inv()).as_rotvec() / h[:, None]
+
+
+# ----------------------------------------------------------------------------- slerp
+
+@given(seeds, st.integers(2, 60))
+@settings(max_examples=50, deadline=None)
+def test_sample_slerp_agrees_with_scipy(seed, n):
+    rng = np.random.default_rng(seed)
+    t, q = track(rng, n)
+    nt = np.concatenate([rng.uniform(t[0] - 1, t[-1] + 1, 300), t])
+    got = sample_slerp(t, q, nt)
+    want = Slerp(t, R.from_quat(q))(np.clip(nt, t[0], t[-1])).as_quat()
+    assert_same_rotation(got, want, 1e-12)
+    np.testing.assert_allclose(np.linalg.norm(got, axis=1), 1.0, atol=1e-15)
+
+
+def test_sample_slerp_hits_keys_and_clamps(rng):
+    t, q = track(rng, 30)
+    fixed = fix_sign_flips(q)
+    np.testing.assert_allclose(sample_slerp(t, q, t), fixed, atol=1e-15)
+    out = sample_slerp(t, q, [t[0] - 5.0, t[-1] + 5.0])
+    np.testing.assert_allclose(out, fixed[[0, -1]], atol=1e-15)
+    # shortest path: consecutive samples never jump hemispheres
+    dense = sample_slerp(t, q, np.linspace(t[0], t[-1], 5000))
+    assert np.all(quat_dot(dense[1:], dense[:-1]) > 0)
+
+
+def test_sample_slerp_shapes_order_and_chunks(rng, monkeypatch):
+    t, q = track(rng, 40)
+    nt = rng.uniform(t[0] - 1, t[-1] + 1, 1000)   # unsorted
+    ref = sample_slerp(t, q, np.sort(nt))
+    got = sample_slerp(t, q, nt)
+    np.testing.assert_array_equal(got[np.argsort(nt, kind="stable")], ref)
+    assert sample_slerp(t, q, nt.reshape(10, 100)).shape == (10, 100, 4)
+    assert sample_slerp(t, q, 0.5).shape == (4,)
+    monkeypatch.setattr(sampling, "_CHUNK", 13)
+    np.testing.assert_array_equal(sample_slerp(t, q, nt), got)
+
+
+def test_sample_slerp_one_key():
+    out = sample_slerp([1.0], [[0, 0, 0, 2.0]], [0.0, 1.0, 3.0])
+    np.testing.assert_array_equal(out, np.tile([0, 0, 0, 1.0], (3, 1)))
+
+
+# ----------------------------------------------------------------------------- bezier
+
+def reference_bezier(q0, a, b, q1, u):
+    """De Casteljau with the public slerp (three levels), one segment, scalar ``u``."""
+    l1 = [slerp(q0, a, u), slerp(a, b, u), slerp(b, q1, u)]
+    l2 = [slerp(l1[0], l1[1], u), slerp(l1[1], l1[2], u)]
+    return slerp(l2[0], l2[1], u)
+
+
+@given(seeds, st.integers(2, 40))
+@settings(max_examples=40, deadline=None)
+def test_bezier_through_keys_unit_and_clamped(seed, n):
+    rng = np.random.default_rng(seed)
+    t, q = track(rng, n)
+    fixed = fix_sign_flips(q)
+    np.testing.assert_allclose(sample_bezier(t, q, t), fixed, atol=1e-12)
+    dense = sample_bezier(t, q, np.linspace(t[0] - 1, t[-1] + 1, 2000))
+    np.testing.assert_allclose(np.linalg.norm(dense, axis=1), 1.0, atol=1e-14)
+    np.testing.assert_allclose(dense[0], fixed[0], atol=1e-15)
+    np.testing.assert_allclose(dense[-1], fixed[-1], atol=1e-12)
+
+
+@given(seeds, st.integers(3, 40))
+@settings(max_examples=40, deadline=None)
+def test_bezier_is_c1_in_time_on_non_uniform_times(seed, n):
+    rng = np.random.default_rng(seed)
+    t, q = track(rng, n, dt=(0.02, 2.0))      # neighbouring durations differ up to 100x
+    f = lambda x: sample_bezier(t, q, x)      # noqa: E731
+    k = np.arange(1, n - 1)
+    if k.size == 0:
+        return
+    dt = np.diff(t)
+    tk = t[k]
+    hl, hr = -1e-6 * dt[k - 1], 1e-6 * dt[k]
+    wl = world_velocity(f, tk, hl)
+    wr = world_velocity(f, tk, hr)
+    sl, sr = np.linalg.norm(wl, axis=1), np.linalg.norm(wr, axis=1)
+    # left/right angular speed within 1% at every interior key (and the same vector)
+    np.testing.assert_allclose(sl, sr, rtol=0.01, atol=1e-6)
+    np.testing.assert_allclose(wl, wr, rtol=0, atol=0.01 * np.max(sr) + 1e-6)
+
+
+def test_textbook_shoemake_is_not_c1_in_time(rng):
+    """The uniform-parameter construction breaks C1 in time on non-uniform times, and the test
+    metric above sees it: the scaling by segment durations is what makes sample_bezier C1."""
+    t = np.array([0.0, 0.1, 1.1])
+    q = R.from_rotvec([[0, 0, 0], [0.3, 0, 0], [0.6, 0.1, 0]]).as_quat()
+    double = lambda p, r: 2 * np.dot(p, r) * r - p                           # noqa: E731
+    bis = normalize(double(q[0], q[1]) + q[2])
+    a1 = slerp(q[1], bis, 1 / 3)
+    b1 = double(a1, q[1])
+    a0, b2 = slerp(q[0], q[1], 1 / 3), slerp(q[2], q[1], 1 / 3)
+    h = 1e-7
+    left = angle_between(reference_bezier(q[0], a0, b1, q[1], 1 - h), q[1]) / (h * 0.1)
+    right = angle_between(q[1], reference_bezier(q[1], a1, b2, q[2], h)) / (h * 1.0)
+    assert abs(left / right - 1) > 0.5       # textbook: speeds differ by ~dt ratio
+    ours = lambda x: sample_bezier(t, q, x)                                   # noqa: E731
+    sl = np.linalg.norm(world_velocity(ours, t[1:2], np.array([-1e-7])))
+    sr = np.linalg.norm(world_velocity(ours, t[1:2], np.array([1e-7])))
+    assert abs(sl / sr - 1) < 1e-3
+
+
+def test_bezier_uniform_times_is_exactly_shoemake(rng):
+    t = np.arange(12) * 0.5
+    _, q = track(rng, 12, flip_rate=0.0)
+    q = fix_sign_flips(q)
+    a, b = bezier_control_points(t, q)
+    double = lambda p, r: 2 * quat_dot(p, r)[..., None] * r - p               # noqa: E731
+    bis = normalize(double(q[:-2], q[1:-1]) + q[2:])
+    want_a = slerp(q[1:-1], bis, 1 / 3)
+    np.testing.assert_allclose(a[1:-1], want_a, atol=1e-13)
+    np.testing.assert_allclose(b[1:-1], double(want_a, q[1:-1]), atol=1e-13)
+    # documented end conditions: slerp toward the neighbour at 1/3
+    np.testing.assert_allclose(a[0], slerp(q[0], q[1], 1 / 3), atol=1e-14)
+    np.testing.assert_allclose(b[-1], slerp(q[-1], q[-2], 1 / 3), atol=1e-14)
+
+
+def test_bezier_evaluation_is_de_casteljau(rng):
+    t, q = track(rng, 8)
+    fixed = fix_sign_flips(q)
+    a, b = bezier_control_points(t, fixed)
+    for seg in range(7):
+        for u in (0.0, 0.2, 0.5, 0.9):
+            want = reference_bezier(fixed[seg], a[seg], b[seg + 1], fixed[seg + 1], u)
+            got = sample_bezier(t, q, t[seg] + u * (t[seg + 1] - t[seg]))
+            np.testing.assert_allclose(got, want, atol=1e-13)
+
+
+def test_bezier_two_keys_is_slerp(rng):
+    for _ in range(10):
+        t = np.sort(rng.uniform(-3, 3, 2))
+        q = R.random(2, random_state=rng.integers(1 << 31)).as_quat()
+        nt = np.linspace(t[0] - 0.5, t[1] + 0.5, 200)
+        np.testing.assert_allclose(sample_bezier(t, q, nt), sample_slerp(t, q, nt), atol=1e-14)
+
+
+def test_bezier_keeps_constant_speed_rotation_on_any_times(rng):
+    axis = normalize(rng.normal(size=3).tolist() + [0.0])[:3]
+    t = np.cumsum(rng.uniform(0.01, 1.0, 20))
+    rate = 1.3   # rad/s about a fixed axis
+    q = R.from_rotvec(np.outer(t * rate, axis)).as_quat()
+    nt = np.linspace(t[0], t[-1], 777)
+    want = R.from_rotvec(np.outer(nt * rate, axis)).as_quat()
+    assert_same_rotation(sample_bezier(t, q, nt), want, 1e-12)
+
+
+def test_bezier_sign_fixes_its_input(rng):
+    t, q = track(rng, 25, flip_rate=0.0)
+    flipped = q.copy()
+    flipped[rng.random(25) < 0.5] *= -1
+    nt = np.linspace(t[0], t[-1], 500)
+    assert_same_rotation(sample_bezier(t, flipped, nt), sample_bezier(t, q, nt), 1e-13)
+    dense = sample_bezier(t, flipped, nt)
+    assert np.all(quat_dot(dense[1:], dense[:-1]) > 0)
+
+
+def test_bezier_chunking_and_one_key(rng, monkeypatch):
+    t, q = track(rng, 200)
+    nt = rng.uniform(t[0], t[-1], 3000)
+    ref = sample_bezier(t, q, nt)
+    monkeypatch.setattr(sampling, "_CHUNK", 16)
+    small = sampling._bezier_table(t, fix_sign_flips(normalize(q)), chunk=5)
+    big = sampling._bezier_table(t, fix_sign_flips(normalize(q)), chunk=1 << 20)
+    np.testing.assert_allclose(small, big, atol=1e-15)
+    np.testing.assert_allclose(sample_bezier(t, q, nt), ref, atol=1e-15)
+    out = sample_bezier([2.0], [[0, 0, 1.0, 0]], [0.0, 5.0])
+    np.testing.assert_array_equal(out, [[0, 0, 1.0, 0], [0, 0, 1.0, 0]])
+
+
+# ----------------------------------------------------------------------------- step / cubic
+
+def test_sample_step_holds_previous_key(rng):
+    t = np.array([0.0, 1.0, 2.5])
+    v = rng.normal(size=(3, 3))
+    out = sample_step(t, v, [-1.0, 0.0, 0.999, 1.0, 2.0, 2.5, 9.0])
+    np.testing.assert_array_equal(out, v[[0, 0, 0, 1, 1, 2, 2]])
+    q = rng.normal(size=(3, 4))
+    np.testing.assert_array_equal(sample_step(t, q, [0.5, 3.0]), q[[0, 2]])  # values as given
+
+
+def scalar_gltf_cubic(times, a, v, b, t):
+    """glTF 2.0 Appendix C, one sample at a time."""
+    if t <= times[0]:
+        return v[0]
+    if t >= times[-1]:
+        return v[-1]
+    k = int(np.searchsorted(times, t, side="right") - 1)
+    td = times[k + 1] - times[k]
+    s = (t - times[k]) / td
+    return ((2 * s**3 - 3 * s**2 + 1) * v[k] + td * (s**3 - 2 * s**2 + s) * b[k]
+            + (-2 * s**3 + 3 * s**2) * v[k + 1] + td * (s**3 - s**2) * a[k + 1])
+
+
+@given(seeds, st.integers(1, 12), st.sampled_from([1, 3, 4]))
+@settings(max_examples=50, deadline=None)
+def test_sample_cubicspline_matches_gltf_formula(seed, n, k):
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.1, 1.0, n))
+    v, a, b = rng.normal(size=(3, n, k))
+    nt = np.concatenate([rng.uniform(t[0] - 1, t[-1] + 1, 50), t])
+    want = np.array([scalar_gltf_cubic(t, a, v, b, x) for x in nt])
+    raw = sample_cubicspline(t, a, v, b, nt, normalize_result=False)
+    np.testing.assert_allclose(raw, want, rtol=1e-12, atol=1e-12)
+    auto = sample_cubicspline(t, a, v, b, nt)
+    if k == 4:   # quaternions: normalized
+        np.testing.assert_allclose(auto, want / np.linalg.norm(want, axis=1, keepdims=True),
+                                   rtol=1e-12, atol=1e-12)
+    else:
+        np.testing.assert_array_equal(auto, raw)
+
+
+def test_cubicspline_with_zero_tangents_passes_keys(rng):
+    t = np.array([0.0, 0.5, 2.0])
+    q = normalize(rng.normal(size=(3, 4)))
+    z = np.zeros_like(q)
+    np.testing.assert_allclose(sample_cubicspline(t, z, q, z, t), q, atol=1e-15)
+
+
+# ----------------------------------------------------------------------------- validation
+
+def test_validation_messages():
+    with pytest.raises(ValueError, match=r"^Expected `quats` to have shape \(N, 4\), got \(3, 3\)$"):
+        sample_slerp([0, 1, 2], np.zeros((3, 3)), [0.5])
+    with pytest.raises(ValueError, match=r"same length, got 3 and 2"):
+        sample_bezier([0, 1, 2], np.tile([0, 0, 0, 1.0], (2, 1)), [0.5])
+    with pytest.raises(ValueError, match=r"strictly increasing, got times\[2\] = 1\.0 <= times\[1\] = 1\.0"):
+        sample_slerp([0, 1, 1], np.tile([0, 0, 0, 1.0], (3, 1)), [0.5])
+    with pytest.raises(ValueError, match=r"finite, got times\[1\] = nan"):
+        sample_step([0, np.nan], np.zeros((2, 3)), [0.5])
+    with pytest.raises(ValueError, match=r"N >= 1"):
+        sample_step([], np.zeros((0, 3)), [0.5])
+    with pytest.raises(ValueError, match=r"zero norm quaternion at index 1"):
+        sample_slerp([0, 1], [[0, 0, 0, 1.0], [0, 0, 0, 0]], [0.5])
+    with pytest.raises(ValueError, match=r"`out_tangents` to have shape \(2, 4\), got \(2, 3\)"):
+        sample_cubicspline([0, 1], np.zeros((2, 4)), np.ones((2, 4)), np.zeros((2, 3)), [0.5])
+
+
+# ----------------------------------------------------------------------------- grid
+
+def test_uniform_grid_endpoints_and_spacing():
+    g = uniform_grid(0.0, 1.0, 30)
+    assert g.shape == (31,) and g[0] == 0.0 and g[-1] == 1.0
+    np.testing.assert_array_equal(g[:-1], np.arange(30) / 30)   # t0 + k/fps, no accumulation
+    g = uniform_grid(0.0, 1.01, 30)
+    assert g[-1] == 1.01 and g[-2] == 1.0 and g.shape == (32,)   # shorter last interval
+    assert np.array_equal(uniform_grid(2.0, 2.0, 24), [2.0])
+    assert np.array_equal(uniform_grid(2.0, 2.0 + 1e-12, 24), [2.0, 2.0 + 1e-12])
+
+
+def test_uniform_grid_snaps_float32_end_time():
+    t1 = float(np.float32(61 / 30))     # glTF float32 time of frame 61 at 30 fps
+    t1_up = float(np.nextafter(np.float32(61 / 30), np.float32(3)))
+    for end in (t1, t1_up):
+        g = uniform_grid(0.0, end, 30)
+        assert g[-1] == end and g.shape == (62,)
+        assert np.min(np.diff(g)) > 0.5 / 30
+
+
+@given(st.floats(-1e3, 1e3), st.floats(0.0, 100.0), st.sampled_from([1, 23.976, 24, 25, 30, 60, 120]))
+@settings(max_examples=200, deadline=None)
+def test_uniform_grid_properties(t0, span, fps):
+    t1 = t0 + span
+    g = uniform_grid(t0, t1, fps)
+    assert g[0] == t0 and g[-1] == t1
+    if t1 > t0:
+        d = np.diff(g)
+        assert np.all(d > 0)
+        assert np.all(d <= 1 / fps * (1 + 1e-9) + 1e-9)
+        if span > 1e-6 / fps:       # both endpoints are kept even when closer than that
+            assert d[-1] > 1e-7 / fps   # no near-duplicate at the end
+        np.testing.assert_allclose(g[:-1], t0 + np.arange(g.size - 1) / fps, rtol=0, atol=1e-12)
+
+
+def test_uniform_grid_errors():
+    with pytest.raises(ValueError, match="positive"):
+        uniform_grid(0, 1, 0)
+    with pytest.raises(ValueError, match=r"`t1` >= `t0`"):
+        uniform_grid(1, 0, 30)
+    with pytest.raises(ValueError, match="finite"):
+        uniform_grid(0, np.inf, 30)
