@@ -401,7 +401,10 @@ def _relocate_asset_paths(layer: Sdf.Layer, src_dir: str, package: str | None,
         new = target if dst_dir is None else _rel(target, dst_dir)
         return new + bracket + rest
 
+    offsets = list(layer.subLayerOffsets)      # ModifyAssetPaths drops sublayer offsets
     UsdUtils.ModifyAssetPaths(layer, moved)
+    for i, off in enumerate(offsets[:len(layer.subLayerPaths)]):
+        layer.subLayerOffsets[i] = off
 
 
 def _rel(target: str, dst_dir: str) -> str:
@@ -511,9 +514,35 @@ def _write_usdz(asset: Asset, edits: list[_Edit], dst: Path, *, overwrite: bool)
             if not ok or not tmp.exists():
                 raise RotcleanIOError("cannot write the .usdz package: UsdUtils failed",
                                       path=dst)
+            with usd_call(dst, "cannot write the .usdz package", RotcleanIOError):
+                _restore_root_sublayer_offsets(tmp, list(root.subLayerOffsets), dst)
     finally:
         held.clear()
         shutil.rmtree(staging, ignore_errors=True)
+
+
+def _restore_root_sublayer_offsets(package: Path, offsets: list, dst: Path) -> None:
+    """UsdUtils' packager rewrites the root layer's subLayerPaths and loses their layer
+    offsets (usd-core 26.11); put them back and re-zip with Sdf.ZipFileWriter (USD's own
+    aligned, uncompressed usdz writer), keeping the entry order."""
+    if all(o == Sdf.LayerOffset() for o in offsets):
+        return
+    work = tempfile.mkdtemp(prefix=".rotclean-usdz-fix-", dir=str(package.parent))
+    try:
+        names = _safe_extract(str(package), work)
+        layer = Sdf.Layer.FindOrOpen(os.path.join(work, names[0]))
+        for i, off in enumerate(offsets[:len(layer.subLayerPaths)]):
+            layer.subLayerOffsets[i] = off
+        if not layer.Save():
+            raise RotcleanIOError("cannot restore sublayer offsets in the package", path=dst)
+        del layer
+        writer = Sdf.ZipFileWriter.CreateNew(str(package))
+        for n in names:
+            writer.AddFile(os.path.join(work, n), n)
+        if not writer.Save():
+            raise RotcleanIOError("cannot write the .usdz package", path=dst)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
 
 
 def write_in_place(asset: Asset, *, options=DEFAULTS) -> None:

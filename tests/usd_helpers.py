@@ -1,0 +1,150 @@
+"""Helpers for the USD tests: stage snapshots to compare "everything else", rotation checks."""
+from __future__ import annotations
+
+import math
+import posixpath
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+from pxr import Sdf, Usd, UsdValidation
+from scipy.spatial.transform import Rotation
+
+ROOT = Path(__file__).resolve().parents[1]
+USD_SAMPLES = ROOT / "samples" / "usd"
+SHARED = ROOT.parent / "shared" / "assets"
+
+if str(ROOT / "samples") not in sys.path:
+    sys.path.insert(0, str(ROOT / "samples"))
+
+#: every real USD asset (copied from ../shared/assets into samples/usd/<name>/)
+REAL_ASSETS = sorted(p for p in USD_SAMPLES.glob("*/*.usd*") if p.parent.name != "synth")
+#: tolerance (radians, chordal quaternion distance ~ angle/2) per precision
+PRECISION_TOL = {"half": 4e-3, "float": 2e-6, "double": 1e-9}
+
+
+def rotation_attr_names(attr: Usd.Attribute) -> bool:
+    name = attr.GetName()
+    if name.startswith("xformOp:"):
+        op = name.split(":")[1]
+        return op.startswith("rotate") or op == "orient"
+    return name == "rotations" and attr.GetPrim().GetTypeName() == "SkelAnimation"
+
+
+def _value(v):
+    """A comparable form of a USD value (arrays as bytes-exact numpy where possible; asset
+    paths by file name and whether they resolve, since a copy elsewhere re-anchors them)."""
+    if isinstance(v, Sdf.AssetPath):
+        return ("asset", posixpath.basename(v.path.rstrip("]").replace("[", "/")),
+                bool(v.resolvedPath))
+    if isinstance(v, Sdf.AssetPathArray):
+        return tuple(_value(x) for x in v)
+    if hasattr(v, "prependedItems"):           # Sdf list ops
+        return ("listop", v.isExplicit, tuple(map(str, v.explicitItems)),
+                tuple(map(str, v.prependedItems)), tuple(map(str, v.appendedItems)),
+                tuple(map(str, v.deletedItems)))
+    if isinstance(v, dict):
+        return ("dict", tuple(sorted((k, _value(x)) for k, x in v.items())))
+    try:
+        arr = np.array(v)
+        if arr.dtype != object:
+            return ("arr", arr.dtype.str, arr.shape, arr.tobytes())
+    except Exception:  # noqa: BLE001 - fall back to repr for exotic values
+        pass
+    return ("repr", repr(v))
+
+
+def snapshot(stage: Usd.Stage, *, skip_rotations: bool = True) -> dict:
+    """Everything observable on a composed stage except rotation values: prims, types,
+    metadata, every attribute's default and time samples, relationships, stage metadata.
+    Rotation attributes contribute their type and time codes only."""
+    snap: dict = {}
+    root = stage.GetPseudoRoot()
+    for key in ("timeCodesPerSecond", "framesPerSecond", "startTimeCode", "endTimeCode",
+                "upAxis", "metersPerUnit", "defaultPrim"):
+        snap[("stage", key)] = repr(stage.GetMetadata(key)) if stage.HasAuthoredMetadata(key) \
+            else None
+    for prim in Usd.PrimRange(root):
+        p = str(prim.GetPath())
+        snap[(p, "type")] = str(prim.GetTypeName())
+        snap[(p, "meta")] = tuple(sorted((k, _value(v))
+                                         for k, v in prim.GetAllAuthoredMetadata().items()))
+        for attr in prim.GetAuthoredAttributes():
+            a = f"{p}.{attr.GetName()}"
+            snap[(a, "type")] = str(attr.GetTypeName())
+            times = tuple(attr.GetTimeSamples())
+            snap[(a, "times")] = times
+            if skip_rotations and rotation_attr_names(attr):
+                continue
+            snap[(a, "default")] = _value(attr.Get(Usd.TimeCode.Default()))
+            snap[(a, "samples")] = tuple(_value(attr.Get(t)) for t in times)
+        for rel in prim.GetAuthoredRelationships():
+            snap[(f"{p}.{rel.GetName()}", "targets")] = tuple(str(t) for t in rel.GetTargets())
+    return snap
+
+
+def diff_snapshots(a: dict, b: dict) -> list[str]:
+    keys = sorted(set(a) | set(b), key=str)
+    return [f"{k}: {a.get(k)!r:.120} != {b.get(k)!r:.120}" for k in keys if a.get(k) != b.get(k)]
+
+
+def quats_of(ch) -> np.ndarray:
+    """xyzw quaternions of a channel (independent of pipeline.core: scipy)."""
+    if ch.is_quat:
+        return np.asarray(ch.values)
+    return Rotation.from_euler(ch.order, ch.values).as_quat()
+
+
+def chordal(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    return np.minimum(np.linalg.norm(a - b, axis=-1), np.linalg.norm(a + b, axis=-1))
+
+
+def max_euler_step(ch) -> float:
+    """Largest per-component step (radians) between consecutive samples."""
+    if ch.num_keys < 2:
+        return 0.0
+    return float(np.max(np.abs(np.diff(ch.values, axis=0))))
+
+
+def copy_sample(src: Path, dst_dir: Path) -> Path:
+    """Copy a sample's folder (file plus siblings such as sublayers) into ``dst_dir``."""
+    target = dst_dir / src.parent.name
+    shutil.copytree(src.parent, target, dirs_exist_ok=True)
+    for f in target.rglob("*"):
+        if f.is_file():
+            f.chmod(0o644)
+    return target / src.name
+
+
+def validation_errors(path) -> list[tuple[str, str]]:
+    """(name, message) of every UsdValidation error (all registered validators) on a file.
+
+    usd-core 26 has no ``UsdUtils.ComplianceChecker`` any more: ``usdchecker`` runs the
+    UsdValidation framework, whose ``UsdzValidators`` keyword holds the package rules."""
+    reg = UsdValidation.ValidationRegistry()
+    ctx = UsdValidation.ValidationContext(reg.GetOrLoadAllValidators())
+    stage = Usd.Stage.Open(str(path))
+    return [(e.GetName(), e.GetMessage()) for e in ctx.Validate(stage)
+            if e.GetType() == UsdValidation.ValidationErrorType.Error]
+
+
+def usdz_validator_names() -> list[str]:
+    reg = UsdValidation.ValidationRegistry()
+    return [m.name for m in reg.GetValidatorMetadataForKeyword("UsdzValidators")]
+
+
+def usdz_package_errors(path) -> list[tuple[str, str]]:
+    """Errors of the usdz package validators only (alignment, compression, file types...)."""
+    reg = UsdValidation.ValidationRegistry()
+    ctx = UsdValidation.ValidationContext(reg.GetOrLoadValidatorsByName(usdz_validator_names()))
+    stage = Usd.Stage.Open(str(path))
+    return [(e.GetName(), e.GetMessage()) for e in ctx.Validate(stage)
+            if e.GetType() in (UsdValidation.ValidationErrorType.Error,
+                               UsdValidation.ValidationErrorType.Warn)]
+
+
+def deg(x) -> float:
+    return math.degrees(x)
