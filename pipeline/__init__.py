@@ -14,11 +14,15 @@ __version__ = "0.1.0"
 
 _API = ("read", "clean", "write", "clean_file", "inspect", "check", "clean_stage", "clean_gltf")
 
+# Imported eagerly (not via __getattr__): the submodule pipeline/clean.py would otherwise
+# shadow the function `pipeline.clean` as soon as anything imports it. This costs nothing
+# extra (numpy is already loaded by the report types) and still never imports pxr or
+# pygltflib: format modules load on first use.
+from .api import (read, clean, write, clean_file, inspect, check,  # noqa: E402,F401
+                  clean_stage, clean_gltf)
 
-def __getattr__(name):  # lazy: `import pipeline` stays cheap and works without pxr
-    if name in _API:
-        from . import api
-        return getattr(api, name)
+
+def __getattr__(name):
     if name == "core":
         import importlib
         return importlib.import_module(".core", __name__)
