@@ -88,13 +88,14 @@ def _nearest(x, ref, half=np.pi):
 
 
 def _order_info(order: str):
-    """(axis indices as written, extrinsic, symmetric, parity of the distinct-axis permutation)."""
+    """For a 3-axis order: (axis indices as written, extrinsic, symmetric, parity), parity being
+    the sign of the permutation (i, j, k) of the first two axes and the remaining one."""
     axes = [_AXES.index(ch) for ch in order.lower()]
     extrinsic = order.islower()
-    symmetric = len(axes) == 3 and axes[0] == axes[2]
+    symmetric = axes[0] == axes[2]
     i, j = axes[0], axes[1]
-    k = 3 - i - j if (symmetric or len(axes) < 3) else axes[2]
-    parity = (i - j) * (j - k) * (k - i) // 2 if len(axes) >= 2 else 1
+    k = 3 - i - j
+    parity = (i - j) * (j - k) * (k - i) // 2
     return axes, extrinsic, symmetric, parity
 
 
@@ -152,8 +153,9 @@ def quat_from_euler(angles, order: str, *, degrees: bool = False) -> np.ndarray:
 def _primary(q, order: str):
     """Bernardes & Viollet (2022) quaternion -> Euler, as scipy's ``as_euler`` computes it.
 
-    Returns (angles wrapped to [-pi, pi), internal middle angle theta in [0, pi], the lock
-    combination ``a + s*c`` is well conditioned even where ``theta`` is at 0 or pi).
+    Returns (angles wrapped to [-pi, pi), the internal middle angle ``theta`` in [0, pi]; lock
+    is at theta 0 or pi). Near lock the split between first and third angle is ill
+    conditioned but exact for the input, and ``a + s*c`` stays well conditioned.
     """
     axes, extrinsic, symmetric, _ = _order_info(order)
     i, j, k = axes if extrinsic else axes[::-1]
@@ -167,18 +169,23 @@ def _primary(q, order: str):
         b = q[..., i] + q[..., k] * sign
         c = q[..., j] + q[..., 3]
         d = q[..., k] * sign - q[..., i]
-    theta = 2.0 * np.arctan2(np.hypot(c, d), np.hypot(a, b))
+    # sqrt of squares rather than hypot (3x faster); fine for quaternions of norm > 1e-150
+    theta = 2.0 * np.arctan2(np.sqrt(c * c + d * d), np.sqrt(a * a + b * b))
     half_sum = np.arctan2(b, a)
     half_diff = np.arctan2(d, c)
     out = np.empty(q.shape[:-1] + (3,), dtype=np.float64)
     first, third = (0, 2) if extrinsic else (2, 0)
-    out[..., first] = half_sum - half_diff
-    out[..., third] = half_sum + half_diff
-    out[..., 1] = theta
-    if not symmetric:
+    np.subtract(half_sum, half_diff, out=out[..., first])
+    np.add(half_sum, half_diff, out=out[..., third])
+    if symmetric:
+        out[..., 1] = theta
+    else:
         out[..., third] *= sign
-        out[..., 1] -= 0.5 * np.pi
-    return _wrap(out), theta
+        np.subtract(theta, 0.5 * np.pi, out=out[..., 1])
+    # all values are in [-2pi, 2pi]: one conditional turn wraps them to [-pi, pi)
+    out -= (2.0 * np.pi) * (out >= np.pi)
+    out += (2.0 * np.pi) * (out < -np.pi)
+    return out, theta
 
 
 def euler_from_quat(quats, order: str, *, degrees: bool = False, reference=None,
@@ -205,7 +212,6 @@ def euler_from_quat(quats, order: str, *, degrees: bool = False, reference=None,
     q = np.asarray(quats, dtype=np.float64)
     if q.ndim == 0 or q.shape[-1] != 4:
         raise ValueError(f"Expected `quats` to have shape (..., 4), got {q.shape}")
-    half = 180.0 if degrees else np.pi
     ref = None
     if reference is not None:
         ref = np.asarray(reference, dtype=np.float64)
@@ -218,41 +224,50 @@ def euler_from_quat(quats, order: str, *, degrees: bool = False, reference=None,
         ax = _AXES.index(order.lower())
         out = _wrap(2.0 * np.arctan2(q[..., ax], q[..., 3]))[..., None]
         if ref is not None:
-            out = _nearest(out, np.broadcast_to(ref, out.shape))
+            out = _nearest(out, _broadcast_ref(ref, out.shape))
         return np.rad2deg(out) if degrees else out
 
     out, theta = _primary(q, order)
     _, _, symmetric, _ = _order_info(order)
-    upper = theta > 0.5 * np.pi
     lock = (theta <= gimbal_tol) | (theta >= np.pi - gimbal_tol)
-    s = _lock_sign(order, upper)
-    sigma = out[..., 0] + s * out[..., 2]                     # well conditioned at lock
-    if symmetric:
-        b_lock = np.where(upper, np.pi, 0.0)
-    else:
-        b_lock = np.where(upper, 0.5 * np.pi, -0.5 * np.pi)
+    any_lock = bool(np.any(lock))
+    if any_lock:
+        upper = theta[lock] > 0.5 * np.pi
+        s = _lock_sign(order, upper)
+        sigma = out[lock, 0] + s * out[lock, 2]               # well conditioned at lock
+        if symmetric:
+            b_lock = np.where(upper, np.pi, 0.0)
+        else:
+            b_lock = np.where(upper, 0.5 * np.pi, -0.5 * np.pi)
 
     if ref is None:
-        if np.any(lock):
-            out[lock, 0] = _wrap(sigma[lock])
-            out[lock, 1] = _wrap(b_lock[lock])
+        if any_lock:
+            out[lock, 0] = _wrap(sigma)
+            out[lock, 1] = _wrap(b_lock)
             out[lock, 2] = 0.0
         return np.rad2deg(out) if degrees else out
 
-    ref = np.broadcast_to(ref, out.shape)
+    ref = _broadcast_ref(ref, out.shape)
     cand_p = _nearest(out, ref)
     cand_a = _nearest(_alternate(out, symmetric), ref)
     dist_p = np.abs(cand_p - ref).sum(axis=-1)
     dist_a = np.abs(cand_a - ref).sum(axis=-1)
     res = np.where((dist_a < dist_p)[..., None], cand_a, cand_p)
-    if np.any(lock):
+    if any_lock:
         ra, rb, rc = ref[lock, 0], ref[lock, 1], ref[lock, 2]
-        sl = s[lock]
-        e = _wrap(sigma[lock] - (ra + sl * rc))
+        e = _wrap(sigma - (ra + s * rc))
         res[lock, 0] = ra + 0.5 * e
-        res[lock, 1] = _nearest(b_lock[lock], rb)
-        res[lock, 2] = rc + sl * 0.5 * e
+        res[lock, 1] = _nearest(b_lock, rb)
+        res[lock, 2] = rc + s * 0.5 * e
     return np.rad2deg(res) if degrees else res
+
+
+def _broadcast_ref(ref, shape):
+    try:
+        return np.broadcast_to(ref, shape)
+    except ValueError:
+        raise ValueError(f"Expected `reference` to broadcast to the result shape {shape}, "
+                         f"got shape {ref.shape}") from None
 
 
 # ---------------------------------------------------------------- continuity of tracks
