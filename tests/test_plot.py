@@ -1,0 +1,127 @@
+"""pipeline.plot: the numbers behind the plot, and the PNG it writes."""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+from pipeline import plot
+from pipeline.errors import MissingDependencyError, OptionError
+from pipeline.model import RotationChannel
+
+from cli_helpers import USD_FLIP
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _spin(n=40, rate_deg=90.0, dt=0.1, flips=()):
+    """A rotation about Y at ``rate_deg`` deg/s; keys in ``flips`` negated."""
+    t = np.arange(n) * dt
+    a = np.radians(rate_deg) * t
+    q = np.stack([np.zeros(n), np.sin(a / 2), np.zeros(n), np.cos(a / 2)], axis=1)
+    b = q.copy()
+    b[list(flips)] *= -1
+    before = RotationChannel("</Rig/Arm.xformOp:orient>", t, b)
+    return before, before.replace(values=q)
+
+
+def _euler_wrap():
+    """rotateZ that wraps 170 -> -170 (i.e. +20 deg) and its unrolled version."""
+    t = np.arange(6) / 24
+    deg = np.array([130.0, 150.0, 170.0, -170.0, -150.0, -130.0])
+    before = RotationChannel("</Rig/Wheel.xformOp:rotateZ>", t, np.radians(deg)[:, None],
+                             representation="euler", order="z")
+    after = before.replace(values=np.radians(np.array([130, 150, 170, 190, 210, 230.0]))[:, None])
+    return before, after
+
+
+def test_angular_speed_of_a_constant_spin_and_of_a_flip():
+    before, after = _spin(flips=[20, 21])
+    t, s_after = plot.angular_speed(after)
+    assert np.allclose(s_after, 90.0, rtol=1e-9)
+    assert np.allclose(t, 0.5 * (after.times[:-1] + after.times[1:]))
+    _, s_before = plot.angular_speed(before)
+    # stepping into and out of the negated run sweeps the long way: 360 - 9 deg per 0.1 s
+    assert np.allclose(s_before[[19, 21]], (360.0 - 9.0) / 0.1)
+    assert np.allclose(np.delete(s_before, [19, 21]), 90.0)
+
+
+def test_angular_speed_of_an_euler_wrap():
+    before, after = _euler_wrap()
+    _, sb = plot.angular_speed(before)
+    _, sa = plot.angular_speed(after)
+    assert np.allclose(sa, 20.0 * 24, rtol=1e-6)               # 20 deg per frame
+    assert np.isclose(sb[2], 340.0 * 24, rtol=1e-6)            # the wrap spins back 340 deg
+    assert np.allclose(np.delete(sb, 2), 20.0 * 24, rtol=1e-6)
+
+
+def test_step_channels_have_no_speed_between_keys():
+    before, _ = _spin()
+    _, s = plot.angular_speed(before.replace(interpolation="STEP"))
+    assert np.all(s == 0)
+
+
+def test_flip_and_jump_times():
+    before, after = _spin(flips=[20, 21])
+    assert plot.flip_times(before).tolist() == [before.times[20], before.times[22]]
+    assert plot.flip_times(after).size == 0
+    eb, ea = _euler_wrap()
+    assert plot.jump_times(eb, ea).tolist() == [eb.times[3]]
+    assert plot.jump_times(ea, ea).size == 0
+
+
+def test_select_channels_by_exact_glob_and_substring():
+    a = _spin()
+    b = _euler_wrap()
+    pairs = [a, b]
+    assert plot.select_channels(pairs, ["</Rig/Wheel.xformOp:rotateZ>"]) == [b]
+    assert plot.select_channels(pairs, ["*orient*"]) == [a]
+    assert plot.select_channels(pairs, ["Wheel", "Arm"]) == [b, a]
+    with pytest.raises(OptionError, match="no rotation channel matches 'Leg'.*Wheel"):
+        plot.select_channels(pairs, ["Leg"])
+    same = (a[0], a[0])
+    assert plot.select_channels([same, b], None) == [b, same]    # changed channels first
+    assert len(plot.select_channels([b] * 10, None, max_channels=3)) == 3
+
+
+def _png_pixels(path):
+    from matplotlib import image
+    return image.imread(str(path))
+
+
+def test_plot_channels_writes_a_nontrivial_png(tmp_path):
+    out = tmp_path / "p.png"
+    plot.plot_channels([_spin(flips=[20, 21]), _euler_wrap()], out, title="test")
+    data = out.read_bytes()
+    assert data[:8] == PNG_SIGNATURE
+    px = _png_pixels(out)
+    assert px.shape[0] > 400 and px.shape[1] > 800          # two rows of panels
+    rgb = px[..., :3].reshape(-1, 3)
+    colors = np.unique((rgb * 255).astype(np.uint8), axis=0)
+    assert len(colors) > 50                                  # curves, not a blank canvas
+    reddish = (rgb[:, 0] > 0.8) & (rgb[:, 1] < 0.5) & (rgb[:, 2] < 0.5)
+    assert reddish.sum() > 50                                # the flip markers are drawn
+
+
+def test_plot_channels_needs_something_to_plot(tmp_path):
+    with pytest.raises(OptionError, match="nothing to plot"):
+        plot.plot_channels([], tmp_path / "p.png")
+
+
+def test_plot_file_on_a_real_sample(tmp_path):
+    out = tmp_path / "tri.png"
+    rep = plot.plot_file(USD_FLIP, out)
+    assert rep.output == str(out) and rep.summary["sign_flips_fixed"] == 1
+    assert out.read_bytes()[:8] == PNG_SIGNATURE
+    with pytest.raises(OptionError, match=r"must be a \.png"):
+        plot.plot_file(USD_FLIP, tmp_path / "tri.jpg")
+
+
+def test_missing_matplotlib_is_a_clear_error(tmp_path, monkeypatch):
+    for name in [m for m in sys.modules if m == "matplotlib" or m.startswith("matplotlib.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    with pytest.raises(MissingDependencyError, match=r"pip install 'rotclean\[plot\]'"):
+        plot.plot_channels([_spin()], tmp_path / "p.png")
+    assert not (tmp_path / "p.png").exists()
