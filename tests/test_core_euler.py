@@ -369,3 +369,43 @@ def test_unroll_rejects_bad_input():
         unroll_euler(np.zeros((2, 2, 3)), "xyz")
     with pytest.raises(ValueError, match="`order`"):
         unroll_euler(np.zeros((2, 3)), "xYz")
+
+
+def viterbi_min_tv(raw, order):
+    """Brute-force 2-state dynamic programme: least total variation over per-sample choices of
+    primary/alternate, each step measured modulo full turns (what np.unwrap realizes)."""
+    cands = [raw, alternate(raw, order)]
+    cost = np.zeros(2)
+    for i in range(1, len(raw)):
+        new = np.empty(2)
+        for s in range(2):
+            new[s] = min(cost[p] + torus_dist(cands[p][i - 1], cands[s][i]).sum() for p in range(2))
+        cost = new
+    return cost.min()
+
+
+@settings(max_examples=100, deadline=None)
+@given(order_st, seed_st)
+def test_unroll_reaches_the_viterbi_optimum(order, seed):
+    rng = np.random.default_rng(seed)
+    raw = euler_from_quat(Rotation.random(25, random_state=seed % 2**31).as_quat(), order)
+    if rng.random() < 0.5:  # smoother: a random walk with swaps
+        walk = np.cumsum(rng.normal(0, 0.3, (25, 3)), axis=0)
+        raw = euler_from_quat(quat_from_euler(walk, order), order)
+        swap = rng.random(25) < 0.3
+        raw[swap] = alternate(raw[swap], order)
+    out = unroll_euler(raw, order)
+    assert np.isclose(total_variation(out), viterbi_min_tv(raw, order), rtol=1e-12, atol=1e-9)
+
+
+def test_gimbal_tol_gives_canonical_values_for_float32_data(rng):
+    ang = rng.uniform(-np.pi, np.pi, (100, 3))
+    ang[:, 1] = np.pi / 2
+    # a lock pose computed in float32 arithmetic: noise of float32 size on every component
+    q32 = quat_from_euler(ang, "XYZ") + rng.normal(0, 1e-7, (100, 4))
+    strict = euler_from_quat(q32, "XYZ")
+    assert np.all(strict[:, 2] != 0.0)               # exact decomposition, arbitrary split
+    assert_same_rotation(quat_from_euler(strict, "XYZ"), q32, atol=1e-12)
+    loose = euler_from_quat(q32, "XYZ", gimbal_tol=1e-3)
+    assert np.all(loose[:, 2] == 0.0) and np.allclose(loose[:, 1], np.pi / 2)
+    assert_same_rotation(quat_from_euler(loose, "XYZ"), q32, atol=1e-5)
