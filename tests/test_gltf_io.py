@@ -465,3 +465,14 @@ def test_empty_or_textless_data_uri_round_trip(tmp_path):
     doc = json.loads(src.read_text())
     assert base64.b64decode(doc["buffers"][0]["uri"].split(",", 1)[1])
     assert gltf.to_bytes(gltf.read(src), ".glb")[:4] == b"glTF"
+
+
+def test_native_is_a_pygltflib_view_built_on_demand(tmp_path):
+    import pygltflib
+    a = gltf.read(make_synth("cubic", tmp_path))
+    assert isinstance(a.native, pygltflib.GLTF2) and a.native is a.native
+    assert len(a.native.animations[0].channels) == 3
+    a.channels[0] = _negate(a.channels[0], [0])
+    gltf.apply(a)
+    assert a.native.accessors[a.native.animations[0].samplers[0].output].count == 3 * 40
+    assert len(a.native.binary_blob()) == a.native.buffers[0].byteLength

@@ -61,6 +61,24 @@ class GltfAsset(Asset):
     doc: dict = field(default_factory=dict)          # the JSON document as read (never mutated)
     buffers: list = field(default_factory=list)      # bytes/memoryview per buffer index
     container: str = "gltf"                          # "glb" or "gltf" (the source's layout)
+    native_json: str | None = field(default=None, repr=False)  # text ``native`` is built from
+
+
+def _get_native(self):
+    """``pygltflib.GLTF2`` of the document, parsed on first use (pygltflib is slow to import
+    and to parse: the CLI never needs it)."""
+    obj = self.__dict__.get("_native_obj")
+    if obj is None and self.__dict__.get("native_json") is not None:
+        obj = _native(self.native_json, self.path)
+        self.__dict__["_native_obj"] = obj
+    return obj
+
+
+def _set_native(self, value):
+    self.__dict__["_native_obj"] = value
+
+
+GltfAsset.native = property(_get_native, _set_native)
 
 
 # ============================================================================= reading
@@ -79,8 +97,9 @@ def read(path) -> GltfAsset:
         json_chunk, bin_chunk = memoryview(data), None
     doc = _parse_json(json_chunk, path)
     buffers = _load_buffers(doc, path.parent, bin_chunk, path)
-    native = _native(json_chunk, path)
-    return _build(doc, buffers, path, native, container="glb" if glb else "gltf")
+    asset = _build(doc, buffers, path, None, container="glb" if glb else "gltf")
+    asset.native_json = bytes(json_chunk).decode("utf-8-sig")
+    return asset
 
 
 def from_gltf(gltf, path=None) -> GltfAsset:
@@ -129,11 +148,11 @@ def _check_doc(doc, path) -> None:
             raise FormatError(f"`{key}` is not an array", path=path)
 
 
-def _native(json_chunk, path):
+def _native(text: str, path):
     """The pygltflib view of the document (JSON only; binary stays in the asset)."""
     import pygltflib
     try:
-        return pygltflib.GLTF2.from_json(bytes(json_chunk).decode("utf-8-sig"))
+        return pygltflib.GLTF2.from_json(text)
     except Exception as exc:  # dataclasses_json raises KeyError/TypeError/... on odd input
         raise FormatError(f"pygltflib cannot read the document: {type(exc).__name__}: {exc}",
                           path=path) from None
@@ -292,6 +311,28 @@ def _partition(items, same):
     return classes
 
 
+class _Payload:
+    """New accessor data, encoded only when written (so a big file's new outputs never all
+    sit in memory at once): ``build()`` gives float64 values, encoded to ``ctype``."""
+    __slots__ = ("build", "ctype", "norm", "count", "ncomp", "nbytes")
+
+    def __init__(self, build, ctype, norm, count, ncomp):
+        self.build, self.ctype, self.norm, self.count, self.ncomp = build, ctype, norm, count, ncomp
+        self.nbytes = int(count * ncomp * gb.DTYPES[ctype].itemsize)
+
+    def array(self) -> np.ndarray:
+        return gb.encode(self.build(), self.ctype, self.norm).reshape(self.count, self.ncomp)
+
+
+def _chunk(piece):
+    """A buffer piece as a bytes-like object (encoding a pending :class:`_Payload`)."""
+    return memoryview(piece.array()).cast("B") if isinstance(piece, _Payload) else piece
+
+
+def _join(pieces) -> bytes:
+    return b"".join(bytes(_chunk(p)) for p in pieces)
+
+
 @dataclass
 class _Plan:
     doc: dict                      # the new JSON document
@@ -341,11 +382,15 @@ def _plan(asset: GltfAsset, options: CleanOptions = DEFAULTS) -> _Plan:
         if options.output_float or ctype == gb.FLOAT:
             ctype, norm = gb.FLOAT, False
         if ch.interpolation == CUBICSPLINE:
-            vals = np.stack([ch.in_tangents, ch.values, ch.out_tangents], axis=1).reshape(-1, 4)
+            def build(ch=ch):
+                return np.stack([ch.in_tangents, ch.values, ch.out_tangents], axis=1).reshape(-1, 4)
+            count = 3 * ch.num_keys
         else:
-            vals = ch.values
+            def build(ch=ch):
+                return ch.values
+            count = ch.num_keys
         requests.append((orig.meta["output_accessor"], (a, s, "output"),
-                         (gb.encode(vals, ctype, norm), ctype, norm), False))
+                         _Payload(build, ctype, norm, count, 4), False))
         if not (ch.times.shape == orig.times.shape and np.array_equal(ch.times, orig.times)):
             t32 = np.ascontiguousarray(ch.times, dtype="<f4")
             if t32.size > 1 and not np.all(np.diff(t32) > 0):
@@ -354,7 +399,7 @@ def _plan(asset: GltfAsset, options: CleanOptions = DEFAULTS) -> _Plan:
                                        f"float32 (key {i}, t={ch.times[i]!r})", path=where,
                                        target=ch.target)
             requests.append((orig.meta["input_accessor"], (a, s, "input"),
-                             (t32.reshape(-1, 1), gb.FLOAT, False), True))
+                             _Payload(lambda t32=t32: t32, gb.FLOAT, False, t32.size, 1), True))
 
     # 3. accessor users: every sampler reference + mesh/skin/other references
     users: dict[int, int] = {}
@@ -367,32 +412,33 @@ def _plan(asset: GltfAsset, options: CleanOptions = DEFAULTS) -> _Plan:
         users[i] = users.get(i, 0) + 1
 
     def same_payload(p, q):
-        return p[1] == q[1] and p[0].shape == q[0].shape and np.array_equal(p[0], q[0])
+        return p.ctype == q.ctype and p.count == q.count and np.array_equal(p.array(), q.array())
 
     by_acc: dict[int, list] = {}
     for acc_i, ref, payload, is_input in requests:
         by_acc.setdefault(acc_i, []).append((ref, (payload, is_input)))
-    new_data: dict[int, np.ndarray] = {}   # new view index -> array
+    new_data: dict[int, _Payload] = {}   # new view index -> data
     for acc_i, reqs in by_acc.items():
         classes = _partition(reqs, lambda p, q: same_payload(p[0], q[0]))
         in_place = len(reqs) == users.get(acc_i, 0)
         old = accessors[acc_i]
         for k, ((payload, is_input), refs) in enumerate(classes):
-            arr, ctype, norm = payload
+            ctype, norm = payload.ctype, payload.norm
             buf = _buffer_of(doc, old)
             vidx = len(views)
-            views.append({"buffer": buf, "byteLength": int(arr.nbytes)})
-            new_data[vidx] = arr
+            views.append({"buffer": buf, "byteLength": payload.nbytes})
+            new_data[vidx] = payload
             new = {key: v for key, v in old.items() if key not in (
                 "bufferView", "byteOffset", "sparse", "min", "max", "count", "componentType",
                 "normalized")}
-            new.update(bufferView=vidx, componentType=ctype, count=int(arr.shape[0]))
+            new.update(bufferView=vidx, componentType=ctype, count=payload.count)
             if norm:
                 new["normalized"] = True
             if is_input or "min" in old or "max" in old:
-                conv = float if ctype == gb.FLOAT else int
+                arr, conv = payload.array(), (float if ctype == gb.FLOAT else int)
                 new["min"] = [conv(x) for x in arr.min(axis=0)]
                 new["max"] = [conv(x) for x in arr.max(axis=0)]
+                del arr
             if k == 0 and in_place:
                 accessors[acc_i] = new
                 target_i = acc_i
@@ -425,7 +471,7 @@ def _plan(asset: GltfAsset, options: CleanOptions = DEFAULTS) -> _Plan:
             if start > cursor:
                 out.append(bytes(start - cursor))
             out.append(chunk)
-            cursor = start + len(chunk)
+            cursor = start + (chunk.nbytes if isinstance(chunk, _Payload) else len(chunk))
 
         old_views = [(v, views[v]) for v in keep if views[v]["buffer"] == b and v not in new_data]
         for lo, hi, members in _merge_ranges(old_views):
@@ -436,7 +482,7 @@ def _plan(asset: GltfAsset, options: CleanOptions = DEFAULTS) -> _Plan:
         for v in keep:
             if v in new_data and views[v]["buffer"] == b:
                 start = _align(cursor, 4)
-                put(memoryview(new_data[v]).cast("B"), start)
+                put(new_data[v], start)
                 views[v]["byteOffset"] = start
         for v in keep:
             if views[v].get("byteOffset") == 0:
@@ -536,7 +582,7 @@ def apply(asset: GltfAsset, *, options: CleanOptions = DEFAULTS) -> None:
     for name in ("accessors", "bufferViews", "buffers", "animations"):
         setattr(native, name, getattr(new, name))
     for b in plan.changed_buffers:
-        data = b"".join(bytes(p) for p in plan.buffers[b])
+        data = _join(plan.buffers[b])
         uri = plan.doc["buffers"][b].get("uri")
         if uri is None:
             native.set_binary_blob(data)
@@ -581,8 +627,7 @@ def to_bytes(asset: GltfAsset, dst_suffix: str = ".glb", *, options: CleanOption
     """The file bytes ``write`` would produce for a self-contained output (GLB or data-URI
     ``.gltf``); external buffers are not allowed here."""
     plan = _plan(asset, options)
-    return b"".join(bytes(p) for p in _file_pieces(asset, plan, Path("x" + dst_suffix),
-                                                  embed=True)[0])
+    return _join(_file_pieces(asset, plan, Path("x" + dst_suffix), embed=True)[0])
 
 
 def _file_pieces(asset, plan, dst: Path, *, embed=False):
@@ -594,7 +639,7 @@ def _file_pieces(asset, plan, dst: Path, *, embed=False):
             bin_pieces, bin_len = plan.buffers[i], plan.lengths[i]
         elif kind[0] == "data" or embed:
             prefix = kind[1] if kind[0] == "data" else "data:application/octet-stream;base64,"
-            data = b"".join(bytes(p) for p in plan.buffers[i])
+            data = _join(plan.buffers[i])
             doc["buffers"][i]["uri"] = prefix + base64.b64encode(data).decode("ascii")
         else:
             side.append((kind[1], plan.buffers[i]))
@@ -622,6 +667,6 @@ def write(asset: GltfAsset, dst, *, overwrite: bool = False,
             try:
                 with open(tmp, "wb") as f:
                     for p in pieces:
-                        f.write(p)
+                        f.write(_chunk(p))
             except OSError as exc:
                 raise _oserror(exc, dst) from exc
