@@ -25,9 +25,12 @@ node_modules/.installed: package.json package-lock.json
 node: node_modules/.installed
 
 demo: $(VENV)/.installed
-	@mkdir -p out
-	$(VENV)/bin/rotclean clean samples/gltf/blender_03_animated_cube/animated_cube.gltf -o out/animated_cube.gltf --overwrite
-	$(VENV)/bin/rotclean inspect out/animated_cube.gltf
+	@rm -rf out/demo && mkdir -p out/demo
+	$(VENV)/bin/rotclean inspect samples/usd/AnimatedTriangle/AnimatedTriangle.usdz
+	$(VENV)/bin/rotclean clean samples/usd/AnimatedTriangle/AnimatedTriangle.usdz -o out/demo/AnimatedTriangle.usdz
+	$(PY) samples/synth_gltf.py out/demo/synth
+	$(VENV)/bin/rotclean clean out/demo/synth -o out/demo/clean
+	$(VENV)/bin/rotclean check out/demo/AnimatedTriangle.usdz out/demo/clean
 
 test: $(STAMP) node_modules/.installed
 	$(PY) -m pytest -q
