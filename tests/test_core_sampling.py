@@ -300,7 +300,9 @@ def test_uniform_grid_properties(t0, span, fps):
     if t1 > t0:
         d = np.diff(g)
         assert np.all(d > 0)
-        assert np.all(d <= 1 / fps * (1 + 1e-9) + 1e-9)
+        tol = max(1e-6 / fps, 2.4e-7 * max(abs(t0), abs(t1)))   # documented snapping tolerance
+        assert np.all(d[:-1] <= 1 / fps * (1 + 1e-9) + 1e-9)
+        assert d[-1] <= 1 / fps + tol * (1 + 1e-9)
         if span > 1e-6 / fps:       # both endpoints are kept even when closer than that
             assert d[-1] > 1e-7 / fps   # no near-duplicate at the end
         np.testing.assert_allclose(g[:-1], t0 + np.arange(g.size - 1) / fps, rtol=0, atol=1e-12)

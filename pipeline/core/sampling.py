@@ -134,19 +134,37 @@ def sample_slerp(times, quats, new_times) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- bezier
 
-def _gs_slerp(a, b, u):
-    """Great-circle slerp of unit component-major (4, m) rows ``a`` -> ``b`` at ``u`` (m,)."""
-    c = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
-    r = b - a * c
-    s = np.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2] + r[3] * r[3])
-    th = np.arctan2(s, c)
+def _gs_slerp(a, b, u, tmp=None):
+    """Great-circle slerp of unit component-major (4, m) rows ``a`` -> ``b`` at ``u`` (m,).
+
+    Gram-Schmidt form (see :mod:`.quat`); ``tmp`` is an optional (4, m) scratch buffer. The
+    angle is ``atan(s / c)`` when every ``c > 0`` (3x cheaper than ``atan2``, same accuracy).
+    """
+    c = a[0] * b[0]
+    c += a[1] * b[1]
+    c += a[2] * b[2]
+    c += a[3] * b[3]
+    r = np.multiply(a, c, out=tmp)
+    np.subtract(b, r, out=r)
+    s = r[0] * r[0]
+    s += r[1] * r[1]
+    s += r[2] * r[2]
+    s += r[3] * r[3]
+    np.sqrt(s, out=s)
+    if c.size and c.min() > 0:
+        th = np.divide(s, c)
+        np.arctan(th, out=th)
+    else:
+        th = np.arctan2(s, c)
     th *= u
     f = np.sin(th)
-    f /= np.maximum(s, _TINY)
+    np.maximum(s, _TINY, out=s)
+    f /= s
     r *= f
-    a = a * np.cos(th)
-    a += r
-    return a
+    np.cos(th, out=th)
+    out = np.multiply(a, th)
+    out += r
+    return out
 
 
 # Component-major helpers: quaternions as (4, m) rows x, y, z, w (1-D contiguous ufunc loops,
@@ -299,18 +317,24 @@ def sample_bezier(times, quats, new_times) -> np.ndarray:
     tab = _bezier_table(t, q)
 
     def kernel(tc, idx):
-        g = np.take(tab, idx, axis=1)
+        g = np.take(tab, idx, axis=1)      # fresh gathered copy: safe to work in place
         u = (tc - g[0]) * g[1]
         np.clip(u, 0.0, 1.0, out=u)
+        th = np.empty_like(u)
+        cs = np.empty_like(u)
         lv = []
-        for j in range(3):
-            th = u * g[2 + j]
-            x = g[5 + 8 * j:9 + 8 * j] * np.cos(th)
-            x += g[9 + 8 * j:13 + 8 * j] * np.sin(th)
+        for j in range(3):                 # first level: precomputed arcs, p cos + r sin
+            np.multiply(u, g[2 + j], out=th)
+            x = g[5 + 8 * j:9 + 8 * j]
+            x *= np.cos(th, out=cs)
+            y = g[9 + 8 * j:13 + 8 * j]
+            y *= np.sin(th, out=cs)
+            x += y
             lv.append(x)
-        d = _gs_slerp(lv[0], lv[1], u)
-        e = _gs_slerp(lv[1], lv[2], u)
-        return _gs_slerp(d, e, u)
+        tmp = np.empty((4, u.shape[0]))
+        d = _gs_slerp(lv[0], lv[1], u, tmp)
+        e = _gs_slerp(lv[1], lv[2], u, tmp)
+        return _gs_slerp(d, e, u, tmp)
 
     return _run(t, nt, 4, kernel, chunk=_CHUNK // 2)
 
