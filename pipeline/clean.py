@@ -34,7 +34,7 @@ from .report import ChannelReport
 #: format gives a rate.
 FALLBACK_FPS = 30.0
 
-__all__ = ["inspect_channel", "clean_channel", "FALLBACK_FPS"]
+__all__ = ["inspect_channel", "clean_channel", "unit_tolerance", "FALLBACK_FPS"]
 
 
 def _time_range(ch: RotationChannel):
@@ -43,10 +43,28 @@ def _time_range(ch: RotationChannel):
     return (float(ch.times[0]), float(ch.times[-1]))
 
 
+#: |norm - 1| above which a key counts as non-unit, by storage. Float storage is exact to
+#: ~1e-7, so 1e-4 flags real exporter bugs (and stays below the Khronos validator's 0.00769);
+#: normalized 8/16-bit integers and half floats are off by up to ~0.008 / ~0.001 by
+#: quantization alone, so they get 1e-2 (the writer re-quantizes from unit values anyway).
+FLOAT_UNIT_TOL = 1e-4
+QUANTIZED_UNIT_TOL = 1e-2
+
+
+def unit_tolerance(ch: RotationChannel) -> float:
+    """The non-unit tolerance for ``ch``'s storage (``meta["non_unit_tol"]`` overrides)."""
+    if "non_unit_tol" in ch.meta:
+        return float(ch.meta["non_unit_tol"])
+    if ch.meta.get("normalized") or ch.meta.get("precision") == "half":
+        return QUANTIZED_UNIT_TOL
+    return FLOAT_UNIT_TOL
+
+
 def inspect_channel(ch: RotationChannel) -> ChannelReport:
     """Problems of ``ch`` as a report (nothing is changed, nothing raised)."""
     if ch.is_quat:
-        problems = core.diagnose_quats(ch.times, ch.values, ch.target)
+        problems = core.diagnose_quats(ch.times, ch.values, ch.target,
+                                       non_unit_tol=unit_tolerance(ch))
     else:
         problems = core.diagnose_euler(ch.times, ch.values, ch.order, ch.target)
     return ChannelReport(
@@ -95,7 +113,7 @@ def _clean_quat(ch: RotationChannel, opts: CleanOptions, report: ChannelReport):
     nu = _problem(report, NON_UNIT)
     if opts.normalize and nu is not None:
         norms = np.linalg.norm(q, axis=1)
-        idx = core.check_quats(q)["non_unit"]
+        idx = core.check_quats(q, unit_tolerance(ch))["non_unit"]
         q = q.copy()
         q[idx] /= norms[idx, None]
         changed[idx] = True

@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -53,7 +54,7 @@ class ChannelReport:
 
     def to_dict(self) -> dict[str, Any]:
         counts = self.counts()
-        first = {p.code: [float(t) for t in p.first_times] for p in self.problems}
+        first = {p.code: p.to_dict()["first_times"] for p in self.problems}
         return {
             "target": self.target,
             "representation": self.representation,
@@ -62,7 +63,8 @@ class ChannelReport:
             "keys": self.keys_in,
             "keys_in": self.keys_in,
             "keys_out": self.keys_out,
-            "time_range": list(self.time_range) if self.time_range else None,
+            "time_range": ([t if math.isfinite(t) else None for t in self.time_range]
+                           if self.time_range else None),
             "sign_flips": counts["sign_flips"],
             "euler_jumps": counts["euler_jumps"],
             "non_unit": counts["non_unit"],
@@ -133,4 +135,4 @@ class FileReport:
         }
 
     def to_json(self, **kw) -> str:
-        return json.dumps(self.to_dict(), **kw)
+        return json.dumps(self.to_dict(), allow_nan=False, **kw)

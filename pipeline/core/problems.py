@@ -5,6 +5,7 @@ Problems found in an asset are *reported*, not raised. Codes are a contract: too
 from __future__ import annotations
 
 from dataclasses import dataclass, field, asdict
+import math
 from typing import Any
 
 # codes (stable)
@@ -45,7 +46,8 @@ class Problem:
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        d["first_times"] = [float(t) for t in self.first_times]
+        # NaN/inf are not JSON: a non-finite key time is reported as null
+        d["first_times"] = [float(t) if math.isfinite(t) else None for t in self.first_times]
         d["first_indices"] = [int(i) for i in self.first_indices]
         return d
 
