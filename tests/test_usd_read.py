@@ -249,3 +249,15 @@ def test_skel_ragged_samples_raise(tmp_path, capfd):
         usd.read(p)
     assert "sample 1" in str(ei.value)
     _assert_clean_error(ei.value, p, capfd)
+
+
+def test_blocked_samples_are_reported_not_read(tmp_path):
+    p = tmp_path / "t.usda"
+    p.write_text('#usda 1.0\ndef Xform "A"\n{\n    float3 xformOp:rotateXYZ.timeSamples = {\n'
+                 '        0: (0, 0, 0),\n        1: None,\n    }\n'
+                 '    uniform token[] xformOpOrder = ["xformOp:rotateXYZ"]\n}\n')
+    asset = usd.read(p)
+    assert asset.channels == []
+    (w,) = asset.warnings
+    assert w.code == "unsupported" and "block" in w.message
+    assert w.target == "</A.xformOp:rotateXYZ>"

@@ -192,13 +192,13 @@ def _channels_of(attr: Usd.Attribute, op: str, tcps: float, interpolation: str,
     if where is None:                               # pragma: no cover - resolve info said so
         return []
     layer_times, values = read_time_samples(where.spec)
-    if any(isinstance(v, Sdf.ValueBlock) for v in values):
-        warnings.append(_unsupported(target, len(values), "time samples contain value "
-                                     "blocks; not handled"))
-        return []
     try:
         raw = samples_to_numpy(values, vtype)
     except (TypeError, ValueError, RuntimeError) as exc:
+        if any(isinstance(v, Sdf.ValueBlock) for v in values):
+            warnings.append(_unsupported(target, len(values), "time samples contain value "
+                                         "blocks; not handled"))
+            return []
         raise ChannelDataError(f"time samples of type {vtype.type_name} cannot be read: "
                                f"{' '.join(str(exc).split())}", path=path, target=target)
     stage_times = to_stage_time(layer_times, where.offset)
@@ -239,7 +239,7 @@ class _Edit:
     src: SampleSource
     stage_times: np.ndarray       # time codes
     layer_times: np.ndarray       # time codes in the source layer
-    values: list                  # ready for Sdf.Layer.SetTimeSample
+    values: object                # sequence ready for Sdf.Layer.SetTimeSample
 
     @property
     def type_name(self) -> str:

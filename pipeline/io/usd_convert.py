@@ -112,13 +112,14 @@ def samples_to_numpy(values: list, vtype: ValueType) -> np.ndarray:
     return np.stack(arrays)
 
 
-def numpy_to_samples(raw: np.ndarray, vtype: ValueType) -> list:
-    """Inverse of :func:`samples_to_numpy`: values ready for ``Sdf.Layer.SetTimeSample``,
-    rounded to the attribute's precision."""
+def numpy_to_samples(raw: np.ndarray, vtype: ValueType):
+    """Inverse of :func:`samples_to_numpy`: a sequence of values ready for
+    ``Sdf.Layer.SetTimeSample``, rounded to the attribute's precision (for vec3/quat ops a
+    Vt array, whose elements are made one at a time while iterating: cheaper than a list)."""
     cast = np.ascontiguousarray(raw, dtype=vtype.dtype)
     if vtype.kind == "scalar":
         return cast[:, 0].astype(np.float64).tolist()
     if vtype.kind in ("vec3", "quat"):
-        return list(vtype.vt_array.FromNumpy(cast))
+        return vtype.vt_array.FromNumpy(cast)
     cls = vtype.vt_array
     return [cls.FromNumpy(cast[i]) for i in range(cast.shape[0])]

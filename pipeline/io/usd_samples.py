@@ -79,7 +79,7 @@ def ensure_attribute_spec(layer: Sdf.Layer, path: Sdf.Path, type_name: str) -> S
 
 
 def author_time_samples(layer: Sdf.Layer, path: Sdf.Path, type_name: str,
-                        layer_times: np.ndarray, values: list) -> None:
+                        layer_times: np.ndarray, values) -> None:
     """Replace the time samples of the attribute at ``path`` in ``layer`` (created if needed)."""
     ensure_attribute_spec(layer, path, type_name)
     times = np.asarray(layer_times, dtype=np.float64).tolist()
