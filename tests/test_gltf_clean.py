@@ -187,12 +187,20 @@ def test_ambiguous_180_reported_not_guessed(tmp_path):
                                   gltf.read(src).channels[0].values)
 
 
-def test_nothing_to_fix_writes_an_equivalent_file(tmp_path):
-    src = copy_sample("SimpleSkin", tmp_path)
-    out = tmp_path / "out.gltf"
+@pytest.mark.parametrize("name", ["blender_03_skinned_cylinder", "opensim_double_pendulum",
+                                  "RiggedSimple"])
+def test_nothing_to_fix_writes_an_equivalent_file(name, tmp_path):
+    src = copy_sample(name, tmp_path)
+    out = tmp_path / "out" / src.name
+    out.parent.mkdir()
     report = pipeline.clean_file(src, out)
     assert report.summary["channels_changed"] == 0
-    assert load_doc(src) == load_doc(out)
+    da, db = load_doc(src), load_doc(out)
+    for d in (da, db):
+        for buf in d.get("buffers", []):
+            if not buf.get("uri", "data:").startswith("data:"):
+                buf.pop("uri")   # the external .bin is named after the output
+    assert da == db
 
 
 def _with_bad_key(tmp_path, value):
