@@ -315,3 +315,17 @@ def test_uniform_grid_errors():
         uniform_grid(1, 0, 30)
     with pytest.raises(ValueError, match="finite"):
         uniform_grid(0, np.inf, 30)
+
+
+def test_samplers_survive_repeated_keys_and_180_degree_steps():
+    t = np.arange(6, dtype=float)
+    q = np.array([[0, 0, 0, 1.0], [0, 0, 0, 1.0], [1.0, 0, 0, 0], [1.0, 0, 0, 0],
+                  [0, 1.0, 0, 0], [0, 0, 0, -1.0]])   # holds, exact 180 deg steps
+    nt = np.linspace(-1, 7, 401)
+    for f in (sample_slerp, sample_bezier):
+        out = f(t, q, nt)
+        assert np.all(np.isfinite(out))
+        np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0, atol=1e-14)
+        assert_same_rotation(f(t, q, t), q, 1e-12)
+    assert sample_bezier(t, q, np.zeros(0)).shape == (0, 4)
+    assert sample_slerp(t, q, np.zeros((0, 3))).shape == (0, 3, 4)

@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from .quat import _TINY, _slerp_basis, as_quats, fix_sign_flips, normalize
+from .quat import _TINY, as_quats, fix_sign_flips, normalize
 
 __all__ = ["sample_slerp", "sample_bezier", "sample_step", "sample_cubicspline", "uniform_grid"]
 
@@ -116,13 +116,14 @@ def sample_slerp(times, quats, new_times) -> np.ndarray:
     nt = _check_new_times(new_times)
     if t.shape[0] == 1:
         return _constant(q[0], nt)
-    r, w = _slerp_basis(q[:-1], q[1:])
+    qt = np.ascontiguousarray(q.T)
+    r, w = _cm_basis(qt[:, :-1], qt[:, 1:])
     # table rows: t_i, arc rate w_i / dt_i, p (4), r (4)
     tab = np.empty((10, t.shape[0] - 1))
     tab[0] = t[:-1]
     np.divide(w, np.diff(t), out=tab[1])
-    tab[2:6] = q[:-1].T
-    tab[6:10] = r.T
+    tab[2:6] = qt[:, :-1]
+    tab[6:10] = r
 
     def kernel(tc, idx):
         g = np.take(tab, idx, axis=1)
