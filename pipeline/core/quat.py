@@ -193,16 +193,3 @@ def _slerp_unit(p, q, c, u):
     uw = u * w
     return p * np.cos(uw)[..., None] + r * (np.sin(uw) / np.maximum(s, _TINY))[..., None]
 
-
-def _slerp_basis(p, q):
-    """Per-pair great-circle frame ``(r, w)`` with ``slerp(p, q, u) = p cos(u w) + r sin(u w)``.
-
-    ``p``, ``q`` unit (N, 4), no sign handling; ``r`` is the unit tangent at ``p`` toward ``q``
-    (zero when ``p == q``), ``w`` the arc length in [0, pi].
-    """
-    c = np.einsum("ij,ij->i", p, q)
-    r = q - c[:, None] * p
-    s = np.sqrt(np.einsum("ij,ij->i", r, r))
-    w = np.arctan2(s, c)
-    r /= np.maximum(s, _TINY)[:, None]
-    return r, w
