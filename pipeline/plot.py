@@ -256,6 +256,8 @@ def plot_file(src, dst, *, targets: Sequence[str] | None = None,
         raise OutputExistsError("output exists; pass --overwrite to replace it", path=dst)
     asset = read(src)
     before = list(asset.channels)
+    if str(dst.parent):
+        dst.parent.mkdir(parents=True, exist_ok=True)
     report = clean(asset, opts)
     report.input = str(src)
     try:

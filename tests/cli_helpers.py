@@ -23,8 +23,8 @@ import cli  # noqa: E402
 USD_FLIP = SAMPLES / "usd" / "AnimatedTriangle" / "AnimatedTriangle.usdz"
 #: real USDA with two rotateY ops (Euler, single axis)
 USD_EULER = SAMPLES / "usd" / "HWFaceCulling" / "testHWFaceCulling.usda"
-#: real glTF, nothing to fix
-GLTF_CLEAN = SAMPLES / "gltf" / "SimpleSkin" / "SimpleSkin.gltf"
+#: real glTF (opensim double pendulum, data-URI buffers), nothing to fix
+GLTF_CLEAN = SAMPLES / "gltf" / "opensim_double_pendulum" / "double_pendulum.gltf"
 #: real glTF with one ~180 degree step (ambiguous: a warning, nothing clean can fix)
 GLTF_AMBIGUOUS = SAMPLES / "gltf" / "BoxAnimated" / "BoxAnimated.gltf"
 #: real glTF that is invalid glTF 2.0 (channel target uses the legacy key "id")

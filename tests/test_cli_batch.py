@@ -27,7 +27,7 @@ def _tree(root: Path):
 def test_discover_walks_sorted_filters_suffixes_and_hidden(tmp_path):
     root = _tree(tmp_path / "in")
     found = [rel.as_posix() for _, _, rel in batch.discover([root])]
-    assert found == ["a_chain.glb", "z_chain.glb", "gltf/SimpleSkin.gltf",
+    assert found == ["a_chain.glb", "z_chain.glb", "gltf/double_pendulum.gltf",
                      "usd/AnimatedTriangle.usdz", "usd/euler/testHWFaceCulling.usda"]
     only = [rel.as_posix() for _, _, rel in batch.discover([root], glob="*.glb")]
     assert only == ["a_chain.glb", "z_chain.glb"]
@@ -149,4 +149,4 @@ def test_inspect_and_check_accept_folders_and_jobs(tmp_path):
     assert [without_timing(d) for d in json_lines(r1.stdout)] == \
         [without_timing(d) for d in json_lines(r2.stdout)]
     assert run("check", root, "-j", "2").exit_code == 1
-    assert run("check", root, "--glob", "SimpleSkin.gltf").exit_code == 0
+    assert run("check", root, "--glob", "double_pendulum.gltf").exit_code == 0
