@@ -5,7 +5,8 @@
 Two assets: PRIMS prims x SAMPLES samples of ``xformOp:rotateXYZ`` (wrapped, with jumps), and
 the same as one SkelAnimation of PRIMS joints. For each, rotclean's end-to-end clean
 (read -> clean -> write .usdc) is timed against a naive peer measured in the same run:
-``Usd.Attribute.Get`` per sample, the same numpy cleaning, ``Usd.Attribute.Set`` per sample.
+``Usd.Attribute.Get`` per sample, the same cleaning (``clean_channel``), ``Usd.Attribute.Set``
+per sample, export. Only the I/O differs.
 """
 from __future__ import annotations
 
@@ -21,7 +22,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt  # noqa: E402
 
-from pipeline import api, core  # noqa: E402
+from pipeline import api  # noqa: E402
+from pipeline.clean import clean_channel  # noqa: E402
+from pipeline.model import RotationChannel  # noqa: E402
 
 
 def make_xform_asset(path: Path, prims: int, n: int, rng) -> None:
@@ -68,7 +71,9 @@ def naive_xform(src: Path, dst: Path) -> None:
             continue
         times = attr.GetTimeSamples()
         vals = np.radians(np.array([list(attr.Get(t)) for t in times], dtype=np.float64))
-        fixed = np.degrees(core.unroll_euler(vals, "xyz"))
+        ch = RotationChannel(str(attr.GetPath()), np.array(times) / 24.0, vals,
+                             representation="euler", order="xyz")
+        fixed = np.degrees(clean_channel(ch)[0].values)
         for t, v in zip(times, fixed):
             attr.Set(Gf.Vec3f(*map(float, v)), t)
     stage.GetRootLayer().Export(str(dst))
@@ -80,7 +85,8 @@ def naive_skel(src: Path, dst: Path) -> None:
     times = attr.GetTimeSamples()
     q = np.stack([np.array(attr.Get(t), dtype=np.float64) for t in times])
     for j in range(q.shape[1]):
-        q[:, j] = core.fix_sign_flips(q[:, j])
+        ch = RotationChannel(f"j{j}", np.array(times) / 24.0, q[:, j])
+        q[:, j] = clean_channel(ch)[0].values
     for t, v in zip(times, q):
         attr.Set(Vt.QuatfArray([Gf.Quatf(float(w), float(x), float(y), float(z))
                                 for x, y, z, w in v]), t)
