@@ -306,3 +306,16 @@ def test_batch_output_has_no_progress_bar_when_not_a_terminal(tmp_path):
     assert "cleaning" not in res.stderr and "#" not in res.stderr
     m = SUMMARY.search(res.stderr)
     assert m and m.group(1) == "3" and m.group(2) == "9" and m.group(5) == "0"
+
+
+def test_outputs_get_normal_permissions_not_mkstemp_private(tmp_path):
+    import os
+    src = flipped_glb(tmp_path / "chain.glb")
+    out = tmp_path / "o.glb"
+    assert run("clean", src, "-o", out).exit_code == 0
+    mask = os.umask(0)
+    os.umask(mask)
+    assert os.stat(out).st_mode & 0o777 == 0o666 & ~mask
+    os.chmod(out, 0o640)
+    assert run("clean", src, "-o", out, "--overwrite").exit_code == 0
+    assert os.stat(out).st_mode & 0o777 == 0o640   # a replaced file keeps its mode

@@ -35,6 +35,17 @@ def temp_path_for(dst: Path) -> Path:
     return Path(name)
 
 
+def _final_mode(dst: Path) -> int:
+    """Permissions for a new output: the existing file's when replacing one, else what
+    ``open()`` would give (0o666 minus the umask), not mkstemp's private 0o600."""
+    try:
+        return os.stat(dst).st_mode & 0o7777
+    except OSError:
+        mask = os.umask(0)
+        os.umask(mask)
+        return 0o666 & ~mask
+
+
 def _fsync(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
@@ -67,8 +78,9 @@ def atomic_outputs(dsts: list[Path], *, overwrite: bool = False) -> Iterator[lis
             raise _oserror(exc, dsts[len(tmps)]) from exc
         yield tmps
         try:
-            for t in tmps:
+            for t, d in zip(tmps, dsts):
                 _fsync(t)
+                os.chmod(t, _final_mode(d))
             for t, d in zip(tmps, dsts):
                 os.replace(t, d)
             with contextlib.suppress(OSError):
