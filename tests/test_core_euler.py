@@ -409,3 +409,12 @@ def test_gimbal_tol_gives_canonical_values_for_float32_data(rng):
     loose = euler_from_quat(q32, "XYZ", gimbal_tol=1e-3)
     assert np.all(loose[:, 2] == 0.0) and np.allclose(loose[:, 1], np.pi / 2)
     assert_same_rotation(quat_from_euler(loose, "XYZ"), q32, atol=1e-5)
+
+
+@pytest.mark.parametrize("order", ["xyz", "zyx"])
+def test_unroll_keeps_continuous_spin_through_and_ending_at_lock(order):
+    """A steady +30 deg/frame spin on all axes (the dancing-cubes asset) passes y = 90 deg
+    and ends there: it is continuous as authored, so nothing may change."""
+    ang = np.deg2rad(np.repeat(np.arange(240.0, 811.0, 30.0)[:, None], 3, axis=1))
+    out = unroll_euler(ang, order)
+    np.testing.assert_array_equal(out, ang)

@@ -306,7 +306,9 @@ def unroll_euler(angles, order: str, *, degrees: bool = False,
        is moved from its value before the stretch to its value after it in proportion to the
        accumulated ``|d sigma|``, which minimizes the stretch's L1 variation
        (``|da| + |dc| = max(|d sigma|, |d u|)``). With one neighbour, ``u`` is held. Stretches
-       touching a different lock are left as they are.
+       touching a different lock are left as they are, and so are stretches at a track end
+       through which no component steps by more than 45 degrees (continuous authored motion
+       is not re-split on a guess).
 
     A re-split can make the other solution cheaper for the sample after a stretch, so tracks
     with lock stretches repeat passes 1-3 (at most ``_MAX_ROUNDS``) until nothing changes; each
@@ -377,6 +379,16 @@ def _resplit_locks(z, order, symmetric, half, tol):
     prev_cls = np.r_[-1, run_cls[:-1]]                   # -1: no neighbour
     next_cls = np.r_[run_cls[1:], -1]
     keep = (run_cls > 0) & (prev_cls <= 0) & (next_cls <= 0)
+    # A stretch at a track end has one neighbour, so its split is a guess (u held): there,
+    # only re-split when some step into or through it moves a component by more than 45
+    # degrees (what a converter's arbitrary split at lock produces). Authored motion that is
+    # already continuous up to the end (e.g. a steady spin ending at y = 90 deg) is kept.
+    one_sided = (prev_cls < 0) | (next_cls < 0)
+    big = np.abs(np.diff(z, axis=0)).max(axis=1) > 0.25 * half
+    cbig = np.r_[0, np.cumsum(big)]
+    lo = np.maximum(starts - 1, 0)
+    hi = np.minimum(np.r_[starts[1:], n], n - 1)
+    keep &= ~one_sided | ((cbig[hi] - cbig[lo]) > 0)
     if not np.any(keep):
         return z, False
     starts, ends, run_cls = starts[keep], ends[keep], run_cls[keep]
