@@ -44,10 +44,10 @@ def _time_range(ch: RotationChannel):
 
 
 #: |norm - 1| above which a key counts as non-unit, by storage. Float storage is exact to
-#: ~1e-7, so 1e-4 flags real exporter bugs (and stays below the Khronos validator's 0.00769);
+#: ~1e-7, so 1e-3 flags real exporter bugs (text-rounded exports are off by ~2e-4) (and stays below the Khronos validator's 0.00769);
 #: normalized 8/16-bit integers and half floats are off by up to ~0.008 / ~0.001 by
 #: quantization alone, so they get 1e-2 (the writer re-quantizes from unit values anyway).
-FLOAT_UNIT_TOL = 1e-4
+FLOAT_UNIT_TOL = 1e-3
 QUANTIZED_UNIT_TOL = 1e-2
 
 
@@ -119,21 +119,31 @@ def _clean_quat(ch: RotationChannel, opts: CleanOptions, report: ChannelReport):
         changed[idx] = True
         report.non_unit_fixed = int(len(idx))
     in_t, out_t = ch.in_tangents, ch.out_tangents
-    if opts.fix_flips and ch.num_keys > 1:
+    flips = _problem(report, SIGN_FLIPS)
+    if opts.fix_flips and flips is not None:
         amb = _problem(report, AMBIGUOUS_180)
-        amb_idx = np.asarray(core.find_ambiguous_180(q), dtype=np.intp) if amb else np.empty(0, np.intp)
+        amb_idx = (np.asarray(core.find_ambiguous_180(q), dtype=np.intp) if amb
+                   else np.empty(0, np.intp))
         fixed = _fix_flips_keep_ambiguous(q, amb_idx)
         neg = np.signbit(np.einsum("ij,ij->i", fixed, q))  # keys whose sign was changed
-        if neg.any():
+        if ch.interpolation == CUBICSPLINE:
             sign = np.where(neg, -1.0, 1.0)[:, None]
-            if ch.interpolation == CUBICSPLINE:
-                in_t, out_t = in_t * sign, out_t * sign
-            changed |= neg
-            flips = core.find_sign_flips(fixed)
-            before = core.find_sign_flips(q)
-            report.sign_flips_fixed = int(len(before) - len(flips))
-            q = fixed
+            in_t, out_t = in_t * sign, out_t * sign
+        changed |= neg
+        # every non-ambiguous negative step is fixed (ambiguous ones are not flips)
+        report.sign_flips_fixed = int(flips.count)
+        q = fixed
     return q, in_t, out_t, changed
+
+
+def snap_to_keys(grid: np.ndarray, times: np.ndarray, fps: float) -> np.ndarray:
+    """Grid points within rounding of a key time become that key time exactly, so a key
+    stored as float32 (e.g. 1/3 s) is not missed by a STEP hold one frame late."""
+    j = np.clip(np.searchsorted(times, grid), 1, len(times) - 1)
+    lo, hi = times[j - 1], times[j]
+    near = np.where(np.abs(grid - lo) <= np.abs(hi - grid), lo, hi)
+    tol = np.minimum(1e-6 * np.maximum(1.0, np.abs(grid)), 0.25 / fps)
+    return np.where(np.abs(grid - near) <= tol, near, grid)
 
 
 def _resample(ch: RotationChannel, q: np.ndarray, in_t, out_t, opts: CleanOptions,
@@ -141,7 +151,7 @@ def _resample(ch: RotationChannel, q: np.ndarray, in_t, out_t, opts: CleanOption
     """Sample the (cleaned) quaternion curve on the uniform grid. Returns (times, quats, interp)."""
     fps = opts.fps or default_fps or ch.meta.get("default_fps") or FALLBACK_FPS
     t = ch.times
-    grid = core.uniform_grid(float(t[0]), float(t[-1]), float(fps))
+    grid = snap_to_keys(core.uniform_grid(float(t[0]), float(t[-1]), float(fps)), t, float(fps))
     if ch.interpolation == STEP and opts.step == "hold":
         return grid, core.sample_step(t, q, grid), STEP
     if ch.interpolation == CUBICSPLINE:

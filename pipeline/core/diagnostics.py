@@ -39,13 +39,25 @@ def _as_quats(quats) -> np.ndarray:
     return q
 
 
+def _analyze(q):
+    """One pass over a track: (finite keys, norms (NaN where non-finite), normalized step dots
+    (N-1,), NaN where either key is non-finite or zero). Two einsums, no normalized copy."""
+    finite = np.isfinite(q).all(axis=1)
+    with np.errstate(invalid="ignore", over="ignore"):
+        norm = np.sqrt(np.einsum("ij,ij->i", q, q))
+    norm[~finite] = np.nan
+    valid = finite & (norm >= ZERO_NORM)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        raw = np.einsum("ij,ij->i", q[:-1], q[1:])
+        inv = np.where(valid, 1.0 / norm, np.nan)
+        raw *= inv[:-1]
+        raw *= inv[1:]
+    return finite, norm, raw
+
+
 def _step_dots(q):
     """Normalized dots of consecutive keys (N-1,), NaN where either key is non-finite or zero."""
-    norm = np.linalg.norm(q, axis=1)
-    valid = np.isfinite(q).all(axis=1) & (norm >= ZERO_NORM)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        n = q / np.where(valid, norm, np.nan)[:, None]
-    return np.einsum("ij,ij->i", n[:-1], n[1:])
+    return _analyze(q)[2]
 
 
 def find_ambiguous_180(quats, tol: float = AMBIGUOUS_TOL) -> np.ndarray:
@@ -73,9 +85,15 @@ def check_quats(quats, tol: float = NON_UNIT_TOL) -> dict[str, np.ndarray]:
     """
     q = _as_quats(quats)
     finite = np.isfinite(q).all(axis=1)
-    norm = np.where(finite, np.linalg.norm(np.where(finite[:, None], q, 0.0), axis=1), np.nan)
+    with np.errstate(invalid="ignore", over="ignore"):
+        norm = np.sqrt(np.einsum("ij,ij->i", q, q))
+    return _key_classes(finite, norm, tol)
+
+
+def _key_classes(finite, norm, tol):
     zero = finite & (norm < ZERO_NORM)
-    non_unit = finite & ~zero & (np.abs(norm - 1.0) > tol)
+    with np.errstate(invalid="ignore"):
+        non_unit = finite & ~zero & (np.abs(norm - 1.0) > tol)
     return {"nan": np.flatnonzero(~finite), "zero": np.flatnonzero(zero),
             "non_unit": np.flatnonzero(non_unit)}
 
@@ -146,8 +164,9 @@ def diagnose_quats(times, quats, target: str, *, non_unit_tol: float = NON_UNIT_
     """
     q = _as_quats(quats)
     nan_t, non_inc = _time_problems(times, target, q.shape[0])
-    bad = check_quats(q, non_unit_tol)
-    nan_keys = np.flatnonzero(nan_t | ~np.isfinite(q).all(axis=1))
+    finite, norm, d = _analyze(q)
+    bad = _key_classes(finite, norm, non_unit_tol)
+    nan_keys = np.flatnonzero(nan_t | ~finite)
     out = []
     if nan_keys.size:
         out.append(_problem(P.NAN_VALUES, target, nan_keys, times, P.ERROR, False,
@@ -161,11 +180,12 @@ def diagnose_quats(times, quats, target: str, *, non_unit_tol: float = NON_UNIT_
     if bad["non_unit"].size:
         out.append(_problem(P.NON_UNIT, target, bad["non_unit"], times, P.WARNING, True,
                             f"keys with |norm - 1| > {non_unit_tol:g}"))
-    amb = find_ambiguous_180(q, ambiguous_tol)
+    with np.errstate(invalid="ignore"):
+        amb = np.flatnonzero(np.abs(d) < ambiguous_tol) + 1
+        flips = np.flatnonzero(d <= -ambiguous_tol) + 1
     if amb.size:
         out.append(_problem(P.AMBIGUOUS_180, target, amb, times, P.WARNING, False,
                             "steps of ~180 deg: the shortest path is undefined"))
-    flips = find_sign_flips(q, ambiguous_tol=ambiguous_tol)
     if flips.size:
         out.append(_problem(P.SIGN_FLIPS, target, flips, times, P.WARNING, True,
                             "steps with negative quaternion dot (long way round)"))
