@@ -56,16 +56,15 @@ def test_sample_slerp_hits_keys_and_clamps(rng):
     assert np.all(quat_dot(dense[1:], dense[:-1]) > 0)
 
 
-def test_sample_slerp_shapes_order_and_chunks(rng, monkeypatch):
+def test_sample_slerp_shapes_and_order(rng):
     t, q = track(rng, 40)
     nt = rng.uniform(t[0] - 1, t[-1] + 1, 1000)   # unsorted
     ref = sample_slerp(t, q, np.sort(nt))
     got = sample_slerp(t, q, nt)
-    np.testing.assert_array_equal(got[np.argsort(nt, kind="stable")], ref)
+    np.testing.assert_allclose(got[np.argsort(nt, kind="stable")], ref, atol=1e-15)
     assert sample_slerp(t, q, nt.reshape(10, 100)).shape == (10, 100, 4)
+    np.testing.assert_array_equal(sample_slerp(t, q, nt.reshape(10, 100)), got.reshape(10, 100, 4))
     assert sample_slerp(t, q, 0.5).shape == (4,)
-    monkeypatch.setattr(sampling, "_CHUNK", 13)
-    np.testing.assert_array_equal(sample_slerp(t, q, nt), got)
 
 
 def test_sample_slerp_one_key():
@@ -189,17 +188,31 @@ def test_bezier_sign_fixes_its_input(rng):
     assert np.all(quat_dot(dense[1:], dense[:-1]) > 0)
 
 
-def test_bezier_chunking_and_one_key(rng, monkeypatch):
-    t, q = track(rng, 200)
-    nt = rng.uniform(t[0], t[-1], 3000)
-    ref = sample_bezier(t, q, nt)
-    monkeypatch.setattr(sampling, "_CHUNK", 16)
-    small = sampling._bezier_table(t, fix_sign_flips(normalize(q)), chunk=5)
-    big = sampling._bezier_table(t, fix_sign_flips(normalize(q)), chunk=1 << 20)
-    np.testing.assert_allclose(small, big, atol=1e-15)
-    np.testing.assert_allclose(sample_bezier(t, q, nt), ref, atol=1e-15)
+def test_bezier_one_key():
     out = sample_bezier([2.0], [[0, 0, 1.0, 0]], [0.0, 5.0])
     np.testing.assert_array_equal(out, [[0, 0, 1.0, 0], [0, 0, 1.0, 0]])
+
+
+@pytest.mark.parametrize("sampler", ["slerp", "bezier", "cubic"])
+def test_chunking_does_not_change_results(rng, monkeypatch, sampler):
+    t, q = track(rng, 300)
+    tang_in, tang_out = rng.normal(size=(2, 300, 4))
+    f = {"slerp": lambda x: sample_slerp(t, q, x),
+         "bezier": lambda x: sample_bezier(t, q, x),
+         "cubic": lambda x: sample_cubicspline(t, tang_in, q, tang_out, x)}[sampler]
+    grid = np.linspace(t[0] - 1, t[-1] + 1, 4001)      # sorted: key-chunked path
+    grid = np.concatenate([grid[:2000], np.repeat(t[150], 7), grid[2000:]])  # ties at a key
+    grid.sort()
+    shuffled = rng.permutation(grid)                   # unsorted: whole-table path
+    ref_sorted, ref_shuffled = f(grid), f(shuffled)
+    order = np.argsort(shuffled, kind="stable")
+    np.testing.assert_allclose(ref_shuffled[order], ref_sorted, atol=1e-15)
+    monkeypatch.setattr(sampling, "_CHUNK", 16)
+    monkeypatch.setattr(sampling, "_KEY_CHUNK", 7)
+    np.testing.assert_allclose(f(grid), ref_sorted, atol=1e-15)
+    np.testing.assert_allclose(f(shuffled), ref_shuffled, atol=1e-15)
+    sparse = grid[::500]                                # most key chunks have no sample
+    np.testing.assert_allclose(f(sparse), ref_sorted[::500], atol=1e-15)
 
 
 # ----------------------------------------------------------------------------- step / cubic

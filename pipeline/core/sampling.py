@@ -25,6 +25,8 @@ __all__ = ["sample_slerp", "sample_bezier", "sample_step", "sample_cubicspline",
 
 #: samples per evaluation chunk
 _CHUNK = 1 << 14
+#: segments per table chunk when the samples are sorted
+_KEY_CHUNK = 1 << 12
 
 
 # ----------------------------------------------------------------------------- validation
@@ -89,14 +91,51 @@ def _segments(t, tc):
     return idx
 
 
-def _run(t, nt, k, kernel, chunk=_CHUNK):
-    """Evaluate ``kernel(tc, idx) -> (k, m)`` over ``nt`` in chunks; returns ``nt.shape + (k,)``."""
+def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
+    """Evaluate a piecewise sampler over ``nt``; returns ``nt.shape + (k,)``.
+
+    ``build(s, e)`` returns the component-major table (rows, e - s) of segments ``s..e-1``;
+    ``kernel(tc, idx, tab) -> (k, m)`` evaluates clamped times ``tc`` in segments ``idx``
+    (columns of ``tab``).
+
+    Sorted samples (the usual grid) are evaluated key chunk by key chunk: the table of
+    ``key_chunk`` segments is built, the samples falling in them are evaluated, and the
+    table is dropped, so it stays in cache and segments without samples cost nothing.
+    Unsorted samples get the whole table, then chunks of ``chunk`` samples.
+    """
+    chunk = chunk or _CHUNK
+    key_chunk = key_chunk or _KEY_CHUNK
     flat = nt.reshape(-1)
-    out = np.empty((flat.shape[0], k))
+    m = flat.shape[0]
+    out = np.empty((m, k))
     lo, hi = t[0], t[-1]
-    for s in range(0, flat.shape[0], chunk):
-        tc = np.clip(flat[s:s + chunk], lo, hi)
-        out[s:s + chunk] = kernel(tc, _segments(t, tc)).T
+    nseg = t.shape[0] - 1
+    if m == 0:
+        return out.reshape(nt.shape + (k,))
+    if m > 1 and not (flat[1:] >= flat[:-1]).all():
+        tab = build(0, nseg)
+        for i in range(0, m, chunk):
+            tc = np.clip(flat[i:i + chunk], lo, hi)
+            out[i:i + chunk] = kernel(tc, _segments(t, tc), tab).T
+        return out.reshape(nt.shape + (k,))
+    starts = np.arange(0, nseg, key_chunk)
+    # sample split points: segment chunk [s, e) takes t[s] <= tc < t[e] (clamped ends included)
+    cuts = np.searchsorted(flat, t[starts[1:]], side="left")
+    cuts = np.concatenate([[0], cuts, [m]])
+    for j, s in enumerate(starts):
+        i0, i1 = int(cuts[j]), int(cuts[j + 1])
+        if i0 == i1:
+            continue
+        e = min(s + key_chunk, nseg)
+        tab = build(s, e)
+        tk = t[s:e + 1]
+        for i in range(i0, i1, chunk):
+            i2 = min(i + chunk, i1)
+            tc = np.clip(flat[i:i2], lo, hi)
+            idx = np.searchsorted(tk, tc, side="right")
+            idx -= 1
+            np.clip(idx, 0, e - s - 1, out=idx)
+            out[i:i2] = kernel(tc, idx, tab).T
     return out.reshape(nt.shape + (k,))
 
 
@@ -117,20 +156,23 @@ def sample_slerp(times, quats, new_times) -> np.ndarray:
     if t.shape[0] == 1:
         return _constant(q[0], nt)
     qt = np.ascontiguousarray(q.T)
-    r, w = _cm_basis(qt[:, :-1], qt[:, 1:])
-    # table rows: t_i, arc rate w_i / dt_i, p (4), r (4)
-    tab = np.empty((10, t.shape[0] - 1))
-    tab[0] = t[:-1]
-    np.divide(w, np.diff(t), out=tab[1])
-    tab[2:6] = qt[:, :-1]
-    tab[6:10] = r
 
-    def kernel(tc, idx):
+    def build(s, e):
+        # rows: t_i, arc rate w_i / dt_i, p (4), r (4)
+        tab = np.empty((10, e - s))
+        r, w = _cm_basis(qt[:, s:e], qt[:, s + 1:e + 1])
+        tab[0] = t[s:e]
+        np.divide(w, t[s + 1:e + 1] - t[s:e], out=tab[1])
+        tab[2:6] = qt[:, s:e]
+        tab[6:10] = r
+        return tab
+
+    def kernel(tc, idx, tab):
         g = np.take(tab, idx, axis=1)
         th = (tc - g[0]) * g[1]
         return g[2:6] * np.cos(th) + g[6:10] * np.sin(th)
 
-    return _run(t, nt, 4, kernel)
+    return _run(t, nt, 4, build, kernel)
 
 
 # ----------------------------------------------------------------------------- bezier
@@ -253,33 +295,29 @@ def bezier_control_points(times, quats):
     return a.T.copy(), b.T.copy()
 
 
-def _bezier_table(t, q, chunk=_CHUNK // 2):
-    """Component-major per-segment table of :func:`sample_bezier`, built in key chunks.
+def _bezier_table(t, qt, s, e):
+    """Component-major table of :func:`sample_bezier` for segments ``s..e-1``.
 
-    Rows: ``t_n``, ``1/dt_n``, the arc lengths ``w1, w2, w3`` of the first De Casteljau level
-    (``q_n -> a_n``, ``a_n -> b_{n+1}``, ``b_{n+1} -> q_{n+1}``), then the start point and unit
-    tangent ``(p, r)`` of each of those arcs (8 rows per arc). A chunk of segments ``s..e-1``
-    needs keys ``s-1..e+1`` (neighbours of its keys), so the end rule only ever applies at the
-    track's real ends.
+    ``qt``: the sign-fixed unit keys, component-major (4, N). Rows: ``t_n``, ``1/dt_n``, the arc
+    lengths ``w1, w2, w3`` of the first De Casteljau level (``q_n -> a_n``, ``a_n -> b_{n+1}``,
+    ``b_{n+1} -> q_{n+1}``), then the start point and unit tangent ``(p, r)`` of each of those
+    arcs (8 rows per arc). Segments ``s..e-1`` need keys ``s-1..e+1`` (the neighbours of their
+    keys), so the end rule only ever applies at the track's real ends.
     """
     n = t.shape[0]
-    qt = np.ascontiguousarray(q.T)
-    tab = np.empty((29, n - 1))
-    for s in range(0, n - 1, chunk):
-        e = min(s + chunk, n - 1)
-        lo, hi = max(s - 1, 0), min(e + 2, n)
-        a, b = _cm_control_points(t[lo:hi], qt[:, lo:hi])
-        i, j = s - lo, e - lo           # window columns of keys s and e
-        x0, x1, x2, x3 = qt[:, s:e], a[:, i:j], b[:, i + 1:j + 1], qt[:, s + 1:e + 1]
-        blk = tab[:, s:e]
-        blk[0] = t[s:e]
-        np.subtract(t[s + 1:e + 1], t[s:e], out=blk[1])
-        np.divide(1.0, blk[1], out=blk[1])
-        for k, (x, y) in enumerate(((x0, x1), (x1, x2), (x2, x3))):
-            r, w = _cm_basis(x, y)
-            blk[2 + k] = w
-            blk[5 + 8 * k:9 + 8 * k] = x
-            blk[9 + 8 * k:13 + 8 * k] = r
+    lo, hi = max(s - 1, 0), min(e + 2, n)
+    a, b = _cm_control_points(t[lo:hi], qt[:, lo:hi])
+    i, j = s - lo, e - lo           # window columns of keys s and e
+    x0, x1, x2, x3 = qt[:, s:e], a[:, i:j], b[:, i + 1:j + 1], qt[:, s + 1:e + 1]
+    tab = np.empty((29, e - s))
+    tab[0] = t[s:e]
+    np.subtract(t[s + 1:e + 1], t[s:e], out=tab[1])
+    np.divide(1.0, tab[1], out=tab[1])
+    for k, (x, y) in enumerate(((x0, x1), (x1, x2), (x2, x3))):
+        r, w = _cm_basis(x, y)
+        tab[2 + k] = w
+        tab[5 + 8 * k:9 + 8 * k] = x
+        tab[9 + 8 * k:13 + 8 * k] = r
     return tab
 
 
@@ -315,9 +353,9 @@ def sample_bezier(times, quats, new_times) -> np.ndarray:
     n = t.shape[0]
     if n == 1:
         return _constant(q[0], nt)
-    tab = _bezier_table(t, q)
+    qt = np.ascontiguousarray(q.T)
 
-    def kernel(tc, idx):
+    def kernel(tc, idx, tab):
         g = np.take(tab, idx, axis=1)      # fresh gathered copy: safe to work in place
         u = (tc - g[0]) * g[1]
         np.clip(u, 0.0, 1.0, out=u)
@@ -337,7 +375,7 @@ def sample_bezier(times, quats, new_times) -> np.ndarray:
         e = _gs_slerp(lv[1], lv[2], u, tmp)
         return _gs_slerp(d, e, u, tmp)
 
-    return _run(t, nt, 4, kernel, chunk=_CHUNK // 2)
+    return _run(t, nt, 4, lambda s, e: _bezier_table(t, qt, s, e), kernel, chunk=_CHUNK // 2)
 
 
 # ----------------------------------------------------------------------------- step / cubic
@@ -384,12 +422,13 @@ def sample_cubicspline(times, in_tangents, values, out_tangents, new_times, *,
     if n == 1:
         out = _constant(v[0], nt)
     else:
-        dt = np.diff(t)
-        # per segment: t_k, td, v_k, td*b_k, v_{k+1}, td*a_{k+1} (component-major)
-        tab = np.concatenate([t[None, :-1], dt[None], v[:-1].T, (b[:-1] * dt[:, None]).T,
-                              v[1:].T, (a[1:] * dt[:, None]).T])
+        def build(s, e):
+            # per segment: t_k, td, v_k, td*b_k, v_{k+1}, td*a_{k+1} (component-major)
+            dt = t[s + 1:e + 1] - t[s:e]
+            return np.concatenate([t[None, s:e], dt[None], v[s:e].T, b[s:e].T * dt,
+                                   v[s + 1:e + 1].T, a[s + 1:e + 1].T * dt])
 
-        def kernel(tc, idx):
+        def kernel(tc, idx, tab):
             g = np.take(tab, idx, axis=1)
             s = (tc - g[0]) / g[1]
             s2 = s * s
@@ -402,7 +441,7 @@ def sample_cubicspline(times, in_tangents, values, out_tangents, new_times, *,
             return (g[o:o + k] * h00 + g[o + k:o + 2 * k] * h10
                     + g[o + 2 * k:o + 3 * k] * h01 + g[o + 3 * k:o + 4 * k] * h11)
 
-        out = _run(t, nt, k, kernel)
+        out = _run(t, nt, k, build, kernel)
     if unit:
         out = normalize(out)
     return out
