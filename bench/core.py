@@ -25,6 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.core.quat import fix_sign_flips  # noqa: E402
+from pipeline.core import sampling  # noqa: E402
 from pipeline.core.sampling import sample_bezier, sample_slerp  # noqa: E402
 
 
@@ -124,13 +125,20 @@ def bench_bezier(nk, nsamples, repeat, rng):
     q = mocap_track(rng, nk, step=0.1)
     nt = np.linspace(t[0], t[-1], nsamples)
     ours, _ = best_of(lambda: sample_bezier(t, q, nt), repeat)
-    setup, _ = best_of(lambda: sample_bezier(t, q, nt[:1]), repeat)
     ts, _ = best_of(lambda: RotationSpline(t, Rotation.from_quat(q))(nt).as_quat(),
                     max(1, repeat // 2))
     line(f"sample_bezier {nk:,} keys -> {nsamples:,}", ours, nsamples, "samples",
          [("scipy RotationSpline (build + evaluate)", ts)])
-    print(f"      of which per-key setup {setup * 1e3:.1f} ms ({setup / nk * 1e9:.0f} ns/key), "
-          f"evaluation {(ours - setup) / nsamples * 1e9:.0f} ns/sample")
+    # where the time goes: key prep (normalize + sign fix), per-segment tables, evaluation
+    prep, (tt, qf) = best_of(lambda: sampling._check_key_quats(t, q), repeat)
+    qt = np.ascontiguousarray(qf.T)
+    kc = sampling._KEY_CHUNK
+    build, _ = best_of(lambda: [sampling._bezier_table(tt, qt, s, min(s + kc, nk - 1))
+                                for s in range(0, nk - 1, kc)], repeat)
+    ev = ours - prep - build
+    print(f"      split: key prep {prep * 1e3:.0f} ms, control points + tables {build * 1e3:.0f} ms "
+          f"({build / nk * 1e9:.0f} ns/key), evaluation {ev * 1e3:.0f} ms "
+          f"({ev / nsamples * 1e9:.0f} ns/sample: 6 slerps = 18 sin/cos/atan/sqrt per sample)")
 
 
 def main(argv=None):
