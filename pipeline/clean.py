@@ -37,6 +37,13 @@ FALLBACK_FPS = 30.0
 __all__ = ["inspect_channel", "clean_channel", "unit_tolerance", "FALLBACK_FPS"]
 
 
+def _ro(a):
+    """Mark a freshly computed array read-only so the channel shares it instead of copying."""
+    if isinstance(a, np.ndarray) and a.dtype == np.float64:
+        a.setflags(write=False)
+    return a
+
+
 def _time_range(ch: RotationChannel):
     if ch.num_keys == 0:
         return None
@@ -176,13 +183,13 @@ def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
             report.resampled = options.resample
             report.keys_out = int(times.shape[0])
             report.samples_changed = report.keys_out
-            new = ch.replace(times=times, values=values, interpolation=interp,
+            new = ch.replace(times=_ro(times), values=_ro(values), interpolation=interp,
                              in_tangents=None, out_tangents=None)
             return new, report
         report.samples_changed = int(changed.sum())
         if not changed.any():
             return ch, report
-        return ch.replace(values=q, in_tangents=in_t, out_tangents=out_t), report
+        return ch.replace(values=_ro(q), in_tangents=in_t, out_tangents=out_t), report
 
     # Euler
     a = ch.values
@@ -208,8 +215,8 @@ def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
         report.resampled = options.resample
         report.keys_out = int(times.shape[0])
         report.samples_changed = report.keys_out
-        return ch.replace(times=times, values=e, interpolation=interp), report
+        return ch.replace(times=_ro(times), values=_ro(e), interpolation=interp), report
     report.samples_changed = int(row_changed.sum())
     if not row_changed.any():
         return ch, report
-    return ch.replace(values=a), report
+    return ch.replace(values=_ro(a)), report

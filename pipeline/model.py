@@ -41,10 +41,23 @@ __all__ = ["RotationChannel", "QUAT", "EULER", "STEP", "LINEAR", "CUBICSPLINE",
            "REPRESENTATIONS", "INTERPOLATIONS"]
 
 
+def _owns_readonly(a: np.ndarray) -> bool:
+    """True when no writeable array shares ``a``'s memory (walk the base chain)."""
+    b = a
+    while isinstance(b, np.ndarray):
+        if b.flags.writeable:
+            return False
+        b = b.base
+    return True
+
+
 def _frozen(a, ndim, name):
     if a is None:
         return None
-    arr = np.array(a, dtype=np.float64, copy=True)
+    if isinstance(a, np.ndarray) and a.dtype == np.float64 and _owns_readonly(a):
+        arr = a  # already an immutable float64 array: share it (no copy of big tracks)
+    else:
+        arr = np.array(a, dtype=np.float64, copy=True)
     if arr.ndim != ndim:
         raise ValueError(f"Expected `{name}` to have {ndim} dimension(s), got shape {arr.shape}")
     arr.setflags(write=False)
