@@ -183,16 +183,10 @@ def _gs_slerp(a, b, u, tmp=None):
     Gram-Schmidt form (see :mod:`.quat`); ``tmp`` is an optional (4, m) scratch buffer. The
     angle is ``atan(s / c)`` when every ``c > 0`` (3x cheaper than ``atan2``, same accuracy).
     """
-    c = a[0] * b[0]
-    c += a[1] * b[1]
-    c += a[2] * b[2]
-    c += a[3] * b[3]
+    c = _cm_dot(a, b)
     r = np.multiply(a, c, out=tmp)
     np.subtract(b, r, out=r)
-    s = r[0] * r[0]
-    s += r[1] * r[1]
-    s += r[2] * r[2]
-    s += r[3] * r[3]
+    s = _cm_dot(r, r)
     np.sqrt(s, out=s)
     if c.size and c.min() > 0:
         th = np.divide(s, c)
@@ -214,7 +208,8 @@ def _gs_slerp(a, b, u, tmp=None):
 # much faster than (m, 4) arrays with (m, 1) broadcasts).
 
 def _cm_dot(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+    """Dot products of (4, m) rows -> (m,) (einsum: one pass, faster than 4 row products)."""
+    return np.einsum("ij,ij->j", a, b)
 
 
 def _cm_mul(p, q):
