@@ -88,6 +88,8 @@ def read(path) -> GltfAsset:
     if not path.is_file():
         raise RotcleanIOError("no such file" if not path.exists() else "not a file", path=path)
     data = gb.read_file_bytes(path, path, "input")
+    if not data:
+        raise FormatError("the file is empty", path=path)
     glb = data[:4] == gb.GLB_MAGIC
     if glb:
         json_chunk, bin_chunk = gb.parse_glb(data, path)
@@ -205,6 +207,8 @@ def _build(doc, buffers, path, native, *, container) -> GltfAsset:
     decoded: dict[int, tuple] = {}  # accessor index -> (raw, accessor dict), shared users
 
     def accessor(i, what):
+        if isinstance(i, bool) or not isinstance(i, int):
+            raise FormatError(f"{what}: accessor index {i!r} is not an integer", path=where)
         if i not in decoded:
             decoded[i] = gb.read_accessor(doc, buffers, i, where, what)
         return decoded[i]
@@ -270,6 +274,10 @@ def _read_channel(doc, sampler, a, c, s, node, target, accessor, where) -> Rotat
         raise FormatError(f"{target}: {n} input times need {n * per_key} output values for "
                           f"{interp}, accessor {oa} has {vraw.shape[0]}", path=where)
     times = traw[:, 0].astype(np.float64)
+    if n and times.min() < 0:  # glTF 2.0 3.11: time[0] >= 0 (NaN is refused by clean)
+        i = int(np.argmax(times < 0))
+        raise ChannelDataError(f"negative key time {times[i]:g} s at key {i}; glTF key times "
+                               f"must be >= 0", path=where, target=target)
     vals = gb.decode(vraw, ctype, norm)
     tin = tout = None
     if interp == CUBICSPLINE:

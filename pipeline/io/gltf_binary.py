@@ -46,14 +46,19 @@ COMPONENT_NAMES = {BYTE: "BYTE", UNSIGNED_BYTE: "UNSIGNED_BYTE", SHORT: "SHORT",
                    UNSIGNED_SHORT: "UNSIGNED_SHORT", UNSIGNED_INT: "UNSIGNED_INT", FLOAT: "FLOAT"}
 
 Buffer = "bytes | bytearray | memoryview"
+#: largest accessor without a bufferView (all zeros, maybe sparse) allocated: a declared
+#: count is refused beyond this instead of allocating whatever a file claims
+MAX_ZERO_FILL = 1 << 28
 
 
 # ----------------------------------------------------------------------------- GLB container
 def parse_glb(data, path) -> tuple[memoryview, memoryview | None]:
     """Split a GLB file into its JSON chunk and BIN chunk (``None`` when absent), zero-copy."""
     mv = memoryview(data).cast("B")
-    if len(mv) < 12 or bytes(mv[:4]) != GLB_MAGIC:
+    if bytes(mv[:4]) != GLB_MAGIC:
         raise FormatError("not a GLB file (missing 'glTF' magic)", path=path)
+    if len(mv) < 12:
+        raise FormatError(f"truncated GLB header: {len(mv)} of 12 bytes", path=path)
     _, version, length = struct.unpack_from("<4sII", mv, 0)
     if version != 2:
         raise UnsupportedError(f"GLB container version {version} is not supported (only 2)", path=path)
@@ -170,6 +175,9 @@ def _view_array(doc, buffers, view_index, byte_offset, count, ncomp, dtype, path
                           f"({len(data)} bytes)", path=path)
     elem = ncomp * dtype.itemsize
     stride = view.get("byteStride") or elem
+    if isinstance(stride, bool) or not isinstance(stride, int) or not elem <= stride <= 252:
+        raise FormatError(f"{vwhat}: byteStride {stride!r} must be an integer from the element "
+                          f"size {elem} to 252", path=path)
     if byte_offset % dtype.itemsize or (voff + byte_offset) % dtype.itemsize:
         raise FormatError(f"{what}: byteOffset {voff}+{byte_offset} not a multiple of the "
                           f"component size {dtype.itemsize}", path=path)
@@ -204,6 +212,10 @@ def read_accessor(doc, buffers, index, path, what) -> tuple[np.ndarray, dict]:
         arr = _view_array(doc, buffers, acc["bufferView"], _int(acc, "byteOffset", awhat, path, 0),
                           count, ncomp, dtype, path, awhat)
     else:
+        if count * ncomp * dtype.itemsize > MAX_ZERO_FILL:
+            raise FormatError(f"{awhat}: count {count} without a bufferView declares "
+                              f"{count * ncomp * dtype.itemsize} bytes of zeros; refused",
+                              path=path)
         arr = np.zeros((count, ncomp), dtype)
     sparse = acc.get("sparse")
     if sparse is not None:
