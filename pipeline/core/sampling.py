@@ -132,9 +132,10 @@ def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
         for i in range(i0, i1, chunk):
             i2 = min(i + chunk, i1)
             tc = np.clip(flat[i:i2], lo, hi)
-            idx = np.searchsorted(tk, tc, side="right")
-            idx -= 1
-            np.clip(idx, 0, e - s - 1, out=idx)
+            # sorted samples: idx = how many inner keys tk[1:-1] are <= each sample, found by
+            # placing the (fewer) keys among the samples and counting (no per-sample search)
+            starts_at = np.searchsorted(tc, tk[1:-1], side="left")
+            idx = np.cumsum(np.bincount(starts_at, minlength=i2 - i + 1)[:i2 - i])
             out[i:i2] = kernel(tc, idx, tab).T
     return out.reshape(nt.shape + (k,))
 
