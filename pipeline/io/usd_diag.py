@@ -9,6 +9,7 @@ naming the file and the cause.
 from __future__ import annotations
 
 import contextlib
+import re
 from typing import Iterator
 
 from pxr import Tf
@@ -18,6 +19,14 @@ from ..errors import FormatError, RotcleanError
 __all__ = ["usd_call", "tf_message", "Trapped"]
 
 
+_NAMESPACE = re.compile(r"pxrInternal_v\d+(?:_\d+)*__pxrReserved__(?:::|_)")
+
+
+def _tidy(text) -> str:
+    """One line, without USD's internal C++ namespace (``pxrInternal_v0_26_11__...::``)."""
+    return _NAMESPACE.sub("", " ".join(str(text).split()))
+
+
 def tf_message(exc: BaseException) -> str:
     """The human part of a ``Tf.ErrorException`` (its errors' commentary), one line."""
     parts = []
@@ -25,7 +34,7 @@ def tf_message(exc: BaseException) -> str:
         text = getattr(arg, "commentary", None)
         parts.append(str(text if text is not None else arg))
     msg = "; ".join(p.strip() for p in parts if p and p.strip()) or type(exc).__name__
-    return " ".join(msg.split())
+    return _tidy(msg)
 
 
 class Trapped:
@@ -53,8 +62,8 @@ def usd_call(path, action: str, error_cls: type[RotcleanError] = FormatError,
             trap.Clear()
             raise error_cls(f"{action}: {tf_message(exc)}", path=path) from None
         finally:
-            trapped.warnings = [" ".join(str(w.commentary).split()) for w in trap.GetWarnings()]
-            trapped.errors = [" ".join(str(e.commentary).split()) for e in trap.GetErrors()]
+            trapped.warnings = [_tidy(w.commentary) for w in trap.GetWarnings()]
+            trapped.errors = [_tidy(e.commentary) for e in trap.GetErrors()]
             trap.Clear()
     if fail_on_errors and trapped.errors:
         raise error_cls(f"{action}: {trapped.errors[0]}", path=path)
