@@ -85,9 +85,19 @@ GltfAsset.native = property(_get_native, _set_native)
 def read(path) -> GltfAsset:
     """Read every rotation channel of a ``.gltf``/``.glb`` file."""
     path = Path(path)
+    doc, buffers, container, json_chunk = _open(path)
+    asset = _build(doc, buffers, path, None, container=container)
+    asset.native_json = bytes(json_chunk).decode("utf-8-sig")
+    return asset
+
+
+def _open(path: Path, *, mapped: bool = False):
+    """``(doc, buffers, container, json chunk)`` of a glTF file; with ``mapped`` the file and
+    its external buffers are memory-mapped read-only instead of read into memory."""
     if not path.is_file():
         raise RotcleanIOError("no such file" if not path.exists() else "not a file", path=path)
-    data = gb.read_file_bytes(path, path, "input")
+    load = gb.map_file if mapped else gb.read_file_bytes
+    data = load(path, path, "input")
     if not data:
         raise FormatError("the file is empty", path=path)
     glb = data[:4] == gb.GLB_MAGIC
@@ -98,10 +108,8 @@ def read(path) -> GltfAsset:
             raise FormatError("not a GLB file (missing 'glTF' magic)", path=path)
         json_chunk, bin_chunk = memoryview(data), None
     doc = _parse_json(json_chunk, path)
-    buffers = _load_buffers(doc, path.parent, bin_chunk, path)
-    asset = _build(doc, buffers, path, None, container="glb" if glb else "gltf")
-    asset.native_json = bytes(json_chunk).decode("utf-8-sig")
-    return asset
+    buffers = _load_buffers(doc, path.parent, bin_chunk, path, load=load)
+    return doc, buffers, "glb" if glb else "gltf", json_chunk
 
 
 def from_gltf(gltf, path=None) -> GltfAsset:
@@ -160,7 +168,7 @@ def _native(text: str, path):
                           path=path) from None
 
 
-def _load_buffers(doc, base_dir, bin_chunk, path) -> list:
+def _load_buffers(doc, base_dir, bin_chunk, path, *, load=gb.read_file_bytes) -> list:
     out = []
     for i, buf in enumerate(doc.get("buffers") or []):
         what = f"buffers[{i}]"
@@ -183,7 +191,7 @@ def _load_buffers(doc, base_dir, bin_chunk, path) -> list:
                 raise FormatError(f"{what}: external uri {uri!r} but no file path given",
                                   path=path)
             full = gb.resolve_uri(uri, base_dir, path, what)
-            data = gb.read_file_bytes(full, path, what)
+            data = load(full, path, what)
         if len(data) < length:
             raise FormatError(f"{what}: holds {len(data)} bytes, byteLength says {length}",
                               path=path)
@@ -203,16 +211,47 @@ def channel_target(doc, a: int, c: int, node) -> str:
 
 def _build(doc, buffers, path, native, *, container) -> GltfAsset:
     where = path if path is not None else "<GLTF2>"
-    channels, warnings = [], []
-    decoded: dict[int, tuple] = {}  # accessor index -> (raw, accessor dict), shared users
+    warnings: list[Problem] = []
+    channels = list(iter_channels(doc, buffers, where, warnings))
+    return GltfAsset(path=path, format=FORMAT, channels=channels, native=native,
+                     warnings=warnings, doc=doc, buffers=buffers, container=container)
 
-    def accessor(i, what):
+
+class _AccessorCache:
+    """Raw accessor data (and float64 key times) by accessor index, for accessors that
+    several samplers share. ``size`` bounds the entries (``None``: unbounded), so a
+    streaming pass never keeps more than a few decoded accessors alive."""
+
+    def __init__(self, doc, buffers, where, size: int | None = None):
+        self.doc, self.buffers, self.where, self.size = doc, buffers, where, size
+        self.entries: dict[int, list] = {}   # index -> [raw, accessor dict, times or None]
+
+    def get(self, i, what) -> list:
         if isinstance(i, bool) or not isinstance(i, int):
-            raise FormatError(f"{what}: accessor index {i!r} is not an integer", path=where)
-        if i not in decoded:
-            decoded[i] = gb.read_accessor(doc, buffers, i, where, what)
-        return decoded[i]
+            raise FormatError(f"{what}: accessor index {i!r} is not an integer", path=self.where)
+        entry = self.entries.pop(i, None)
+        if entry is None:
+            entry = [*gb.read_accessor(self.doc, self.buffers, i, self.where, what), None]
+        self.entries[i] = entry  # most recent last
+        if self.size is not None and len(self.entries) > self.size:
+            del self.entries[next(iter(self.entries))]
+        return entry
 
+    def times(self, entry) -> np.ndarray:
+        """float64 key times of an input accessor entry, decoded once and shared read-only."""
+        if entry[2] is None:
+            t = entry[0][:, 0].astype(np.float64)
+            t.setflags(write=False)
+            entry[2] = t
+        return entry[2]
+
+
+def iter_channels(doc, buffers, where, warnings: list, *, cache_size: int | None = None):
+    """Yield a :class:`RotationChannel` per rotation channel of ``doc``, in document order,
+    each decoded when reached (file-level problems are appended to ``warnings``).
+
+    Key times of an input accessor shared by several channels are decoded once and shared."""
+    cache = _AccessorCache(doc, buffers, where, cache_size)
     for a, anim in enumerate(doc.get("animations") or []):
         if not isinstance(anim, dict):
             raise FormatError(f"animations[{a}] is not an object", path=where)
@@ -240,20 +279,18 @@ def _build(doc, buffers, path, native, *, container) -> GltfAsset:
             s = ch.get("sampler")
             if isinstance(s, bool) or not isinstance(s, int) or not 0 <= s < len(samplers):
                 raise FormatError(f"{target}: sampler {s!r} out of range", path=where)
-            channels.append(_read_channel(doc, samplers[s], a, c, s, node, target, accessor,
-                                          where))
-    return GltfAsset(path=path, format=FORMAT, channels=channels, native=native,
-                     warnings=warnings, doc=doc, buffers=buffers, container=container)
+            yield _read_channel(doc, samplers[s], a, c, s, node, target, cache, where)
 
 
-def _read_channel(doc, sampler, a, c, s, node, target, accessor, where) -> RotationChannel:
+def _read_channel(doc, sampler, a, c, s, node, target, cache, where) -> RotationChannel:
     interp = sampler.get("interpolation", LINEAR)
     if interp not in INTERPOLATIONS:
         raise FormatError(f"{target}: unknown interpolation {interp!r}", path=where)
     ia, oa = sampler.get("input"), sampler.get("output")
     try:
-        traw, tacc = accessor(ia, f"{target} input")
-        vraw, vacc = accessor(oa, f"{target} output")
+        tentry = cache.get(ia, f"{target} input")
+        traw, tacc = tentry[0], tentry[1]
+        vraw, vacc = cache.get(oa, f"{target} output")[:2]
     except RotcleanError as exc:
         if exc.target is None and target not in exc.message:
             exc.message = f"{target}: {exc.message}"
@@ -273,7 +310,7 @@ def _read_channel(doc, sampler, a, c, s, node, target, accessor, where) -> Rotat
     if vraw.shape[0] != n * per_key:
         raise FormatError(f"{target}: {n} input times need {n * per_key} output values for "
                           f"{interp}, accessor {oa} has {vraw.shape[0]}", path=where)
-    times = traw[:, 0].astype(np.float64)
+    times = cache.times(tentry)
     if n and times.min() < 0:  # glTF 2.0 3.11: time[0] >= 0 (NaN is refused by clean)
         i = int(np.argmax(times < 0))
         raise ChannelDataError(f"negative key time {times[i]:g} s at key {i}; glTF key times "
@@ -292,20 +329,6 @@ def _read_channel(doc, sampler, a, c, s, node, target, accessor, where) -> Rotat
 
 
 # ============================================================================= planning
-def _same(x: RotationChannel | None, y: RotationChannel | None) -> bool:
-    if x is None or y is None:
-        return x is y
-    if x is y:
-        return True
-
-    def eq(p, q):
-        return (p is None and q is None) or (p is not None and q is not None
-                                              and p.shape == q.shape and np.array_equal(p, q))
-    return (x.interpolation == y.interpolation and eq(x.times, y.times)
-            and eq(x.values, y.values) and eq(x.in_tangents, y.in_tangents)
-            and eq(x.out_tangents, y.out_tangents))
-
-
 def _partition(items, same):
     """Group ``(ref, value)`` pairs into classes of equal values, in first-seen order."""
     classes: list[tuple[Any, list]] = []
@@ -320,16 +343,76 @@ def _partition(items, same):
 
 
 class _Payload:
-    """New accessor data, encoded only when written (so a big file's new outputs never all
-    sit in memory at once): ``build()`` gives float64 values, encoded to ``ctype``."""
-    __slots__ = ("build", "ctype", "norm", "count", "ncomp", "nbytes")
+    """New accessor data in its stored component type: either encoded when written, from
+    ``build()`` (float64 values; so a big asset's new outputs never all sit in memory at
+    once), or already encoded (``encoded``, the streaming path)."""
+    __slots__ = ("build", "encoded", "ctype", "norm", "count", "ncomp", "nbytes")
 
-    def __init__(self, build, ctype, norm, count, ncomp):
+    def __init__(self, build, ctype, norm, count, ncomp, *, encoded=None):
         self.build, self.ctype, self.norm, self.count, self.ncomp = build, ctype, norm, count, ncomp
+        self.encoded = encoded
         self.nbytes = int(count * ncomp * gb.DTYPES[ctype].itemsize)
 
     def array(self) -> np.ndarray:
+        if self.encoded is not None:
+            return self.encoded
         return gb.encode(self.build(), self.ctype, self.norm).reshape(self.count, self.ncomp)
+
+    def encode_now(self) -> "_Payload":
+        """The same payload holding its encoded array (the float64 source can be dropped)."""
+        return _Payload(None, self.ctype, self.norm, self.count, self.ncomp,
+                        encoded=self.array())
+
+
+def _same_payload(p: "_Payload | None", q: "_Payload | None") -> bool:
+    if p is None or q is None:
+        return p is q
+    return p is q or (p.ctype == q.ctype and p.norm == q.norm and p.count == q.count
+                      and np.array_equal(p.array(), q.array()))
+
+
+@dataclass(eq=False)
+class _Change:
+    """What a changed channel writes: its interpolation and new accessor data (``input``
+    is ``None`` when the key times did not change)."""
+    interpolation: str
+    output: _Payload
+    input: _Payload | None
+
+
+def _same_change(x: _Change | None, y: _Change | None) -> bool:
+    if x is None or y is None:
+        return x is y
+    return x is y or (x.interpolation == y.interpolation and _same_payload(x.output, y.output)
+                      and _same_payload(x.input, y.input))
+
+
+def _change(ch: RotationChannel, orig: RotationChannel, options: CleanOptions,
+            where) -> _Change:
+    """The accessor data ``ch`` (a cleaned ``orig``) needs, encoded lazily."""
+    ctype, norm = orig.meta["component_type"], orig.meta["normalized"]
+    if options.output_float or ctype == gb.FLOAT:
+        ctype, norm = gb.FLOAT, False
+    if ch.interpolation == CUBICSPLINE:
+        def build(ch=ch):
+            return np.stack([ch.in_tangents, ch.values, ch.out_tangents], axis=1).reshape(-1, 4)
+        count = 3 * ch.num_keys
+    else:
+        def build(ch=ch):
+            return ch.values
+        count = ch.num_keys
+    output = _Payload(build, ctype, norm, count, 4)
+    inp = None
+    if not (ch.times is orig.times or (ch.times.shape == orig.times.shape
+                                       and np.array_equal(ch.times, orig.times))):
+        t32 = np.ascontiguousarray(ch.times, dtype="<f4")
+        if t32.size > 1 and not np.all(np.diff(t32) > 0):
+            i = int(np.argmax(np.diff(t32) <= 0)) + 1
+            raise ChannelDataError(f"key times are not strictly increasing once stored as "
+                                   f"float32 (key {i}, t={ch.times[i]!r})", path=where,
+                                   target=ch.target)
+        inp = _Payload(None, gb.FLOAT, False, t32.size, 1, encoded=t32.reshape(-1, 1))
+    return _Change(ch.interpolation, output, inp)
 
 
 def _chunk(piece):
@@ -349,26 +432,37 @@ class _Plan:
     changed_buffers: set           # buffer indices whose bytes changed
 
 
-def _plan(asset: GltfAsset, options: CleanOptions = DEFAULTS) -> _Plan:
-    """The new document and buffer pieces for ``asset``'s changed channels (pure)."""
-    doc = asset.doc
-    changed = {c.key: c for c in asset.changed_channels()}
-    if not changed:
-        return _Plan(doc, [[b] for b in asset.buffers], [len(b) for b in asset.buffers], set())
+def _plan_asset(asset: GltfAsset, options: CleanOptions = DEFAULTS) -> _Plan:
+    """The plan for ``asset``'s changed channels (their new data encoded when written)."""
     where = asset.path if asset.path is not None else "<GLTF2>"
+    changes = {c.key: _change(c, asset.original[c.key], options, where)
+               for c in asset.changed_channels() if c.key in asset.original}
+    members = [(ch.key, ch.meta) for ch in asset.original.values()]
+    return _plan(asset.doc, asset.buffers, members, changes)
+
+
+def _plan(src_doc: dict, src_buffers: list, members: list, changes: dict) -> _Plan:
+    """The new document and buffer pieces (pure).
+
+    ``members``: ``(key, meta)`` of every rotation channel as read; ``changes``: key ->
+    :class:`_Change` of the channels that changed."""
+    doc = src_doc
+    if not changes:
+        return _Plan(doc, [[b] for b in src_buffers], [len(b) for b in src_buffers], set())
     doc = copy.deepcopy(doc)
     anims = doc["animations"]
     accessors = doc.setdefault("accessors", [])
     views = doc.setdefault("bufferViews", [])
+    meta_of = dict(members)
 
     # 1. sampler groups: split samplers whose channels now differ
     groups: dict[tuple, list] = {}
-    for ch in asset.original.values():
-        a, s = ch.meta["animation"], ch.meta["sampler"]
-        groups.setdefault((a, s), []).append((ch.key, changed.get(ch.key)))
-    rewrites = []  # (a, s, new channel, original channel)
-    for (a, s), members in groups.items():
-        classes = _partition(members, _same)
+    for key, meta in members:
+        groups.setdefault((meta["animation"], meta["sampler"]), []).append(
+            (key, changes.get(key)))
+    rewrites = []  # (a, s, change, original channel's meta)
+    for (a, s), group in groups.items():
+        classes = _partition(group, _same_change)
         classes.sort(key=lambda cl: cl[0] is not None)  # the unchanged class keeps the sampler
         for k, (result, keys) in enumerate(classes):
             if result is None:
@@ -379,35 +473,15 @@ def _plan(asset: GltfAsset, options: CleanOptions = DEFAULTS) -> _Plan:
                 anims[a]["samplers"].append(copy.deepcopy(anims[a]["samplers"][s]))
                 for key in keys:
                     anims[key[0]]["channels"][key[1]]["sampler"] = sidx
-            rewrites.append((a, sidx, result, asset.original[keys[0]]))
+            rewrites.append((a, sidx, result, meta_of[keys[0]]))
 
     # 2. payloads per (sampler, role)
     requests = []  # (accessor index, (a, s, role), encoded array, is_input)
-    for a, s, ch, orig in rewrites:
-        smp = anims[a]["samplers"][s]
-        smp["interpolation"] = ch.interpolation
-        ctype, norm = orig.meta["component_type"], orig.meta["normalized"]
-        if options.output_float or ctype == gb.FLOAT:
-            ctype, norm = gb.FLOAT, False
-        if ch.interpolation == CUBICSPLINE:
-            def build(ch=ch):
-                return np.stack([ch.in_tangents, ch.values, ch.out_tangents], axis=1).reshape(-1, 4)
-            count = 3 * ch.num_keys
-        else:
-            def build(ch=ch):
-                return ch.values
-            count = ch.num_keys
-        requests.append((orig.meta["output_accessor"], (a, s, "output"),
-                         _Payload(build, ctype, norm, count, 4), False))
-        if not (ch.times.shape == orig.times.shape and np.array_equal(ch.times, orig.times)):
-            t32 = np.ascontiguousarray(ch.times, dtype="<f4")
-            if t32.size > 1 and not np.all(np.diff(t32) > 0):
-                i = int(np.argmax(np.diff(t32) <= 0)) + 1
-                raise ChannelDataError(f"key times are not strictly increasing once stored as "
-                                       f"float32 (key {i}, t={ch.times[i]!r})", path=where,
-                                       target=ch.target)
-            requests.append((orig.meta["input_accessor"], (a, s, "input"),
-                             _Payload(lambda t32=t32: t32, gb.FLOAT, False, t32.size, 1), True))
+    for a, s, change, meta in rewrites:
+        anims[a]["samplers"][s]["interpolation"] = change.interpolation
+        requests.append((meta["output_accessor"], (a, s, "output"), change.output, False))
+        if change.input is not None:
+            requests.append((meta["input_accessor"], (a, s, "input"), change.input, True))
 
     # 3. accessor users: every sampler reference + mesh/skin/other references
     users: dict[int, int] = {}
@@ -419,15 +493,12 @@ def _plan(asset: GltfAsset, options: CleanOptions = DEFAULTS) -> _Plan:
     for i in _non_animation_accessor_refs(doc):
         users[i] = users.get(i, 0) + 1
 
-    def same_payload(p, q):
-        return p.ctype == q.ctype and p.count == q.count and np.array_equal(p.array(), q.array())
-
     by_acc: dict[int, list] = {}
     for acc_i, ref, payload, is_input in requests:
         by_acc.setdefault(acc_i, []).append((ref, (payload, is_input)))
     new_data: dict[int, _Payload] = {}   # new view index -> data
     for acc_i, reqs in by_acc.items():
-        classes = _partition(reqs, lambda p, q: same_payload(p[0], q[0]))
+        classes = _partition(reqs, lambda p, q: _same_payload(p[0], q[0]))
         in_place = len(reqs) == users.get(acc_i, 0)
         old = accessors[acc_i]
         for k, ((payload, is_input), refs) in enumerate(classes):
@@ -457,9 +528,9 @@ def _plan(asset: GltfAsset, options: CleanOptions = DEFAULTS) -> _Plan:
                 anims[a]["samplers"][s][role] = target_i
 
     # 4. drop views that only old animation data used, compact their buffers
-    live_before = set(_view_refs(asset.doc))
+    live_before = set(_view_refs(src_doc))
     live_after = set(_view_refs(doc))
-    dead = {v for v in live_before - live_after if v < len(asset.doc.get("bufferViews") or [])}
+    dead = {v for v in live_before - live_after if v < len(src_doc.get("bufferViews") or [])}
     touched = {views[v]["buffer"] for v in dead} | {views[v]["buffer"] for v in new_data}
     keep = [v for v in range(len(views)) if v not in dead]
     remap = {old: new for new, old in enumerate(keep)}
@@ -467,7 +538,7 @@ def _plan(asset: GltfAsset, options: CleanOptions = DEFAULTS) -> _Plan:
     doc["bufferViews"] = [views[v] for v in keep]
 
     pieces, lengths = [], []
-    for b, data in enumerate(asset.buffers):
+    for b, data in enumerate(src_buffers):
         if b not in touched:
             pieces.append([data])
             lengths.append(len(data))
@@ -581,7 +652,7 @@ def apply(asset: GltfAsset, *, options: CleanOptions = DEFAULTS) -> None:
     """Put the changed channels back into ``asset.native`` (a ``pygltflib.GLTF2``) in memory:
     accessors, bufferViews, buffers and animations are replaced; for an asset from
     :func:`from_gltf` the GLB blob and data-URI buffers are updated too. Idempotent."""
-    plan = _plan(asset, options)
+    plan = _plan_asset(asset, options)
     native = asset.native
     if native is None or not plan.changed_buffers and plan.doc is asset.doc:
         return
@@ -634,7 +705,7 @@ def _layout(asset: GltfAsset, plan: _Plan, dst: Path):
 def to_bytes(asset: GltfAsset, dst_suffix: str = ".glb", *, options: CleanOptions = DEFAULTS):
     """The file bytes ``write`` would produce for a self-contained output (GLB or data-URI
     ``.gltf``); external buffers are not allowed here."""
-    plan = _plan(asset, options)
+    plan = _plan_asset(asset, options)
     return _join(_file_pieces(asset, plan, Path("x" + dst_suffix), embed=True)[0])
 
 
@@ -667,7 +738,7 @@ def write(asset: GltfAsset, dst, *, overwrite: bool = False,
                                f"use .gltf or .glb", path=dst)
     if not isinstance(asset, GltfAsset):
         raise UnsupportedError("not a glTF asset (read it with pipeline.io.gltf)", path=dst)
-    plan = _plan(asset, options)
+    plan = _plan_asset(asset, options)
     main, side = _file_pieces(asset, plan, dst)
     targets = [dst.parent / Path(*PurePosixPath(unquote(name)).parts) for name, _ in side] + [dst]
     with atomic_outputs(targets, overwrite=overwrite) as tmps:

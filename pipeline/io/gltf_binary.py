@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import mmap
 import os
 import struct
 from pathlib import Path, PurePosixPath
@@ -140,6 +141,37 @@ def read_file_bytes(full: Path, path, what: str) -> bytes:
     except OSError as exc:
         raise RotcleanIOError(f"{what}: cannot read {os.fspath(full)!r}: {exc.strerror or exc}",
                               path=path) from None
+
+
+def map_file(full: Path, path, what: str):
+    """The file's bytes memory-mapped read-only (a ``memoryview``; ``b""`` when empty), so
+    a big input is paged in as decoded and its untouched or released pages never count as
+    private memory. The mapping lives as long as a view of it does. (As with any mapping, a
+    file truncated by another process while mapped faults on access; the CLI's streaming
+    path uses it for a file it reads once.)"""
+    try:
+        with open(full, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            if size == 0:
+                return b""
+            mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+    except FileNotFoundError:
+        raise RotcleanIOError(f"{what}: file {os.fspath(full)!r} not found", path=path) from None
+    except (OSError, ValueError) as exc:
+        raise RotcleanIOError(f"{what}: cannot read {os.fspath(full)!r}: "
+                              f"{getattr(exc, 'strerror', None) or exc}", path=path) from None
+    return memoryview(mm)
+
+
+def release_pages(view) -> None:
+    """Drop the resident pages of a memory-mapped ``view`` (from :func:`map_file`): they are
+    re-read from the page cache if touched again. A no-op for in-memory buffers."""
+    obj = getattr(view, "obj", None)
+    if isinstance(obj, mmap.mmap) and hasattr(mmap, "MADV_DONTNEED"):
+        try:
+            obj.madvise(mmap.MADV_DONTNEED)
+        except (OSError, ValueError):
+            pass
 
 
 # ----------------------------------------------------------------------------- accessors
