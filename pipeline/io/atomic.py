@@ -61,6 +61,50 @@ def _oserror(exc: OSError, dst) -> RotcleanIOError:
     return RotcleanIOError(f"cannot write output: {cause}", path=dst)
 
 
+def _backup(d: Path) -> Path | None:
+    """A hard link to the existing ``d`` under a temporary name (None when ``d`` does not
+    exist or the file system has no hard links)."""
+    if not d.exists():
+        return None
+    b = temp_path_for(d)
+    try:
+        os.unlink(b)
+        os.link(d, b)
+    except OSError:
+        with contextlib.suppress(OSError):
+            os.unlink(b)
+        return None
+    return b
+
+
+def _replace_all(tmps: list[Path], dsts: list[Path]) -> None:
+    """Rename every temporary onto its destination. With several files (a .gltf and its
+    .bin), a rename failing halfway puts the files already replaced back (from hard-link
+    backups) or removes the ones that are new, so the set stays the consistent original."""
+    if len(dsts) == 1:
+        os.replace(tmps[0], dsts[0])
+        return
+    backups = [_backup(d) for d in dsts]
+    done = 0
+    try:
+        for t, d in zip(tmps, dsts):
+            os.replace(t, d)
+            done += 1
+    except BaseException:
+        for d, b in list(zip(dsts, backups))[:done]:
+            with contextlib.suppress(OSError):
+                if b is not None:
+                    os.replace(b, d)
+                else:
+                    os.unlink(d)
+        raise
+    finally:
+        for b in backups:
+            if b is not None:
+                with contextlib.suppress(OSError):
+                    os.unlink(b)
+
+
 @contextlib.contextmanager
 def atomic_outputs(dsts: list[Path], *, overwrite: bool = False) -> Iterator[list[Path]]:
     """Yield temporary paths for ``dsts``; on success fsync and rename each onto its final
@@ -81,8 +125,7 @@ def atomic_outputs(dsts: list[Path], *, overwrite: bool = False) -> Iterator[lis
             for t, d in zip(tmps, dsts):
                 _fsync(t)
                 os.chmod(t, _final_mode(d))
-            for t, d in zip(tmps, dsts):
-                os.replace(t, d)
+            _replace_all(tmps, dsts)
             with contextlib.suppress(OSError):
                 dirfd = os.open(dsts[-1].parent if str(dsts[-1].parent) else ".", os.O_RDONLY)
                 try:

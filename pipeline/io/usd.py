@@ -47,7 +47,7 @@ from ..errors import (ChannelDataError, FormatError, OptionError, RotcleanError,
                       RotcleanIOError, UnsafePathError, UnsupportedError)
 from ..model import EULER, LINEAR, QUAT, STEP, RotationChannel
 from ..options import DEFAULTS
-from .atomic import atomic_outputs, check_writable
+from .atomic import _oserror, atomic_outputs, check_writable
 from .usd_convert import (ORIENT_OP, ROTATE_OPS, TRANSFORM_OP, ValueType, euler_to_usd,
                           numpy_to_samples, samples_to_numpy, usd_to_euler, value_type)
 from .usd_diag import usd_call
@@ -467,7 +467,10 @@ def _write_usdz(asset: Asset, edits: list[_Edit], dst: Path, *, overwrite: bool)
     stage: Usd.Stage = asset.native
     root = stage.GetRootLayer()
     package = _package_path(stage)
-    staging = tempfile.mkdtemp(prefix=".rotclean-usdz-", dir=str(dst.parent) or ".")
+    try:
+        staging = tempfile.mkdtemp(prefix=".rotclean-usdz-", dir=str(dst.parent) or ".")
+    except OSError as exc:
+        raise _oserror(exc, dst) from None
     held: list[Sdf.Layer] = []
     try:
         with usd_call(dst, "cannot build the .usdz package", RotcleanIOError):
@@ -516,6 +519,10 @@ def _write_usdz(asset: Asset, edits: list[_Edit], dst: Path, *, overwrite: bool)
                                       path=dst)
             with usd_call(dst, "cannot write the .usdz package", RotcleanIOError):
                 _restore_root_sublayer_offsets(tmp, list(root.subLayerOffsets), dst)
+    except OSError as exc:       # staging files (extract, copies): disk full, permissions
+        if isinstance(exc, RotcleanError):
+            raise
+        raise _oserror(exc, dst) from None
     finally:
         held.clear()
         shutil.rmtree(staging, ignore_errors=True)

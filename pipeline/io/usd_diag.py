@@ -19,6 +19,8 @@ from ..errors import FormatError, RotcleanError
 __all__ = ["usd_call", "tf_message", "Trapped"]
 
 
+#: distinct USD error texts kept in one message (a failing write repeats the same few)
+MAX_PARTS = 3
 _NAMESPACE = re.compile(r"pxrInternal_v\d+(?:_\d+)*__pxrReserved__(?:::|_)")
 
 
@@ -33,8 +35,11 @@ def tf_message(exc: BaseException) -> str:
     for arg in getattr(exc, "args", ()):
         text = getattr(arg, "commentary", None)
         parts.append(str(text if text is not None else arg))
-    msg = "; ".join(p.strip() for p in parts if p and p.strip()) or type(exc).__name__
-    return _tidy(msg)
+    unique = list(dict.fromkeys(_tidy(p) for p in parts if p and p.strip()))
+    msg = "; ".join(unique[:MAX_PARTS]) or type(exc).__name__
+    if len(unique) > MAX_PARTS:
+        msg += f" (and {len(unique) - MAX_PARTS} more)"
+    return msg
 
 
 class Trapped:
