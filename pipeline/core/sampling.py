@@ -91,6 +91,23 @@ def _segments(t, tc):
     return idx
 
 
+def _sorted_segments(tk, tc):
+    """:func:`_segments` for sorted ``tc`` within ``[tk[0], tk[-1]]``, in ~linear time.
+
+    Only the keys inside ``(tc[0], tc[-1]]`` matter; they are placed among the samples (one
+    binary search per *key*, fewer than samples when resampling densely) and counted with
+    ``bincount`` + ``cumsum``: ``idx[j] = #{keys <= tc[j]} - 1``.
+    """
+    m = tc.shape[0]
+    a = int(np.searchsorted(tk, tc[0], side="right"))
+    b = int(np.searchsorted(tk, tc[-1], side="right"))
+    starts_at = np.searchsorted(tc, tk[a:b], side="left")
+    idx = np.cumsum(np.bincount(starts_at, minlength=m + 1)[:m])
+    idx += a - 1
+    np.clip(idx, 0, tk.shape[0] - 2, out=idx)
+    return idx
+
+
 def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
     """Evaluate a piecewise sampler over ``nt``; returns ``nt.shape + (k,)``.
 
@@ -132,11 +149,7 @@ def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
         for i in range(i0, i1, chunk):
             i2 = min(i + chunk, i1)
             tc = np.clip(flat[i:i2], lo, hi)
-            # sorted samples: idx = how many inner keys tk[1:-1] are <= each sample, found by
-            # placing the (fewer) keys among the samples and counting (no per-sample search)
-            starts_at = np.searchsorted(tc, tk[1:-1], side="left")
-            idx = np.cumsum(np.bincount(starts_at, minlength=i2 - i + 1)[:i2 - i])
-            out[i:i2] = kernel(tc, idx, tab).T
+            out[i:i2] = kernel(tc, _sorted_segments(tk, tc), tab).T
     return out.reshape(nt.shape + (k,))
 
 
