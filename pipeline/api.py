@@ -132,6 +132,12 @@ def clean_file(src, dst=None, *, in_place: bool = False, override=None, overwrit
             raise OptionError("the override layer cannot be the input", path=src)
         if override.exists() and not overwrite:
             raise OutputExistsError("output exists; pass --overwrite to replace it", path=override)
+    if override is None and hasattr(src_mod, "stream_file"):
+        report = _clean_streamed(src_mod, src, None if dry_run else (src if in_place else dst),
+                                 opts, overwrite=overwrite or in_place)
+        report.dry_run = dry_run
+        report.elapsed = time.perf_counter() - t0
+        return report
     asset = read(src)
     report = clean(asset, opts)
     report.input = str(src)
@@ -153,6 +159,25 @@ def clean_file(src, dst=None, *, in_place: bool = False, override=None, overwrit
         except RotcleanError as exc:
             raise exc.with_path(src)
     report.elapsed = time.perf_counter() - t0
+    return report
+
+
+def _clean_streamed(mod, src: Path, dst, opts: CleanOptions, *, overwrite: bool) -> FileReport:
+    """:func:`clean_file` through the format's streaming path (glTF): each channel is decoded,
+    cleaned and encoded for the output in turn, so only one is in memory as float64. Same
+    output file and report as read + clean + write."""
+    p = _check_input(src)
+    report = FileReport(input=str(src), format=mod.FORMAT)
+
+    def one(ch):
+        new, rep = clean_channel(ch, opts, default_fps=ch.meta.get("default_fps"))
+        report.channels.append(rep)
+        return new
+    try:
+        report.warnings = list(mod.stream_file(p, dst, one, overwrite=overwrite, options=opts))
+    except RotcleanError as exc:
+        raise exc.with_path(src)
+    report.output = str(dst) if dst is not None else None
     return report
 
 

@@ -52,7 +52,7 @@ FORMAT = "gltf"
 ROTATION_OUTPUT_TYPES = (gb.FLOAT, gb.BYTE, gb.UNSIGNED_BYTE, gb.SHORT, gb.UNSIGNED_SHORT)
 
 __all__ = ["SUFFIXES", "GltfAsset", "read", "from_gltf", "apply", "write", "to_bytes",
-           "channel_target"]
+           "stream_file", "iter_channels", "channel_target"]
 
 
 @dataclass(repr=False)
@@ -738,7 +738,10 @@ def write(asset: GltfAsset, dst, *, overwrite: bool = False,
                                f"use .gltf or .glb", path=dst)
     if not isinstance(asset, GltfAsset):
         raise UnsupportedError("not a glTF asset (read it with pipeline.io.gltf)", path=dst)
-    plan = _plan_asset(asset, options)
+    _write(asset, _plan_asset(asset, options), dst, overwrite=overwrite)
+
+
+def _write(asset: GltfAsset, plan: _Plan, dst: Path, *, overwrite: bool) -> None:
     main, side = _file_pieces(asset, plan, dst)
     targets = [dst.parent / Path(*PurePosixPath(unquote(name)).parts) for name, _ in side] + [dst]
     with atomic_outputs(targets, overwrite=overwrite) as tmps:
@@ -749,3 +752,43 @@ def write(asset: GltfAsset, dst, *, overwrite: bool = False,
                         f.write(_chunk(p))
             except OSError as exc:
                 raise _oserror(exc, dst) from exc
+
+
+# ============================================================================= streaming
+def stream_file(src, dst, fn, *, overwrite: bool = False,
+                options: CleanOptions = DEFAULTS) -> list[Problem]:
+    """Read ``src``, pass each rotation channel through ``fn`` and write the result to ``dst``
+    (``None``: everything but the write, a dry run); returns the file-level warnings.
+
+    ``fn(channel) -> channel`` returns the same object when nothing changed (as
+    ``clean_channel`` does). The output is the file ``write(asset, dst)`` gives after
+    ``read`` + replacing each channel by ``fn(channel)``, but only one channel is decoded
+    (float64) at a time: the input is memory-mapped, each changed channel is encoded into
+    its stored component type as soon as ``fn`` returns, and its float64 arrays dropped.
+    Peak memory is about the input's animation data once (plus the mapped pages in use),
+    not three float64 copies of it."""
+    src = Path(src)
+    if dst is not None:
+        dst = Path(dst)
+        if dst.suffix.lower() not in SUFFIXES:
+            raise UnsupportedError(f"cannot write glTF to a {dst.suffix or 'suffix-less'} "
+                                   f"file; use .gltf or .glb", path=dst)
+    doc, buffers, container, _ = _open(src, mapped=True)
+    warnings: list[Problem] = []
+    members, changes = [], {}
+    for ch in iter_channels(doc, buffers, src, warnings, cache_size=4):
+        new = fn(ch)
+        members.append((ch.key, ch.meta))
+        if new is not ch:
+            change = _change(new, ch, options, src)
+            change.output = change.output.encode_now()
+            changes[ch.key] = change
+        ch = new = None
+        for b in buffers:  # decoded pages are not needed again (kept views re-read on write)
+            gb.release_pages(b)
+    plan = _plan(doc, buffers, members, changes)
+    if dst is not None:
+        asset = GltfAsset(path=src, format=FORMAT, channels=[], doc=doc, buffers=buffers,
+                          container=container)
+        _write(asset, plan, dst, overwrite=overwrite)
+    return warnings

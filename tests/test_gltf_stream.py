@@ -1,0 +1,165 @@
+"""The glTF streaming path of ``clean_file`` (``gltf.stream_file``): the same file and report
+as read + clean + write, with one channel decoded at a time from a memory-mapped input."""
+from __future__ import annotations
+
+import gc
+import weakref
+
+import numpy as np
+import pytest
+
+import pipeline
+from gltf_helpers import REAL, assert_valid, copy_sample, make_synth, synth_gltf
+from pipeline.clean import clean_channel
+from pipeline.errors import ChannelDataError, FormatError
+from pipeline.io import gltf
+from pipeline.options import CleanOptions
+
+INPUTS = [("real", n) for n in sorted(REAL)] + [("synth", n) for n in synth_gltf.SAMPLES]
+OPTIONS = {
+    "fix": {},
+    "bezier30": {"resample": "bezier", "fps": 30},
+    "slerp24_float": {"resample": "slerp", "fps": 24, "output_float": True},
+    "no_flips": {"fix_flips": False},
+}
+
+
+def _input(kind, name, tmp_path):
+    return copy_sample(name, tmp_path) if kind == "real" else make_synth(name, tmp_path)
+
+
+def _reference(src, dst, opts):
+    """What read + clean + write (the in-memory API) produces."""
+    asset = pipeline.read(src)
+    report = pipeline.clean(asset, opts)
+    pipeline.write(asset, dst, options=opts)
+    return report
+
+
+def _files(folder):
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def _channel_dicts(report):
+    return [c.to_dict() for c in report.channels]
+
+
+@pytest.mark.parametrize("kind,name", INPUTS)
+@pytest.mark.parametrize("opt", sorted(OPTIONS))
+def test_stream_writes_the_same_bytes_as_read_clean_write(tmp_path, kind, name, opt):
+    src = _input(kind, name, tmp_path / "in")
+    opts = CleanOptions(**OPTIONS[opt])
+    (tmp_path / "api").mkdir()
+    (tmp_path / "stream").mkdir()
+    ref = _reference(src, tmp_path / "api" / src.name, opts)
+    rep = pipeline.clean_file(src, tmp_path / "stream" / src.name, options=opts)
+    api, stream = _files(tmp_path / "api"), _files(tmp_path / "stream")
+    assert sorted(api) == sorted(stream)
+    for fname in api:
+        assert stream[fname] == api[fname], fname
+    assert _channel_dicts(rep) == _channel_dicts(ref)
+    assert [str(w) for w in rep.warnings] == [str(w) for w in ref.warnings]
+    assert rep.output == str(tmp_path / "stream" / src.name)
+
+
+def test_stream_outputs_pass_the_validator(tmp_path):
+    outs = []
+    for kind, name in INPUTS:
+        src = _input(kind, name, tmp_path / "in")
+        for opt in ("fix", "bezier30"):
+            out = tmp_path / "out" / opt / name / src.name
+            out.parent.mkdir(parents=True)
+            pipeline.clean_file(src, out, **OPTIONS[opt])
+            outs.append(out)
+    assert_valid(*outs)
+
+
+def test_stream_in_place_equals_api_result(tmp_path):
+    src = make_synth("shared", tmp_path / "a")
+    ref_dir = tmp_path / "ref"
+    ref_dir.mkdir()
+    _reference(src, ref_dir / src.name, CleanOptions(resample="slerp", fps=10))
+    before = src.read_bytes()
+    rep = pipeline.clean_file(src, in_place=True, resample="slerp", fps=10)
+    assert rep.output == str(src)
+    assert src.read_bytes() != before
+    assert src.read_bytes() == (ref_dir / src.name).read_bytes()
+
+
+def test_stream_in_place_glb_replaces_the_mapped_input(tmp_path):
+    src = make_synth("mocap_chain", tmp_path)  # .glb: the BIN chunk is read from the mapping
+    ref = tmp_path / "ref.glb"
+    _reference(src, ref, CleanOptions())
+    pipeline.clean_file(src, in_place=True)
+    assert src.read_bytes() == ref.read_bytes()
+    again = pipeline.clean_file(src, in_place=True)  # nothing left to fix
+    assert again.summary["channels_changed"] == 0
+    assert src.read_bytes() == ref.read_bytes()
+
+
+def test_stream_dry_run_writes_nothing_and_reports_the_same(tmp_path):
+    src = make_synth("mocap_chain", tmp_path / "in")
+    ref = _reference(src, tmp_path / "ref.glb", CleanOptions())
+    rep = pipeline.clean_file(src, dry_run=True)
+    assert rep.dry_run and rep.output is None
+    assert _channel_dicts(rep) == _channel_dicts(ref)
+    assert sorted(p.name for p in src.parent.iterdir()) == [src.name]
+
+
+def test_stream_decodes_one_channel_at_a_time(tmp_path):
+    """Each channel ``fn`` saw (and its cleaned result) is freed before the next is decoded."""
+    src = synth_gltf.mocap_chain(tmp_path / "m.glb", joints=6, keys=500, rate=0.05, seed=7)
+    seen: list[weakref.ref] = []
+    alive_at_call = []
+
+    def fn(ch):
+        gc.collect()
+        alive_at_call.append(sum(r() is not None for r in seen))
+        new, _ = clean_channel(ch)
+        seen.extend([weakref.ref(ch), weakref.ref(new), weakref.ref(new.values)])
+        return new
+    gltf.stream_file(src, tmp_path / "o.glb", fn)
+    assert len(alive_at_call) == 6
+    assert alive_at_call == [0] * 6
+    gc.collect()
+    assert all(r() is None for r in seen)
+
+
+def test_stream_shares_decoded_key_times_between_channels(tmp_path):
+    src = synth_gltf.mocap_chain(tmp_path / "m.glb", joints=5, keys=300, seed=8)
+    times = []
+    gltf.stream_file(src, None, lambda ch: times.append(ch.times) or ch)
+    assert len(times) == 5 and all(t is times[0] for t in times)
+    assert not times[0].flags.writeable
+
+
+def test_stream_unchanged_file_round_trips(tmp_path):
+    src = make_synth("cubic", tmp_path / "in")
+    out = tmp_path / "out.glb"
+    gltf.stream_file(src, out, lambda ch: ch)
+    a, b = pipeline.read(src), pipeline.read(out)
+    assert [c.target for c in a.channels] == [c.target for c in b.channels]
+    for x, y in zip(a.channels, b.channels):
+        assert np.array_equal(x.times, y.times) and np.array_equal(x.values, y.values)
+        assert np.array_equal(x.in_tangents, y.in_tangents)
+
+
+def test_stream_errors_name_the_input(tmp_path):
+    bad = tmp_path / "bad.glb"
+    bad.write_bytes(b"glTF\x02\x00\x00\x00")
+    with pytest.raises(FormatError) as ei:
+        pipeline.clean_file(bad, tmp_path / "o.glb")
+    assert str(bad) in str(ei.value)
+    rng = np.random.default_rng(3)
+    src = synth_gltf.mocap_chain(tmp_path / "n.glb", joints=2, keys=50, seed=9)
+    asset = pipeline.read(src)
+    idx = int(rng.integers(1, 49))
+
+    def poison(ch):
+        v = ch.values.copy()
+        v[idx] = np.nan
+        return ch.replace(values=v)
+    with pytest.raises(ChannelDataError) as ei:
+        gltf.stream_file(src, tmp_path / "o2.glb", lambda ch: clean_channel(poison(ch))[0])
+    assert f"key {idx}" in str(ei.value) and asset.channels[0].target in str(ei.value)
+    assert not (tmp_path / "o2.glb").exists()
