@@ -755,6 +755,10 @@ def _write(asset: GltfAsset, plan: _Plan, dst: Path, *, overwrite: bool) -> None
 
 
 # ============================================================================= streaming
+#: drop the input's resident mapped pages after about this many bytes have been decoded
+_RELEASE_EVERY = 32 << 20
+
+
 def stream_file(src, dst, fn, *, overwrite: bool = False,
                 options: CleanOptions = DEFAULTS) -> list[Problem]:
     """Read ``src``, pass each rotation channel through ``fn`` and write the result to ``dst``
@@ -776,6 +780,7 @@ def stream_file(src, dst, fn, *, overwrite: bool = False,
     doc, buffers, container, _ = _open(src, mapped=True)
     warnings: list[Problem] = []
     members, changes = [], {}
+    mapped = 0  # bytes of mapped input decoded since its pages were last released
     for ch in iter_channels(doc, buffers, src, warnings, cache_size=4):
         new = fn(ch)
         members.append((ch.key, ch.meta))
@@ -783,9 +788,12 @@ def stream_file(src, dst, fn, *, overwrite: bool = False,
             change = _change(new, ch, options, src)
             change.output = change.output.encode_now()
             changes[ch.key] = change
+        mapped += ch.values.nbytes * (3 if ch.in_tangents is not None else 1)
         ch = new = None
-        for b in buffers:  # decoded pages are not needed again (kept views re-read on write)
-            gb.release_pages(b)
+        if mapped >= _RELEASE_EVERY:  # decoded pages are not needed again (kept views are
+            mapped = 0                # re-read from the page cache when written)
+            for b in buffers:
+                gb.release_pages(b)
     plan = _plan(doc, buffers, members, changes)
     if dst is not None:
         asset = GltfAsset(path=src, format=FORMAT, channels=[], doc=doc, buffers=buffers,
