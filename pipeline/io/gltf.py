@@ -23,6 +23,11 @@ content, extra keys) survive byte for byte in meaning. Only channels in
   buffers stay embedded. The output and its ``.bin`` files are written atomically together.
 
 The generator string in ``asset.generator`` is left as it was.
+
+Streaming (:func:`stream_file`, what ``pipeline.clean_file`` uses for glTF): the same output
+without holding an :class:`Asset`: the input is memory-mapped, channels come one at a time
+from :func:`iter_channels`, each cleaned channel is encoded into its stored component type at
+once and its float64 arrays dropped; the plan and the writer are the ones ``write`` uses.
 """
 from __future__ import annotations
 
