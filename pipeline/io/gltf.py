@@ -324,7 +324,10 @@ def _read_channel(doc, sampler, a, c, s, node, target, cache, where) -> Rotation
     tin = tout = None
     if interp == CUBICSPLINE:
         v3 = vals.reshape(n, 3, 4)
-        tin, vals, tout = v3[:, 0], v3[:, 1], v3[:, 2]
+        tin, vals, tout = (np.ascontiguousarray(v3[:, k]) for k in range(3))
+    for arr in (vals, tin, tout):  # fresh arrays: the channel shares them instead of copying
+        if arr is not None:
+            arr.setflags(write=False)
     meta = {"component_type": ctype, "normalized": norm, "input_accessor": ia,
             "output_accessor": oa, "animation": a, "channel": c, "sampler": s, "node": node,
             "precision": gb.storage_precision(ctype, norm), "default_fps": 30.0}
