@@ -6,14 +6,17 @@ bad input.
 """
 from __future__ import annotations
 
+import contextlib
 import os
+import struct
 import time
 from pathlib import Path
 
 from . import io as _io
 from .asset import Asset
 from .clean import clean_channel, inspect_channel
-from .errors import RotcleanError, RotcleanIOError, OptionError, OutputExistsError
+from .errors import (FormatError, RotcleanError, RotcleanIOError, OptionError,
+                     OutputExistsError)
 from .options import CleanOptions, DEFAULTS
 from .report import FileReport
 
@@ -42,12 +45,32 @@ def _check_input(path) -> Path:
     return p
 
 
+#: what a format module raises when a hostile document has a field of an unexpected type
+#: or shape that its checks missed (found by tests/test_fuzz.py)
+_MALFORMED = (TypeError, KeyError, AttributeError, IndexError, ValueError, OverflowError,
+              ZeroDivisionError, struct.error)
+
+
+@contextlib.contextmanager
+def _malformed_is_format_error(path):
+    """Last line of defence for the contract "bad input raises RotcleanError only": a stray
+    built-in error while reading/writing a file becomes a one-line FormatError naming it."""
+    try:
+        yield
+    except RotcleanError:
+        raise
+    except _MALFORMED as exc:
+        text = " ".join(str(exc).split())[:200]
+        raise FormatError(f"malformed file ({type(exc).__name__}: {text})", path=path) from exc
+
+
 def read(path) -> Asset:
     """Read the rotation channels of a glTF or USD file."""
     p = _check_input(path)
     mod = _io.module_for(p)
     try:
-        return mod.read(p)
+        with _malformed_is_format_error(p):
+            return mod.read(p)
     except RotcleanError as exc:
         raise exc.with_path(p)
 
@@ -83,7 +106,8 @@ def write(asset: Asset, path, *, overwrite: bool = False, options: CleanOptions 
         raise OptionError(f"cannot write a {asset.format} asset as {dst.suffix}; rotclean keeps "
                           f"the format (choose an output ending in the input's suffix)", path=dst)
     try:
-        mod.write(asset, dst, overwrite=overwrite, options=opts)
+        with _malformed_is_format_error(asset.path or dst):
+            mod.write(asset, dst, overwrite=overwrite, options=opts)
     except RotcleanError as exc:
         raise exc.with_path(dst)
 
@@ -174,7 +198,9 @@ def _clean_streamed(mod, src: Path, dst, opts: CleanOptions, *, overwrite: bool)
         report.channels.append(rep)
         return new
     try:
-        report.warnings = list(mod.stream_file(p, dst, one, overwrite=overwrite, options=opts))
+        with _malformed_is_format_error(src):
+            report.warnings = list(mod.stream_file(p, dst, one, overwrite=overwrite,
+                                                   options=opts))
     except RotcleanError as exc:
         raise exc.with_path(src)
     report.output = str(dst) if dst is not None else None

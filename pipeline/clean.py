@@ -33,6 +33,11 @@ from .report import ChannelReport
 #: glTF's usual authoring rate; used for ``resample`` when neither ``fps`` nor the
 #: format gives a rate.
 FALLBACK_FPS = 30.0
+#: most samples one resampled channel may get (a day at 120 fps); a key time such as 1e12 s
+#: is refused instead of allocating a grid of that size
+MAX_RESAMPLE_KEYS = 10_000_000
+#: largest Euler angle magnitude (radians) cleaned; float64 steps are 1.2e-7 rad there
+MAX_EULER_ANGLE = 1e9
 
 __all__ = ["inspect_channel", "clean_channel", "unit_tolerance", "FALLBACK_FPS"]
 
@@ -119,10 +124,11 @@ def _clean_quat(ch: RotationChannel, opts: CleanOptions, report: ChannelReport):
     changed = np.zeros(ch.num_keys, dtype=bool)
     nu = _problem(report, NON_UNIT)
     if opts.normalize and nu is not None:
-        norms = np.linalg.norm(q, axis=1)
         idx = core.check_quats(q, unit_tolerance(ch))["non_unit"]
         q = q.copy()
-        q[idx] /= norms[idx, None]
+        # pre-scale by the largest component: |q| of a 1e154 or 1e-300 key over/underflows
+        sub = q[idx] / np.max(np.abs(q[idx]), axis=1, keepdims=True)
+        q[idx] = sub / np.linalg.norm(sub, axis=1, keepdims=True)
         changed[idx] = True
         report.non_unit_fixed = int(len(idx))
     in_t, out_t = ch.in_tangents, ch.out_tangents
@@ -158,14 +164,28 @@ def _resample(ch: RotationChannel, q: np.ndarray, in_t, out_t, opts: CleanOption
     """Sample the (cleaned) quaternion curve on the uniform grid. Returns (times, quats, interp)."""
     fps = opts.fps or default_fps or ch.meta.get("default_fps") or FALLBACK_FPS
     t = ch.times
+    n = (float(t[-1]) - float(t[0])) * float(fps)
+    if not n < MAX_RESAMPLE_KEYS:    # checked before the grid is allocated
+        raise ChannelDataError(f"resampling {float(t[-1]) - float(t[0]):g} s at {fps:g} fps "
+                               f"needs {n:.3g} samples (limit {MAX_RESAMPLE_KEYS:.0e}); refused",
+                               target=ch.target)
     grid = snap_to_keys(core.uniform_grid(float(t[0]), float(t[-1]), float(fps)), t, float(fps))
+    if grid.size > 1 and not np.all(np.diff(grid) > 0):
+        raise ChannelDataError(f"key times near {float(t[-1]):g} s are too coarse in float64 "
+                               f"(step {np.spacing(float(t[-1])):g} s) to resample at {fps:g} "
+                               f"fps; refused", target=ch.target)
     if ch.interpolation == STEP and opts.step == "hold":
-        return grid, core.sample_step(t, q, grid), STEP
-    if ch.interpolation == CUBICSPLINE:
-        return grid, core.sample_cubicspline(t, in_t, q, out_t, grid), LINEAR
-    if opts.resample == "bezier":
-        return grid, core.sample_bezier(t, q, grid), LINEAR
-    return grid, core.sample_slerp(t, q, grid), LINEAR
+        values, interp = core.sample_step(t, q, grid), STEP
+    elif ch.interpolation == CUBICSPLINE:
+        values, interp = core.sample_cubicspline(t, in_t, q, out_t, grid), LINEAR
+    elif opts.resample == "bezier":
+        values, interp = core.sample_bezier(t, q, grid), LINEAR
+    else:
+        values, interp = core.sample_slerp(t, q, grid), LINEAR
+    if not np.isfinite(values).all():   # e.g. keys 5e-324 s apart: 1/dt overflows
+        raise ChannelDataError(f"resampling gives non-finite values (smallest key step "
+                               f"{np.diff(t).min():g} s); refused", target=ch.target)
+    return grid, values, interp
 
 
 def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
@@ -193,6 +213,12 @@ def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
 
     # Euler
     a = ch.values
+    huge = np.abs(a) > MAX_EULER_ANGLE
+    if huge.any():
+        i = int(np.argmax(huge.any(axis=1)))
+        raise ChannelDataError(f"angle {a[huge][0]:g} rad at key {i} is beyond "
+                               f"±{MAX_EULER_ANGLE:g} rad (float64 keeps no usable precision "
+                               f"for unrolling there); refused", target=ch.target)
     if options.euler_filter and ch.num_keys > 1:
         un = core.unroll_euler(a, ch.order)
         row_changed = np.any(np.abs(un - a) > 1e-12, axis=1)

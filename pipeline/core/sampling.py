@@ -479,7 +479,8 @@ def uniform_grid(t0, t1, fps) -> np.ndarray:
         raise ValueError(f"Expected `t1` >= `t0`, got t0={t0!r}, t1={t1!r}")
     if not (math.isfinite(fps) and fps > 0):
         raise ValueError(f"Expected `fps` to be a positive number, got {fps!r}")
-    tol = max(1e-6 / fps, 2.4e-7 * max(abs(t0), abs(t1)))
+    # (at most half a frame: with |t| ~ 1e15 s two float32 ulps would be years of grid)
+    tol = min(max(1e-6 / fps, 2.4e-7 * max(abs(t0), abs(t1))), 0.5 / fps)
     count = int(math.floor((t1 - t0 + tol) * fps))  # last k with t0 + k/fps <= t1 + tol
     if count == 0:  # never drop the first point
         return np.array([t0] if t1 == t0 else [t0, t1])
