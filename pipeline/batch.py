@@ -12,6 +12,7 @@ from __future__ import annotations
 import fnmatch
 import multiprocessing
 import os
+import signal
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -211,6 +212,14 @@ def _mp_context():
     return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
 
 
+def _ignore_sigint() -> None:
+    """Worker initializer: Ctrl-C is the parent's business. A worker interrupted at an
+    arbitrary point could leave a temporary file behind (e.g. between creating it and
+    registering it for cleanup); instead the parent cancels the files not yet started and
+    waits for the running ones, which finish their atomic write (complete output or none)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _pool_map(fn, items: list[tuple], jobs: int | None,
               on_result: Callable | None) -> list[FileReport]:
     """``[fn(*it) for it in items]``, in a process pool when ``jobs > 1`` and there is more
@@ -228,7 +237,8 @@ def _pool_map(fn, items: list[tuple], jobs: int | None,
                 on_result(r)
         return results
     results: list[FileReport | None] = [None] * n
-    with ProcessPoolExecutor(max_workers=min(jobs, n), mp_context=_mp_context()) as ex:
+    with ProcessPoolExecutor(max_workers=min(jobs, n), mp_context=_mp_context(),
+                             initializer=_ignore_sigint) as ex:
         futures = {ex.submit(fn, *it): i for i, it in enumerate(items)}
         try:
             for fut in as_completed(futures):
@@ -237,8 +247,7 @@ def _pool_map(fn, items: list[tuple], jobs: int | None,
                 if on_result:
                     on_result(r)
         except BaseException:
-            for f in futures:
-                f.cancel()
+            ex.shutdown(wait=True, cancel_futures=True)
             raise
     return results  # type: ignore[return-value]
 

@@ -437,3 +437,24 @@ def test_temp_leftovers_are_not_discovered_in_inputs(tmp_path):
     r = run("clean", d, "-o", out, "--json")
     assert r.exit_code == 0, r.stderr
     assert [json.loads(x)["input"] for x in r.stdout.splitlines()] == [str(good)]
+
+
+# --------------------------------------------------------------------------- Ctrl-C a batch
+def test_ctrl_c_stops_a_parallel_batch_cleanly(tmp_path):
+    """SIGINT to the process group (what Ctrl-C sends) during a -j 2 batch: exit 130 with
+    one "interrupted" line, no worker left running, no temporary file left, and every output
+    that exists is complete (readable, no sign flips left)."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    import load
+    files = load.make_batch(tmp_path / "in", 300, n_big=1)
+    out = tmp_path / "out"
+    res = load.interrupt_batch(tmp_path / "in", out, 2, after_outputs=15)
+    assert not res["finished_early"], "the batch finished before it could be interrupted"
+    assert res["exit"] == 130, res["stderr"]
+    assert error_lines(res["stderr"]) == ["rotclean: error: interrupted"]
+    assert "Traceback" not in res["stderr"]
+    assert res["left"] == [] and res["temps"] == []
+    written = [p for p in out.rglob("*") if p.suffix in (".glb", ".gltf", ".usda")]
+    assert 0 < len(written) < len(files)
+    for p in written:
+        assert pipeline.read(p).channels and (p.suffix == ".usda" or negative_dots(p) == 0)
