@@ -174,14 +174,17 @@ def _resample(ch: RotationChannel, q: np.ndarray, in_t, out_t, opts: CleanOption
         raise ChannelDataError(f"key times near {float(t[-1]):g} s are too coarse in float64 "
                                f"(step {np.spacing(float(t[-1])):g} s) to resample at {fps:g} "
                                f"fps; refused", target=ch.target)
-    if ch.interpolation == STEP and opts.step == "hold":
-        values, interp = core.sample_step(t, q, grid), STEP
-    elif ch.interpolation == CUBICSPLINE:
-        values, interp = core.sample_cubicspline(t, in_t, q, out_t, grid), LINEAR
-    elif opts.resample == "bezier":
-        values, interp = core.sample_bezier(t, q, grid), LINEAR
-    else:
-        values, interp = core.sample_slerp(t, q, grid), LINEAR
+    # overflow on degenerate input (keys 5e-324 s apart) is caught by the finiteness check
+    # below and reported as one error line, not as numpy RuntimeWarnings on stderr
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        if ch.interpolation == STEP and opts.step == "hold":
+            values, interp = core.sample_step(t, q, grid), STEP
+        elif ch.interpolation == CUBICSPLINE:
+            values, interp = core.sample_cubicspline(t, in_t, q, out_t, grid), LINEAR
+        elif opts.resample == "bezier":
+            values, interp = core.sample_bezier(t, q, grid), LINEAR
+        else:
+            values, interp = core.sample_slerp(t, q, grid), LINEAR
     if not np.isfinite(values).all():   # e.g. keys 5e-324 s apart: 1/dt overflows
         raise ChannelDataError(f"resampling gives non-finite values (smallest key step "
                                f"{np.diff(t).min():g} s); refused", target=ch.target)
