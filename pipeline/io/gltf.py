@@ -749,8 +749,41 @@ def write(asset: GltfAsset, dst, *, overwrite: bool = False,
     _write(asset, _plan_asset(asset, options), dst, overwrite=overwrite)
 
 
+def _external_images(asset: GltfAsset, dst: Path) -> list[tuple[str, Path]]:
+    """Relative image files the output must carry along: ``(uri, source file)`` for every
+    ``images[i].uri`` that is not a data URI, when ``dst`` is in another folder than the
+    input (same folder: the references already resolve). URIs are checked like buffer URIs:
+    nothing outside the asset's folder is ever read."""
+    if asset.path is None:
+        return []
+    src_dir = Path(asset.path).resolve().parent
+    if dst.resolve().parent == src_dir:
+        return []
+    out, seen = [], set()
+    for i, img in enumerate(asset.doc.get("images") or []):
+        uri = img.get("uri") if isinstance(img, dict) else None
+        if not isinstance(uri, str) or gb.is_data_uri(uri) or uri in seen:
+            continue
+        seen.add(uri)
+        full = gb.resolve_uri(uri, src_dir, asset.path, f"images[{i}]")
+        if not full.is_file():
+            raise RotcleanIOError(f"images[{i}]: file {uri!r} not found next to the input; "
+                                  f"cannot carry it to the output folder", path=asset.path)
+        out.append((uri, full))
+    return out
+
+
 def _write(asset: GltfAsset, plan: _Plan, dst: Path, *, overwrite: bool) -> None:
     main, side = _file_pieces(asset, plan, dst)
+    # textures referenced by relative URI are copied next to an output in another folder, so
+    # the written file's references resolve; an identical copy already there is kept
+    for uri, full in _external_images(asset, dst):
+        target = dst.parent / Path(*PurePosixPath(unquote(uri).replace("\\", "/")).parts)
+        data = gb.read_file_bytes(full, asset.path, "image")
+        if target.exists() and target.read_bytes() == data:
+            continue
+        target.parent.mkdir(parents=True, exist_ok=True)
+        side.append((uri, [data]))
     targets = [dst.parent / Path(*PurePosixPath(unquote(name)).parts) for name, _ in side] + [dst]
     with atomic_outputs(targets, overwrite=overwrite) as tmps:
         for tmp, pieces in zip(tmps, [p for _, p in side] + [main]):
