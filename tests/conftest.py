@@ -6,6 +6,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, settings
+
+# CI machines are small and shared: no per-example deadline, no "too slow" health check
+# (properties are about results, never timing; performance lives in bench/).
+settings.register_profile("rotclean", deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("rotclean")
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "samples"
