@@ -13,6 +13,11 @@ Every curve is baked from *continuous* motion, then damaged the way exporters da
   joint, plus animated translations (float3[]) and scales (half3[]).
 * ``sublayer_root.usda`` sublayering ``sublayer_anim.usda`` with a layer offset (offset 12,
   scale 0.5): the rotateZYX samples live in the sublayer.
+* ``nested/nested_root.usda`` -- offsets at two depths: the root sublayers
+  ``layers/mid.usda`` (offset 12, scale 0.5), which sublayers ``../anim/leaf.usda`` (offset
+  -3, scale 2; the leaf has timeCodesPerSecond 48 against the stage's 24): a rotateXYZ lives
+  in the leaf. ``/World/Prop`` references ``refs/prop.usda`` (offset 5), which sublayers
+  ``../anim/prop_anim.usda`` (offset 2, scale 1.5) holding an orient with flips.
 * ``ops_misc.usda`` -- an op with a suffix, an ``!invert!`` entry, a static rotate op, and
   things rotclean must report instead of touching: a spline, value clips (``clip.usda``),
   an animated ``xformOp:transform``.
@@ -218,6 +223,60 @@ def make_sublayer(root_path: Path, rng, n: int = 60) -> None:
     layer.Save()
 
 
+NESTED_OFFSETS = {"root->mid": Sdf.LayerOffset(12.0, 0.5), "mid->leaf": Sdf.LayerOffset(-3.0, 2.0),
+                  "ref->prop": Sdf.LayerOffset(5.0, 1.0),
+                  "prop->anim": Sdf.LayerOffset(2.0, 1.5)}
+
+
+def make_nested_sublayers(root_path: Path, rng, n: int = 50) -> None:
+    """Rotations two layers down, with offsets and scales at each level (see module doc)."""
+    folder = root_path.parent
+    for sub in ("layers", "anim", "refs"):
+        (folder / sub).mkdir(parents=True, exist_ok=True)
+    leaf = _new_stage(folder / "anim" / "leaf.usda")
+    leaf.SetTimeCodesPerSecond(48.0)
+    x = UsdGeom.Xform.Define(leaf, "/World/Arm")
+    tr = x.AddTranslateOp()             # animated: its times show the offsets too
+    _set_samples(tr.GetAttr(), np.arange(0, n, 5, dtype=float) * 2.0,
+                 [Gf.Vec3d(*v) for v in rng.normal(size=(len(range(0, n, 5)), 3))])
+    op = x.AddRotateXYZOp(UsdGeom.XformOp.PrecisionDouble)
+    deg = usd_packed(damaged_euler(smooth_rotations(n, rng), "xyz", rng), "xyz")
+    _set_samples(op.GetAttr(), np.arange(n, dtype=float) * 2.0,
+                 [Gf.Vec3d(*map(float, v)) for v in deg])
+    leaf.GetRootLayer().Save()
+
+    mid = Sdf.Layer.CreateNew(str(folder / "layers" / "mid.usda"))
+    mid.subLayerPaths.append("../anim/leaf.usda")
+    mid.subLayerOffsets[0] = NESTED_OFFSETS["mid->leaf"]
+    mid.Save()
+
+    anim = _new_stage(folder / "anim" / "prop_anim.usda")
+    p = UsdGeom.Xform.Define(anim, "/Prop")
+    q = _continuous(smooth_rotations(n, rng).as_quat())
+    q[random_runs(n, rng, runs=4, max_len=6)] *= -1.0
+    _set_samples(p.AddOrientOp().GetAttr(), np.arange(n, dtype=float),
+                 [Gf.Quatf(float(w), float(a), float(b), float(c)) for a, b, c, w in q])
+    anim.GetRootLayer().Save()
+    prop = _new_stage(folder / "refs" / "prop.usda")
+    prop_layer = prop.GetRootLayer()
+    prop_layer.subLayerPaths.append("../anim/prop_anim.usda")
+    prop_layer.subLayerOffsets[0] = NESTED_OFFSETS["prop->anim"]
+    prop.SetDefaultPrim(prop.OverridePrim("/Prop"))
+    UsdGeom.Cube.Define(prop, "/Prop/Geo")
+    prop_layer.Save()
+
+    stage = _new_stage(root_path)
+    layer = stage.GetRootLayer()
+    layer.subLayerPaths.append("./layers/mid.usda")
+    layer.subLayerOffsets[0] = NESTED_OFFSETS["root->mid"]
+    world = stage.OverridePrim("/World")
+    stage.SetDefaultPrim(world)
+    UsdGeom.Sphere.Define(stage, "/World/Arm/Hand")
+    ref = stage.DefinePrim("/World/Prop", "Xform")
+    ref.GetReferences().AddReference("./refs/prop.usda", NESTED_OFFSETS["ref->prop"])
+    layer.Save()
+
+
 def make_ops_misc(path: Path, rng, n: int = 40) -> None:
     clip_path = path.with_name("clip.usda")
     clip = _new_stage(clip_path)
@@ -279,12 +338,14 @@ def generate(out_dir) -> dict[str, Path]:
         "skel_many_joints": out / "skel_many_joints.usda",
         "sublayer_root": out / "sublayer_root.usda",
         "ops_misc": out / "ops_misc.usda",
+        "nested_root": out / "nested" / "nested_root.usda",
     }
     make_euler_ops(paths["euler_ops"], rng)
     make_orient_flips(paths["orient_flips"], rng)
     make_skel(paths["skel_many_joints"], rng)
     make_sublayer(paths["sublayer_root"], rng)
     make_ops_misc(paths["ops_misc"], rng)
+    make_nested_sublayers(paths["nested_root"], rng)
     return paths
 
 

@@ -12,7 +12,7 @@ from pipeline.core import find_sign_flips
 from pipeline.io import usd
 from usd_helpers import (PRECISION_TOL, REAL_ASSETS, chordal, copy_sample, diff_snapshots,
                          max_euler_step, quats_of, snapshot, usdz_package_errors,
-                         validation_errors)
+                         validation_failures)
 
 
 @pytest.fixture(scope="module")
@@ -39,9 +39,8 @@ def test_real_assets_clean_write_reread(tmp_path, src, suffix):
                 assert len(find_sign_flips(a.values)) == 0, a.target
     if suffix == ".usdz":
         assert usdz_package_errors(dst) == []
-        new = set(validation_errors(dst)) - set(validation_errors(src))
-        # messages name the root layer: compare by validator name
-        assert {n for n, _ in new} - {n for n, _ in validation_errors(src)} == set()
+        # the old ComplianceChecker's rules: no failure the input did not have already
+        assert validation_failures(dst) <= validation_failures(src)
 
 
 def test_dancing_cubes_continuous_past_360_nothing_changes(tmp_path):

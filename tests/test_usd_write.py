@@ -11,7 +11,10 @@ from pxr import Sdf, Usd, UsdGeom
 
 from pipeline.errors import ChannelDataError, OptionError, OutputExistsError, UnsupportedError
 from pipeline.io import usd
-from usd_helpers import REAL_ASSETS, copy_sample, diff_snapshots, snapshot
+from pipeline import api
+from pipeline.core import find_sign_flips
+from usd_helpers import (PRECISION_TOL, REAL_ASSETS, chordal, copy_sample, diff_snapshots,
+                         max_euler_step, quats_of, snapshot)
 
 SUFFIXES = (".usda", ".usdc", ".usdz")
 
@@ -258,3 +261,97 @@ def test_static_ops_and_default_values_untouched(tmp_path, synth):
         "xformOp:translate:pivot", "xformOp:rotateZ:spin", "!invert!xformOp:translate:pivot",
         "xformOp:rotateXYZ:tilt", "!invert!xformOp:rotateXYZ:tilt"]
     assert st.GetAttributeAtPath("/World/Splined.xformOp:rotateX").HasSpline()
+
+
+# ------------------------------------------------------------------------- nested offsets
+
+def _composed_offsets(stage) -> dict[str, Sdf.LayerOffset]:
+    """Stage path of every rotation attribute -> composed offset of the layer holding it."""
+    from pipeline.io.usd_samples import find_sample_spec
+    out = {}
+    for prim in stage.Traverse():
+        for attr in prim.GetAuthoredAttributes():
+            if attr.GetName().startswith(("xformOp:rotate", "xformOp:orient")):
+                out[str(attr.GetPath())] = find_sample_spec(attr).offset
+    return out
+
+
+def test_nested_sublayer_offsets_survive_usdz_at_every_depth(tmp_path, synth):
+    """Offsets and scales at two depths (root -> mid -> leaf, and reference -> sublayer),
+    plus a leaf timeCodesPerSecond of 48: a .usdz packaged from the files, and one written
+    from that package, have the same times in seconds, the same rotations, and the samples
+    still in the leaf layers."""
+    src = synth["nested_root"]
+    a = usd.read(src)
+    assert sorted(c.target for c in a.channels) == ["</World/Arm.xformOp:rotateXYZ>",
+                                                     "</World/Prop.xformOp:orient>"]
+    arm = next(c for c in a.channels if "Arm" in c.target)
+    # 12 + 0.5 * (-3 + 2 * (24/48) * t): the leaf's time code 2 lands on stage 11.5
+    np.testing.assert_allclose(arm.times[:3] * 24.0, [10.5, 11.5, 12.5])
+    first = tmp_path / "first.usdz"
+    usd.write(a, first)                                # packaged by UsdUtils, offsets fixed
+    b = usd.read(first)
+    b.channels = [c.replace(values=-c.values) if c.is_quat else
+                  c.replace(values=c.values + np.array([2 * np.pi, 0, 0])) for c in b.channels]
+    second = tmp_path / "second.usdz"
+    usd.write(b, second)                               # package input: edited and re-zipped
+    b, c2 = usd.read(first), usd.read(second)
+    src_offsets = _composed_offsets(a.native)
+    for out, shift in ((b, 0.0), (c2, 1.0)):
+        assert _composed_offsets(out.native) == src_offsets, out.path
+        assert diff_snapshots(snapshot(a.native), snapshot(out.native)) == [], out.path
+        for x, y in zip(a.channels, out.channels):
+            np.testing.assert_array_equal(y.times, x.times, err_msg=f"{out.path} {x.target}")
+            want = (-x.values if shift else x.values) if x.is_quat else \
+                x.values + shift * np.array([2 * np.pi, 0, 0])
+            np.testing.assert_allclose(y.values, want, atol=1e-7, err_msg=x.target)
+            assert y.key.source.where.layer.identifier.endswith(("leaf.usda]",
+                                                                 "prop_anim.usda]"))
+
+
+def test_nested_sublayer_clean_to_usdz_same_times_and_rotations(tmp_path, synth):
+    """Cleaning writes the rotations as root overrides; every other sample in the nested
+    layers (the leaf's animated translate) keeps its times through the offsets."""
+    src = synth["nested_root"]
+    dst = tmp_path / "clean.usdz"
+    report = api.clean_file(src, dst)
+    assert report.summary["channels_changed"] == 2
+    a, b = usd.read(src), usd.read(dst)
+    assert diff_snapshots(snapshot(a.native), snapshot(b.native)) == []
+    tr_times = b.native.GetAttributeAtPath("/World/Arm.xformOp:translate").GetTimeSamples()
+    np.testing.assert_allclose(tr_times, 10.5 + 0.5 * (2.0 * np.arange(0, 50, 5)))  # 10.5 + t/2
+    for x, y in zip(a.channels, b.channels):
+        np.testing.assert_array_equal(y.times, x.times)
+        assert chordal(quats_of(y), quats_of(x)).max() <= PRECISION_TOL[x.meta["precision"]]
+        if y.is_quat:
+            assert len(find_sign_flips(y.values)) == 0
+        else:
+            assert np.rad2deg(max_euler_step(y)) < 90.0
+
+
+def test_offset_walk_finds_offsets_dropped_at_any_depth(tmp_path, synth):
+    """The parallel layer walk reports exactly the layers whose sublayer offsets differ
+    from the source (here: all three stripped by hand from a correct package)."""
+    from pipeline.io.usd_package import rezip, safe_extract, sublayer_offset_fixes
+    from synth_usd import NESTED_OFFSETS
+    good = tmp_path / "good.usdz"
+    usd.write(usd.read(synth["nested_root"]), good)
+    work = tmp_path / "work"
+    names = safe_extract(str(good), str(work))
+    for n in names:
+        layer = Sdf.Layer.FindOrOpen(str(work / n))
+        if layer.subLayerPaths:
+            paths = list(layer.subLayerPaths)
+            del layer.subLayerPaths[:]
+            for p in paths:
+                layer.subLayerPaths.append(p)
+            assert layer.Save()
+    stripped = tmp_path / "stripped.usdz"
+    rezip(str(work), names, str(stripped))
+    root = Sdf.Layer.FindOrOpen(str(synth["nested_root"]))
+    assert sublayer_offset_fixes(root, str(good), names[0]) == {}
+    fixes = sublayer_offset_fixes(root, str(stripped), names[0])
+    assert len(fixes) == 3 and names[0] in fixes
+    got = sorted((o.offset, o.scale) for offs in fixes.values() for o in offs)
+    want = sorted((o.offset, o.scale) for k, o in NESTED_OFFSETS.items() if k != "ref->prop")
+    assert got == want

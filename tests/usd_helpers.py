@@ -119,31 +119,79 @@ def copy_sample(src: Path, dst_dir: Path) -> Path:
     return target / src.name
 
 
-def validation_errors(path) -> list[tuple[str, str]]:
-    """(name, message) of every UsdValidation error (all registered validators) on a file.
+#: The rules of the old ``UsdUtils.ComplianceChecker`` (usd-core <= 24; gone in 26, where
+#: ``usdchecker`` runs the UsdValidation framework) -> the validators that check them now.
+#: ``TextureChecker`` (texture formats/colour spaces) has no 26.11 counterpart; the other
+#: base and ARKit package rules do. tests/test_usd_validation.py asserts every name here is
+#: registered, so a usd-core that renames or drops one fails loudly instead of checking nothing.
+COMPLIANCE_VALIDATORS = {
+    "ByteAlignmentChecker": ("usdUtilsValidators:RootPackageValidator",
+                             "usdUtilsValidators:UsdzPackageValidator"),
+    "CompressionChecker": ("usdUtilsValidators:RootPackageValidator",
+                           "usdUtilsValidators:UsdzPackageValidator"),
+    "ARKitFileExtensionChecker": ("usdUtilsValidators:FileExtensionValidator",),
+    "ARKitPackageEncapsulationChecker": ("usdUtilsValidators:PackageEncapsulationValidator",),
+    "MissingReferenceChecker": ("usdUtilsValidators:MissingReferenceValidator",),
+    "StageMetadataChecker": ("usdValidation:StageMetadataChecker",       # defaultPrim
+                             "usdGeomValidators:StageMetadataChecker"),  # upAxis, metersPerUnit
+    "CompositionErrorTest": ("usdValidation:CompositionErrorTest",),
+    "PrimEncapsulationChecker": ("usdGeomValidators:EncapsulationChecker",
+                                 "usdShadeValidators:EncapsulationRulesValidator"),
+    "NormalMapTextureChecker": ("usdShadeValidators:NormalMapTextureValidator",),
+    "MaterialBindingAPIAppliedChecker": ("usdShadeValidators:MaterialBindingApiAppliedValidator",),
+    "SkelBindingAPIAppliedChecker": ("usdSkelValidators:SkelBindingApiAppliedValidator",),
+    "ShaderPropertyTypeConformance": ("usdShadeValidators:ShaderSdrCompliance",),
+}
+#: the usdz package rules (alignment, no compression, file types, encapsulation)
+USDZ_PACKAGE_VALIDATORS = ("usdUtilsValidators:RootPackageValidator",
+                           "usdUtilsValidators:UsdzPackageValidator",
+                           "usdUtilsValidators:FileExtensionValidator",
+                           "usdUtilsValidators:PackageEncapsulationValidator")
 
-    usd-core 26 has no ``UsdUtils.ComplianceChecker`` any more: ``usdchecker`` runs the
-    UsdValidation framework, whose ``UsdzValidators`` keyword holds the package rules."""
+
+def compliance_validator_names() -> list[str]:
+    return sorted({n for names in COMPLIANCE_VALIDATORS.values() for n in names})
+
+
+def load_validators(names) -> list:
+    """The named validators; raises (instead of returning fewer) when one is not registered,
+    so a check can never silently run nothing."""
     reg = UsdValidation.ValidationRegistry()
-    ctx = UsdValidation.ValidationContext(reg.GetOrLoadAllValidators())
+    missing = [n for n in names if not reg.HasValidator(n)]
+    if missing:
+        raise LookupError(f"UsdValidation has no validator(s) {missing}")
+    validators = reg.GetOrLoadValidatorsByName(list(names))
+    if len(validators) != len(names) or not all(validators):
+        raise LookupError(f"UsdValidation loaded {len(validators)} of {len(names)} validators")
+    return validators
+
+
+def _validate(path, names, types) -> list[tuple[str, str, str]]:
+    ctx = UsdValidation.ValidationContext(load_validators(names))
     stage = Usd.Stage.Open(str(path))
-    return [(e.GetName(), e.GetMessage()) for e in ctx.Validate(stage)
-            if e.GetType() == UsdValidation.ValidationErrorType.Error]
+    return [(e.GetValidator().GetMetadata().name, e.GetName(), e.GetMessage())
+            for e in ctx.Validate(stage) if e.GetType() in types]
 
 
-def usdz_validator_names() -> list[str]:
-    reg = UsdValidation.ValidationRegistry()
-    return [m.name for m in reg.GetValidatorMetadataForKeyword("UsdzValidators")]
+_ERR = UsdValidation.ValidationErrorType.Error
+_WARN = UsdValidation.ValidationErrorType.Warn
 
 
-def usdz_package_errors(path) -> list[tuple[str, str]]:
-    """Errors of the usdz package validators only (alignment, compression, file types...)."""
-    reg = UsdValidation.ValidationRegistry()
-    ctx = UsdValidation.ValidationContext(reg.GetOrLoadValidatorsByName(usdz_validator_names()))
-    stage = Usd.Stage.Open(str(path))
-    return [(e.GetName(), e.GetMessage()) for e in ctx.Validate(stage)
-            if e.GetType() in (UsdValidation.ValidationErrorType.Error,
-                               UsdValidation.ValidationErrorType.Warn)]
+def validation_errors(path) -> list[tuple[str, str, str]]:
+    """(validator, error name, message) of every error the old ComplianceChecker's rules
+    (now UsdValidation validators, see COMPLIANCE_VALIDATORS) report on a file."""
+    return _validate(path, compliance_validator_names(), (_ERR,))
+
+
+def validation_failures(path) -> set[tuple[str, str]]:
+    """(validator, error name) pairs failing on a file (messages name the file: dropped)."""
+    return {(v, n) for v, n, _ in validation_errors(path)}
+
+
+def usdz_package_errors(path) -> list[tuple[str, str, str]]:
+    """Errors and warnings of the usdz package rules only (alignment, compression, file
+    types, encapsulation)."""
+    return _validate(path, USDZ_PACKAGE_VALIDATORS, (_ERR, _WARN))
 
 
 def deg(x) -> float:

@@ -34,7 +34,6 @@ import os
 import posixpath
 import shutil
 import tempfile
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -44,13 +43,15 @@ from pxr import Sdf, Usd, UsdGeom, UsdSkel, UsdUtils
 from ..asset import Asset
 from ..core.problems import Problem, UNSUPPORTED, WARNING
 from ..errors import (ChannelDataError, FormatError, OptionError, RotcleanError,
-                      RotcleanIOError, UnsafePathError, UnsupportedError)
+                      RotcleanIOError, UnsupportedError)
 from ..model import EULER, LINEAR, QUAT, STEP, RotationChannel
 from ..options import DEFAULTS
 from .atomic import _oserror, atomic_outputs, check_writable
 from .usd_convert import (ORIENT_OP, ROTATE_OPS, TRANSFORM_OP, ValueType, euler_to_usd,
                           numpy_to_samples, samples_to_numpy, usd_to_euler, value_type)
 from .usd_diag import usd_call
+from .usd_package import (LAYER_SUFFIXES, restore_sublayer_offsets, rezip, safe_extract,
+                          underlying_format)
 from .usd_samples import (SampleSpec, author_time_samples, find_sample_spec,
                           read_time_samples, snap_time_codes, to_layer_time, to_stage_time)
 
@@ -58,7 +59,6 @@ __all__ = ["SUFFIXES", "read", "from_stage", "write", "write_in_place", "write_o
            "apply", "UsdKey", "SampleSource"]
 
 SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
-_LAYER_SUFFIXES = (".usd", ".usda", ".usdc")
 _SKEL_ROTATIONS = "rotations"
 
 
@@ -330,21 +330,12 @@ def _check_dst(dst: Path) -> None:
                                f"{', '.join(SUFFIXES)}", path=dst)
 
 
-def _underlying_format(path: str) -> str:
-    """"usdc" or "usda": what a ``.usd`` file (or any layer file) really holds."""
-    try:
-        with open(path, "rb") as f:
-            return "usdc" if f.read(8) == b"PXR-USDC" else "usda"
-    except OSError:
-        return "usdc"
-
-
 def _export_args(dst: Path, source_real_path: str) -> dict:
+    """A ``.usd`` output keeps the source's underlying format (a .usdz source: its root
+    layer's); other suffixes name their format."""
     if dst.suffix.lower() != ".usd":
         return {}
-    fmt = "usdc" if source_real_path.lower().endswith((".usdc", ".usdz")) else \
-        _underlying_format(source_real_path)
-    return {"format": fmt}
+    return {"format": underlying_format(source_real_path)}
 
 
 def _export(layer: Sdf.Layer, tmp: Path, dst: Path, source_real_path: str) -> None:
@@ -446,24 +437,10 @@ def write(asset: Asset, dst, *, overwrite: bool = False, options=DEFAULTS) -> No
         _export(out, tmp, dst, src_real)
 
 
-def _safe_extract(package: str, into: str) -> list[str]:
-    """Extract a .usdz into ``into``; refuse entries escaping it. Returns the entry names."""
-    try:
-        with zipfile.ZipFile(package) as z:
-            names = [i.filename for i in z.infolist() if not i.is_dir()]
-            for n in names:
-                parts = n.replace("\\", "/").split("/")
-                if n.startswith("/") or ".." in parts or (len(n) > 1 and n[1] == ":"):
-                    raise UnsafePathError(f"package entry {n!r} escapes the package",
-                                          path=package)
-            z.extractall(into)
-    except zipfile.BadZipFile as exc:
-        raise FormatError(f"not a readable .usdz package: {exc}", path=package) from None
-    return names
-
-
 def _write_usdz(asset: Asset, edits: list[_Edit], dst: Path, *, overwrite: bool) -> None:
-    """Stage the layers in a temporary folder, edit them, package with UsdUtils."""
+    """A .usdz input: extract, edit its layers, re-zip in entry order (nothing else
+    changes). Any other input: stage the root layer copy and package it with UsdUtils,
+    then put back the sublayer offsets the packager drops (see usd_package)."""
     stage: Usd.Stage = asset.native
     root = stage.GetRootLayer()
     package = _package_path(stage)
@@ -475,12 +452,12 @@ def _write_usdz(asset: Asset, edits: list[_Edit], dst: Path, *, overwrite: bool)
     try:
         with usd_call(dst, "cannot build the .usdz package", RotcleanIOError):
             if package:
-                names = _safe_extract(package, staging)
-                layer_names = [n for n in names if n.lower().endswith(_LAYER_SUFFIXES)]
-                if not layer_names:
-                    raise FormatError("the .usdz package holds no USD layer", path=package)
-                root_file = os.path.join(staging, layer_names[0])
-                staged_root = Sdf.Layer.FindOrOpen(root_file)
+                names = safe_extract(package, staging)
+                layer_names = [n for n in names if n.lower().endswith(LAYER_SUFFIXES)]
+                if not layer_names or layer_names[0] != names[0]:
+                    raise FormatError("the first entry of the .usdz package is not a USD "
+                                      "layer", path=package)
+                staged_root = Sdf.Layer.FindOrOpen(os.path.join(staging, names[0]))
                 held.append(staged_root)
                 for e in edits:
                     inner = _inner_path(e.src.where.layer, package)
@@ -499,7 +476,7 @@ def _write_usdz(asset: Asset, edits: list[_Edit], dst: Path, *, overwrite: bool)
                 src_real = root.realPath or ""
                 name = Path(src_real).name if src_real else "root.usdc"
                 if name.lower().endswith(".usd"):
-                    name = name[:-4] + "." + _underlying_format(src_real)
+                    name = name[:-4] + "." + underlying_format(src_real)
                 root_file = os.path.join(staging, name)
                 out = _root_copy(stage, Path(name).suffix)
                 for e in edits:
@@ -511,14 +488,16 @@ def _write_usdz(asset: Asset, edits: list[_Edit], dst: Path, *, overwrite: bool)
                 if not out.Export(root_file):
                     raise RotcleanIOError("cannot stage the root layer", path=dst)
         with atomic_outputs([dst], overwrite=overwrite) as (tmp,):
-            os.unlink(tmp)       # the packager writes the file itself
             with usd_call(dst, "cannot write the .usdz package", RotcleanIOError):
-                ok = UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(root_file), str(tmp))
-            if not ok or not tmp.exists():
-                raise RotcleanIOError("cannot write the .usdz package: UsdUtils failed",
-                                      path=dst)
-            with usd_call(dst, "cannot write the .usdz package", RotcleanIOError):
-                _restore_root_sublayer_offsets(tmp, list(root.subLayerOffsets), dst)
+                if package:
+                    rezip(staging, names, str(tmp), dst=dst)
+                else:
+                    os.unlink(tmp)       # the packager writes the file itself
+                    ok = UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(root_file), str(tmp))
+                    if not ok or not tmp.exists():
+                        raise RotcleanIOError("cannot write the .usdz package: UsdUtils "
+                                              "failed", path=dst)
+                    restore_sublayer_offsets(tmp, root_file, dst)
     except OSError as exc:       # staging files (extract, copies): disk full, permissions
         if isinstance(exc, RotcleanError):
             raise
@@ -526,30 +505,6 @@ def _write_usdz(asset: Asset, edits: list[_Edit], dst: Path, *, overwrite: bool)
     finally:
         held.clear()
         shutil.rmtree(staging, ignore_errors=True)
-
-
-def _restore_root_sublayer_offsets(package: Path, offsets: list, dst: Path) -> None:
-    """UsdUtils' packager rewrites the root layer's subLayerPaths and loses their layer
-    offsets (usd-core 26.11); put them back and re-zip with Sdf.ZipFileWriter (USD's own
-    aligned, uncompressed usdz writer), keeping the entry order."""
-    if all(o == Sdf.LayerOffset() for o in offsets):
-        return
-    work = tempfile.mkdtemp(prefix=".rotclean-usdz-fix-", dir=str(package.parent))
-    try:
-        names = _safe_extract(str(package), work)
-        layer = Sdf.Layer.FindOrOpen(os.path.join(work, names[0]))
-        for i, off in enumerate(offsets[:len(layer.subLayerPaths)]):
-            layer.subLayerOffsets[i] = off
-        if not layer.Save():
-            raise RotcleanIOError("cannot restore sublayer offsets in the package", path=dst)
-        del layer
-        writer = Sdf.ZipFileWriter.CreateNew(str(package))
-        for n in names:
-            writer.AddFile(os.path.join(work, n), n)
-        if not writer.Save():
-            raise RotcleanIOError("cannot write the .usdz package", path=dst)
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
 
 
 def write_in_place(asset: Asset, *, options=DEFAULTS) -> None:
@@ -594,8 +549,8 @@ _OVERRIDE_METADATA = ("timeCodesPerSecond", "framesPerSecond", "startTimeCode", 
 def write_override(asset: Asset, layer_path, *, overwrite: bool = False) -> None:
     """Write a new layer that sublayers the input and holds only the cleaned opinions."""
     dst = Path(layer_path)
-    if dst.suffix.lower() not in _LAYER_SUFFIXES:
-        raise OptionError(f"an override layer must be one of {', '.join(_LAYER_SUFFIXES)}, "
+    if dst.suffix.lower() not in LAYER_SUFFIXES:
+        raise OptionError(f"an override layer must be one of {', '.join(LAYER_SUFFIXES)}, "
                           f"got {dst.suffix!r}", path=dst)
     stage: Usd.Stage = asset.native
     root = stage.GetRootLayer()
