@@ -139,20 +139,72 @@ def from_stage(stage: Usd.Stage, path=None) -> Asset:
     warnings: list[Problem] = []
     with usd_call(path, "cannot read the stage", FormatError):
         for prim in stage.Traverse():
-            is_anim = prim.IsA(UsdSkel.Animation)
-            for attr in prim.GetAuthoredAttributes():
-                name = attr.GetName()
-                if name.startswith("xformOp:"):
-                    op = name.split(":")[1]
-                    if op not in ROTATE_OPS and op not in (ORIENT_OP, TRANSFORM_OP):
-                        continue
-                elif is_anim and name == _SKEL_ROTATIONS:
-                    op = _SKEL_ROTATIONS
-                else:
-                    continue
+            for attr, op in _rotation_attrs(prim):
                 channels.extend(_channels_of(attr, op, tcps, interpolation, warnings, path))
+        warnings.extend(_instanced_rotations(stage))
     return Asset(path=Path(path) if path is not None else None, format="usd",
                  channels=channels, native=stage, warnings=warnings)
+
+
+def _rotation_attrs(prim: Usd.Prim):
+    """(attribute, op) for every authored rotation-like attribute of ``prim``: rotate and
+    orient ops, ``xformOp:transform`` (reported), SkelAnimation ``rotations``."""
+    is_anim = prim.IsA(UsdSkel.Animation)
+    for attr in prim.GetAuthoredAttributes():
+        name = attr.GetName()
+        if name.startswith("xformOp:"):
+            op = name.split(":")[1]
+            if op in ROTATE_OPS or op in (ORIENT_OP, TRANSFORM_OP):
+                yield attr, op
+        elif is_anim and name == _SKEL_ROTATIONS:
+            yield attr, _SKEL_ROTATIONS
+
+
+def _is_animated(attr: Usd.Attribute) -> bool:
+    return attr.GetResolveInfo().GetSource() in (
+        Usd.ResolveInfoSourceTimeSamples, Usd.ResolveInfoSourceValueClips,
+        Usd.ResolveInfoSourceSpline) or (hasattr(attr, "HasSpline") and attr.HasSpline())
+
+
+def _instanced_rotations(stage: Usd.Stage) -> list[Problem]:
+    """Animated rotations under instance prototypes, which ``Traverse`` does not visit and
+    which cannot be edited through the instances: one ``unsupported`` warning each, named
+    by the first instance's path (the message says where the samples are authored)."""
+    out = []
+    first_instance = {}
+    for proto in stage.GetPrototypes():
+        instances = proto.GetInstances()
+        if instances:
+            first_instance[proto.GetPath()] = instances[0].GetPath()
+
+    def public(path: Sdf.Path) -> Sdf.Path:
+        """Map a path inside prototypes to one under the first instance (nested too)."""
+        for _ in range(len(first_instance) + 1):
+            root = Sdf.Path("/" + path.pathString.split("/")[1].split(".")[0])
+            if root not in first_instance:
+                break
+            path = path.ReplacePrefix(root, first_instance[root])
+        return path
+
+    for proto in stage.GetPrototypes():
+        instances = proto.GetInstances()
+        if not instances:
+            continue
+        for prim in Usd.PrimRange(proto):
+            for attr, _op in _rotation_attrs(prim):
+                if not _is_animated(attr):
+                    continue
+                where = find_sample_spec(attr)
+                authored = (f"; samples authored at <{where.path}> in "
+                            f"{where.layer.GetDisplayName() or where.layer.identifier}"
+                            if where is not None else "")
+                name = f"<{public(attr.GetPath())}>"
+                out.append(_unsupported(
+                    name, max(attr.GetNumTimeSamples(), 1),
+                    f"under an instance prototype shared by {len(instances)} instanceable "
+                    f"prim(s); instanced rotations are not cleaned (make the prims "
+                    f"non-instanceable to clean them){authored}"))
+    return out
 
 
 def _unsupported(target: str, count: int, message: str) -> Problem:
@@ -296,21 +348,31 @@ def _edits(asset: Asset) -> list[_Edit]:
         if src.op != _SKEL_ROTATIONS:
             raw = _native_values(chans[0], orig0, src.raw, src, same)
         else:
-            joints = []
-            for j, name in enumerate(src.joints):
-                key = UsdKey(attr_path, j)
-                ch = current.get(key) or asset.original[key]
-                orig = asset.original[key]
-                if ch.times.shape != chans[0].times.shape or not np.array_equal(
-                        ch.times, chans[0].times):
+            keys = [UsdKey(attr_path, j) for j in range(len(src.joints))]
+            chs = [current.get(k) or asset.original[k] for k in keys]
+            for j, ch in enumerate(chs[1:], 1):
+                mismatch = _times_mismatch(ch.times, chs[0].times)
+                if mismatch:
                     raise ChannelDataError(
-                        f"joint channels of one SkelAnimation must share times: joint "
-                        f"{name!r} has {ch.num_keys} keys, {chans[0].target} has "
-                        f"{chans[0].num_keys}", target=ch.target)
-                joints.append(_native_values(ch, orig, src.raw[:, j, :], src, same))
+                        f"joint channels of one SkelAnimation must share times (USD stores "
+                        f"one rotations array per time sample): joint {src.joints[j]!r} "
+                        f"{mismatch} of joint {src.joints[0]!r}", target=ch.target)
+            joints = [_native_values(ch, asset.original[k], src.raw[:, j, :], src, same)
+                      for j, (k, ch) in enumerate(zip(keys, chs))]
             raw = np.stack(joints, axis=1)
         edits.append(_Edit(src, stage_tc, layer_tc, numpy_to_samples(raw, src.vtype)))
     return edits
+
+
+def _times_mismatch(times: np.ndarray, ref: np.ndarray) -> str:
+    """"" when equal, else how ``times`` differ from ``ref`` (for an error message)."""
+    if times.shape != ref.shape:
+        return f"has {times.size} keys, against the {ref.size} keys"
+    diff = np.flatnonzero(times != ref)
+    if diff.size == 0:
+        return ""
+    i = int(diff[0])
+    return f"has key {i} at {times[i]:.9g} s, against {ref[i]:.9g} s"
 
 
 def _author_at_source(layer: Sdf.Layer, e: _Edit) -> None:
