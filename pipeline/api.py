@@ -45,16 +45,20 @@ def _check_input(path) -> Path:
     return p
 
 
-#: what a format module raises when a hostile document has a field of an unexpected type
-#: or shape that its checks missed (found by tests/test_fuzz.py)
+#: built-in errors a format module could let out on a hostile document whose field has a type
+#: or shape its checks missed. Only a safety net: the glTF reader and writer check every
+#: field they use and raise a located FormatError (tests/test_fuzz.py asserts this net is
+#: never hit for glTF inputs).
 _MALFORMED = (TypeError, KeyError, AttributeError, IndexError, ValueError, OverflowError,
-              ZeroDivisionError, struct.error)
+              ZeroDivisionError, RecursionError, struct.error)
 
 
 @contextlib.contextmanager
 def _malformed_is_format_error(path):
     """Last line of defence for the contract "bad input raises RotcleanError only": a stray
-    built-in error while reading/writing a file becomes a one-line FormatError naming it."""
+    built-in error while reading/writing a file becomes a one-line FormatError naming it
+    (``malformed file (TypeError: ...)``). Reaching it means a format module missed a
+    check: the message names the file but not the field, so fix the check instead."""
     try:
         yield
     except RotcleanError:

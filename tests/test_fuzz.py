@@ -46,7 +46,8 @@ def _glb_sample(tmp: Path) -> Path:
 
 
 def _exercise(src: Path, out_dir: Path) -> None:
-    """read + clean + write (+ resample): anything but a RotcleanError is a failure."""
+    """read + clean + write (+ resample): anything but a RotcleanError is a failure, and so
+    is a RotcleanError from the API's safety net instead of the reader's own checks."""
     for i, opts in enumerate((CleanOptions(), CleanOptions(resample="bezier", fps=24.0))):
         dst = out_dir / f"out{i}{src.suffix}"
         try:
@@ -54,6 +55,9 @@ def _exercise(src: Path, out_dir: Path) -> None:
         except RotcleanError as exc:
             msg = str(exc)
             assert "\n" not in msg and (str(src) in msg or str(dst) in msg), msg
+            # the reader/writer check every field they use: the API's last-resort net for
+            # stray built-in errors (pipeline.api._malformed_is_format_error) is never hit
+            assert "malformed file (" not in msg, msg
             assert not dst.exists() or i > 0
             return
 

@@ -145,22 +145,50 @@ def _parse_json(chunk, path) -> dict:
     except json.JSONDecodeError as exc:
         raise FormatError(f"invalid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}",
                           path=path) from None
+    except RecursionError:
+        raise FormatError(f"JSON nests deeper than {MAX_JSON_DEPTH} levels; refused",
+                          path=path) from None
     _check_doc(doc, path)
     return doc
 
 
+#: deepest JSON nesting accepted (glTF needs about 8 levels; the writer copies and walks the
+#: document recursively, so a hostile depth is refused here instead of overflowing the stack)
+MAX_JSON_DEPTH = 100
+
+
+def _check_depth(doc, path) -> None:
+    """Refuse JSON nested deeper than :data:`MAX_JSON_DEPTH` (one pass over the containers)."""
+    stack = [(doc, 1, None)]
+    while stack:
+        obj, depth, top = stack.pop()
+        if depth > MAX_JSON_DEPTH:
+            raise FormatError(f"{top}: JSON nests deeper than {MAX_JSON_DEPTH} levels; refused",
+                              path=path)
+        for k, v in (obj.items() if type(obj) is dict else enumerate(obj)):
+            if type(v) is dict or type(v) is list:
+                stack.append((v, depth + 1, k if top is None else top))
+
+
 def _check_doc(doc, path) -> None:
+    """The document root: an object with a string ``asset.version`` 2.x, its top-level
+    arrays, nested no deeper than :data:`MAX_JSON_DEPTH`."""
     if not isinstance(doc, dict):
         raise FormatError("glTF JSON root is not an object", path=path)
     asset = doc.get("asset")
     if not isinstance(asset, dict) or "version" not in asset:
         raise FormatError("missing required `asset.version`; not a glTF 2.0 file", path=path)
-    if not str(asset["version"]).startswith("2."):
-        raise UnsupportedError(f"glTF version {asset['version']!r} is not supported (only 2.x)",
+    version = asset["version"]
+    if type(version) is not str:
+        raise gb.bad("asset.version", f'expected a string such as "2.0", got {gb.show(version)}',
+                     path)
+    if not version.startswith("2."):
+        raise UnsupportedError(f"glTF version {version!r} is not supported (only 2.x)",
                                path=path)
-    for key in ("animations", "accessors", "bufferViews", "buffers", "nodes"):
-        if key in doc and not isinstance(doc[key], list):
-            raise FormatError(f"`{key}` is not an array", path=path)
+    for key in ("animations", "accessors", "bufferViews", "buffers", "nodes", "images"):
+        if key in doc:
+            gb.want_array(doc[key], key, path)
+    _check_depth(doc, path)
 
 
 def _native(text: str, path):
@@ -177,18 +205,15 @@ def _load_buffers(doc, base_dir, bin_chunk, path, *, load=gb.read_file_bytes) ->
     out = []
     for i, buf in enumerate(doc.get("buffers") or []):
         what = f"buffers[{i}]"
-        if not isinstance(buf, dict):
-            raise FormatError(f"{what} is not an object", path=path)
-        length = buf.get("byteLength")
-        if isinstance(length, bool) or not isinstance(length, int) or length < 1:
-            raise FormatError(f"{what}: bad byteLength {length!r}", path=path)
-        uri = buf.get("uri")
-        if uri is None:
+        gb.want_object(buf, what, path)
+        length = gb.want_int(buf, "byteLength", what, path, minimum=1)
+        uri = buf.get("uri", gb.MISSING)
+        if uri is gb.MISSING:
             if i != 0 or bin_chunk is None:
                 raise FormatError(f"{what} has no uri and there is no GLB BIN chunk", path=path)
             data = bin_chunk
-        elif not isinstance(uri, str):
-            raise FormatError(f"{what}: uri is not a string", path=path)
+        elif type(uri) is not str:
+            raise gb.bad(f"{what}.uri", f"expected a string, got {gb.show(uri)}", path)
         elif gb.is_data_uri(uri):
             data = gb.decode_data_uri(uri, path, what)
         else:
@@ -231,12 +256,15 @@ class _AccessorCache:
         self.doc, self.buffers, self.where, self.size = doc, buffers, where, size
         self.entries: dict[int, list] = {}   # index -> [raw, accessor dict, times or None]
 
-    def get(self, i, what) -> list:
-        if isinstance(i, bool) or not isinstance(i, int):
-            raise FormatError(f"{what}: accessor index {i!r} is not an integer", path=self.where)
+    def get(self, i: int, what: str, check) -> list:
+        """The entry of accessor ``i`` (a valid index) referenced at ``what``, vetted by
+        ``check(acc)`` (before its data is read when not cached)."""
         entry = self.entries.pop(i, None)
         if entry is None:
-            entry = [*gb.read_accessor(self.doc, self.buffers, i, self.where, what), None]
+            entry = [*gb.read_accessor(self.doc, self.buffers, i, self.where, what,
+                                       check=check), None]
+        else:
+            check(entry[1])
         self.entries[i] = entry  # most recent last
         if self.size is not None and len(self.entries) > self.size:
             del self.entries[next(iter(self.entries))]
@@ -251,70 +279,100 @@ class _AccessorCache:
         return entry[2]
 
 
+def _check_times_accessor(acc: dict, i: int, where) -> None:
+    """A sampler input (key times) is FLOAT SCALAR (glTF 2.0 5.4.2)."""
+    for key, want in (("componentType", gb.FLOAT), ("type", "SCALAR")):
+        if acc[key] != want:
+            shown = gb.component_name(acc[key]) if key == "componentType" else gb.show(acc[key])
+            raise gb.bad(f"accessors[{i}].{key}", f"{shown} is not allowed for key "
+                         f"times (sampler input must be FLOAT SCALAR)", where)
+
+
+def _check_rotation_accessor(acc: dict, i: int, where) -> None:
+    """A rotation output is VEC4 of FLOAT or normalized (U)BYTE/(U)SHORT (glTF 2.0 5.4.2)."""
+    ptr = f"accessors[{i}]"
+    if acc["type"] != "VEC4":
+        raise gb.bad(f"{ptr}.type", f"{gb.show(acc['type'])} is not allowed for rotation "
+                     f"output (VEC4)", where)
+    ctype = acc["componentType"]
+    if ctype not in ROTATION_OUTPUT_TYPES:
+        raise gb.bad(f"{ptr}.componentType", f"{ctype} is not allowed for rotation output "
+                     f"(FLOAT, BYTE, UNSIGNED_BYTE, SHORT, UNSIGNED_SHORT normalized)", where)
+    if ctype != gb.FLOAT and acc.get("normalized") is not True:
+        raise gb.bad(f"{ptr}.normalized", f"must be true for a {gb.COMPONENT_NAMES[ctype]} "
+                     f"rotation output, got {gb.show(acc.get('normalized', gb.MISSING))}", where)
+
+
 def iter_channels(doc, buffers, where, warnings: list, *, cache_size: int | None = None):
     """Yield a :class:`RotationChannel` per rotation channel of ``doc``, in document order,
     each decoded when reached (file-level problems are appended to ``warnings``).
 
-    Key times of an input accessor shared by several channels are decoded once and shared."""
+    Key times of an input accessor shared by several channels are decoded once and shared.
+    Every animation, channel and sampler must be an object (the writer walks them all);
+    rotation channels' fields, samplers and accessors are checked as they are read."""
     cache = _AccessorCache(doc, buffers, where, cache_size)
+    nodes = doc.get("nodes") or []
     for a, anim in enumerate(doc.get("animations") or []):
-        if not isinstance(anim, dict):
-            raise FormatError(f"animations[{a}] is not an object", path=where)
-        samplers = anim.get("samplers") or []
-        for c, ch in enumerate(anim.get("channels") or []):
-            awhat = f"animations[{a}].channels[{c}]"
-            tgt = ch.get("target") if isinstance(ch, dict) else None
-            if not isinstance(tgt, dict):
-                raise FormatError(f"{awhat}: missing `target`", path=where)
+        aptr = f"animations[{a}]"
+        gb.want_object(anim, aptr, where)
+        samplers = gb.want_array(anim.get("samplers", []), f"{aptr}.samplers", where)
+        for s, smp in enumerate(samplers):
+            gb.want_object(smp, f"{aptr}.samplers[{s}]", where)
+        for c, ch in enumerate(gb.want_array(anim.get("channels", []), f"{aptr}.channels",
+                                             where)):
+            cptr = f"{aptr}.channels[{c}]"
+            gb.want_object(ch, cptr, where)
+            tgt = gb.want_object(ch.get("target", gb.MISSING), f"{cptr}.target", where)
             if "node" not in tgt and "id" in tgt:
-                raise FormatError(f"{awhat}: channel target uses the legacy glTF 1.0 key \"id\" "
+                raise FormatError(f"{cptr}: channel target uses the legacy glTF 1.0 key \"id\" "
                                   f"instead of \"node\"; not valid glTF 2.0", path=where)
-            if tgt.get("path") != "rotation":
+            path = tgt.get("path", gb.MISSING)
+            if type(path) is not str:
+                raise gb.bad(f"{cptr}.target.path", f"expected a string, got {gb.show(path)}",
+                             where)
+            if path != "rotation":
                 continue
-            node = tgt.get("node")
-            target = channel_target(doc, a, c, node)
-            if node is None:
-                warnings.append(Problem(UNSUPPORTED, target, 1, WARNING,
+            if "node" not in tgt:
+                warnings.append(Problem(UNSUPPORTED, f"{cptr} (no node)", 1, WARNING,
                                         "rotation channel without a target node (extension "
                                         "target); left unchanged", fixable=False))
                 continue
-            if isinstance(node, bool) or not isinstance(node, int) or not (
-                    0 <= node < len(doc.get("nodes") or [])):
-                raise FormatError(f"{target}: target node {node!r} out of range", path=where)
-            s = ch.get("sampler")
-            if isinstance(s, bool) or not isinstance(s, int) or not 0 <= s < len(samplers):
-                raise FormatError(f"{target}: sampler {s!r} out of range", path=where)
-            yield _read_channel(doc, samplers[s], a, c, s, node, target, cache, where)
+            node = gb.want_index(tgt, "node", f"{cptr}.target", len(nodes), "node", where,
+                                 label="target node")
+            gb.want_object(nodes[node], f"nodes[{node}]", where)
+            target = channel_target(doc, a, c, node)
+            try:
+                s = gb.want_index(ch, "sampler", cptr, len(samplers), "sampler", where,
+                                  where=aptr)
+                channel = _read_channel(doc, samplers[s], a, c, s, node, target, cache, where)
+            except RotcleanError as exc:
+                if exc.target is None:
+                    exc.target = target
+                    exc.args = (str(exc),)
+                raise
+            yield channel
 
 
 def _read_channel(doc, sampler, a, c, s, node, target, cache, where) -> RotationChannel:
+    sptr = f"animations[{a}].samplers[{s}]"
     interp = sampler.get("interpolation", LINEAR)
-    if interp not in INTERPOLATIONS:
-        raise FormatError(f"{target}: unknown interpolation {interp!r}", path=where)
-    ia, oa = sampler.get("input"), sampler.get("output")
-    try:
-        tentry = cache.get(ia, f"{target} input")
-        traw, tacc = tentry[0], tentry[1]
-        vraw, vacc = cache.get(oa, f"{target} output")[:2]
-    except RotcleanError as exc:
-        if exc.target is None and target not in exc.message:
-            exc.message = f"{target}: {exc.message}"
-            exc.args = (str(exc),)
-        raise
-    if tacc.get("componentType") != gb.FLOAT or tacc.get("type") != "SCALAR":
-        raise FormatError(f"{target}: input accessor {ia} must be FLOAT SCALAR", path=where)
-    ctype, norm = vacc.get("componentType"), bool(vacc.get("normalized", False))
-    if vacc.get("type") != "VEC4" or ctype not in ROTATION_OUTPUT_TYPES or (
-            ctype != gb.FLOAT and not norm):
-        raise FormatError(f"{target}: output accessor {oa} must be VEC4 float or normalized "
-                          f"(u)byte/(u)short, got {vacc.get('type')} "
-                          f"{gb.COMPONENT_NAMES.get(ctype, ctype)}"
-                          f"{' normalized' if norm else ''}", path=where)
+    if type(interp) is not str or interp not in INTERPOLATIONS:
+        raise gb.bad(f"{sptr}.interpolation", f'expected "LINEAR", "STEP" or "CUBICSPLINE", '
+                     f"got {gb.show(interp)}", where)
+    n_acc = len(doc.get("accessors") or [])
+    ia = gb.want_index(sampler, "input", sptr, n_acc, "accessor", where, label="accessor index")
+    oa = gb.want_index(sampler, "output", sptr, n_acc, "accessor", where,
+                       label="accessor index")
+    tentry = cache.get(ia, f"{sptr}.input", lambda acc: _check_times_accessor(acc, ia, where))
+    traw = tentry[0]
+    vraw, vacc = cache.get(oa, f"{sptr}.output",
+                           lambda acc: _check_rotation_accessor(acc, oa, where))[:2]
+    ctype, norm = vacc["componentType"], vacc.get("normalized", False)
     n = traw.shape[0]
     per_key = 3 if interp == CUBICSPLINE else 1
     if vraw.shape[0] != n * per_key:
-        raise FormatError(f"{target}: {n} input times need {n * per_key} output values for "
-                          f"{interp}, accessor {oa} has {vraw.shape[0]}", path=where)
+        raise gb.bad(f"{sptr}.output", f"{n} input times need {n * per_key} output values "
+                     f"for {interp}, accessors[{oa}] has {vraw.shape[0]}", where)
     times = cache.times(tentry)
     if n and times.min() < 0:  # glTF 2.0 3.11: time[0] >= 0 (NaN is refused by clean)
         i = int(np.argmax(times < 0))
@@ -446,17 +504,22 @@ def _plan_asset(asset: GltfAsset, options: CleanOptions = DEFAULTS) -> _Plan:
     changes = {c.key: _change(c, asset.original[c.key], options, where)
                for c in asset.changed_channels() if c.key in asset.original}
     members = [(ch.key, ch.meta) for ch in asset.original.values()]
-    return _plan(asset.doc, asset.buffers, members, changes)
+    return _plan(asset.doc, asset.buffers, members, changes, where)
 
 
-def _plan(src_doc: dict, src_buffers: list, members: list, changes: dict) -> _Plan:
+def _plan(src_doc: dict, src_buffers: list, members: list, changes: dict, where) -> _Plan:
     """The new document and buffer pieces (pure).
 
     ``members``: ``(key, meta)`` of every rotation channel as read; ``changes``: key ->
-    :class:`_Change` of the channels that changed."""
+    :class:`_Change` of the channels that changed; ``where`` names the file in errors (a
+    bufferView the reader did not use but the compaction must move is checked here)."""
     doc = src_doc
     if not changes:
         return _Plan(doc, [[b] for b in src_buffers], [len(b) for b in src_buffers], set())
+    # the compaction below moves every view of a touched buffer: all must be sound
+    src_views = src_doc.get("bufferViews") or []
+    for v in range(len(src_views)):
+        gb.view_range(src_views, src_buffers, v, where)
     doc = copy.deepcopy(doc)
     anims = doc["animations"]
     accessors = doc.setdefault("accessors", [])
@@ -496,7 +559,7 @@ def _plan(src_doc: dict, src_buffers: list, members: list, changes: dict) -> _Pl
     for anim in anims:
         for smp in anim.get("samplers") or []:
             for role in ("input", "output"):
-                if isinstance(smp.get(role), int):
+                if type(smp.get(role)) is int:
                     users[smp[role]] = users.get(smp[role], 0) + 1
     for i in _non_animation_accessor_refs(doc):
         users[i] = users.get(i, 0) + 1
@@ -538,7 +601,7 @@ def _plan(src_doc: dict, src_buffers: list, members: list, changes: dict) -> _Pl
     # 4. drop views that only old animation data used, compact their buffers
     live_before = set(_view_refs(src_doc))
     live_after = set(_view_refs(doc))
-    dead = {v for v in live_before - live_after if v < len(src_doc.get("bufferViews") or [])}
+    dead = {v for v in live_before - live_after if 0 <= v < len(src_views)}
     touched = {views[v]["buffer"] for v in dead} | {views[v]["buffer"] for v in new_data}
     keep = [v for v in range(len(views)) if v not in dead]
     remap = {old: new for new, old in enumerate(keep)}
@@ -640,19 +703,26 @@ def _remap_view_refs(doc, remap):
             _walk(val, fn)
 
 
+def _objects(value) -> list:
+    """The objects of a JSON array (nothing when ``value`` is not an array)."""
+    return [x for x in value if type(x) is dict] if type(value) is list else []
+
+
 def _non_animation_accessor_refs(doc):
-    """Accessor indices used by meshes, skins and extensions (anything but samplers)."""
+    """Accessor indices used by meshes and skins (anything but samplers). Only counts users
+    (so a shared accessor is split, not rewritten): a malformed mesh or skin part holds no
+    reference and is skipped, the writer leaves it as it was."""
     refs = []
-    for mesh in doc.get("meshes") or []:
-        for prim in (mesh or {}).get("primitives") or []:
-            refs.extend((prim.get("attributes") or {}).values())
-            refs.extend(x for t in prim.get("targets") or [] for x in (t or {}).values())
-            if "indices" in prim:
-                refs.append(prim["indices"])
-    for skin in doc.get("skins") or []:
-        if "inverseBindMatrices" in (skin or {}):
-            refs.append(skin["inverseBindMatrices"])
-    return [r for r in refs if isinstance(r, int)]
+    for mesh in _objects(doc.get("meshes")):
+        for prim in _objects(mesh.get("primitives")):
+            attrs = prim.get("attributes")
+            if type(attrs) is dict:
+                refs.extend(attrs.values())
+            refs.extend(x for t in _objects(prim.get("targets")) for x in t.values())
+            refs.append(prim.get("indices"))
+    for skin in _objects(doc.get("skins")):
+        refs.append(skin.get("inverseBindMatrices"))
+    return [r for r in refs if type(r) is int]
 
 
 # ============================================================================= writing
@@ -760,9 +830,15 @@ def _external_images(asset: GltfAsset, dst: Path) -> list[tuple[str, Path]]:
     if dst.resolve().parent == src_dir:
         return []
     out, seen = [], set()
-    for i, img in enumerate(asset.doc.get("images") or []):
-        uri = img.get("uri") if isinstance(img, dict) else None
-        if not isinstance(uri, str) or gb.is_data_uri(uri) or uri in seen:
+    for i, img in enumerate(asset.doc.get("images") or []):   # an array (_check_doc)
+        gb.want_object(img, f"images[{i}]", asset.path)
+        uri = img.get("uri", gb.MISSING)
+        if uri is gb.MISSING:
+            continue     # in a bufferView
+        if type(uri) is not str:
+            raise gb.bad(f"images[{i}].uri", f"expected a string, got {gb.show(uri)}",
+                         asset.path)
+        if gb.is_data_uri(uri) or uri in seen:
             continue
         seen.add(uri)
         full = gb.resolve_uri(uri, src_dir, asset.path, f"images[{i}]")
@@ -835,7 +911,7 @@ def stream_file(src, dst, fn, *, overwrite: bool = False,
             mapped = 0                # re-read from the page cache when written)
             for b in buffers:
                 gb.release_pages(b)
-    plan = _plan(doc, buffers, members, changes)
+    plan = _plan(doc, buffers, members, changes, src)
     if dst is not None:
         asset = GltfAsset(path=src, format=FORMAT, channels=[], doc=doc, buffers=buffers,
                           container=container)

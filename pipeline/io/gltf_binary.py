@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import json
 import mmap
 import os
 import struct
@@ -174,52 +175,126 @@ def release_pages(view) -> None:
             pass
 
 
-# ----------------------------------------------------------------------------- accessors
-def _get(lst, i, what, path):
-    if isinstance(i, bool) or not isinstance(i, int) or not (0 <= i < len(lst)):
-        raise FormatError(f"{what} index {i!r} out of range (have {len(lst)})", path=path)
-    obj = lst[i]
-    if not isinstance(obj, dict):
-        raise FormatError(f"{what} {i} is not a JSON object", path=path)
-    return obj
+# ----------------------------------------------------------------------------- JSON checks
+# Every field the reader and writer use is checked where it is read, once per JSON object
+# (never per key), and a bad one raises a FormatError located by a JSON-pointer style path:
+# ``animations[0].samplers[2].output: expected an accessor index (integer), got "3"``.
+
+#: a field that is absent (distinct from JSON ``null``)
+MISSING = object()
 
 
-def _int(obj, key, what, path, default=None, minimum=0):
-    v = obj.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
-        raise FormatError(f"{what}: `{key}` must be an integer >= {minimum}, got {v!r}", path=path)
+def show(value) -> str:
+    """``value`` as it is written in the JSON (shortened), for error messages."""
+    if value is MISSING:
+        return "nothing (the field is missing)"
+    try:
+        text = json.dumps(value, ensure_ascii=False, allow_nan=True)
+    except (TypeError, ValueError):  # not from JSON (an in-memory document)
+        text = repr(value)
+    return text if len(text) <= 48 else text[:45] + "..."
+
+
+def bad(ptr: str, cause: str, path) -> FormatError:
+    """The error for the JSON value at ``ptr`` (``accessors[4].componentType``)."""
+    return FormatError(f"{ptr}: {cause}", path=path)
+
+
+def want_object(value, ptr: str, path) -> dict:
+    if type(value) is not dict:
+        raise bad(ptr, f"expected an object, got {show(value)}", path)
+    return value
+
+
+def want_array(value, ptr: str, path) -> list:
+    if type(value) is not list:
+        raise bad(ptr, f"expected an array, got {show(value)}", path)
+    return value
+
+
+def _plural(n: int, kind: str) -> str:
+    return f"{n} {kind}" + ("" if n == 1 else "s")
+
+
+def want_index(obj: dict, key: str, ptr: str, n: int, kind: str, path, *,
+               label: str | None = None, where: str = "the file") -> int:
+    """``obj[key]``, required, as an index into an array of ``n`` ``kind`` objects.
+
+    ``label`` names the index in the out-of-range message (default ``kind``); ``where``
+    names the array's owner (``"animations[0]"`` for samplers)."""
+    v = obj.get(key, MISSING)
+    if type(v) is not int:
+        article = "an" if kind[0] in "aeiou" else "a"
+        raise bad(f"{ptr}.{key}", f"expected {article} {kind} index (integer), got {show(v)}",
+                  path)
+    if not 0 <= v < n:
+        raise bad(f"{ptr}.{key}", f"{label or kind} {v} out of range ({where} has "
+                                  f"{_plural(n, kind)})", path)
     return v
 
 
+def want_int(obj: dict, key: str, ptr: str, path, *, minimum: int = 0, default=MISSING) -> int:
+    """``obj[key]`` as an integer >= ``minimum`` (``default`` when absent; required without)."""
+    v = obj.get(key, default)
+    if type(v) is not int or v < minimum:
+        raise bad(f"{ptr}.{key}", f"expected an integer >= {minimum}, got {show(v)}", path)
+    return v
+
+
+def want_bool(obj: dict, key: str, ptr: str, path, *, default: bool = False) -> bool:
+    v = obj.get(key, default)
+    if type(v) is not bool:
+        raise bad(f"{ptr}.{key}", f"expected true or false, got {show(v)}", path)
+    return v
+
+
+def component_name(ctype) -> str:
+    """``5122 (SHORT)`` (just the value when it is not a componentType)."""
+    name = COMPONENT_NAMES.get(ctype) if type(ctype) is int else None
+    return f"{ctype} ({name})" if name else show(ctype)
+
+
+# ----------------------------------------------------------------------------- accessors
+def view_range(views: list, buffers: list, i: int, path) -> tuple[int, int, int]:
+    """``(buffer, byteOffset, byteLength)`` of ``bufferViews[i]`` (``i`` a valid index),
+    checked: an object whose fields are integers and whose bytes lie inside its buffer."""
+    vptr = f"bufferViews[{i}]"
+    view = want_object(views[i], vptr, path)
+    b = want_index(view, "buffer", vptr, len(buffers), "buffer", path)
+    voff = want_int(view, "byteOffset", vptr, path, default=0)
+    vlen = want_int(view, "byteLength", vptr, path, minimum=1)
+    if voff + vlen > len(buffers[b]):
+        raise FormatError(f"{vptr}: bytes {voff}..{voff + vlen} exceed buffer {b} "
+                          f"({len(buffers[b])} bytes)", path=path)
+    return b, voff, vlen
+
+
 def _view_array(doc, buffers, view_index, byte_offset, count, ncomp, dtype, path, what):
-    """``count`` elements of ``ncomp`` components read from a bufferView (zero-copy view)."""
-    views = doc.get("bufferViews") or []
-    view = _get(views, view_index, f"{what}: bufferView", path)
-    vwhat = f"bufferViews[{view_index}]"
-    b = _int(view, "buffer", vwhat, path)
-    if not (0 <= b < len(buffers)):
-        raise FormatError(f"{vwhat}: buffer {b} out of range", path=path)
-    data = buffers[b]
-    voff = _int(view, "byteOffset", vwhat, path, default=0)
-    vlen = _int(view, "byteLength", vwhat, path, minimum=1)
-    if voff + vlen > len(data):
-        raise FormatError(f"{vwhat}: bytes {voff}..{voff + vlen} exceed buffer {b} "
-                          f"({len(data)} bytes)", path=path)
+    """``count`` elements of ``ncomp`` components read from ``bufferViews[view_index]``
+    (a valid index) at ``byte_offset``: a zero-copy view when tightly packed."""
+    views = doc["bufferViews"]
+    b, voff, vlen = view_range(views, buffers, view_index, path)
+    vptr = f"bufferViews[{view_index}]"
     elem = ncomp * dtype.itemsize
-    stride = view.get("byteStride") or elem
-    if isinstance(stride, bool) or not isinstance(stride, int) or not elem <= stride <= 252:
-        raise FormatError(f"{vwhat}: byteStride {stride!r} must be an integer from the element "
-                          f"size {elem} to 252", path=path)
+    stride = views[view_index].get("byteStride", MISSING)
+    if stride is MISSING:
+        stride = elem
+    elif type(stride) is not int or not 4 <= stride <= 252 or stride % 4:
+        raise bad(f"{vptr}.byteStride", f"expected a multiple of 4 from 4 to 252, got "
+                                        f"{show(stride)}", path)
+    elif stride < elem:
+        raise bad(f"{vptr}.byteStride", f"{stride} is less than the element size {elem} of "
+                                        f"{what}", path)
     if byte_offset % dtype.itemsize or (voff + byte_offset) % dtype.itemsize:
-        raise FormatError(f"{what}: byteOffset {voff}+{byte_offset} not a multiple of the "
-                          f"component size {dtype.itemsize}", path=path)
+        raise bad(f"{what}.byteOffset", f"{vptr} offset {voff} + {byte_offset} is not a "
+                                        f"multiple of the component size {dtype.itemsize}", path)
     if count == 0:
         return np.zeros((0, ncomp), dtype)
     need = byte_offset + stride * (count - 1) + elem
     if need > vlen:
-        raise FormatError(f"{what}: {count} elements need {need} bytes, {vwhat} has {vlen}",
+        raise FormatError(f"{what}: {count} elements need {need} bytes, {vptr} has {vlen}",
                           path=path)
-    mv = memoryview(data).cast("B")[voff + byte_offset: voff + byte_offset + need]
+    mv = memoryview(buffers[b]).cast("B")[voff + byte_offset: voff + byte_offset + need]
     if stride == elem:
         return np.frombuffer(mv, dtype=dtype, count=count * ncomp).reshape(count, ncomp)
     flat = np.frombuffer(mv, dtype=np.uint8)
@@ -227,21 +302,48 @@ def _view_array(doc, buffers, view_index, byte_offset, count, ncomp, dtype, path
     return np.ascontiguousarray(rows).view(dtype).reshape(count, ncomp)
 
 
-def read_accessor(doc, buffers, index, path, what) -> tuple[np.ndarray, dict]:
-    """Raw (undecoded) values of accessor ``index``: array (count, ncomp) of its componentType,
-    and the accessor dict. Zero-copy for dense tightly packed data; sparse gets substituted."""
-    acc = _get(doc.get("accessors") or [], index, f"{what}: accessor", path)
+_COMPONENT_LIST = ", ".join(component_name(c) for c in DTYPES)
+_TYPE_LIST = ", ".join(NUM_COMPONENTS)
+SPARSE_INDEX_TYPES = (UNSIGNED_BYTE, UNSIGNED_SHORT, UNSIGNED_INT)
+
+
+def read_accessor(doc, buffers, index, path, what, *, check=None) -> tuple[np.ndarray, dict]:
+    """Raw (undecoded) values of ``accessors[index]``: array (count, ncomp) of its
+    componentType, and the accessor dict. Zero-copy for dense tightly packed data; sparse
+    gets substituted. ``what`` is the pointer of the reference (``animations[0].samplers[1]
+    .output``). ``check(acc)``, when given, vets the accessor for its use once its
+    ``componentType`` is known to be an integer and its ``type`` a string, before any
+    data is read."""
+    accessors = doc.get("accessors") or []
+    if type(index) is not int or not 0 <= index < len(accessors):
+        raise bad(what, f"accessor index {show(index)} out of range (the file has "
+                        f"{_plural(len(accessors), 'accessor')})", path)
     awhat = f"accessors[{index}]"
-    ctype = acc.get("componentType")
+    acc = want_object(accessors[index], awhat, path)
+    ctype = acc.get("componentType", MISSING)
+    if type(ctype) is not int:
+        raise bad(f"{awhat}.componentType", f"expected a componentType (integer), got "
+                                            f"{show(ctype)}", path)
+    atype = acc.get("type", MISSING)
+    if type(atype) is not str:
+        raise bad(f"{awhat}.type", f"expected an accessor type (string), got {show(atype)}",
+                  path)
+    if check is not None:
+        check(acc)
     if ctype not in DTYPES:
-        raise FormatError(f"{awhat}: unknown componentType {ctype!r}", path=path)
-    ncomp = NUM_COMPONENTS.get(acc.get("type"))
+        raise bad(f"{awhat}.componentType", f"{ctype} is not a glTF componentType "
+                                            f"({_COMPONENT_LIST})", path)
+    ncomp = NUM_COMPONENTS.get(atype)
     if ncomp is None:
-        raise FormatError(f"{awhat}: unknown type {acc.get('type')!r}", path=path)
+        raise bad(f"{awhat}.type", f"{show(atype)} is not a glTF accessor type ({_TYPE_LIST})",
+                  path)
+    want_bool(acc, "normalized", awhat, path)
     dtype = DTYPES[ctype]
-    count = _int(acc, "count", awhat, path, minimum=1)
+    count = want_int(acc, "count", awhat, path, minimum=1)
+    nviews = len(doc.get("bufferViews") or [])
     if "bufferView" in acc:
-        arr = _view_array(doc, buffers, acc["bufferView"], _int(acc, "byteOffset", awhat, path, 0),
+        view = want_index(acc, "bufferView", awhat, nviews, "bufferView", path)
+        arr = _view_array(doc, buffers, view, want_int(acc, "byteOffset", awhat, path, default=0),
                           count, ncomp, dtype, path, awhat)
     else:
         if count * ncomp * dtype.itemsize > MAX_ZERO_FILL:
@@ -249,26 +351,31 @@ def read_accessor(doc, buffers, index, path, what) -> tuple[np.ndarray, dict]:
                               f"{count * ncomp * dtype.itemsize} bytes of zeros; refused",
                               path=path)
         arr = np.zeros((count, ncomp), dtype)
-    sparse = acc.get("sparse")
-    if sparse is not None:
-        if not isinstance(sparse, dict):
-            raise FormatError(f"{awhat}: `sparse` is not an object", path=path)
-        n = _int(sparse, "count", f"{awhat}.sparse", path, minimum=1)
-        ind, val = sparse.get("indices") or {}, sparse.get("values") or {}
-        ictype = ind.get("componentType")
-        if ictype not in (UNSIGNED_BYTE, UNSIGNED_SHORT, UNSIGNED_INT):
-            raise FormatError(f"{awhat}.sparse.indices: bad componentType {ictype!r}", path=path)
-        idx = _view_array(doc, buffers, ind.get("bufferView"),
-                          _int(ind, "byteOffset", f"{awhat}.sparse.indices", path, 0),
-                          n, 1, DTYPES[ictype], path, f"{awhat}.sparse.indices")[:, 0]
-        vals = _view_array(doc, buffers, val.get("bufferView"),
-                           _int(val, "byteOffset", f"{awhat}.sparse.values", path, 0),
-                           n, ncomp, dtype, path, f"{awhat}.sparse.values")
+    sparse = acc.get("sparse", MISSING)
+    if sparse is not MISSING:
+        sptr = f"{awhat}.sparse"
+        want_object(sparse, sptr, path)
+        n = want_int(sparse, "count", sptr, path, minimum=1)
+        iptr, vptr = f"{sptr}.indices", f"{sptr}.values"
+        ind = want_object(sparse.get("indices", MISSING), iptr, path)
+        val = want_object(sparse.get("values", MISSING), vptr, path)
+        ictype = ind.get("componentType", MISSING)
+        if type(ictype) is not int or ictype not in SPARSE_INDEX_TYPES:
+            raise bad(f"{iptr}.componentType", f"expected 5121 (UNSIGNED_BYTE), 5123 "
+                                               f"(UNSIGNED_SHORT) or 5125 (UNSIGNED_INT), got "
+                                               f"{show(ictype)}", path)
+        idx = _view_array(doc, buffers, want_index(ind, "bufferView", iptr, nviews,
+                                                   "bufferView", path),
+                          want_int(ind, "byteOffset", iptr, path, default=0),
+                          n, 1, DTYPES[ictype], path, iptr)[:, 0]
+        vals = _view_array(doc, buffers, want_index(val, "bufferView", vptr, nviews,
+                                                    "bufferView", path),
+                           want_int(val, "byteOffset", vptr, path, default=0),
+                           n, ncomp, dtype, path, vptr)
         if idx.size and int(idx.max()) >= count:
-            raise FormatError(f"{awhat}.sparse.indices: index {int(idx.max())} >= count {count}",
-                              path=path)
+            raise FormatError(f"{iptr}: index {int(idx.max())} >= count {count}", path=path)
         if idx.size > 1 and np.any(np.diff(idx.astype(np.int64)) <= 0):
-            raise FormatError(f"{awhat}.sparse.indices: not strictly increasing", path=path)
+            raise FormatError(f"{iptr}: not strictly increasing", path=path)
         arr = np.array(arr, copy=True)
         arr[idx] = vals
     return arr, acc
