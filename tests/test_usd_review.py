@@ -122,6 +122,30 @@ def test_in_place_edits_only_the_leaf_layers_of_nested_sublayers(tmp_path, synth
     assert not any(".rotclean" in p.name for p in folder.rglob("*"))
 
 
+def test_in_place_repackages_a_referenced_usdz_holding_the_samples(tmp_path):
+    """Samples inside a .usdz the input references: that package is rewritten with its
+    edited entry (entries and order kept); the referencing layer is untouched."""
+    prop = _one_axis_stage(tmp_path / "prop.usda")
+    stage = Usd.Stage.Open(str(prop))
+    stage.SetDefaultPrim(stage.GetPrimAtPath("/A"))
+    stage.GetRootLayer().Save()
+    assert UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(prop)), str(tmp_path / "prop.usdz"))
+    prop.unlink()
+    root = Usd.Stage.CreateNew(str(tmp_path / "root.usda"))
+    root.DefinePrim("/World/P", "Xform").GetReferences().AddReference("./prop.usdz")
+    root.GetRootLayer().Save()
+    root_bytes = (tmp_path / "root.usda").read_bytes()
+    names = zipfile.ZipFile(tmp_path / "prop.usdz").namelist()
+    report = api.clean_file(tmp_path / "root.usda", in_place=True)
+    assert report.summary["channels_changed"] == 1
+    assert (tmp_path / "root.usda").read_bytes() == root_bytes
+    assert zipfile.ZipFile(tmp_path / "prop.usdz").namelist() == names
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["prop.usdz", "root.usda"]
+    (ch,) = usd.read(tmp_path / "root.usda").channels
+    np.testing.assert_array_equal(np.rad2deg(ch.values[:, 0]), [170.0, 190.0, 175.0, 200.0])
+    assert ch.key.source.where.layer.realPath == str(tmp_path / "prop.usdz")
+
+
 # ----------------------------------------------------------------------------- values
 
 @pytest.mark.parametrize("mode", ["copy", "in_place", "override"])

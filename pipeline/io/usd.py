@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pxr import Sdf, Usd, UsdGeom, UsdSkel, UsdUtils
+from pxr import Ar, Sdf, Usd, UsdGeom, UsdSkel, UsdUtils
 
 from ..asset import Asset
 from ..core.problems import Problem, UNSUPPORTED, WARNING
@@ -500,12 +500,57 @@ def write(asset: Asset, dst, *, overwrite: bool = False, options=DEFAULTS) -> No
 
 
 def _write_usdz(asset: Asset, edits: list[_Edit], dst: Path, *, overwrite: bool) -> None:
-    """A .usdz input: extract, edit its layers, re-zip in entry order (nothing else
-    changes). Any other input: stage the root layer copy and package it with UsdUtils,
-    then put back the sublayer offsets the packager drops (see usd_package)."""
+    """A .usdz input: :func:`_repackage` it (its layers edited, nothing else changes). Any
+    other input: stage the root layer copy and package it with UsdUtils, then put back the
+    sublayer offsets the packager drops (see usd_package)."""
     stage: Usd.Stage = asset.native
     root = stage.GetRootLayer()
     package = _package_path(stage)
+    if package:
+        _repackage(package, edits, dst, overwrite=overwrite, root_overrides=True)
+        return
+    try:
+        staging = tempfile.mkdtemp(prefix=".rotclean-usdz-", dir=str(dst.parent) or ".")
+    except OSError as exc:
+        raise _oserror(exc, dst) from None
+    try:
+        with usd_call(dst, "cannot build the .usdz package", RotcleanIOError):
+            src_real = root.realPath or ""
+            name = Path(src_real).name if src_real else "root.usdc"
+            if name.lower().endswith(".usd"):
+                name = name[:-4] + "." + underlying_format(src_real)
+            root_file = os.path.join(staging, name)
+            out = _root_copy(stage, Path(name).suffix)
+            for e in edits:
+                if e.src.where.layer == root:
+                    _author_at_source(out, e)
+                else:
+                    _author_at_stage_path(out, e)
+            _relocate_asset_paths(out, os.path.dirname(src_real) or ".", None, None)
+            if not out.Export(root_file):
+                raise RotcleanIOError("cannot stage the root layer", path=dst)
+        with atomic_outputs([dst], overwrite=overwrite) as (tmp,):
+            with usd_call(dst, "cannot write the .usdz package", RotcleanIOError):
+                os.unlink(tmp)       # the packager writes the file itself
+                ok = UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(root_file), str(tmp))
+                if not ok or not tmp.exists():
+                    raise RotcleanIOError("cannot write the .usdz package: UsdUtils failed",
+                                          path=dst)
+                restore_sublayer_offsets(tmp, root_file, dst)
+    except OSError as exc:       # staging files (extract, copies): disk full, permissions
+        if isinstance(exc, RotcleanError):
+            raise
+        raise _oserror(exc, dst) from None
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _repackage(package: str, edits: list[_Edit], dst: Path, *, overwrite: bool,
+               root_overrides: bool) -> None:
+    """Extract ``package``, author each edit in the entry holding its samples, save, and
+    re-zip every entry in its order as ``dst`` (atomic). Edits whose samples live outside
+    the package become stage-path overrides in its root layer when ``root_overrides`` (the
+    package is the stage's root), else they are refused."""
     try:
         staging = tempfile.mkdtemp(prefix=".rotclean-usdz-", dir=str(dst.parent) or ".")
     except OSError as exc:
@@ -513,53 +558,32 @@ def _write_usdz(asset: Asset, edits: list[_Edit], dst: Path, *, overwrite: bool)
     held: list[Sdf.Layer] = []
     try:
         with usd_call(dst, "cannot build the .usdz package", RotcleanIOError):
-            if package:
-                names = safe_extract(package, staging)
-                layer_names = [n for n in names if n.lower().endswith(LAYER_SUFFIXES)]
-                if not layer_names or layer_names[0] != names[0]:
-                    raise FormatError("the first entry of the .usdz package is not a USD "
-                                      "layer", path=package)
-                staged_root = Sdf.Layer.FindOrOpen(os.path.join(staging, names[0]))
-                held.append(staged_root)
-                for e in edits:
-                    inner = _inner_path(e.src.where.layer, package)
-                    if inner is None:
-                        _author_at_stage_path(staged_root, e)
-                    elif inner == "":
-                        _author_at_source(staged_root, e)
-                    else:
-                        layer = Sdf.Layer.FindOrOpen(os.path.join(staging, inner))
-                        held.append(layer)
-                        _author_at_source(layer, e)
-                for layer in held:
-                    if layer.dirty and not layer.Save():
-                        raise RotcleanIOError("cannot save a staged layer", path=dst)
-            else:
-                src_real = root.realPath or ""
-                name = Path(src_real).name if src_real else "root.usdc"
-                if name.lower().endswith(".usd"):
-                    name = name[:-4] + "." + underlying_format(src_real)
-                root_file = os.path.join(staging, name)
-                out = _root_copy(stage, Path(name).suffix)
-                for e in edits:
-                    if e.src.where.layer == root:
-                        _author_at_source(out, e)
-                    else:
-                        _author_at_stage_path(out, e)
-                _relocate_asset_paths(out, os.path.dirname(src_real) or ".", None, None)
-                if not out.Export(root_file):
-                    raise RotcleanIOError("cannot stage the root layer", path=dst)
+            names = safe_extract(package, staging)
+            if not names or not names[0].lower().endswith(LAYER_SUFFIXES):
+                raise FormatError("the first entry of the .usdz package is not a USD layer",
+                                  path=package)
+            staged_root = Sdf.Layer.FindOrOpen(os.path.join(staging, names[0]))
+            held.append(staged_root)
+            for e in edits:
+                inner = _inner_path(e.src.where.layer, package)
+                if inner is None and root_overrides:
+                    _author_at_stage_path(staged_root, e)
+                elif inner is None or "[" in inner:
+                    raise UnsupportedError(f"samples of <{e.src.attr_path}> live in "
+                                           f"{e.src.where.layer.identifier}, a package nested "
+                                           f"in a package; not edited in place", path=package)
+                elif inner == "":
+                    _author_at_source(staged_root, e)
+                else:
+                    layer = Sdf.Layer.FindOrOpen(os.path.join(staging, inner))
+                    held.append(layer)
+                    _author_at_source(layer, e)
+            for layer in held:
+                if layer.dirty and not layer.Save():
+                    raise RotcleanIOError("cannot save a staged layer", path=dst)
         with atomic_outputs([dst], overwrite=overwrite) as (tmp,):
             with usd_call(dst, "cannot write the .usdz package", RotcleanIOError):
-                if package:
-                    rezip(staging, names, str(tmp), dst=dst)
-                else:
-                    os.unlink(tmp)       # the packager writes the file itself
-                    ok = UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(root_file), str(tmp))
-                    if not ok or not tmp.exists():
-                        raise RotcleanIOError("cannot write the .usdz package: UsdUtils "
-                                              "failed", path=dst)
-                    restore_sublayer_offsets(tmp, root_file, dst)
+                rezip(staging, names, str(tmp), dst=dst)
     except OSError as exc:       # staging files (extract, copies): disk full, permissions
         if isinstance(exc, RotcleanError):
             raise
@@ -569,18 +593,32 @@ def _write_usdz(asset: Asset, edits: list[_Edit], dst: Path, *, overwrite: bool)
         shutil.rmtree(staging, ignore_errors=True)
 
 
+def _package_of(layer: Sdf.Layer) -> str | None:
+    """The .usdz file holding ``layer`` (its root or an entry), or None."""
+    real = layer.realPath or ""
+    if Ar.IsPackageRelativePath(real):
+        return Ar.SplitPackageRelativePathOuter(real)[0]
+    return real if real.lower().endswith(".usdz") else None
+
+
 def write_in_place(asset: Asset, *, options=DEFAULTS) -> None:
     """Edit the layer(s) holding the changed samples; each file replaced atomically (the
-    original stays until the new file is complete). A .usdz input is repackaged."""
+    original stays until the new file is complete). A .usdz holding samples (the input
+    itself or one it references) is repackaged with its edited entries."""
     edits = _edits(asset)
     if not edits:
         return
-    stage: Usd.Stage = asset.native
-    package = _package_path(stage)
-    in_package = [e for e in edits if _inner_path(e.src.where.layer, package) is not None]
-    in_files = [e for e in edits if _inner_path(e.src.where.layer, package) is None]
-    if in_package:
-        _write_usdz(asset, in_package, Path(package), overwrite=True)
+    by_package: dict[str, list[_Edit]] = {}
+    in_files: list[_Edit] = []
+    for e in edits:
+        package = _package_of(e.src.where.layer)
+        if package:
+            by_package.setdefault(package, []).append(e)
+        else:
+            in_files.append(e)
+    for package, package_edits in by_package.items():
+        _repackage(package, package_edits, Path(package), overwrite=True,
+                   root_overrides=False)
     layers: dict[str, Sdf.Layer] = {}
     for e in in_files:
         layer = e.src.where.layer
