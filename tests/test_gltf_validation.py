@@ -153,7 +153,8 @@ CASES = [
      f"{TARGET}: accessors[1].componentType: 5130 is not allowed for rotation output "
      f"{ROT_TYPES}"),
     ("componentType UNSIGNED_INT output", _set("accessors", 1, "componentType", 5125),
-     f"{TARGET}: accessors[1].componentType: 5125 is not allowed for rotation output "
+     f"{TARGET}: accessors[1].componentType: 5125 (UNSIGNED_INT) is not allowed for rotation "
+     f"output "
      f"{ROT_TYPES}"),
     ("SHORT output not normalized", _set("accessors", 1, "componentType", 5122),
      f"{TARGET}: accessors[1].normalized: must be true for a SHORT rotation output, got "

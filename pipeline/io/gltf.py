@@ -24,6 +24,14 @@ content, extra keys) survive byte for byte in meaning. Only channels in
 
 The generator string in ``asset.generator`` is left as it was.
 
+Validation: every JSON field the reader or writer uses (animations, their channels, targets
+and samplers, the accessors of rotation samplers with their bufferViews, buffers and sparse
+parts, and the views the writer moves) is checked once per object where it is read; a bad one
+raises a :class:`FormatError` naming the file, the channel being read and the field as a
+JSON-pointer style path: ``x.glb: animations[0].channels[1] (node "arm"):
+accessors[4].componentType: 5125 (UNSIGNED_INT) is not allowed for rotation output (...)``.
+Fields rotclean does not use (other channels' samplers, meshes, materials) are not judged.
+
 Streaming (:func:`stream_file`, what ``pipeline.clean_file`` uses for glTF): the same output
 without holding an :class:`Asset`: the input is memory-mapped, channels come one at a time
 from :func:`iter_channels`, each cleaned channel is encoded into its stored component type at
@@ -171,8 +179,8 @@ def _check_depth(doc, path) -> None:
 
 
 def _check_doc(doc, path) -> None:
-    """The document root: an object with a string ``asset.version`` 2.x, its top-level
-    arrays, nested no deeper than :data:`MAX_JSON_DEPTH`."""
+    """The document root: an object with a string ``asset.version`` 2.x, top-level
+    collections that are arrays, nested no deeper than :data:`MAX_JSON_DEPTH`."""
     if not isinstance(doc, dict):
         raise FormatError("glTF JSON root is not an object", path=path)
     asset = doc.get("asset")
@@ -280,7 +288,7 @@ class _AccessorCache:
 
 
 def _check_times_accessor(acc: dict, i: int, where) -> None:
-    """A sampler input (key times) is FLOAT SCALAR (glTF 2.0 5.4.2)."""
+    """A sampler input (key times) is FLOAT SCALAR (glTF 2.0, 3.11 Animations)."""
     for key, want in (("componentType", gb.FLOAT), ("type", "SCALAR")):
         if acc[key] != want:
             shown = gb.component_name(acc[key]) if key == "componentType" else gb.show(acc[key])
@@ -289,15 +297,16 @@ def _check_times_accessor(acc: dict, i: int, where) -> None:
 
 
 def _check_rotation_accessor(acc: dict, i: int, where) -> None:
-    """A rotation output is VEC4 of FLOAT or normalized (U)BYTE/(U)SHORT (glTF 2.0 5.4.2)."""
+    """A rotation output is VEC4 of FLOAT or normalized (U)BYTE/(U)SHORT (glTF 2.0, 3.11)."""
     ptr = f"accessors[{i}]"
     if acc["type"] != "VEC4":
         raise gb.bad(f"{ptr}.type", f"{gb.show(acc['type'])} is not allowed for rotation "
                      f"output (VEC4)", where)
     ctype = acc["componentType"]
     if ctype not in ROTATION_OUTPUT_TYPES:
-        raise gb.bad(f"{ptr}.componentType", f"{ctype} is not allowed for rotation output "
-                     f"(FLOAT, BYTE, UNSIGNED_BYTE, SHORT, UNSIGNED_SHORT normalized)", where)
+        raise gb.bad(f"{ptr}.componentType", f"{gb.component_name(ctype)} is not allowed "
+                     f"for rotation output (FLOAT, BYTE, UNSIGNED_BYTE, SHORT, UNSIGNED_SHORT "
+                     f"normalized)", where)
     if ctype != gb.FLOAT and acc.get("normalized") is not True:
         raise gb.bad(f"{ptr}.normalized", f"must be true for a {gb.COMPONENT_NAMES[ctype]} "
                      f"rotation output, got {gb.show(acc.get('normalized', gb.MISSING))}", where)

@@ -15,6 +15,10 @@ Spec facts used (glTF 2.0, sections 3.6 and 4.4):
   ``c / 65535`` and encode as ``round(f * 127)`` etc.
 * Sparse accessors: the base (the bufferView, or zeros without one) with ``count`` values at
   the given ``indices`` substituted.
+
+The JSON checks (``want_object``, ``want_index``, ``want_int``...) raise a :class:`FormatError`
+located by a JSON-pointer style path (``bufferViews[1].byteStride: ...``) with the offending
+value shown as JSON; integers are JSON integers (``8.0``, ``true`` and ``"8"`` are refused).
 """
 from __future__ import annotations
 
