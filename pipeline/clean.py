@@ -24,7 +24,8 @@ from __future__ import annotations
 import numpy as np
 
 from . import core
-from .core.problems import (ERROR, SIGN_FLIPS, EULER_JUMPS, NON_UNIT, AMBIGUOUS_180)
+from .core.problems import (ERROR, WARNING, SIGN_FLIPS, EULER_JUMPS, NON_UNIT, AMBIGUOUS_180,
+                            PRECISION_LOSS, Problem)
 from .errors import ChannelDataError
 from .model import RotationChannel, QUAT, EULER, STEP, LINEAR, CUBICSPLINE
 from .options import CleanOptions, DEFAULTS
@@ -191,6 +192,34 @@ def _resample(ch: RotationChannel, q: np.ndarray, in_t, out_t, opts: CleanOption
     return grid, values, interp
 
 
+#: spacing of half floats between 128 and 256 degrees: what a half rotate op stores at +-180
+HALF_SPACING_AT_180 = 0.125
+
+
+def _check_half_range(ch: RotationChannel, times: np.ndarray, values: np.ndarray,
+                      report: ChannelReport) -> None:
+    """Half-precision Euler ops: unrolling many turns pushes angles to where half floats are
+    coarse (4 degrees apart at 4096). Warn with the error the file will carry; the rotations
+    are still written (re-authoring the op as float is the artist's call)."""
+    if ch.representation != EULER or ch.meta.get("precision") != "half" or values.size == 0:
+        return
+    deg = np.abs(np.degrees(values))
+    peak = float(deg.max())
+    if peak < 256.0:
+        return
+    spacing = 2.0 ** (np.floor(np.log2(np.maximum(deg, 1.0))) - 10)   # half ulp in degrees
+    bad = np.flatnonzero((spacing > HALF_SPACING_AT_180).any(axis=1))
+    shown = bad[:5]
+    worst = float(spacing.max()) / 2
+    report.problems.append(Problem(
+        code=PRECISION_LOSS, target=ch.target, count=int(bad.size), severity=WARNING,
+        message=(f"unrolled angles reach {peak:.0f} deg, where half floats are "
+                 f"{2 * worst:g} deg apart: written samples are off by up to {worst:g} deg; "
+                 f"author the op as float, or pass --no-euler-filter"),
+        first_times=tuple(float(t) for t in times[shown]),
+        first_indices=tuple(int(i) for i in shown), fixable=False))
+
+
 def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
                   default_fps: float | None = None) -> tuple[RotationChannel, ChannelReport]:
     """Clean one channel. Returns ``(channel, report)``; ``channel is ch`` when nothing changed."""
@@ -244,8 +273,10 @@ def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
         report.resampled = options.resample
         report.keys_out = int(times.shape[0])
         report.samples_changed = report.keys_out
+        _check_half_range(ch, times, e, report)
         return ch.replace(times=_ro(times), values=_ro(e), interpolation=interp), report
     report.samples_changed = int(row_changed.sum())
     if not row_changed.any():
         return ch, report
+    _check_half_range(ch, ch.times, a, report)
     return ch.replace(values=_ro(a)), report

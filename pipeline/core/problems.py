@@ -17,9 +17,10 @@ NAN_VALUES = "nan"                   # NaN/inf in values or times
 AMBIGUOUS_180 = "ambiguous_180"      # steps of ~180 deg (|dot| < 1e-6): shortest path undefined
 NON_INCREASING_TIMES = "non_increasing_times"
 UNSUPPORTED = "unsupported"          # a rotation the tool saw but does not handle (spline, clips...)
+PRECISION_LOSS = "precision_loss"    # cleaned values the storage type cannot hold accurately
 
 CODES = (SIGN_FLIPS, EULER_JUMPS, NON_UNIT, ZERO_QUAT, NAN_VALUES, AMBIGUOUS_180,
-         NON_INCREASING_TIMES, UNSUPPORTED)
+         NON_INCREASING_TIMES, UNSUPPORTED, PRECISION_LOSS)
 
 ERROR = "error"
 WARNING = "warning"
