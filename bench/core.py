@@ -130,10 +130,10 @@ def bench_bezier(nk, nsamples, repeat, rng):
     line(f"sample_bezier {nk:,} keys -> {nsamples:,}", ours, nsamples, "samples",
          [("scipy RotationSpline (build + evaluate)", ts)])
     # where the time goes: key prep (normalize + sign fix), per-segment tables, evaluation
-    prep, (tt, qf) = best_of(lambda: sampling._check_key_quats(t, q), repeat)
-    qt = np.ascontiguousarray(qf.T)
+    prep, (tt, qt) = best_of(lambda: sampling._check_key_quats(t, q, pad=1), repeat)
+    tp, qp = sampling._padded_times(tt), qt.base
     kc = sampling._KEY_CHUNK
-    build, _ = best_of(lambda: [sampling._bezier_table(tt, qt, s, min(s + kc, nk - 1))
+    build, _ = best_of(lambda: [sampling._bezier_table(tp, qp, s, min(s + kc, nk - 1))
                                 for s in range(0, nk - 1, kc)], repeat)
     ev = ours - prep - build
     print(f"      split: key prep {prep * 1e3:.0f} ms, control points + tables {build * 1e3:.0f} ms "

@@ -64,13 +64,37 @@ def _check_values(values, n, name="values") -> np.ndarray:
     return v
 
 
-def _check_key_quats(times, quats):
+def _check_key_quats(times, quats, pad=0):
+    """Validated key times (N,) and the normalized, sign-fixed keys *component-major* (4, N).
+
+    Same keys as ``fix_sign_flips(normalize(quats))`` (the rule of :func:`~.quat.fix_sign_flips`:
+    key ``i`` is negated when the number of negative dots ``q[j-1] . q[j]``, ``j <= i``, is odd),
+    computed directly on the (4, N) rows the samplers use: one transposing copy, row dots and
+    an in-place negation, no (N, 4) x (N, 1) broadcasts. With ``pad``, the returned rows are a
+    view into a (4, N + 2 pad) array whose ``pad`` columns on each side are zero (neighbours
+    beyond the track's ends). Zero or non-finite keys raise :func:`~.quat.normalize`'s error.
+    """
     t = _check_times(times)
     q = as_quats(quats)
-    if q.shape[0] != t.shape[0]:
+    n = t.shape[0]
+    if q.shape[0] != n:
         raise ValueError(f"Expected `times` and `quats` to have the same length, "
-                         f"got {t.shape[0]} and {q.shape[0]}")
-    return t, fix_sign_flips(normalize(q))
+                         f"got {n} and {q.shape[0]}")
+    buf = np.zeros((4, n + 2 * pad))
+    qt = buf[:, pad:pad + n]
+    qt[...] = q.T
+    norm = _cm_dot(qt, qt)
+    np.sqrt(norm, out=norm)
+    if not (np.isfinite(norm).all() and (norm > 0).all()):
+        normalize(q)                            # raises the error naming the first bad key
+        qt[...] = fix_sign_flips(normalize(q)).T   # (not reached for bad keys)
+        return t, qt
+    qt /= norm
+    if n > 1:
+        flip = _cm_dot(qt[:, :-1], qt[:, 1:]) < 0.0
+        np.logical_xor.accumulate(flip, out=flip)
+        np.negative(qt[:, 1:], out=qt[:, 1:], where=flip)
+    return t, qt
 
 
 # ----------------------------------------------------------------------------- chunk driver
@@ -91,21 +115,49 @@ def _segments(t, tc):
     return idx
 
 
-def _sorted_segments(tk, tc):
-    """:func:`_segments` for sorted ``tc`` within ``[tk[0], tk[-1]]``, in ~linear time.
+def _place(x, v):
+    """``np.searchsorted(x, v, side="left")`` for sorted ``x`` (m,) and sorted ``v``, fast.
 
-    Only the keys inside ``(tc[0], tc[-1]]`` matter; they are placed among the samples (one
-    binary search per *key*, fewer than samples when resampling densely) and counted with
-    ``bincount`` + ``cumsum``: ``idx[j] = #{keys <= tc[j]} - 1``.
+    The count of ``x`` below each ``v`` is guessed from a straight line through ``x``'s ends
+    (exact, up to rounding, for a uniform grid: the usual resampling grid) and verified,
+    ``x[g-1] < v <= x[g]``; only the values where the guess fails are binary searched. Either
+    way the result is the exact count. ``v`` outside ``(x[0], x[-1]]`` gets 0 or ``m``.
     """
-    m = tc.shape[0]
-    a = int(np.searchsorted(tk, tc[0], side="right"))
-    b = int(np.searchsorted(tk, tc[-1], side="right"))
-    starts_at = np.searchsorted(tc, tk[a:b], side="left")
-    idx = np.cumsum(np.bincount(starts_at, minlength=m + 1)[:m])
-    idx += a - 1
-    np.clip(idx, 0, tk.shape[0] - 2, out=idx)
-    return idx
+    m = x.shape[0]
+    pos = np.empty(v.shape[0], dtype=np.intp)
+    a = int(np.searchsorted(v, x[0], side="right"))      # v <= x[0]: none below
+    b = int(np.searchsorted(v, x[-1], side="right"))     # v > x[-1]: all below
+    pos[:a] = 0
+    pos[b:] = m
+    if b > a:
+        w = v[a:b]
+        g = w - x[0]
+        g *= (m - 1) / (x[-1] - x[0])    # x[-1] > x[0] here (some v lies between them)
+        np.ceil(g, out=g)
+        np.clip(g, 1, m - 1, out=g)
+        gi = pos[a:b]
+        gi[...] = g
+        ok = x[gi] >= w
+        ok &= x[gi - 1] < w
+        if not ok.all():
+            bad = np.flatnonzero(~ok)
+            gi[bad] = np.searchsorted(x, w[bad], side="left")
+    return pos
+
+
+def _sorted_segments(pos, i, i2, s, nseg):
+    """Segment indices, relative to segment ``s``, of sorted samples ``i..i2-1``.
+
+    ``pos[k - 1]`` is the number of samples before key ``k`` (:func:`_place`), so sample ``j``
+    lies in segment ``#{k >= 1: pos[k - 1] <= j}`` (clamped to the last segment): runs of
+    equal indices between consecutive ``pos``, built with one ``np.repeat``.
+    """
+    ka = int(np.searchsorted(pos, i, side="right"))
+    kb = int(np.searchsorted(pos, i2 - 1, side="right"))
+    seg = np.arange(ka - s, kb - s + 1)
+    if kb >= nseg:
+        np.minimum(seg, nseg - 1 - s, out=seg)
+    return np.repeat(seg, np.diff(pos[ka:kb], prepend=i, append=i2))
 
 
 def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
@@ -113,12 +165,14 @@ def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
 
     ``build(s, e)`` returns the component-major table (rows, e - s) of segments ``s..e-1``;
     ``kernel(tc, idx, tab) -> (k, m)`` evaluates clamped times ``tc`` in segments ``idx``
-    (columns of ``tab``).
+    (columns of ``tab``); it must not write to ``tc``.
 
     Sorted samples (the usual grid) are evaluated key chunk by key chunk: the table of
     ``key_chunk`` segments is built, the samples falling in them are evaluated, and the
-    table is dropped, so it stays in cache and segments without samples cost nothing.
-    Unsorted samples get the whole table, then chunks of ``chunk`` samples.
+    table is dropped, so it stays in cache and segments without samples cost nothing. The
+    keys are placed among the samples once (:func:`_place`), which gives every chunk's
+    segment indices without a search per sample. Unsorted samples get the whole table,
+    then chunks of ``chunk`` samples.
     """
     chunk = chunk or _CHUNK
     key_chunk = key_chunk or _KEY_CHUNK
@@ -135,26 +189,49 @@ def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
             tc = np.clip(flat[i:i + chunk], lo, hi)
             out[i:i + chunk] = kernel(tc, _segments(t, tc), tab).T
         return out.reshape(nt.shape + (k,))
+    pos = _place(flat, t[1:])
+    # only samples before i_lo or from i_hi on need clamping
+    i_lo, i_hi = int(np.searchsorted(flat, lo, "left")), int(np.searchsorted(flat, hi, "right"))
     starts = np.arange(0, nseg, key_chunk)
     # sample split points: segment chunk [s, e) takes t[s] <= tc < t[e] (clamped ends included)
-    cuts = np.searchsorted(flat, t[starts[1:]], side="left")
-    cuts = np.concatenate([[0], cuts, [m]])
+    cuts = np.concatenate([[0], pos[starts[1:] - 1], [m]])
     for j, s in enumerate(starts):
         i0, i1 = int(cuts[j]), int(cuts[j + 1])
         if i0 == i1:
             continue
         e = min(s + key_chunk, nseg)
         tab = build(s, e)
-        tk = t[s:e + 1]
         for i in range(i0, i1, chunk):
             i2 = min(i + chunk, i1)
-            tc = np.clip(flat[i:i2], lo, hi)
-            out[i:i2] = kernel(tc, _sorted_segments(tk, tc), tab).T
+            tc = flat[i:i2]
+            if i < i_lo or i2 > i_hi:
+                tc = np.clip(tc, lo, hi)
+            out[i:i2] = kernel(tc, _sorted_segments(pos, i, i2, s, nseg), tab).T
     return out.reshape(nt.shape + (k,))
 
 
 def _constant(value, nt):
     return np.broadcast_to(value, nt.shape + value.shape[-1:]).copy()
+
+
+# ----------------------------------------------------------------------------- trig helpers
+
+def _cos_sin_2x(h, c=None, s=None):
+    """``(cos 2h, sin 2h)`` of (m,) half angles ``h`` (any finite values), from ``tau = tan h``.
+
+    ``k = 2 / (1 + tau^2)``, ``cos = k - 1``, ``sin = tau k`` (tangent half-angle formulas):
+    numpy's float64 ``tan`` is a SIMD loop while ``sin`` and ``cos`` call scalar libm, so one
+    ``tan`` and five arithmetic ops cost about a quarter of ``sin`` + ``cos``. Accurate to
+    ~1.5 ulp (absolute) for every angle (at ``2h = pi``, ``tau`` ~ 1.6e16 and ``tau^2`` is still
+    finite). ``c``, ``s``: optional (m,) outputs (``s`` may be ``h`` itself).
+    """
+    tau = np.tan(h, out=s)
+    k = np.multiply(tau, tau, out=c)
+    k += 1.0
+    np.divide(2.0, k, out=k)
+    tau *= k
+    k -= 1.0
+    return k, tau
 
 
 # ----------------------------------------------------------------------------- slerp
@@ -165,59 +242,37 @@ def sample_slerp(times, quats, new_times) -> np.ndarray:
     Keys are normalized and sign-fixed first, so each segment takes the shorter arc
     (the same curve as scipy's ``Slerp``). Returns unit quaternions ``new_times.shape + (4,)``.
     """
-    t, q = _check_key_quats(times, quats)
+    t, qt = _check_key_quats(times, quats)
     nt = _check_new_times(new_times)
     if t.shape[0] == 1:
-        return _constant(q[0], nt)
-    qt = np.ascontiguousarray(q.T)
+        return _constant(qt[:, 0].copy(), nt)
 
     def build(s, e):
-        # rows: t_i, arc rate w_i / dt_i, p (4), r (4)
+        # rows: t_i, half arc rate w_i / (2 dt_i), p (4), r (4)
         tab = np.empty((10, e - s))
         r, w = _cm_basis(qt[:, s:e], qt[:, s + 1:e + 1])
         tab[0] = t[s:e]
+        w *= 0.5
         np.divide(w, t[s + 1:e + 1] - t[s:e], out=tab[1])
         tab[2:6] = qt[:, s:e]
         tab[6:10] = r
         return tab
 
     def kernel(tc, idx, tab):
-        g = np.take(tab, idx, axis=1)
-        th = (tc - g[0]) * g[1]
-        return g[2:6] * np.cos(th) + g[6:10] * np.sin(th)
+        g = np.take(tab, idx, axis=1, mode="clip")
+        h = np.subtract(tc, g[0])
+        h *= g[1]
+        c, s = _cos_sin_2x(h, s=h)
+        p, r = g[2:6], g[6:10]
+        p *= c
+        r *= s
+        p += r
+        return p
 
     return _run(t, nt, 4, build, kernel)
 
 
 # ----------------------------------------------------------------------------- bezier
-
-def _gs_slerp(a, b, u, tmp=None):
-    """Great-circle slerp of unit component-major (4, m) rows ``a`` -> ``b`` at ``u`` (m,).
-
-    Gram-Schmidt form (see :mod:`.quat`); ``tmp`` is an optional (4, m) scratch buffer. The
-    angle is ``atan(s / c)`` when every ``c > 0`` (3x cheaper than ``atan2``, same accuracy).
-    """
-    c = _cm_dot(a, b)
-    r = np.multiply(a, c, out=tmp)
-    np.subtract(b, r, out=r)
-    s = _cm_dot(r, r)
-    np.sqrt(s, out=s)
-    if c.size and c.min() > 0:
-        th = np.divide(s, c)
-        np.arctan(th, out=th)
-    else:
-        th = np.arctan2(s, c)
-    th *= u
-    f = np.sin(th)
-    np.maximum(s, _TINY, out=s)
-    f /= s
-    r *= f
-    np.cos(th, out=th)
-    out = np.multiply(a, th)
-    out += r
-    return out
-
-
 # Component-major helpers: quaternions as (4, m) rows x, y, z, w (1-D contiguous ufunc loops,
 # much faster than (m, 4) arrays with (m, 1) broadcasts).
 
@@ -226,37 +281,9 @@ def _cm_dot(a, b):
     return np.einsum("ij,ij->j", a, b)
 
 
-def _cm_mul(p, q):
-    """Hamilton product of (4, m) rows (``p`` may be a (4,) vector's conjugate etc.)."""
-    px, py, pz, pw = p
-    qx, qy, qz, qw = q
-    return np.array([pw * qx + px * qw + py * qz - pz * qy,
-                     pw * qy - px * qz + py * qw + pz * qx,
-                     pw * qz + px * qy - py * qx + pz * qw,
-                     pw * qw - px * qx - py * qy - pz * qz])
-
-
-def _cm_conj(q):
-    return np.array([-q[0], -q[1], -q[2], q[3]])
-
-
-def _cm_log(q):
-    """(3, m) pure-quaternion log of unit (4, m) rows (see :func:`~.quat.quat_log`)."""
-    s = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
-    return q[:3] * (np.arctan2(s, q[3]) / np.maximum(s, _TINY))
-
-
-def _cm_exp(v):
-    """(4, m) unit quaternions exp of (3, m) pure quaternions (see :func:`~.quat.quat_exp`)."""
-    th = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    out = np.empty((4,) + th.shape)
-    np.multiply(v, np.sin(th) / np.maximum(th, _TINY), out=out[:3])
-    np.cos(th, out=out[3])
-    return out
-
-
 def _cm_basis(p, q):
-    """(r, w) of :func:`~.quat._slerp_basis` for (4, m) rows."""
+    """Unit tangent ``r`` at ``p`` toward ``q`` and arc angle ``w`` (see
+    :func:`~.quat._slerp_unit`) of unit (4, m) rows: ``slerp(p, q, u) = p cos(uw) + r sin(uw)``."""
     c = _cm_dot(p, q)
     r = q - p * c
     s = np.sqrt(_cm_dot(r, r))
@@ -264,29 +291,72 @@ def _cm_basis(p, q):
     return r, np.arctan2(s, c)
 
 
-def _cm_control_points(t, q):
-    """Control points ``(a, b)`` (4, n) of :func:`sample_bezier` for component-major keys (4, n).
+def _gs_slerp(a, b, hu, out):
+    """Great-circle slerps of unit component-major rows ``a`` -> ``b`` (..., 4, m), into ``out``.
 
-    ``a[:, n]`` is the outgoing point of key n (unused for the last key), ``b[:, n]`` the incoming
-    one (unused for the first key); see :func:`sample_bezier` for the construction.
+    ``hu``: *half* the parameter, ``u / 2`` (m,); leading axes batch several slerps in one
+    set of ufunc calls. Gram-Schmidt form (see :mod:`.quat`): ``r = b - (a.b) a``,
+    ``w = atan2(|r|, a.b)``, result ``a cos(uw) + r sin(uw) / |r|``; cos and sin come from
+    :func:`_cos_sin_2x`.
     """
-    n = q.shape[1]
-    dt = np.diff(t)
-    vel = np.empty((3, n))  # body-frame angular velocity (S3 arc length per second) per key
-    if n >= 3:
-        qp, qc, qn = q[:, :-2], q[:, 1:-1], q[:, 2:]
-        bis = qc * (2.0 * _cm_dot(qp, qc))
-        bis -= qp                                   # double(q_{n-1}, q_n)
-        bis += qn
-        bis /= np.maximum(np.sqrt(_cm_dot(bis, bis)), _TINY)   # bisect(double, q_{n+1})
-        vel[:, 1:-1] = _cm_log(_cm_mul(_cm_conj(qc), bis)) * (2.0 / (dt[:-1] + dt[1:]))
-    vel[:, 0] = _cm_log(_cm_mul(_cm_conj(q[:, :1]), q[:, 1:2]))[:, 0] / dt[0]
-    vel[:, -1] = -_cm_log(_cm_mul(_cm_conj(q[:, -1:]), q[:, -2:-1]))[:, 0] / dt[-1]
-    a = q.copy()
-    b = q.copy()
-    a[:, :-1] = _cm_mul(q[:, :-1], _cm_exp(vel[:, :-1] * (dt / 3.0)))
-    b[:, 1:] = _cm_mul(q[:, 1:], _cm_exp(vel[:, 1:] * (dt / -3.0)))
-    return a, b
+    c = np.einsum("...im,...im->...m", a, b)
+    r = np.multiply(a, c[..., None, :])
+    np.subtract(b, r, out=r)
+    s = np.einsum("...im,...im->...m", r, r)
+    np.sqrt(s, out=s)
+    th = np.arctan2(s, c)
+    th *= hu
+    cs, sn = _cos_sin_2x(th, c, th)
+    np.maximum(s, _TINY, out=s)
+    sn /= s
+    r *= sn[..., None, :]
+    np.multiply(a, cs[..., None, :], out=out)
+    out += r
+    return out
+
+
+def _tangents(tp, qp, k0, k1):
+    """Per-key data of the Bezier control points for keys ``k0..k1-1``.
+
+    ``tp`` (N + 2,), ``qp`` (4, N + 2): key times and sign-fixed unit keys, padded with one
+    column on each side (``tp`` repeats the end times, ``qp`` is zero there). Returns
+    ``(uq, rate)``: ``rate`` (m,) is ``|V_k|``, the S3 arc speed of the key's body-frame
+    angular velocity ``V_k`` (see :func:`sample_bezier`), and ``uq = q_k (V_k / |V_k|, 0)``
+    (4, m) the unit tangent of S3 at ``q_k`` along it, so that
+    ``q_k exp(V_k x) = q_k cos(|V_k| x) + uq sin(|V_k| x)``.
+
+    Interior keys: ``q_k^-1 s_k`` is proportional to ``q_k^-1 (2 (q_{k-1}.q_k) q_k - q_{k-1}
+    + q_{k+1})``, with scalar part ``q_{k-1}.q_k + q_k.q_{k+1}`` and the vector part ``v`` of
+    ``q_k^-1 d``, ``d = q_{k+1} - q_{k-1}``. ``log`` only needs their ratio (``atan2``), so the
+    bisector is never normalized, and ``q_k (v, 0) = d - (q_k.d) q_k`` (``q_k q_k^-1 d = d``):
+    the tangent direction is the chord ``d`` made orthogonal to ``q_k``. At the track's ends
+    the missing neighbour is the zero padding, which gives the chord rule ``log(q_0^-1 q_1)``,
+    ``-log(q_{N-1}^-1 q_{N-2})``.
+    """
+    n = tp.shape[0] - 2
+    cur = qp[:, k0 + 1:k1 + 1]
+    cc = _cm_dot(qp[:, k0:k1 + 1], qp[:, k0 + 1:k1 + 2])   # q_{k-1}.q_k for k0..k1
+    cp, cn = cc[:-1], cc[1:]
+    uq = np.subtract(qp[:, k0 + 2:k1 + 2], qp[:, k0:k1])   # d
+    r = np.multiply(cur, cn - cp)                          # (q_k.d) q_k
+    uq -= r
+    nv = _cm_dot(uq, uq)
+    np.sqrt(nv, out=nv)
+    cn = cn + cp
+    rate = np.arctan2(nv, cn, out=cn)
+    rate *= 2.0
+    if k0 == 0:
+        rate[0] *= 0.5                       # ends: one segment, not a mean of two
+    if k1 == n:
+        rate[-1] *= 0.5
+    rate /= tp[k0 + 2:k1 + 2] - tp[k0:k1]   # t_{k+1} - t_{k-1}: twice the mean duration
+    np.maximum(nv, _TINY, out=nv)
+    uq /= nv
+    return uq, rate
+
+
+def _padded_times(t):
+    return np.concatenate([t[:1], t, t[-1:]])
 
 
 def bezier_control_points(times, quats):
@@ -298,35 +368,64 @@ def bezier_control_points(times, quats):
     """
     t = _check_times(times)
     q = as_quats(quats)
-    if t.shape[0] < 2:
+    n = t.shape[0]
+    if n < 2:
         return q.copy(), q.copy()
-    a, b = _cm_control_points(t, np.ascontiguousarray(q.T))
+    qp = np.zeros((4, n + 2))
+    qp[:, 1:-1] = q.T
+    uq, rate = _tangents(_padded_times(t), qp, 0, n)
+    dt = np.diff(t)
+    a, b = q.T.copy(), q.T.copy()
+    c, s = _cos_sin_2x(rate[:-1] * dt / 6.0)           # exp(V_n dt_n / 3)
+    a[:, :-1] = a[:, :-1] * c + uq[:, :-1] * s
+    c, s = _cos_sin_2x(rate[1:] * dt / 6.0)            # exp(-V_n dt_{n-1} / 3)
+    b[:, 1:] = b[:, 1:] * c - uq[:, 1:] * s
     return a.T.copy(), b.T.copy()
 
 
-def _bezier_table(t, qt, s, e):
-    """Component-major table of :func:`sample_bezier` for segments ``s..e-1``.
+def _bezier_table(tp, qp, s, e):
+    """Component-major table (29, e - s) of :func:`sample_bezier` for segments ``s..e-1``.
 
-    ``qt``: the sign-fixed unit keys, component-major (4, N). Rows: ``t_n``, ``1/dt_n``, the arc
-    lengths ``w1, w2, w3`` of the first De Casteljau level (``q_n -> a_n``, ``a_n -> b_{n+1}``,
-    ``b_{n+1} -> q_{n+1}``), then the start point and unit tangent ``(p, r)`` of each of those
-    arcs (8 rows per arc). Segments ``s..e-1`` need keys ``s-1..e+1`` (the neighbours of their
-    keys), so the end rule only ever applies at the track's real ends.
+    ``tp``, ``qp``: padded times and keys (see :func:`_tangents`). Rows: ``t_n``, ``1/dt_n``,
+    the *half* arc angles ``w1/2, w2/2, w3/2`` of the first De Casteljau level (arcs
+    ``q_n -> a_n``, ``a_n -> b_{n+1}``, ``b_{n+1} -> q_{n+1}``), then the start point ``p`` and
+    unit tangent ``r`` of each of those arcs (8 rows per arc; the arc is ``p cos(uw) + r sin(uw)``).
+
+    The outer arcs come straight from the key tangents: ``q_n -> a_n = q_n exp(V_n dt_n / 3)``
+    has ``p = q_n``, ``r = uq_n``, ``w1 = |V_n| dt_n / 3`` (at most 2 pi / 3, so it is the short
+    arc); ``b_{n+1} = q_{n+1} exp(-V_{n+1} dt_n / 3)`` and the arc ``b_{n+1} -> q_{n+1}`` has
+    ``r = uq_{n+1} cos w3 + q_{n+1} sin w3``. Only the middle arc needs a Gram-Schmidt basis.
     """
-    n = t.shape[0]
-    lo, hi = max(s - 1, 0), min(e + 2, n)
-    a, b = _cm_control_points(t[lo:hi], qt[:, lo:hi])
-    i, j = s - lo, e - lo           # window columns of keys s and e
-    x0, x1, x2, x3 = qt[:, s:e], a[:, i:j], b[:, i + 1:j + 1], qt[:, s + 1:e + 1]
-    tab = np.empty((29, e - s))
-    tab[0] = t[s:e]
-    np.subtract(t[s + 1:e + 1], t[s:e], out=tab[1])
-    np.divide(1.0, tab[1], out=tab[1])
-    for k, (x, y) in enumerate(((x0, x1), (x1, x2), (x2, x3))):
-        r, w = _cm_basis(x, y)
-        tab[2 + k] = w
-        tab[5 + 8 * k:9 + 8 * k] = x
-        tab[9 + 8 * k:13 + 8 * k] = r
+    m = e - s
+    uq, rate = _tangents(tp, qp, s, e + 1)
+    tab = np.empty((29, m))
+    t0, t1 = tp[s + 1:e + 1], tp[s + 2:e + 2]
+    tab[0] = t0
+    dt = t1 - t0
+    np.divide(1.0, dt, out=tab[1])
+    dt *= 1.0 / 6.0
+    np.multiply(rate[:-1], dt, out=tab[2])
+    np.multiply(rate[1:], dt, out=tab[4])
+    q0, q1 = qp[:, s + 1:e + 1], qp[:, s + 2:e + 2]
+    u0, u1 = uq[:, :-1], uq[:, 1:]
+    p0, r0, a, r1, b, r2 = (tab[5 + 4 * k:9 + 4 * k] for k in range(6))
+    p0[...] = q0
+    r0[...] = u0
+    c, sn = _cos_sin_2x(tab[2])
+    np.multiply(q0, c, out=a)
+    a += u0 * sn
+    c, sn = _cos_sin_2x(tab[4])
+    np.multiply(q1, c, out=b)
+    b -= u1 * sn
+    np.multiply(u1, c, out=r2)
+    r2 += q1 * sn
+    cab = _cm_dot(a, b)
+    np.multiply(a, cab, out=r1)
+    np.subtract(b, r1, out=r1)
+    sab = np.sqrt(_cm_dot(r1, r1))
+    r1 /= np.maximum(sab, _TINY)
+    np.arctan2(sab, cab, out=tab[3])
+    tab[3] *= 0.5
     return tab
 
 
@@ -356,35 +455,38 @@ def sample_bezier(times, quats, new_times) -> np.ndarray:
       segment, i.e. ``a_0 = slerp(q_0, q_1, 1/3)`` and ``b_{N-1} = slerp(q_{N-1}, q_{N-2}, 1/3)``.
       Hence two keys give exactly ``slerp`` (all control points on one great circle, evenly
       spaced), and one key gives a constant.
+
+    Cost: per key, the tangent (one ``atan2``) and per segment the first-level arcs (their
+    outer two come from the tangents, the middle one needs an ``atan2``); per sample the
+    table gather and six slerps, each one ``tan`` (plus an ``atan`` on levels 2 and 3).
     """
-    t, q = _check_key_quats(times, quats)
+    t, qt = _check_key_quats(times, quats, pad=1)
     nt = _check_new_times(new_times)
     n = t.shape[0]
     if n == 1:
-        return _constant(q[0], nt)
-    qt = np.ascontiguousarray(q.T)
+        return _constant(qt[:, 0].copy(), nt)
+    qp = qt.base
+    tp = _padded_times(t)
 
     def kernel(tc, idx, tab):
-        g = np.take(tab, idx, axis=1)      # fresh gathered copy: safe to work in place
-        u = (tc - g[0]) * g[1]
+        m = tc.shape[0]
+        g = np.take(tab, idx, axis=1, mode="clip")      # fresh gathered copy: safe to work in place
+        u = np.subtract(tc, g[0])
+        u *= g[1]
         np.clip(u, 0.0, 1.0, out=u)
-        th = np.empty_like(u)
-        cs = np.empty_like(u)
-        lv = []
-        for j in range(3):                 # first level: precomputed arcs, p cos + r sin
-            np.multiply(u, g[2 + j], out=th)
-            x = g[5 + 8 * j:9 + 8 * j]
-            x *= np.cos(th, out=cs)
-            y = g[9 + 8 * j:13 + 8 * j]
-            y *= np.sin(th, out=cs)
-            x += y
-            lv.append(x)
-        tmp = np.empty((4, u.shape[0]))
-        d = _gs_slerp(lv[0], lv[1], u, tmp)
-        e = _gs_slerp(lv[1], lv[2], u, tmp)
-        return _gs_slerp(d, e, u, tmp)
+        h = g[2:5]                         # first level: 3 precomputed arcs, p cos + r sin
+        h *= u
+        c, s = _cos_sin_2x(h, s=h)
+        arcs = g[5:29].reshape(3, 2, 4, m)
+        p, r = arcs[:, 0], arcs[:, 1]
+        p *= c[:, None, :]
+        r *= s[:, None, :]
+        p += r
+        u *= 0.5
+        d = _gs_slerp(p[:2], p[1:], u, np.empty((2, 4, m)))     # second level: 2 slerps
+        return _gs_slerp(d[0], d[1], u, d[0])                    # third level
 
-    return _run(t, nt, 4, lambda s, e: _bezier_table(t, qt, s, e), kernel, chunk=_CHUNK // 2)
+    return _run(t, nt, 4, lambda s, e: _bezier_table(tp, qp, s, e), kernel, chunk=_CHUNK // 2)
 
 
 # ----------------------------------------------------------------------------- step / cubic
@@ -438,7 +540,7 @@ def sample_cubicspline(times, in_tangents, values, out_tangents, new_times, *,
                                    v[s + 1:e + 1].T, a[s + 1:e + 1].T * dt])
 
         def kernel(tc, idx, tab):
-            g = np.take(tab, idx, axis=1)
+            g = np.take(tab, idx, axis=1, mode="clip")
             s = (tc - g[0]) / g[1]
             s2 = s * s
             s3 = s2 * s
