@@ -133,12 +133,16 @@ def bench_bezier(nk, nsamples, repeat, rng):
     prep, (tt, qt) = best_of(lambda: sampling._check_key_quats(t, q, pad=1), repeat)
     tp, qp = sampling._padded_times(tt), qt.base
     kc = sampling._KEY_CHUNK
-    build, _ = best_of(lambda: [sampling._bezier_table(tp, qp, s, min(s + kc, nk - 1))
-                                for s in range(0, nk - 1, kc)], repeat)
+
+    def tables():   # one key chunk at a time, as sample_bezier does (a list would keep all)
+        for s in range(0, nk - 1, kc):
+            sampling._bezier_table(tp, qp, s, min(s + kc, nk - 1))
+
+    build, _ = best_of(tables, repeat)
     ev = ours - prep - build
     print(f"      split: key prep {prep * 1e3:.0f} ms, control points + tables {build * 1e3:.0f} ms "
           f"({build / nk * 1e9:.0f} ns/key), evaluation {ev * 1e3:.0f} ms "
-          f"({ev / nsamples * 1e9:.0f} ns/sample: 6 slerps = 18 sin/cos/atan/sqrt per sample)")
+          f"({ev / nsamples * 1e9:.0f} ns/sample: gather + 6 slerps = 6 tan + 3 atan2 + 3 sqrt)")
 
 
 def main(argv=None):

@@ -157,7 +157,10 @@ def _sorted_segments(pos, i, i2, s, nseg):
     seg = np.arange(ka - s, kb - s + 1)
     if kb >= nseg:
         np.minimum(seg, nseg - 1 - s, out=seg)
-    return np.repeat(seg, np.diff(pos[ka:kb], prepend=i, append=i2))
+    edges = np.empty(kb - ka + 2, dtype=np.intp)      # run boundaries i, pos[ka:kb], i2
+    edges[0], edges[-1] = i, i2
+    edges[1:-1] = pos[ka:kb]
+    return np.repeat(seg, edges[1:] - edges[:-1])
 
 
 def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
@@ -214,6 +217,26 @@ def _constant(value, nt):
     return np.broadcast_to(value, nt.shape + value.shape[-1:]).copy()
 
 
+class _Scratch:
+    """Reusable float64 buffers for a kernel's temporaries, handed out in any shape.
+
+    ``ws("name", *shape)`` returns a C-contiguous view of a flat buffer kept across chunks.
+    Allocating and freeing MB-sized temporaries per chunk lets glibc hand memory back to the
+    OS and fault it in again on the next chunk (measured: 2x slower kernels at some chunk
+    sizes); reusing the buffers keeps the throughput the same at every size.
+    """
+
+    def __init__(self):
+        self._bufs = {}
+
+    def __call__(self, name, *shape):
+        n = math.prod(shape)
+        b = self._bufs.get(name)
+        if b is None or b.shape[0] < n:
+            b = self._bufs[name] = np.empty(n)
+        return b[:n].reshape(shape)
+
+
 # ----------------------------------------------------------------------------- trig helpers
 
 def _cos_sin_2x(h, c=None, s=None):
@@ -258,11 +281,15 @@ def sample_slerp(times, quats, new_times) -> np.ndarray:
         tab[6:10] = r
         return tab
 
+    ws = _Scratch()
+
     def kernel(tc, idx, tab):
-        g = np.take(tab, idx, axis=1, mode="clip")
-        h = np.subtract(tc, g[0])
+        # the result is a view into ``ws``: valid until the next call (_run copies it at once)
+        m = tc.shape[0]
+        g = np.take(tab, idx, axis=1, mode="clip", out=ws("g", 10, m))
+        h = np.subtract(tc, g[0], out=ws("h", m))
         h *= g[1]
-        c, s = _cos_sin_2x(h, s=h)
+        c, s = _cos_sin_2x(h, ws("c", m), h)
         p, r = g[2:6], g[6:10]
         p *= c
         r *= s
@@ -291,20 +318,22 @@ def _cm_basis(p, q):
     return r, np.arctan2(s, c)
 
 
-def _gs_slerp(a, b, hu, out):
+def _gs_slerp(a, b, hu, out, ws):
     """Great-circle slerps of unit component-major rows ``a`` -> ``b`` (..., 4, m), into ``out``.
 
     ``hu``: *half* the parameter, ``u / 2`` (m,); leading axes batch several slerps in one
-    set of ufunc calls. Gram-Schmidt form (see :mod:`.quat`): ``r = b - (a.b) a``,
-    ``w = atan2(|r|, a.b)``, result ``a cos(uw) + r sin(uw) / |r|``; cos and sin come from
-    :func:`_cos_sin_2x`.
+    set of ufunc calls; ``ws``: a :class:`_Scratch` for the temporaries. Gram-Schmidt form (see
+    :mod:`.quat`): ``r = b - (a.b) a``, ``w = atan2(|r|, a.b)``, result
+    ``a cos(uw) + r sin(uw) / |r|``; cos and sin come from :func:`_cos_sin_2x`.
     """
-    c = np.einsum("...im,...im->...m", a, b)
-    r = np.multiply(a, c[..., None, :])
+    lead = a.shape[:-2]
+    m = a.shape[-1]
+    c = np.einsum("...im,...im->...m", a, b, out=ws("sl_c", *lead, m))
+    r = np.multiply(a, c[..., None, :], out=ws("sl_r", *lead, 4, m))
     np.subtract(b, r, out=r)
-    s = np.einsum("...im,...im->...m", r, r)
+    s = np.einsum("...im,...im->...m", r, r, out=ws("sl_s", *lead, m))
     np.sqrt(s, out=s)
-    th = np.arctan2(s, c)
+    th = np.arctan2(s, c, out=ws("sl_th", *lead, m))
     th *= hu
     cs, sn = _cos_sin_2x(th, c, th)
     np.maximum(s, _TINY, out=s)
@@ -468,23 +497,26 @@ def sample_bezier(times, quats, new_times) -> np.ndarray:
     qp = qt.base
     tp = _padded_times(t)
 
+    ws = _Scratch()
+
     def kernel(tc, idx, tab):
+        # the result is a view into ``ws``: valid until the next call (_run copies it at once)
         m = tc.shape[0]
-        g = np.take(tab, idx, axis=1, mode="clip")      # fresh gathered copy: safe to work in place
-        u = np.subtract(tc, g[0])
+        g = np.take(tab, idx, axis=1, mode="clip", out=ws("g", 29, m))   # gathered copy
+        u = np.subtract(tc, g[0], out=ws("u", m))
         u *= g[1]
         np.clip(u, 0.0, 1.0, out=u)
         h = g[2:5]                         # first level: 3 precomputed arcs, p cos + r sin
         h *= u
-        c, s = _cos_sin_2x(h, s=h)
+        c, s = _cos_sin_2x(h, ws("c", 3, m), h)
         arcs = g[5:29].reshape(3, 2, 4, m)
         p, r = arcs[:, 0], arcs[:, 1]
         p *= c[:, None, :]
         r *= s[:, None, :]
         p += r
         u *= 0.5
-        d = _gs_slerp(p[:2], p[1:], u, np.empty((2, 4, m)))     # second level: 2 slerps
-        return _gs_slerp(d[0], d[1], u, d[0])                    # third level
+        d = _gs_slerp(p[:2], p[1:], u, ws("d", 2, 4, m), ws)     # second level: 2 slerps
+        return _gs_slerp(d[0], d[1], u, d[0], ws)                # third level
 
     return _run(t, nt, 4, lambda s, e: _bezier_table(tp, qp, s, e), kernel, chunk=_CHUNK // 2)
 
