@@ -8,7 +8,8 @@ from scipy.spatial.transform import Rotation as R, Slerp
 
 from conftest import assert_same_rotation
 from pipeline.core import sampling
-from pipeline.core.quat import angle_between, fix_sign_flips, normalize, quat_dot, slerp
+from pipeline.core.quat import (angle_between, fix_sign_flips, normalize, quat_conjugate, quat_dot,
+                               quat_exp, quat_log, quat_multiply, slerp)
 from pipeline.core.sampling import (bezier_control_points, sample_bezier, sample_cubicspline,
                                     sample_slerp, sample_step, uniform_grid)
 
@@ -149,6 +150,43 @@ def test_bezier_uniform_times_is_exactly_shoemake(rng):
     np.testing.assert_allclose(b[-1], slerp(q[-1], q[-2], 1 / 3), atol=1e-14)
 
 
+def docstring_control_points(t, q):
+    """The construction in ``sample_bezier``'s docstring, written with the public quat functions
+    (no shared code with the sampler's tables): V_n from Shoemake's bisector, a_n / b_n by exp."""
+    n = len(t)
+    dt = np.diff(t)
+    double = lambda p, r: 2 * quat_dot(p, r)[..., None] * r - p               # noqa: E731
+    vel = np.empty((n, 3))
+    bis = normalize(double(q[:-2], q[1:-1]) + q[2:])
+    vel[1:-1] = quat_log(quat_multiply(quat_conjugate(q[1:-1]), bis)) / ((dt[:-1] + dt[1:]) / 2)[:, None]
+    vel[0] = quat_log(quat_multiply(quat_conjugate(q[0]), q[1])) / dt[0]
+    vel[-1] = -quat_log(quat_multiply(quat_conjugate(q[-1]), q[-2])) / dt[-1]
+    a, b = q.copy(), q.copy()
+    a[:-1] = quat_multiply(q[:-1], quat_exp(vel[:-1] * (dt / 3)[:, None]))
+    b[1:] = quat_multiply(q[1:], quat_exp(-vel[1:] * (dt / 3)[:, None]))
+    return a, b
+
+
+@given(seeds, st.integers(2, 30))
+@settings(max_examples=40)
+def test_bezier_control_points_follow_the_documented_construction(seed, n):
+    rng = np.random.default_rng(seed)
+    t, q = track(rng, n, step=0.8, dt=(0.01, 2.0))    # non-uniform times, big steps
+    fixed = fix_sign_flips(q)
+    a, b = bezier_control_points(t, fixed)
+    want_a, want_b = docstring_control_points(t, fixed)
+    np.testing.assert_allclose(a[:-1], want_a[:-1], atol=1e-13)
+    np.testing.assert_allclose(b[1:], want_b[1:], atol=1e-13)
+    # and the sampler evaluates exactly those control points (De Casteljau, public slerp)
+    seg = rng.integers(0, n - 1, 20)
+    u = rng.uniform(0, 1, 20)
+    got = sample_bezier(t, q, t[seg] + u * (t[seg + 1] - t[seg]))
+    for k in range(20):
+        want = reference_bezier(fixed[seg[k]], want_a[seg[k]], want_b[seg[k] + 1],
+                                fixed[seg[k] + 1], u[k])
+        assert_same_rotation(got[k], want, 1e-12)
+
+
 def test_bezier_evaluation_is_de_casteljau(rng):
     t, q = track(rng, 8)
     fixed = fix_sign_flips(q)
@@ -213,6 +251,57 @@ def test_chunking_does_not_change_results(rng, monkeypatch, sampler):
     np.testing.assert_allclose(f(shuffled), ref_shuffled, atol=1e-15)
     sparse = grid[::500]                                # most key chunks have no sample
     np.testing.assert_allclose(f(sparse), ref_sorted[::500], atol=1e-15)
+
+
+# ----------------------------------------------------------------------------- internals
+
+def test_key_prep_is_normalize_then_fix_sign_flips(rng):
+    _, q = track(rng, 5000, flip_rate=0.5)
+    q *= rng.uniform(0.1, 10.0, (5000, 1))              # not unit
+    q[100] = [0, 0, 0, 1.0]
+    q[101] = [1.0, 0, 0, 0]                             # exactly 180 degrees: dot 0, no flip
+    q[102] = [-1.0, 0, 0, 0]
+    t = np.arange(5000.0)
+    got_t, qt = sampling._check_key_quats(t, q, pad=1)
+    want = fix_sign_flips(normalize(q))
+    assert qt.shape == (4, 5000) and np.array_equal(got_t, t)
+    np.testing.assert_array_equal(np.signbit(qt.T), np.signbit(want))   # same sign choices
+    np.testing.assert_allclose(qt.T, want, rtol=0, atol=3e-16)
+    np.testing.assert_array_equal(qt.base[:, [0, -1]], 0.0)           # zero padding
+    with pytest.raises(ValueError, match=r"non-finite quaternion at index 3"):
+        sampling._check_key_quats(t[:5], np.vstack([q[:3], [[np.nan, 0, 0, 1]], q[:1]]))
+
+
+@given(seeds, st.sampled_from(["uniform", "float32 keys", "jittered", "ties", "random"]),
+       st.integers(1, 400), st.integers(1, 400))
+@settings(max_examples=200)
+def test_place_is_searchsorted_left(seed, kind, m, n):
+    rng = np.random.default_rng(seed)
+    if kind == "uniform":
+        x = rng.uniform(-5, 5) + np.arange(m) / 60.0
+        v = np.sort(rng.uniform(x[0] - 1, x[-1] + 1, n))
+    elif kind == "float32 keys":   # keys at 120 fps stored as float32, samples at 60 fps
+        x = np.arange(m) / 60.0
+        v = (np.arange(n) / 120.0).astype(np.float32).astype(np.float64)
+    elif kind == "jittered":
+        x = np.sort(np.arange(m) + rng.normal(0, 0.3, m))
+        v = np.sort(rng.choice(np.concatenate([x, rng.uniform(-2, m + 2, n)]), n))
+    elif kind == "ties":
+        x = np.sort(rng.integers(0, 10, m).astype(float))
+        v = np.sort(rng.integers(-1, 12, n).astype(float))
+    else:
+        x = np.sort(rng.exponential(1.0, m))
+        v = np.sort(rng.exponential(1.0, n))
+    np.testing.assert_array_equal(sampling._place(x, v), np.searchsorted(x, v, side="left"))
+
+
+def test_cos_sin_from_tangent_of_half_angle(rng):
+    h = np.concatenate([rng.uniform(-4, 4, 100_000), [0.0, 1e-300, np.pi / 2, -np.pi / 2,
+                                                      np.nextafter(np.pi / 2, 0), 1e3]])
+    c, s = sampling._cos_sin_2x(h.copy())
+    np.testing.assert_allclose(c, np.cos(2 * h), rtol=0, atol=4e-16)
+    np.testing.assert_allclose(s, np.sin(2 * h), rtol=0, atol=4e-16)
+    assert np.isfinite(c).all() and np.isfinite(s).all()
 
 
 # ----------------------------------------------------------------------------- step / cubic
