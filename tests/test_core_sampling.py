@@ -304,6 +304,25 @@ def test_cos_sin_from_tangent_of_half_angle(rng):
     assert np.isfinite(c).all() and np.isfinite(s).all()
 
 
+@pytest.mark.parametrize("sampler", [sample_slerp, sample_bezier])
+def test_sparse_resampling_equals_dense_evaluation(rng, monkeypatch, sampler):
+    """Resampling 10k keys at a low rate builds only the segments holding samples; the values
+    equal the same times evaluated inside a dense grid (every segment built)."""
+    t, q = track(rng, 10_000, dt=(0.005, 0.02))
+    sparse = np.linspace(t[0] - 0.1, t[-1] + 0.1, 700)           # ~1 sample per 14 segments
+    dense = np.sort(np.concatenate([sparse, np.linspace(t[0], t[-1], 40_000)]))
+    at = np.searchsorted(dense, sparse)
+    built = []
+    orig = sampling._ends
+    monkeypatch.setattr(sampling, "_ends", lambda n, cols: built.append(cols) or orig(n, cols))
+    got = sampler(t, q, sparse)
+    assert all(c is not None for c in built) and sum(len(c) for c in built) <= 700
+    built.clear()
+    want = sampler(t, q, dense)[at]
+    assert all(c is None for c in built)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-15)
+
+
 # ----------------------------------------------------------------------------- step / cubic
 
 def test_sample_step_holds_previous_key(rng):

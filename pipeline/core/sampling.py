@@ -163,19 +163,30 @@ def _sorted_segments(pos, i, i2, s, nseg):
     return np.repeat(seg, edges[1:] - edges[:-1])
 
 
+def _ends(n, cols):
+    """Index objects of the start and end keys of a table's segments, relative to the key
+    chunk's first key: all ``n`` segments (``cols=None``, slices: views) or ``cols`` only."""
+    if cols is None:
+        return slice(0, n), slice(1, n + 1)
+    return cols, cols + 1
+
+
 def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
     """Evaluate a piecewise sampler over ``nt``; returns ``nt.shape + (k,)``.
 
-    ``build(s, e)`` returns the component-major table (rows, e - s) of segments ``s..e-1``;
-    ``kernel(tc, idx, tab) -> (k, m)`` evaluates clamped times ``tc`` in segments ``idx``
-    (columns of ``tab``); it must not write to ``tc``.
+    ``build(s, e, cols)`` returns the component-major table (rows, columns) of segments
+    ``s..e-1`` (``cols=None``) or of the segments ``s + cols`` only (``cols``: sorted offsets,
+    see :func:`_ends`); ``kernel(tc, idx, tab) -> (k, m)`` evaluates clamped times ``tc`` in
+    table columns ``idx``; it must not write to ``tc``.
 
     Sorted samples (the usual grid) are evaluated key chunk by key chunk: the table of
     ``key_chunk`` segments is built, the samples falling in them are evaluated, and the
     table is dropped, so it stays in cache and segments without samples cost nothing. The
     keys are placed among the samples once (:func:`_place`), which gives every chunk's
-    segment indices without a search per sample. Unsorted samples get the whole table,
-    then chunks of ``chunk`` samples.
+    segment indices without a search per sample. A key chunk with fewer samples than half
+    its segments (resampling a dense track at a lower rate) builds only the columns of the
+    segments that hold samples. Unsorted samples get the whole table, then chunks of
+    ``chunk`` samples.
     """
     chunk = chunk or _CHUNK
     key_chunk = key_chunk or _KEY_CHUNK
@@ -187,7 +198,7 @@ def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
     if m == 0:
         return out.reshape(nt.shape + (k,))
     if m > 1 and not (flat[1:] >= flat[:-1]).all():
-        tab = build(0, nseg)
+        tab = build(0, nseg, None)
         for i in range(0, m, chunk):
             tc = np.clip(flat[i:i + chunk], lo, hi)
             out[i:i + chunk] = kernel(tc, _segments(t, tc), tab).T
@@ -203,13 +214,24 @@ def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
         if i0 == i1:
             continue
         e = min(s + key_chunk, nseg)
-        tab = build(s, e)
+        if 2 * (i1 - i0) < e - s:          # sparse: build the used segments only
+            idx = _sorted_segments(pos, i0, i1, s, nseg)
+            new = np.empty(idx.shape[0], dtype=bool)
+            new[0] = True
+            np.not_equal(idx[1:], idx[:-1], out=new[1:])
+            tab = build(s, e, idx[new])
+            idx = np.cumsum(new)
+            idx -= 1                       # column of each sample's segment in tab
+        else:
+            idx = None
+            tab = build(s, e, None)
         for i in range(i0, i1, chunk):
             i2 = min(i + chunk, i1)
             tc = flat[i:i2]
             if i < i_lo or i2 > i_hi:
                 tc = np.clip(tc, lo, hi)
-            out[i:i2] = kernel(tc, _sorted_segments(pos, i, i2, s, nseg), tab).T
+            ix = _sorted_segments(pos, i, i2, s, nseg) if idx is None else idx[i - i0:i2 - i0]
+            out[i:i2] = kernel(tc, ix, tab).T
     return out.reshape(nt.shape + (k,))
 
 
@@ -270,14 +292,17 @@ def sample_slerp(times, quats, new_times) -> np.ndarray:
     if t.shape[0] == 1:
         return _constant(qt[:, 0].copy(), nt)
 
-    def build(s, e):
+    def build(s, e, cols):
         # rows: t_i, half arc rate w_i / (2 dt_i), p (4), r (4)
-        tab = np.empty((10, e - s))
-        r, w = _cm_basis(qt[:, s:e], qt[:, s + 1:e + 1])
-        tab[0] = t[s:e]
+        j0, j1 = _ends(e - s, cols)
+        tk, qk = t[s:e + 1], qt[:, s:e + 1]
+        p = qk[:, j0]
+        r, w = _cm_basis(p, qk[:, j1])
+        tab = np.empty((10, w.shape[0]))
+        tab[0] = tk[j0]
         w *= 0.5
-        np.divide(w, t[s + 1:e + 1] - t[s:e], out=tab[1])
-        tab[2:6] = qt[:, s:e]
+        np.divide(w, tk[j1] - tab[0], out=tab[1])
+        tab[2:6] = p
         tab[6:10] = r
         return tab
 
@@ -412,8 +437,9 @@ def bezier_control_points(times, quats):
     return a.T.copy(), b.T.copy()
 
 
-def _bezier_table(tp, qp, s, e):
-    """Component-major table (29, e - s) of :func:`sample_bezier` for segments ``s..e-1``.
+def _bezier_table(tp, qp, s, e, cols=None):
+    """Component-major table (29, m) of :func:`sample_bezier` for segments ``s..e-1``, or for
+    segments ``s + cols`` only (see :func:`_ends`).
 
     ``tp``, ``qp``: padded times and keys (see :func:`_tangents`). Rows: ``t_n``, ``1/dt_n``,
     the *half* arc angles ``w1/2, w2/2, w3/2`` of the first De Casteljau level (arcs
@@ -425,18 +451,19 @@ def _bezier_table(tp, qp, s, e):
     arc); ``b_{n+1} = q_{n+1} exp(-V_{n+1} dt_n / 3)`` and the arc ``b_{n+1} -> q_{n+1}`` has
     ``r = uq_{n+1} cos w3 + q_{n+1} sin w3``. Only the middle arc needs a Gram-Schmidt basis.
     """
-    m = e - s
-    uq, rate = _tangents(tp, qp, s, e + 1)
-    tab = np.empty((29, m))
-    t0, t1 = tp[s + 1:e + 1], tp[s + 2:e + 2]
+    uq, rate = _tangents(tp, qp, s, e + 1)        # keys s..e
+    j0, j1 = _ends(e - s, cols)
+    tk, qk = tp[s + 1:e + 2], qp[:, s + 1:e + 2]
+    t0 = tk[j0]
+    tab = np.empty((29, t0.shape[0]))
     tab[0] = t0
-    dt = t1 - t0
+    dt = tk[j1] - t0
     np.divide(1.0, dt, out=tab[1])
     dt *= 1.0 / 6.0
-    np.multiply(rate[:-1], dt, out=tab[2])
-    np.multiply(rate[1:], dt, out=tab[4])
-    q0, q1 = qp[:, s + 1:e + 1], qp[:, s + 2:e + 2]
-    u0, u1 = uq[:, :-1], uq[:, 1:]
+    np.multiply(rate[j0], dt, out=tab[2])
+    np.multiply(rate[j1], dt, out=tab[4])
+    q0, q1 = qk[:, j0], qk[:, j1]
+    u0, u1 = uq[:, j0], uq[:, j1]
     p0, r0, a, r1, b, r2 = (tab[5 + 4 * k:9 + 4 * k] for k in range(6))
     p0[...] = q0
     r0[...] = u0
@@ -518,7 +545,8 @@ def sample_bezier(times, quats, new_times) -> np.ndarray:
         d = _gs_slerp(p[:2], p[1:], u, ws("d", 2, 4, m), ws)     # second level: 2 slerps
         return _gs_slerp(d[0], d[1], u, d[0], ws)                # third level
 
-    return _run(t, nt, 4, lambda s, e: _bezier_table(tp, qp, s, e), kernel, chunk=_CHUNK // 2)
+    return _run(t, nt, 4, lambda s, e, cols: _bezier_table(tp, qp, s, e, cols), kernel,
+                chunk=_CHUNK // 2)
 
 
 # ----------------------------------------------------------------------------- step / cubic
@@ -565,11 +593,13 @@ def sample_cubicspline(times, in_tangents, values, out_tangents, new_times, *,
     if n == 1:
         out = _constant(v[0], nt)
     else:
-        def build(s, e):
+        def build(s, e, cols):
             # per segment: t_k, td, v_k, td*b_k, v_{k+1}, td*a_{k+1} (component-major)
-            dt = t[s + 1:e + 1] - t[s:e]
-            return np.concatenate([t[None, s:e], dt[None], v[s:e].T, b[s:e].T * dt,
-                                   v[s + 1:e + 1].T, a[s + 1:e + 1].T * dt])
+            j0, j1 = _ends(e - s, cols)
+            tk, vk, ak, bk = t[s:e + 1], v[s:e + 1], a[s:e + 1], b[s:e + 1]
+            dt = tk[j1] - tk[j0]
+            return np.concatenate([tk[None, j0], dt[None], vk[j0].T, bk[j0].T * dt,
+                                   vk[j1].T, ak[j1].T * dt])
 
         def kernel(tc, idx, tab):
             g = np.take(tab, idx, axis=1, mode="clip")
