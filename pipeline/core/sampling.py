@@ -176,8 +176,9 @@ def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
 
     ``build(s, e, cols)`` returns the component-major table (rows, columns) of segments
     ``s..e-1`` (``cols=None``) or of the segments ``s + cols`` only (``cols``: sorted offsets,
-    see :func:`_ends`); ``kernel(tc, idx, tab) -> (k, m)`` evaluates clamped times ``tc`` in
-    table columns ``idx``; it must not write to ``tc``.
+    see :func:`_ends`); ``kernel(tc, idx, tab, out)`` evaluates clamped times ``tc`` in
+    table columns ``idx`` into ``out``, a (k, m) view of the result rows (so the last ufunc
+    writes the (m, k) result directly, no transposing copy); it must not write to ``tc``.
 
     Sorted samples (the usual grid) are evaluated key chunk by key chunk: the table of
     ``key_chunk`` segments is built, the samples falling in them are evaluated, and the
@@ -201,7 +202,7 @@ def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
         tab = build(0, nseg, None)
         for i in range(0, m, chunk):
             tc = np.clip(flat[i:i + chunk], lo, hi)
-            out[i:i + chunk] = kernel(tc, _segments(t, tc), tab).T
+            kernel(tc, _segments(t, tc), tab, out[i:i + chunk].T)
         return out.reshape(nt.shape + (k,))
     pos = _place(flat, t[1:])
     # only samples before i_lo or from i_hi on need clamping
@@ -231,7 +232,7 @@ def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
             if i < i_lo or i2 > i_hi:
                 tc = np.clip(tc, lo, hi)
             ix = _sorted_segments(pos, i, i2, s, nseg) if idx is None else idx[i - i0:i2 - i0]
-            out[i:i2] = kernel(tc, ix, tab).T
+            kernel(tc, ix, tab, out[i:i2].T)
     return out.reshape(nt.shape + (k,))
 
 
@@ -308,8 +309,7 @@ def sample_slerp(times, quats, new_times) -> np.ndarray:
 
     ws = _Scratch()
 
-    def kernel(tc, idx, tab):
-        # the result is a view into ``ws``: valid until the next call (_run copies it at once)
+    def kernel(tc, idx, tab, out):
         m = tc.shape[0]
         g = np.take(tab, idx, axis=1, mode="clip", out=ws("g", 10, m))
         h = np.subtract(tc, g[0], out=ws("h", m))
@@ -318,8 +318,7 @@ def sample_slerp(times, quats, new_times) -> np.ndarray:
         p, r = g[2:6], g[6:10]
         p *= c
         r *= s
-        p += r
-        return p
+        np.add(p, r, out=out)
 
     return _run(t, nt, 4, build, kernel)
 
@@ -346,7 +345,8 @@ def _cm_basis(p, q):
 def _gs_slerp(a, b, hu, out, ws):
     """Great-circle slerps of unit component-major rows ``a`` -> ``b`` (..., 4, m), into ``out``.
 
-    ``hu``: *half* the parameter, ``u / 2`` (m,); leading axes batch several slerps in one
+    ``hu``: *half* the parameter, ``u / 2`` (m,); ``out`` may be any (strided) view of the
+    right shape, e.g. the transposed result rows; leading axes batch several slerps in one
     set of ufunc calls; ``ws``: a :class:`_Scratch` for the temporaries. Gram-Schmidt form (see
     :mod:`.quat`): ``r = b - (a.b) a``, ``w = atan2(|r|, a.b)``, result
     ``a cos(uw) + r sin(uw) / |r|``; cos and sin come from :func:`_cos_sin_2x`.
@@ -364,9 +364,8 @@ def _gs_slerp(a, b, hu, out, ws):
     np.maximum(s, _TINY, out=s)
     sn /= s
     r *= sn[..., None, :]
-    np.multiply(a, cs[..., None, :], out=out)
-    out += r
-    return out
+    ac = np.multiply(a, cs[..., None, :], out=ws("sl_a", *lead, 4, m))
+    return np.add(ac, r, out=out)
 
 
 def _tangents(tp, qp, k0, k1):
@@ -526,8 +525,7 @@ def sample_bezier(times, quats, new_times) -> np.ndarray:
 
     ws = _Scratch()
 
-    def kernel(tc, idx, tab):
-        # the result is a view into ``ws``: valid until the next call (_run copies it at once)
+    def kernel(tc, idx, tab, out):
         m = tc.shape[0]
         g = np.take(tab, idx, axis=1, mode="clip", out=ws("g", 29, m))   # gathered copy
         u = np.subtract(tc, g[0], out=ws("u", m))
@@ -543,7 +541,7 @@ def sample_bezier(times, quats, new_times) -> np.ndarray:
         p += r
         u *= 0.5
         d = _gs_slerp(p[:2], p[1:], u, ws("d", 2, 4, m), ws)     # second level: 2 slerps
-        return _gs_slerp(d[0], d[1], u, d[0], ws)                # third level
+        _gs_slerp(d[0], d[1], u, out, ws)                        # third level
 
     return _run(t, nt, 4, lambda s, e, cols: _bezier_table(tp, qp, s, e, cols), kernel,
                 chunk=_CHUNK // 2)
@@ -601,7 +599,7 @@ def sample_cubicspline(times, in_tangents, values, out_tangents, new_times, *,
             return np.concatenate([tk[None, j0], dt[None], vk[j0].T, bk[j0].T * dt,
                                    vk[j1].T, ak[j1].T * dt])
 
-        def kernel(tc, idx, tab):
+        def kernel(tc, idx, tab, out):
             g = np.take(tab, idx, axis=1, mode="clip")
             s = (tc - g[0]) / g[1]
             s2 = s * s
@@ -611,8 +609,8 @@ def sample_cubicspline(times, in_tangents, values, out_tangents, new_times, *,
             h10 = s3 - 2.0 * s2 + s
             h11 = s3 - s2
             o = 2
-            return (g[o:o + k] * h00 + g[o + k:o + 2 * k] * h10
-                    + g[o + 2 * k:o + 3 * k] * h01 + g[o + 3 * k:o + 4 * k] * h11)
+            np.add(g[o:o + k] * h00 + g[o + k:o + 2 * k] * h10 + g[o + 2 * k:o + 3 * k] * h01,
+                   g[o + 3 * k:o + 4 * k] * h11, out=out)
 
         out = _run(t, nt, k, build, kernel)
     if unit:
