@@ -9,7 +9,11 @@ Figures and ratios are measured in one run (best of R repeats, wall time, single
   not timed), on a mocap-like track (few flips) and on random signs (50% flips).
 * ``sample_slerp`` 5*10^5 keys -> 2*10^6 samples and -> 10^7 samples vs scipy ``Slerp``
   (build + evaluate), plus an unchunked numpy slerp for the 10^7 case.
-* ``sample_bezier`` vs scipy ``RotationSpline`` (build + evaluate), same work.
+* ``sample_bezier`` vs scipy ``RotationSpline`` (build + evaluate), same work, with the
+  time split (key prep / control points + tables / evaluation).
+* One glTF-like channel: 10^5 keys at 120 fps (float32 times) resampled on the 60 fps
+  ``uniform_grid`` (what ``clean --resample bezier --fps 60`` does per channel: fewer samples
+  than keys, so per-key work and per-call overheads show), Bezier and slerp vs scipy.
 
 ``--quick`` divides the sizes by 20 (for a smoke run; ratios at small sizes are not the floors).
 """
@@ -26,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.core.quat import fix_sign_flips  # noqa: E402
 from pipeline.core import sampling  # noqa: E402
-from pipeline.core.sampling import sample_bezier, sample_slerp  # noqa: E402
+from pipeline.core.sampling import sample_bezier, sample_slerp, uniform_grid  # noqa: E402
 
 
 def best_of(fn, repeat):
@@ -145,6 +149,22 @@ def bench_bezier(nk, nsamples, repeat, rng):
           f"({ev / nsamples * 1e9:.0f} ns/sample: gather + 6 slerps = 6 tan + 3 atan2 + 3 sqrt)")
 
 
+def bench_channel(nk, fps, repeat, rng):
+    from scipy.spatial.transform import Rotation, RotationSpline, Slerp
+    t = (np.arange(nk) / 120.0).astype(np.float32).astype(np.float64)
+    q = mocap_track(rng, nk, step=0.05)
+    grid = uniform_grid(t[0], t[-1], fps)
+    for name, ours_fn, peer, peer_fn in (
+            ("sample_bezier", sample_bezier, "scipy RotationSpline",
+             lambda: RotationSpline(t, Rotation.from_quat(q))(grid).as_quat()),
+            ("sample_slerp", sample_slerp, "scipy Slerp",
+             lambda: Slerp(t, Rotation.from_quat(q))(grid).as_quat())):
+        ours, _ = best_of(lambda: ours_fn(t, q, grid), repeat)
+        tp, _ = best_of(peer_fn, max(1, repeat // 2))
+        line(f"{name} {nk:,} keys @120 -> {grid.size:,} @{fps:g}", ours, grid.size, "samples",
+             [(f"{peer} (build + evaluate)", tp)])
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="sizes / 20 (smoke run)")
@@ -159,6 +179,8 @@ def main(argv=None):
     bench_slerp(500_000 // div, 10_000_000 // div, max(1, repeat - 2), rng, with_naive=True)
     print("sample_bezier")
     bench_bezier(500_000 // div, 2_000_000 // div, repeat, rng)
+    print("one glTF-like channel (per-channel work of clean --resample ... --fps 60)")
+    bench_channel(100_000 // div, 60, 3 * repeat, rng)
 
 
 if __name__ == "__main__":

@@ -295,6 +295,16 @@ def test_place_is_searchsorted_left(seed, kind, m, n):
     np.testing.assert_array_equal(sampling._place(x, v), np.searchsorted(x, v, side="left"))
 
 
+def test_place_with_absurd_spans():
+    x = np.array([-1e308, 0.0, 1e308])                # x[-1] - x[0] overflows
+    v = np.array([-1e308, -1.0, 5e307, 1e308, 1.7e308])
+    np.testing.assert_array_equal(sampling._place(x, v), np.searchsorted(x, v, side="left"))
+    x = np.array([0.0, 5e-324, 1e-323])               # tiny span: huge slope, no NaN
+    v = np.array([0.0, 5e-324, 1e-323, 1.0])
+    with np.errstate(all="raise"):
+        np.testing.assert_array_equal(sampling._place(x, v), np.searchsorted(x, v, side="left"))
+
+
 def test_cos_sin_from_tangent_of_half_angle(rng):
     h = np.concatenate([rng.uniform(-4, 4, 100_000), [0.0, 1e-300, np.pi / 2, -np.pi / 2,
                                                       np.nextafter(np.pi / 2, 0), 1e3]])
@@ -315,7 +325,9 @@ def test_sparse_resampling_equals_dense_evaluation(rng, monkeypatch, sampler):
     built = []
     orig = sampling._ends
     monkeypatch.setattr(sampling, "_ends", lambda n, cols: built.append(cols) or orig(n, cols))
+    kept = sparse.copy()
     got = sampler(t, q, sparse)
+    np.testing.assert_array_equal(sparse, kept)                  # kernels never write new_times
     assert all(c is not None for c in built) and sum(len(c) for c in built) <= 700
     built.clear()
     want = sampler(t, q, dense)[at]

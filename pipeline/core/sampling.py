@@ -9,9 +9,15 @@ so they interpolate along the shortest path and their results are unit quaternio
 
 Implementation: per-segment quantities are computed once over the keys and stored in a
 component-major table (one row per quantity, one column per segment); samples are then
-evaluated in cache-sized chunks: ``np.searchsorted`` finds each sample's segment, one
-``np.take`` gathers the segment's columns and the formula runs on contiguous 1-D rows.
-Chunking keeps the temporaries in cache, so throughput is the same at 10^4 and 10^7 samples.
+evaluated in cache-sized chunks: each sample's segment is found (sorted samples: the keys are
+placed among them once, see :func:`_place`; otherwise ``np.searchsorted``), one ``np.take``
+gathers the segments' columns and the formula runs on contiguous 1-D rows, with temporaries
+in buffers reused from chunk to chunk (:class:`_Scratch`). Chunking keeps the temporaries in
+cache, so throughput is the same at 10^4 and 10^7 samples.
+
+Trigonometry: cos and sin always come in pairs and are computed from ``tan`` of the half
+angle (:func:`_cos_sin_2x`): numpy's float64 ``tan``, ``arctan2`` and ``sqrt`` are SIMD
+loops, its ``sin`` and ``cos`` are not (about 4x slower each).
 """
 from __future__ import annotations
 
@@ -86,8 +92,8 @@ def _check_key_quats(times, quats, pad=0):
     norm = _cm_dot(qt, qt)
     np.sqrt(norm, out=norm)
     if not (np.isfinite(norm).all() and (norm > 0).all()):
-        normalize(q)                            # raises the error naming the first bad key
-        qt[...] = fix_sign_flips(normalize(q)).T   # (not reached for bad keys)
+        normalize(q)                   # raises the error naming the first bad key, and should
+        qt[...] = fix_sign_flips(normalize(q)).T   # it accept the keys: the reference path
         return t, qt
     qt /= norm
     if n > 1:
@@ -124,6 +130,10 @@ def _place(x, v):
     way the result is the exact count. ``v`` outside ``(x[0], x[-1]]`` gets 0 or ``m``.
     """
     m = x.shape[0]
+    span = float(x[-1]) - float(x[0])
+    slope = (m - 1) / span if span > 0 else math.inf
+    if not (math.isfinite(span) and math.isfinite(slope)):   # absurd spans: no line to guess
+        return np.searchsorted(x, v, side="left")
     pos = np.empty(v.shape[0], dtype=np.intp)
     a = int(np.searchsorted(v, x[0], side="right"))      # v <= x[0]: none below
     b = int(np.searchsorted(v, x[-1], side="right"))     # v > x[-1]: all below
@@ -131,8 +141,8 @@ def _place(x, v):
     pos[b:] = m
     if b > a:
         w = v[a:b]
-        g = w - x[0]
-        g *= (m - 1) / (x[-1] - x[0])    # x[-1] > x[0] here (some v lies between them)
+        g = w - x[0]                     # in (0, span]
+        g *= slope
         np.ceil(g, out=g)
         np.clip(g, 1, m - 1, out=g)
         gi = pos[a:b]
@@ -513,7 +523,9 @@ def sample_bezier(times, quats, new_times) -> np.ndarray:
 
     Cost: per key, the tangent (one ``atan2``) and per segment the first-level arcs (their
     outer two come from the tangents, the middle one needs an ``atan2``); per sample the
-    table gather and six slerps, each one ``tan`` (plus an ``atan`` on levels 2 and 3).
+    gather of 29 table rows and six slerps, each one ``tan`` (plus an ``atan2`` and a
+    ``sqrt`` on levels 2 and 3). What bounds it is memory traffic, not the math: about 30
+    ufunc passes over (4, m) rows per chunk (bench/core.py prints the split).
     """
     t, qt = _check_key_quats(times, quats, pad=1)
     nt = _check_new_times(new_times)
@@ -539,7 +551,7 @@ def sample_bezier(times, quats, new_times) -> np.ndarray:
         p *= c[:, None, :]
         r *= s[:, None, :]
         p += r
-        u *= 0.5
+        u *= 0.5                           # _gs_slerp takes the half parameter
         d = _gs_slerp(p[:2], p[1:], u, ws("d", 2, 4, m), ws)     # second level: 2 slerps
         _gs_slerp(d[0], d[1], u, out, ws)                        # third level
 
