@@ -225,8 +225,8 @@ def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
         if i0 == i1:
             continue
         e = min(s + key_chunk, nseg)
+        idx = _sorted_segments(pos, i0, i1, s, nseg)
         if 2 * (i1 - i0) < e - s:          # sparse: build the used segments only
-            idx = _sorted_segments(pos, i0, i1, s, nseg)
             new = np.empty(idx.shape[0], dtype=bool)
             new[0] = True
             np.not_equal(idx[1:], idx[:-1], out=new[1:])
@@ -234,15 +234,13 @@ def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
             idx = np.cumsum(new)
             idx -= 1                       # column of each sample's segment in tab
         else:
-            idx = None
             tab = build(s, e, None)
         for i in range(i0, i1, chunk):
             i2 = min(i + chunk, i1)
             tc = flat[i:i2]
             if i < i_lo or i2 > i_hi:
                 tc = np.clip(tc, lo, hi)
-            ix = _sorted_segments(pos, i, i2, s, nseg) if idx is None else idx[i - i0:i2 - i0]
-            kernel(tc, ix, tab, out[i:i2].T)
+            kernel(tc, idx[i - i0:i2 - i0], tab, out[i:i2].T)
     return out.reshape(nt.shape + (k,))
 
 
