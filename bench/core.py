@@ -2,7 +2,8 @@
 
 Usage: .venv/bin/python bench/core.py [--quick]
 
-Figures and ratios are measured in one run (best of R repeats, wall time, single thread):
+Figures and ratios are measured in one run (best of R repeats, wall time, single thread; the
+samplers and their scipy peers run interleaved, R and R/2 times, so noise hits both alike):
 
 * ``fix_sign_flips`` at 10^7 keys (M quaternions/s) vs a naive full-array numpy version and
   numpy-quaternion's ``quaternion.unflip_rotors`` (on its native quaternion array, conversion
@@ -41,6 +42,27 @@ def best_of(fn, repeat):
         out = fn()
         best = min(best, time.perf_counter() - t0)
     return best, out
+
+
+def interleaved(ours, peer, repeat):
+    """Best times of ``ours`` (``repeat`` runs) and ``peer`` (``repeat // 2`` runs, at least 1)
+    run interleaved (ours, ours, peer, ours, ours, peer, ...), so that machine noise (a shared
+    or virtualized host) hits both alike instead of one side's whole block of runs.
+    Returns ``(t_ours, out_ours, t_peer, out_peer)``."""
+    best = [float("inf"), float("inf")]
+    outs = [None, None]
+    npeer = max(1, repeat // 2)
+
+    def run(k, fn):
+        t0 = time.perf_counter()
+        outs[k] = fn()
+        best[k] = min(best[k], time.perf_counter() - t0)
+
+    for i in range(repeat):
+        run(0, ours)
+        if (i + 1) * npeer // repeat > i * npeer // repeat:
+            run(1, peer)
+    return best[0], outs[0], best[1], outs[1]
 
 
 def line(name, seconds, work, unit, peers=()):
@@ -112,8 +134,8 @@ def bench_slerp(nk, nsamples, repeat, rng, with_naive=False):
     t = np.cumsum(rng.uniform(0.5, 1.5, nk))
     q = mocap_track(rng, nk, step=0.1)
     nt = np.linspace(t[0], t[-1], nsamples)
-    ours, out = best_of(lambda: sample_slerp(t, q, nt), repeat)
-    ts, ref = best_of(lambda: Slerp(t, Rotation.from_quat(q))(nt).as_quat(), max(1, repeat // 2))
+    ours, out, ts, ref = interleaved(lambda: sample_slerp(t, q, nt),
+                                     lambda: Slerp(t, Rotation.from_quat(q))(nt).as_quat(), repeat)
     err = np.max(np.minimum(np.linalg.norm(out - ref, axis=1), np.linalg.norm(out + ref, axis=1)))
     peers = [("scipy Slerp (build + evaluate)", ts)]
     if with_naive:
@@ -128,9 +150,9 @@ def bench_bezier(nk, nsamples, repeat, rng):
     t = np.cumsum(rng.uniform(0.5, 1.5, nk))
     q = mocap_track(rng, nk, step=0.1)
     nt = np.linspace(t[0], t[-1], nsamples)
-    ours, _ = best_of(lambda: sample_bezier(t, q, nt), repeat)
-    ts, _ = best_of(lambda: RotationSpline(t, Rotation.from_quat(q))(nt).as_quat(),
-                    max(1, repeat // 2))
+    ours, _, ts, _ = interleaved(lambda: sample_bezier(t, q, nt),
+                                 lambda: RotationSpline(t, Rotation.from_quat(q))(nt).as_quat(),
+                                 repeat)
     line(f"sample_bezier {nk:,} keys -> {nsamples:,}", ours, nsamples, "samples",
          [("scipy RotationSpline (build + evaluate)", ts)])
     # where the time goes: key prep (normalize + sign fix), per-segment tables, evaluation
@@ -159,8 +181,7 @@ def bench_channel(nk, fps, repeat, rng):
              lambda: RotationSpline(t, Rotation.from_quat(q))(grid).as_quat()),
             ("sample_slerp", sample_slerp, "scipy Slerp",
              lambda: Slerp(t, Rotation.from_quat(q))(grid).as_quat())):
-        ours, _ = best_of(lambda: ours_fn(t, q, grid), repeat)
-        tp, _ = best_of(peer_fn, max(1, repeat // 2))
+        ours, _, tp, _ = interleaved(lambda: ours_fn(t, q, grid), peer_fn, repeat)
         line(f"{name} {nk:,} keys @120 -> {grid.size:,} @{fps:g}", ours, grid.size, "samples",
              [(f"{peer} (build + evaluate)", tp)])
 
