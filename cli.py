@@ -219,6 +219,21 @@ def _run_inspect(paths, glob, jobs, as_json, label):
     return reps, started
 
 
+def _finish(reps, started, as_json: bool, show, *, fixes: bool) -> None:
+    """Reports on stdout (JSON lines, or ``show(rep)`` per good file), errors and the
+    summary on stderr, then exit 1 if any file failed."""
+    for rep in reps:
+        if as_json:
+            click.echo(rep.to_json())
+        elif rep.status == "ok":
+            show(rep)
+    for rep in reps:
+        if rep.status != "ok":
+            _err(rep.error)
+    _note(_summary(reps, started, fixes=fixes))
+    sys.exit(1 if any(r.status != "ok" for r in reps) else 0)
+
+
 @main.command(context_settings=CONTEXT, short_help="List rotation channels and their problems.")
 @paths_arg
 @json_opt
@@ -228,16 +243,7 @@ def _run_inspect(paths, glob, jobs, as_json, label):
 def inspect(paths, as_json, glob, jobs):
     """Show each rotation channel and the problems found (changes nothing)."""
     reps, started = _run_inspect(paths, glob, jobs, as_json, "inspecting")
-    for rep in reps:
-        if as_json:
-            click.echo(rep.to_json())
-        elif rep.status == "ok":
-            _print_inspect(rep)
-    for rep in reps:
-        if rep.status != "ok":
-            _err(rep.error)
-    _note(_summary(reps, started, fixes=False))
-    sys.exit(1 if any(r.status != "ok" for r in reps) else 0)
+    _finish(reps, started, as_json, _print_inspect, fixes=False)
 
 
 @main.command(context_settings=CONTEXT, short_help="Lint: exit 1 when something needs fixing.")
@@ -312,16 +318,7 @@ def clean(paths, out, in_place, override, overwrite, dry_run, glob, jobs, as_jso
         sys.exit(130)
     finally:
         progress.close()
-    for rep in reps:
-        if as_json:
-            click.echo(rep.to_json())
-        elif rep.status == "ok":
-            click.echo(_clean_line(rep))
-    for rep in reps:
-        if rep.status != "ok":
-            _err(rep.error)
-    _note(_summary(reps, started, fixes=True))
-    sys.exit(1 if any(r.status != "ok" for r in reps) else 0)
+    _finish(reps, started, as_json, lambda rep: click.echo(_clean_line(rep)), fixes=True)
 
 
 @main.command(context_settings=CONTEXT, short_help="Plot channels before/after cleaning to a PNG.")
