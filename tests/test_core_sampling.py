@@ -158,7 +158,8 @@ def docstring_control_points(t, q):
     double = lambda p, r: 2 * quat_dot(p, r)[..., None] * r - p               # noqa: E731
     vel = np.empty((n, 3))
     bis = normalize(double(q[:-2], q[1:-1]) + q[2:])
-    vel[1:-1] = quat_log(quat_multiply(quat_conjugate(q[1:-1]), bis)) / ((dt[:-1] + dt[1:]) / 2)[:, None]
+    mean_dt = (dt[:-1] + dt[1:]) / 2
+    vel[1:-1] = quat_log(quat_multiply(quat_conjugate(q[1:-1]), bis)) / mean_dt[:, None]
     vel[0] = quat_log(quat_multiply(quat_conjugate(q[0]), q[1])) / dt[0]
     vel[-1] = -quat_log(quat_multiply(quat_conjugate(q[-1]), q[-2])) / dt[-1]
     a, b = q.copy(), q.copy()
