@@ -119,7 +119,8 @@ def _print_inspect(rep: FileReport) -> None:
     widths = [max(len(r[i]) for r in rows) for i in range(5)]
     for r in rows:
         click.echo("  " + "  ".join(c.ljust(w) for c, w in zip(r[:5], widths)) + "  " + r[5])
-    for w in rep.warnings:
+    for w in [*rep.warnings, *(p for c in rep.channels for p in c.problems
+                               if p.code == "unsupported")]:
         click.echo(f"  warning: {w}")
 
 

@@ -15,10 +15,11 @@ from pathlib import Path
 from . import io as _io
 from .asset import Asset
 from .clean import clean_channel, inspect_channel
+from .core.problems import UNSUPPORTED
 from .errors import (FormatError, RotcleanError, RotcleanIOError, OptionError,
                      OutputExistsError)
 from .options import CleanOptions, DEFAULTS
-from .report import FileReport
+from .report import ChannelReport, FileReport
 
 __all__ = ["read", "clean", "write", "clean_file", "inspect", "check", "clean_stage",
            "clean_gltf", "options_from"]
@@ -215,10 +216,35 @@ def inspect(path) -> FileReport:
     """Report the rotation channels of a file and their problems, changing nothing."""
     t0 = time.perf_counter()
     asset = read(path)
-    report = FileReport(input=str(path), format=asset.format, warnings=list(asset.warnings),
-                        channels=[inspect_channel(ch) for ch in asset.channels])
+    rows = [inspect_channel(ch) for ch in asset.channels]
+    others = []
+    for w in asset.warnings:
+        if w.code == UNSUPPORTED:
+            rows.append(unsupported_row(w))   # a rotation seen but not handled: its own row
+        else:
+            others.append(w)
+    report = FileReport(input=str(path), format=asset.format, warnings=others, channels=rows)
     report.elapsed = time.perf_counter() - t0
     return report
+
+
+def unsupported_row(problem) -> ChannelReport:
+    """The inspect row of a rotation rotclean saw but does not handle (spline, value clips,
+    animated matrix, instance prototype): representation and order from the attribute name,
+    no keys read, and the ``unsupported`` problem with its reason."""
+    name = problem.target.rsplit(".", 1)[-1].rstrip(">")
+    op = name.split(":")[1] if name.startswith("xformOp:") and ":" in name else name
+    if op == "orient" or name == "rotations" or "rotations[" in problem.target:
+        rep, order = "quat", None
+    elif op.startswith("rotate") and op[6:].isalpha() and op[6:].upper() == op[6:]:
+        rep, order = "euler", op[6:].lower()
+    elif op == "transform":
+        rep, order = "matrix", None
+    else:
+        rep, order = "unknown", None
+    interp = "SPLINE" if "spline" in problem.message else "-"
+    return ChannelReport(target=problem.target, representation=rep, order=order,
+                         interpolation=interp, keys_in=0, keys_out=0, problems=[problem])
 
 
 def check(path) -> FileReport:

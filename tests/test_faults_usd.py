@@ -224,7 +224,9 @@ def test_blocked_samples_are_warned_not_fatal(tmp_path):
     r = run("check", "--json", "--strict", p)
     (rep,) = [json.loads(x) for x in r.stdout.splitlines()]
     assert rep["status"] == "ok" and r.exit_code == 1   # --strict fails on the warning
-    assert "block" in rep["warnings"][0]["message"]
+    (row,) = [c for c in rep["channels"] if c["unsupported"]]   # its own inspect row
+    assert row["target"] == "</A.xformOp:rotateXYZ>" and row["keys"] == 0
+    assert "block" in row["problems"][0]["message"]
 
 
 def test_batch_of_bad_usd_keeps_going(tmp_path):
