@@ -232,6 +232,8 @@ def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
         q, in_t, out_t, changed = _clean_quat(ch, options, report)
         if options.resample and ch.num_keys > 1:
             times, values, interp = _resample(ch, q, in_t, out_t, options, default_fps)
+            if options.fix_flips:  # a grid step can span > 180 deg (fast spin, low fps)
+                values = core.fix_sign_flips(values)
             report.resampled = options.resample
             report.keys_out = int(times.shape[0])
             report.samples_changed = report.keys_out

@@ -1,0 +1,62 @@
+"""Regressions found by the QA sweep of the CLI over every sample (one test per bug)."""
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings, strategies as st
+
+from pipeline import core
+from pipeline.clean import clean_channel
+from pipeline.model import RotationChannel
+from pipeline.options import CleanOptions
+
+
+def _spin_z(times, angles):
+    """Quaternions (xyzw) of rotations by ``angles`` about z."""
+    h = np.asarray(angles) / 2
+    z = np.zeros_like(h)
+    return RotationChannel(target="</Spin.xformOp:orient>", times=np.asarray(times, float),
+                           values=np.stack([z, z, np.sin(h), np.cos(h)], axis=1))
+
+
+def test_resampled_fast_spin_has_no_sign_flips():
+    # 170 deg per key (no flips in the keys); at 1 fps the grid steps 340 deg in one sample:
+    # the grid samples must still follow the shortest-path rule (rotclean check passes).
+    ch = _spin_z([0.0, 0.5, 1.0], np.deg2rad([0.0, 170.0, 340.0]))
+    for method in ("slerp", "bezier"):
+        out, _ = clean_channel(ch, CleanOptions(resample=method, fps=1.0))
+        assert out.num_keys == 2
+        assert core.find_sign_flips(out.values).size == 0
+        # signs only: every grid sample is still the rotation the sampler produced
+        ref = core.sample_slerp(ch.times, core.fix_sign_flips(ch.values), out.times)
+        if method == "slerp":
+            assert np.allclose(np.abs(np.einsum("ij,ij->i", out.values, ref)), 1.0, atol=1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), fps=st.sampled_from([1.0, 2.0, 5.0]))
+def test_resampled_output_keeps_the_shortest_path_rule(seed, fps):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(3, 30))
+    times = np.cumsum(rng.uniform(0.05, 0.4, n))
+    ch = _spin_z(times, np.cumsum(rng.uniform(-3.0, 3.0, n)))
+    for method in ("slerp", "bezier"):
+        out, _ = clean_channel(ch, CleanOptions(resample=method, fps=fps))
+        assert core.find_sign_flips(out.values).size == 0
+        assert out.times[0] == times[0] and out.times[-1] == times[-1]
+
+
+def test_cli_resampled_usd_spin_passes_check(tmp_path):
+    from pxr import Gf, Usd, UsdGeom
+    from cli_helpers import run
+    src = tmp_path / "spin.usda"
+    stage = Usd.Stage.CreateNew(str(src))
+    stage.SetTimeCodesPerSecond(24)
+    op = UsdGeom.Xform.Define(stage, "/Spin").AddOrientOp()
+    for frame in range(25):  # 170 deg per frame about z
+        h = np.deg2rad(170.0 * frame) / 2
+        op.Set(Gf.Quatf(float(np.cos(h)), 0.0, 0.0, float(np.sin(h))), frame)
+    stage.Save()
+    dst = tmp_path / "out.usda"
+    res = run("clean", str(src), "-o", str(dst), "--resample", "slerp", "--fps", "10")
+    assert res.exit_code == 0, res.output
+    assert run("check", str(dst)).exit_code == 0
