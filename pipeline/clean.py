@@ -266,9 +266,11 @@ def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
         q = core.fix_sign_flips(core.quat_from_euler(a, ch.order))
         times, values, interp = _resample(ch, q, None, None, options, default_fps)
         # each resampled triple is the equivalent closest to the (continuous) original curve
-        ref = np.stack([np.interp(times, ch.times, a[:, k]) for k in range(a.shape[1])], axis=1)
         if interp == STEP:
             ref = core.sample_step(ch.times, a, times)
+        else:
+            ref = np.stack([np.interp(times, ch.times, a[:, k]) for k in range(a.shape[1])],
+                           axis=1)
         e = core.euler_from_quat(values, ch.order, reference=ref)
         if options.euler_filter:
             e = core.unroll_euler(e, ch.order)

@@ -118,6 +118,16 @@ def glb_split(data: bytes) -> tuple[dict, bytes | None]:
     return doc, blob
 
 
+def bytes_case(name: str, data):
+    """A case maker: ``make(folder)`` writes ``name`` with ``data`` (bytes, or a function of
+    a seeded rng) and returns its path."""
+    def make(d: Path) -> Path:
+        p = d / name
+        p.write_bytes(data(np.random.default_rng(6)) if callable(data) else data)
+        return p
+    return make
+
+
 def edit_json(path: Path, edit) -> Path:
     """Apply ``edit(doc)`` to the JSON of a ``.gltf`` or ``.glb`` file in place."""
     path = Path(path)

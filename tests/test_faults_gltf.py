@@ -11,20 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from faults_helpers import (assert_rejected, edit_json, error_lines, folder_digests, glb_join,
+from faults_helpers import (assert_rejected, bytes_case, edit_json, error_lines, folder_digests, glb_join,
                             glb_split, run, smooth_track, temp_files, tiny_gltf)
 from pipeline.errors import RotcleanError, UnsafePathError
 from pipeline.io import gltf, gltf_binary
 
 TARGET = 'animations[0].channels[0] (node "arm")'
-
-
-def _bytes(name, data):
-    def make(d: Path) -> Path:
-        p = d / name
-        p.write_bytes(data(np.random.default_rng(6)) if callable(data) else data)
-        return p
-    return make
 
 
 def _glb(edit_bytes=None, edit=None, times=None, values=None, interpolation="LINEAR"):
@@ -141,11 +133,11 @@ def _no_view_huge(doc):
 N = 8  # keys of the tiny track
 CASES = [
     # --- not a glTF file at all
-    ("empty .glb", _bytes("x.glb", b""), ["empty"]),
-    ("empty .gltf", _bytes("x.gltf", b""), ["empty"]),
-    ("random bytes .glb", _bytes("x.glb", lambda r: r.bytes(4096)), ["magic"]),
-    ("random bytes .gltf", _bytes("x.gltf", lambda r: r.bytes(4096)), ["JSON"]),
-    ("random bytes after GLB magic", _bytes("x.glb", lambda r: b"glTF" + r.bytes(4092)),
+    ("empty .glb", bytes_case("x.glb", b""), ["empty"]),
+    ("empty .gltf", bytes_case("x.gltf", b""), ["empty"]),
+    ("random bytes .glb", bytes_case("x.glb", lambda r: r.bytes(4096)), ["magic"]),
+    ("random bytes .gltf", bytes_case("x.gltf", lambda r: r.bytes(4096)), ["JSON"]),
+    ("random bytes after GLB magic", bytes_case("x.glb", lambda r: b"glTF" + r.bytes(4092)),
      ["version"]),
     # --- the GLB container
     ("truncated GLB header", _glb(_cut(7)), ["truncated", "header"]),
@@ -165,9 +157,9 @@ CASES = [
     ("GLB without JSON chunk", _glb(lambda d: struct.pack_into("<I", d, 16, 0x12345678)),
      ["JSON chunk"]),
     # --- JSON
-    ("invalid JSON", _bytes("x.gltf", b'{"asset": {"version": "2.0"},'), ["invalid JSON"]),
-    ("JSON array, not glTF", _bytes("x.gltf", b"[1, 2, 3]"), ["not an object"]),
-    ("JSON object, not glTF", _bytes("x.gltf", b'{"hello": "world"}'), ["asset.version"]),
+    ("invalid JSON", bytes_case("x.gltf", b'{"asset": {"version": "2.0"},'), ["invalid JSON"]),
+    ("JSON array, not glTF", bytes_case("x.gltf", b"[1, 2, 3]"), ["not an object"]),
+    ("JSON object, not glTF", bytes_case("x.gltf", b'{"hello": "world"}'), ["asset.version"]),
     ("glTF 1.0", _gltf(_set(["asset", "version"], "1.0")), ["version", "1.0"]),
     ("animations not an array", _gltf(_set(["animations"], {"a": 1})), ["animations"]),
     # --- buffers

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from pxr import Sdf
 
-from faults_helpers import (assert_inspect_rejects, assert_rejected, error_lines,
+from faults_helpers import (assert_inspect_rejects, assert_rejected, bytes_case, error_lines,
                             folder_digests, run, temp_files)
 from pipeline.errors import RotcleanError
 from usd_helpers import USD_SAMPLES
@@ -50,14 +50,6 @@ def _text(name, text):
     def make(d: Path) -> Path:
         p = d / name
         p.write_text(text)
-        return p
-    return make
-
-
-def _bytes(name, data):
-    def make(d: Path) -> Path:
-        p = d / name
-        p.write_bytes(data(np.random.default_rng(6)) if callable(data) else data)
         return p
     return make
 
@@ -106,12 +98,12 @@ SUBLAYER_MISSING = '#usda 1.0\n(\n    subLayers = [@./nope.usda@]\n)\n' + ORIENT
 REFERENCE_MISSING = ('#usda 1.0\ndef Xform "R" (\n    references = @./gone.usda@</A>\n)\n{\n}\n')
 
 CASES = [
-    ("empty .usda", _bytes("x.usda", b""), ["empty"]),
-    ("empty .usdc", _bytes("x.usdc", b""), ["empty"]),
-    ("empty .usd", _bytes("x.usd", b""), ["empty"]),
-    ("empty .usdz", _bytes("x.usdz", b""), ["empty"]),
-    ("random bytes .usda", _bytes("x.usda", lambda r: r.bytes(2048)), ["not a readable USD"]),
-    ("random bytes .usd", _bytes("x.usd", lambda r: r.bytes(2048)), ["not a readable USD"]),
+    ("empty .usda", bytes_case("x.usda", b""), ["empty"]),
+    ("empty .usdc", bytes_case("x.usdc", b""), ["empty"]),
+    ("empty .usd", bytes_case("x.usd", b""), ["empty"]),
+    ("empty .usdz", bytes_case("x.usdz", b""), ["empty"]),
+    ("random bytes .usda", bytes_case("x.usda", lambda r: r.bytes(2048)), ["not a readable USD"]),
+    ("random bytes .usd", bytes_case("x.usd", lambda r: r.bytes(2048)), ["not a readable USD"]),
     ("usda syntax error", _text("x.usda", ORIENT.replace("(0, 1, 0, 0),", "(0, 1, 0, 0")),
      ["not a readable USD", "x.usda:11:", "parse error"]),
     ("usda header only, then garbage", _text("x.usda", "#usda 1.0\n}}}{{{\n"),
@@ -121,9 +113,9 @@ CASES = [
     ("usdc truncated crate", _usdc(_truncate_half), ["not a readable USD"]),
     ("usdc table of contents beyond the end", _usdc(_bad_toc), ["not a readable USD"]),
     ("usdc scrambled sections", _usdc(_scramble_tail), ["not a readable USD"]),
-    ("usdc magic only", _bytes("x.usdc", b"PXR-USDC"), ["not a readable USD"]),
-    ("usdz not a zip", _bytes("x.usdz", lambda r: r.bytes(1024)), ["not a readable USD"]),
-    ("usdz zip signature, then garbage", _bytes("x.usdz", b"PK\x03\x04" + b"\0" * 60),
+    ("usdc magic only", bytes_case("x.usdc", b"PXR-USDC"), ["not a readable USD"]),
+    ("usdz not a zip", bytes_case("x.usdz", lambda r: r.bytes(1024)), ["not a readable USD"]),
+    ("usdz zip signature, then garbage", bytes_case("x.usdz", b"PK\x03\x04" + b"\0" * 60),
      ["not a readable USD"]),
     ("usdz with no layer", _zip("x.usdz", [("readme.txt", "no layer")]), ["x.usdz"]),
     ("usdz whose sublayer is missing", _zip("x.usdz", [("root.usda", SUBLAYER_MISSING)]),

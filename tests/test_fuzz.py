@@ -88,17 +88,21 @@ def _mutate(data: bytes, ops) -> bytes:
     return bytes(b)
 
 
+def _gltf_sample(which, tmp: Path) -> Path:
+    """A fresh copy of a glTF sample (its whole folder, for external buffers) in ``tmp``."""
+    if which == "synth.glb":
+        return _glb_sample(tmp)
+    shutil.copytree(which.parent, tmp / "in")
+    return tmp / "in" / which.name
+
+
 @FUZZ
 @given(which=st.sampled_from(GLTF_FILES + ["synth.glb"]), bin_too=st.booleans(),
        ops=st.lists(mutation, min_size=1, max_size=6))
 def test_mutated_gltf_bytes_raise_only_rotclean_errors(which, bin_too, ops):
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        if which == "synth.glb":
-            src = _glb_sample(tmp)
-        else:
-            shutil.copytree(which.parent, tmp / "in")
-            src = tmp / "in" / which.name
+        src = _gltf_sample(which, tmp)
         target = src.with_suffix(".bin") if bin_too and src.with_suffix(".bin").exists() else src
         target.write_bytes(_mutate(target.read_bytes(), ops))
         _exercise(src, tmp)
@@ -140,11 +144,7 @@ def test_mutated_gltf_json_fields_raise_only_rotclean_errors(which, data):
     from faults_helpers import glb_join
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        if which == "synth.glb":
-            src = _glb_sample(tmp)
-        else:
-            shutil.copytree(which.parent, tmp / "in")
-            src = tmp / "in" / which.name
+        src = _gltf_sample(which, tmp)
         doc, blob = _json_of(src)
         # focus on what the reader interprets: animation, accessor, view and buffer fields
         paths = [p for p in _paths(doc) if p[0] in ("animations", "accessors", "bufferViews",
