@@ -16,8 +16,8 @@ from . import io as _io
 from .asset import Asset
 from .clean import clean_channel, inspect_channel
 from .core.problems import UNSUPPORTED
-from .errors import (FormatError, RotcleanError, RotcleanIOError, OptionError,
-                     OutputExistsError)
+from .errors import FormatError, OptionError, RotcleanError, context
+from .io.paths import check_destination, check_input, check_output_free
 from .options import CleanOptions, DEFAULTS
 from .report import ChannelReport, FileReport
 
@@ -35,17 +35,6 @@ def options_from(options: CleanOptions | None = None, **kwargs) -> CleanOptions:
     return base
 
 
-def _check_input(path) -> Path:
-    p = Path(path)
-    if not p.exists():
-        raise RotcleanIOError("file not found", path=p)
-    if p.is_dir():
-        raise RotcleanIOError("is a folder, expected a file", path=p)
-    if not os.access(p, os.R_OK):
-        raise RotcleanIOError("permission denied", path=p)
-    return p
-
-
 #: built-in errors a format module could let out on a hostile document whose field has a type
 #: or shape its checks missed. Only a safety net: the glTF reader and writer check every
 #: field they use and raise a located FormatError (tests/test_fuzz.py asserts this net is
@@ -55,13 +44,15 @@ _MALFORMED = (TypeError, KeyError, AttributeError, IndexError, ValueError, Overf
 
 
 @contextlib.contextmanager
-def _malformed_is_format_error(path):
-    """Last line of defence for the contract "bad input raises RotcleanError only": a stray
-    built-in error while reading/writing a file becomes a one-line FormatError naming it
-    (``malformed file (TypeError: ...)``). Reaching it means a format module missed a
-    check: the message names the file but not the field, so fix the check instead."""
+def _file_context(path):
+    """Errors out of a format module name ``path`` (:func:`pipeline.errors.context`), and,
+    as the last line of defence for the contract "bad input raises RotcleanError only", a
+    stray built-in error becomes a one-line FormatError naming it (``malformed file
+    (TypeError: ...)``). Reaching the latter means a format module missed a check: the
+    message names the file but not the field, so fix the check instead."""
     try:
-        yield
+        with context(path=path):
+            yield
     except RotcleanError:
         raise
     except _MALFORMED as exc:
@@ -71,13 +62,11 @@ def _malformed_is_format_error(path):
 
 def read(path) -> Asset:
     """Read the rotation channels of a glTF or USD file."""
-    p = _check_input(path)
-    mod = _io.module_for(p)
-    try:
-        with _malformed_is_format_error(p):
-            return mod.read(p)
-    except RotcleanError as exc:
-        raise exc.with_path(p)
+    with context(path=path):
+        fmt = _io.format_for(path)
+        p = check_input(path)
+    with _file_context(p):
+        return fmt.read(p)
 
 
 def clean(asset: Asset, options: CleanOptions | None = None, **kwargs) -> FileReport:
@@ -85,18 +74,16 @@ def clean(asset: Asset, options: CleanOptions | None = None, **kwargs) -> FileRe
 
     ``asset.channels`` is updated (channels that need no change stay the same objects)."""
     opts = options_from(options, **kwargs)
+    _io.by_name(asset.format)  # an unknown format is a programming error: fail first
+    opts.check_format(asset.format)
     t0 = time.perf_counter()
     report = FileReport(input=str(asset.path) if asset.path else "<memory>", format=asset.format,
                         warnings=list(asset.warnings))
-    try:
+    with context(path=asset.path):
         for i, ch in enumerate(asset.channels):
             new, rep = clean_channel(ch, opts, default_fps=ch.meta.get("default_fps"))
             asset.channels[i] = new
             report.channels.append(rep)
-    except RotcleanError as exc:
-        if asset.path:
-            exc.with_path(asset.path)
-        raise
     report.elapsed = time.perf_counter() - t0
     return report
 
@@ -105,16 +92,10 @@ def write(asset: Asset, path, *, overwrite: bool = False, options: CleanOptions 
           **kwargs) -> None:
     """Write ``asset`` to ``path`` (format from the suffix; must be the asset's own format)."""
     opts = options_from(options, **kwargs)
-    dst = Path(path)
-    mod = _io.module_for(dst)
-    if mod.__name__.rsplit(".", 1)[-1] != asset.format:
-        raise OptionError(f"cannot write a {asset.format} asset as {dst.suffix}; rotclean keeps "
-                          f"the format (choose an output ending in the input's suffix)", path=dst)
-    try:
-        with _malformed_is_format_error(asset.path or dst):
-            mod.write(asset, dst, overwrite=overwrite, options=opts)
-    except RotcleanError as exc:
-        raise exc.with_path(dst)
+    fmt = _io.by_name(asset.format)
+    dst = check_destination(fmt, path)
+    with _file_context(asset.path or dst), context(path=dst):
+        fmt.write(asset, dst, overwrite=overwrite, options=opts)
 
 
 def _same_file(a: Path, b: Path) -> bool:
@@ -122,6 +103,31 @@ def _same_file(a: Path, b: Path) -> bool:
         return a.resolve() == b.resolve() or (b.exists() and os.path.samefile(a, b))
     except OSError:
         return False
+
+
+def _check_destinations(fmt: _io.Format, src: Path, dst, in_place: bool, override,
+                        overwrite: bool, dry_run: bool):
+    """The one check of where ``clean_file`` writes: exactly one destination, of the input's
+    format, not the input itself, and free unless ``overwrite``."""
+    chosen = (dst is not None) + bool(in_place) + (override is not None)
+    if chosen > 1 or (chosen == 0 and not dry_run):
+        raise OptionError("give exactly one of an output path, in_place=True or override=LAYER",
+                          path=src)
+    if dst is not None:
+        dst = check_destination(fmt, dst)
+        if _same_file(src, dst):
+            raise OptionError("output is the input; use in_place=True to modify the input",
+                              path=src)
+        check_output_free(dst, overwrite=overwrite)
+    if override is not None:
+        override = Path(override)
+        if not fmt.override:
+            raise OptionError(f"override layers are for USD files (a layer that sublayers the "
+                              f"input); write {fmt.name} to an output path", path=src)
+        if _same_file(src, override):
+            raise OptionError("the override layer cannot be the input", path=src)
+        check_output_free(override, overwrite=overwrite)
+    return dst, override
 
 
 def clean_file(src, dst=None, *, in_place: bool = False, override=None, overwrite: bool = False,
@@ -138,31 +144,13 @@ def clean_file(src, dst=None, *, in_place: bool = False, override=None, overwrit
     opts = options_from(options, **kwargs)
     t0 = time.perf_counter()
     src = Path(src)
-    chosen = (dst is not None) + bool(in_place) + (override is not None)
-    if chosen > 1 or (chosen == 0 and not dry_run):
-        raise OptionError("give exactly one of an output path, in_place=True or override=LAYER",
-                          path=src)
-    src_mod = _io.module_for(src)
-    if dst is not None:
-        dst = Path(dst)
-        if _io.module_for(dst) is not src_mod:
-            raise OptionError(f"cannot write {src.suffix} input as {dst.suffix}; rotclean keeps "
-                              f"the format (choose an output ending in {src.suffix})", path=src)
-        if _same_file(src, dst):
-            raise OptionError("output is the input; use --in-place to modify the input", path=src)
-        if dst.exists() and not overwrite:
-            raise OutputExistsError("output exists; pass --overwrite to replace it", path=dst)
-    if override is not None:
-        override = Path(override)
-        if not hasattr(src_mod, "write_override"):
-            raise OptionError("--override is for USD files (a layer that sublayers the input); "
-                              "use -o for glTF", path=src)
-        if _same_file(src, override):
-            raise OptionError("the override layer cannot be the input", path=src)
-        if override.exists() and not overwrite:
-            raise OutputExistsError("output exists; pass --overwrite to replace it", path=override)
-    if override is None and hasattr(src_mod, "stream_file"):
-        report = _clean_streamed(src_mod, src, None if dry_run else (src if in_place else dst),
+    with context(path=src):
+        fmt = _io.format_for(src)
+        opts.check_format(fmt.name)
+        dst, override = _check_destinations(fmt, src, dst, in_place, override, overwrite,
+                                            dry_run)
+    if override is None and fmt.stream:
+        report = _clean_streamed(fmt, src, None if dry_run else (src if in_place else dst),
                                  opts, overwrite=overwrite or in_place)
         report.dry_run = dry_run
         report.elapsed = time.perf_counter() - t0
@@ -172,42 +160,35 @@ def clean_file(src, dst=None, *, in_place: bool = False, override=None, overwrit
     report.input = str(src)
     report.dry_run = dry_run
     if not dry_run:
-        try:
+        with _file_context(src):
             if in_place:
-                if hasattr(src_mod, "write_in_place"):
-                    src_mod.write_in_place(asset, options=opts)
-                else:
-                    src_mod.write(asset, src, overwrite=True, options=opts)
+                fmt.write_in_place(asset, options=opts)
                 report.output = str(src)
             elif override is not None:
-                src_mod.write_override(asset, override, overwrite=overwrite)
+                fmt.write_override(asset, override, overwrite=overwrite)
                 report.output = str(override)
             else:
-                write(asset, dst, overwrite=overwrite, options=opts)
+                fmt.write(asset, dst, overwrite=overwrite, options=opts)
                 report.output = str(dst)
-        except RotcleanError as exc:
-            raise exc.with_path(src)
     report.elapsed = time.perf_counter() - t0
     return report
 
 
-def _clean_streamed(mod, src: Path, dst, opts: CleanOptions, *, overwrite: bool) -> FileReport:
+def _clean_streamed(fmt: _io.Format, src: Path, dst, opts: CleanOptions, *,
+                    overwrite: bool) -> FileReport:
     """:func:`clean_file` through the format's streaming path (glTF): each channel is decoded,
     cleaned and encoded for the output in turn, so only one is in memory as float64. Same
     output file and report as read + clean + write."""
-    p = _check_input(src)
-    report = FileReport(input=str(src), format=mod.FORMAT)
+    with context(path=src):
+        p = check_input(src)
+    report = FileReport(input=str(src), format=fmt.name)
 
     def one(ch):
         new, rep = clean_channel(ch, opts, default_fps=ch.meta.get("default_fps"))
         report.channels.append(rep)
         return new
-    try:
-        with _malformed_is_format_error(src):
-            report.warnings = list(mod.stream_file(p, dst, one, overwrite=overwrite,
-                                                   options=opts))
-    except RotcleanError as exc:
-        raise exc.with_path(src)
+    with _file_context(src):
+        report.warnings = list(fmt.stream_file(p, dst, one, overwrite=overwrite, options=opts))
     report.output = str(dst) if dst is not None else None
     return report
 
@@ -273,9 +254,16 @@ def clean_gltf(gltf, options: CleanOptions | None = None, *, path=None,
     the file ``GLTF2.load`` read the document from, when it did."""
     from .io import gltf as _gltf
     opts = options_from(options, **kwargs)
-    if path is None and getattr(gltf, "_path", None) and getattr(gltf, "_name", None):
-        path = Path(gltf._path) / gltf._name
+    if path is None:
+        path = _loaded_from(gltf)
     asset = _gltf.from_gltf(gltf, path)
     report = clean(asset, opts)
     _gltf.apply(asset, options=opts)
     return report
+
+
+def _loaded_from(gltf):
+    """The file ``pygltflib.GLTF2.load`` read ``gltf`` from, if it did. pygltflib keeps it
+    in private attributes only; read them here and nowhere else."""
+    folder, name = getattr(gltf, "_path", None), getattr(gltf, "_name", None)
+    return Path(folder) / name if folder and name else None

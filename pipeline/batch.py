@@ -179,7 +179,7 @@ def _clean_one(job: Job, opts: CleanOptions, in_place: bool, override, overwrite
             _remove_empty(made)  # a failed file leaves no empty folders behind
             raise
     except RotcleanError as exc:
-        msg = str(exc.with_path(job.src))
+        msg = str(exc.locate(path=job.src))
     except OSError as exc:  # mkdir and other plain OS failures
         msg = str(RotcleanIOError(exc.strerror or str(exc), path=exc.filename or job.src))
     except MemoryError:
@@ -196,7 +196,7 @@ def _inspect_one(src: Path) -> FileReport:
     try:
         return inspect(src)
     except RotcleanError as exc:
-        msg = str(exc.with_path(src))
+        msg = str(exc.locate(path=src))
     except MemoryError:
         msg = f"{src}: out of memory"
     except Exception as exc:

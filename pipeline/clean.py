@@ -24,10 +24,10 @@ from __future__ import annotations
 import numpy as np
 
 from . import core
-from .core.problems import (ERROR, WARNING, SIGN_FLIPS, EULER_JUMPS, NON_UNIT, AMBIGUOUS_180,
+from .core.problems import (ERROR, SIGN_FLIPS, EULER_JUMPS, NON_UNIT, AMBIGUOUS_180,
                             PRECISION_LOSS, Problem)
 from .errors import ChannelDataError
-from .model import RotationChannel, QUAT, EULER, STEP, LINEAR, CUBICSPLINE
+from .model import RotationChannel, EULER, STEP, LINEAR, CUBICSPLINE
 from .options import CleanOptions, DEFAULTS
 from .report import ChannelReport
 
@@ -212,12 +212,12 @@ def _check_half_range(ch: RotationChannel, times: np.ndarray, values: np.ndarray
     shown = bad[:5]
     worst = float(spacing.max()) / 2
     report.problems.append(Problem(
-        code=PRECISION_LOSS, target=ch.target, count=int(bad.size), severity=WARNING,
+        code=PRECISION_LOSS, target=ch.target, count=int(bad.size),
         message=(f"unrolled angles reach {peak:.0f} deg, where half floats are "
                  f"{2 * worst:g} deg apart: written samples are off by up to {worst:g} deg; "
                  f"author the op as float, or pass --no-euler-filter"),
         first_times=tuple(float(t) for t in times[shown]),
-        first_indices=tuple(int(i) for i in shown), fixable=False))
+        first_indices=tuple(int(i) for i in shown)))
 
 
 def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,

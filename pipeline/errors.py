@@ -8,7 +8,9 @@ the target (USD-style ``</Rig/Arm.xformOp:rotateXYZ>`` or glTF-style
 """
 from __future__ import annotations
 
+import contextlib
 import os
+from typing import Iterator
 
 __all__ = [
     "RotcleanError",
@@ -21,6 +23,7 @@ __all__ = [
     "OutputExistsError",
     "MissingDependencyError",
     "OptionError",
+    "context",
 ]
 
 
@@ -43,12 +46,31 @@ class RotcleanError(Exception):
         parts.append(self.message)
         return ": ".join(parts)
 
-    def with_path(self, path: str | os.PathLike) -> "RotcleanError":
-        """Return the same error naming ``path`` (used when a lower layer did not know it)."""
-        if self.path is None:
+    def locate(self, *, path=None, target: str | None = None) -> "RotcleanError":
+        """Name ``path`` and ``target`` where the raiser did not know them; returns self.
+        Call it through :func:`context`, the one place that adds context to errors."""
+        if path is not None and self.path is None:
             self.path = os.fspath(path)
-            self.args = (self.__str__(),)
+        if target is not None and self.target is None:
+            self.target = target
+        self.args = (self.__str__(),)
         return self
+
+
+@contextlib.contextmanager
+def context(*, path=None, target: str | None = None) -> Iterator[None]:
+    """A :class:`RotcleanError` raised inside names ``path`` (the file) and ``target`` (the
+    channel) unless it already names its own: lower layers raise with what they know and
+    the caller that knows the file or channel wraps the call.
+
+        with context(path=src):
+            asset = fmt.read(src)
+    """
+    try:
+        yield
+    except RotcleanError as exc:
+        exc.locate(path=path, target=target)
+        raise
 
 
 class InputError(RotcleanError, ValueError):

@@ -41,6 +41,19 @@ class CleanOptions:
             object.__setattr__(self, "fps", fps)
         if self.step not in STEP_MODES:
             raise OptionError(f"Expected `step` to be one of {STEP_MODES}, got {self.step!r}")
+        if self.resample is None:
+            if self.fps is not None:
+                raise OptionError("`fps` is the grid rate of a resample: it needs `resample` "
+                                  "(slerp or bezier)")
+            if self.step != "hold":
+                raise OptionError(f"`step` {self.step!r} says how STEP channels are resampled: "
+                                  f"it needs `resample` (slerp or bezier)")
+
+    def check_format(self, fmt: str) -> None:
+        """Refuse options that do nothing for files of format ``fmt`` ("gltf", "usd")."""
+        if self.output_float and fmt != "gltf":
+            raise OptionError(f"`output_float` is for glTF files (quantized rotation outputs); "
+                              f"a {fmt} file has none")
 
     @classmethod
     def from_kwargs(cls, **kwargs) -> "CleanOptions":

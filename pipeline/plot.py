@@ -265,6 +265,6 @@ def plot_file(src, dst, *, targets: Sequence[str] | None = None,
                                 max_channels=max_channels)
         plot_channels(pairs, dst, title=f"{Path(src).name}: before (dashed) / after (solid)")
     except OptionError as exc:
-        raise exc.with_path(src)
+        raise exc.locate(path=src)
     report.output = str(dst)
     return report

@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from .core.problems import Problem, WARNING, ERROR, CODES
+from .core.problems import COLUMNS, CODES, ERROR, WARNING, Problem
 
 __all__ = ["Problem", "ChannelReport", "FileReport"]
 
@@ -65,11 +65,7 @@ class ChannelReport:
             "keys_out": self.keys_out,
             "time_range": ([t if math.isfinite(t) else None for t in self.time_range]
                            if self.time_range else None),
-            "sign_flips": counts["sign_flips"],
-            "euler_jumps": counts["euler_jumps"],
-            "non_unit": counts["non_unit"],
-            "ambiguous_180": counts["ambiguous_180"],
-            "unsupported": counts["unsupported"],
+            **{code: counts[code] for code in COLUMNS},
             "first_times": first,
             "sign_flips_fixed": self.sign_flips_fixed,
             "euler_jumps_fixed": self.euler_jumps_fixed,

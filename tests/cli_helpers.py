@@ -17,7 +17,7 @@ from conftest import SAMPLES
 sys.path.insert(0, str(SAMPLES))
 import synth_gltf  # noqa: E402
 
-import cli  # noqa: E402
+from pipeline import cli  # noqa: E402
 
 #: real USDZ (usd-wg conversion of Khronos AnimatedTriangle): orient, 5 keys, 1 sign flip at 1 s
 USD_FLIP = SAMPLES / "usd" / "AnimatedTriangle" / "AnimatedTriangle.usdz"

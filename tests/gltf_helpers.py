@@ -110,7 +110,7 @@ def untouched(doc: dict) -> dict:
 def accessor_values(path, index):
     """Decoded float64 values of an accessor read independently with pygltflib."""
     import pygltflib
-    from pipeline.io import gltf_binary as gb
+    from pipeline.io.gltf import binary as gb
     g = pygltflib.GLTF2().load(str(path))
     doc = load_doc(path)
     bufs = []

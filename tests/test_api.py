@@ -8,7 +8,7 @@ import inspect as pyinspect
 import numpy as np
 import pytest
 
-import cli
+from pipeline import cli
 import pipeline
 from pipeline import CleanOptions, DEFAULTS
 from pipeline.errors import OptionError, OutputExistsError, RotcleanError
@@ -89,7 +89,7 @@ def test_clean_file_refuses_overwrite_and_dry_run_writes_nothing(tmp_path):
     dst.write_bytes(b"x")
     with pytest.raises(OutputExistsError) as info:
         pipeline.clean_file(src, dst)
-    assert str(info.value) == f"{dst}: output exists; pass --overwrite to replace it"
+    assert str(info.value) == f"{dst}: output exists (overwrite=True replaces it)"
     with pytest.raises(OptionError, match="output is the input"):
         pipeline.clean_file(src, src)
     with pytest.raises(OptionError, match="keeps the format"):

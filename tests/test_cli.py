@@ -190,7 +190,7 @@ def test_clean_refuses_to_overwrite(tmp_path):
     res = run("clean", src, "-o", out)
     assert res.exit_code == 1
     _no_traceback(res)
-    assert f"rotclean: error: {out}: output exists; pass --overwrite" in res.stderr
+    assert f"rotclean: error: {out}: output exists (--overwrite replaces it)" in res.stderr
     assert out.read_bytes() == b"precious"
     res = run("clean", src, "-o", out, "--overwrite")
     assert res.exit_code == 0 and negative_dots(out) == 0
@@ -289,7 +289,7 @@ def test_plot_without_matplotlib_says_how_to_install(tmp_path, monkeypatch):
 
 def test_progress_only_on_a_terminal_and_not_with_json(monkeypatch):
     import sys
-    import cli
+    from pipeline import cli
     monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
     assert cli._progress_wanted(False) is True
     assert cli._progress_wanted(True) is False

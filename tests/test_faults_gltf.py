@@ -14,7 +14,8 @@ import pytest
 from faults_helpers import (assert_rejected, bytes_case, edit_json, error_lines, folder_digests, glb_join,
                             glb_split, run, smooth_track, temp_files, tiny_gltf)
 from pipeline.errors import RotcleanError, UnsafePathError
-from pipeline.io import gltf, gltf_binary
+from pipeline.io import gltf
+from pipeline.io.gltf import binary as gltf_binary
 
 TARGET = 'animations[0].channels[0] (node "arm")'
 

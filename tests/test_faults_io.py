@@ -32,6 +32,7 @@ import pipeline
 from pipeline import batch
 from pipeline.errors import RotcleanIOError
 from pipeline.io import atomic, gltf, usd
+from pipeline.io.gltf import writer as gltf_write
 from pipeline.io.atomic import TMP_MARKER
 
 CLI = [sys.executable, str(ROOT / "cli.py")]
@@ -102,7 +103,7 @@ def test_disk_full_gltf_leaves_no_output_and_no_temp(tmp_path, monkeypatch, name
     else:
         src = tiny_gltf(d / name)
     full = _FullDisk(budget=100)
-    monkeypatch.setattr(gltf, "open", full, raising=False)
+    monkeypatch.setattr(gltf_write, "open", full, raising=False)
     before = folder_digests(d)
     out = tmp_path / "out"
     out.mkdir()
@@ -120,20 +121,11 @@ def test_disk_full_in_place_keeps_the_original(tmp_path, monkeypatch):
     src = _flipped_gltf_with_bin(d)
     before = folder_digests(d)
     full = _FullDisk(budget=1000)
-    monkeypatch.setattr(gltf, "open", full, raising=False)
+    monkeypatch.setattr(gltf_write, "open", full, raising=False)
     r = run("clean", "--in-place", src)
     assert full.hits > 0 and r.exit_code == 1
     assert "no space left on device" in error_lines(r.stderr)[0]
     assert folder_digests(d) == before and temp_files(d) == []
-
-
-def test_write_bytes_atomic_disk_full(tmp_path, monkeypatch):
-    monkeypatch.setattr(atomic, "open", _FullDisk(budget=10), raising=False)
-    dst = tmp_path / "x.bin"
-    with pytest.raises(RotcleanIOError, match="no space left on device") as e:
-        atomic.write_bytes_atomic(dst, b"0123456789" * 100)
-    assert str(dst) in str(e.value)
-    assert list(tmp_path.iterdir()) == []
 
 
 @pytest.mark.parametrize("fail", ["fsync", "mkstemp", "chmod"])
@@ -310,7 +302,7 @@ def test_file_size_limit_is_a_clean_write_error(tmp_path, kind):
 # --------------------------------------------------------------------------- killed mid-write
 SLOW_GLTF = textwrap.dedent("""
     import builtins, os, sys, time
-    import pipeline.io.gltf as g
+    import pipeline.io.gltf.writer as g
     marker = os.environ["ROTCLEAN_TEST_MARKER"]
     class Slow:
         def __init__(self, f):
@@ -331,13 +323,13 @@ SLOW_GLTF = textwrap.dedent("""
         return Slow(f) if "w" in mode else f
     g.open = slow_open
     sys.argv = ["rotclean", *sys.argv[1:]]
-    import cli
+    from pipeline import cli
     cli.main()
 """)
 
 SLOW_USD = textwrap.dedent("""
     import builtins, os, sys, time
-    import pipeline.io.usd as u
+    import pipeline.io.usd.writer as u
     marker = os.environ["ROTCLEAN_TEST_MARKER"]
     real = u._export
     def slow_export(layer, tmp, dst, src):
@@ -346,7 +338,7 @@ SLOW_USD = textwrap.dedent("""
         time.sleep(600)
     u._export = slow_export
     sys.argv = ["rotclean", *sys.argv[1:]]
-    import cli
+    from pipeline import cli
     cli.main()
 """)
 

@@ -14,7 +14,8 @@ from gltf_helpers import (REAL, assert_valid, copy_sample, load_doc, make_synth,
                           accessor_values, non_animation_accessors, mesh_arrays, synth_gltf)
 from pipeline.errors import (FormatError, RotcleanIOError, UnsafePathError, UnsupportedError,
                              OutputExistsError, RotcleanError)
-from pipeline.io import gltf, gltf_binary as gb
+from pipeline.io import gltf
+from pipeline.io.gltf import binary as gb
 from pipeline.model import CUBICSPLINE, LINEAR, STEP
 
 # folder -> [(interpolation, keys)] of its rotation channels (from the assets' README)

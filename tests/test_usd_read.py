@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 from pipeline.errors import (ChannelDataError, FormatError, RotcleanError, RotcleanIOError,
                              UnsupportedError)
 from pipeline.io import usd
-from pipeline.io.usd_convert import euler_to_usd, usd_to_euler
+from pipeline.io.usd.convert import euler_to_usd, usd_to_euler
 from usd_helpers import REAL_ASSETS, USD_SAMPLES
 
 ORDERS = ("xyz", "xzy", "yxz", "yzx", "zxy", "zyx")

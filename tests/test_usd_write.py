@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from pxr import Sdf, Usd, UsdGeom
 
-from pipeline.errors import ChannelDataError, OptionError, OutputExistsError, UnsupportedError
+from pipeline.errors import ChannelDataError, OptionError, OutputExistsError
 from pipeline.io import usd
 from pipeline import api
 from pipeline.core import find_sign_flips
@@ -226,7 +226,7 @@ def test_writer_refuses_foreign_or_inconsistent_channels(tmp_path, synth):
     b.channels[0] = b.channels[0].replace(key=None)
     with pytest.raises(ChannelDataError):
         usd.write(b, tmp_path / "y.usda")
-    with pytest.raises(UnsupportedError):
+    with pytest.raises(OptionError, match="rotclean keeps the format"):
         usd.write(usd.read(synth["euler_ops"]), tmp_path / "y.txt")
     assert not os.listdir(tmp_path) or all(".rotclean" not in n for n in os.listdir(tmp_path))
 
@@ -267,7 +267,7 @@ def test_static_ops_and_default_values_untouched(tmp_path, synth):
 
 def _composed_offsets(stage) -> dict[str, Sdf.LayerOffset]:
     """Stage path of every rotation attribute -> composed offset of the layer holding it."""
-    from pipeline.io.usd_samples import find_sample_spec
+    from pipeline.io.usd.samples import find_sample_spec
     out = {}
     for prim in stage.Traverse():
         for attr in prim.GetAuthoredAttributes():
@@ -332,7 +332,7 @@ def test_nested_sublayer_clean_to_usdz_same_times_and_rotations(tmp_path, synth)
 def test_offset_walk_finds_offsets_dropped_at_any_depth(tmp_path, synth):
     """The parallel layer walk reports exactly the layers whose sublayer offsets differ
     from the source (here: all three stripped by hand from a correct package)."""
-    from pipeline.io.usd_package import rezip, safe_extract, sublayer_offset_fixes
+    from pipeline.io.usd.package import rezip, safe_extract, sublayer_offset_fixes
     from synth_usd import NESTED_OFFSETS
     good = tmp_path / "good.usdz"
     usd.write(usd.read(synth["nested_root"]), good)

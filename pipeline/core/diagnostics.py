@@ -133,13 +133,14 @@ def find_euler_jumps(angles, order: str, *, degrees: bool = False,
 
 # ---------------------------------------------------------------- Problem records
 
-def _problem(code, target, idx, times, severity, fixable, message):
+def _problem(code, target, idx, times, message=""):
+    """A Problem of ``code`` (severity, fixable and default message from the registry)."""
     idx = np.asarray(idx, dtype=np.int64)
     shown = idx[:MAX_SHOWN]
     t = np.asarray(times, dtype=np.float64)
-    return P.Problem(code=code, target=target, count=int(idx.size), severity=severity,
-                     message=message, first_times=tuple(float(x) for x in t[shown]),
-                     first_indices=tuple(int(i) for i in shown), fixable=fixable)
+    return P.Problem(code=code, target=target, count=int(idx.size), message=message,
+                     first_times=tuple(float(x) for x in t[shown]),
+                     first_indices=tuple(int(i) for i in shown))
 
 
 def _time_problems(times, target, n_values):
@@ -169,26 +170,21 @@ def diagnose_quats(times, quats, target: str, *, non_unit_tol: float = NON_UNIT_
     nan_keys = np.flatnonzero(nan_t | ~finite)
     out = []
     if nan_keys.size:
-        out.append(_problem(P.NAN_VALUES, target, nan_keys, times, P.ERROR, False,
-                            "keys with NaN/inf values or times"))
+        out.append(_problem(P.NAN_VALUES, target, nan_keys, times))
     if bad["zero"].size:
-        out.append(_problem(P.ZERO_QUAT, target, bad["zero"], times, P.ERROR, False,
-                            "zero-length quaternion keys are not rotations"))
+        out.append(_problem(P.ZERO_QUAT, target, bad["zero"], times))
     if non_inc.size:
-        out.append(_problem(P.NON_INCREASING_TIMES, target, non_inc, times, P.ERROR, False,
-                            "key times not strictly increasing"))
+        out.append(_problem(P.NON_INCREASING_TIMES, target, non_inc, times))
     if bad["non_unit"].size:
-        out.append(_problem(P.NON_UNIT, target, bad["non_unit"], times, P.WARNING, True,
+        out.append(_problem(P.NON_UNIT, target, bad["non_unit"], times,
                             f"keys with |norm - 1| > {non_unit_tol:g}"))
     with np.errstate(invalid="ignore"):
         amb = np.flatnonzero(np.abs(d) < ambiguous_tol) + 1
         flips = np.flatnonzero(d <= -ambiguous_tol) + 1
     if amb.size:
-        out.append(_problem(P.AMBIGUOUS_180, target, amb, times, P.WARNING, False,
-                            "steps of ~180 deg: the shortest path is undefined"))
+        out.append(_problem(P.AMBIGUOUS_180, target, amb, times))
     if flips.size:
-        out.append(_problem(P.SIGN_FLIPS, target, flips, times, P.WARNING, True,
-                            "steps with negative quaternion dot (long way round)"))
+        out.append(_problem(P.SIGN_FLIPS, target, flips, times))
     return out
 
 
@@ -207,14 +203,11 @@ def diagnose_euler(times, angles, order: str, target: str, *,
     nan_keys = np.flatnonzero(nan_t | ~finite_v)
     out = []
     if nan_keys.size:
-        out.append(_problem(P.NAN_VALUES, target, nan_keys, times, P.ERROR, False,
-                            "keys with NaN/inf values or times"))
+        out.append(_problem(P.NAN_VALUES, target, nan_keys, times))
     if non_inc.size:
-        out.append(_problem(P.NON_INCREASING_TIMES, target, non_inc, times, P.ERROR, False,
-                            "key times not strictly increasing"))
+        out.append(_problem(P.NON_INCREASING_TIMES, target, non_inc, times))
     if finite_v.all():
         jumps = find_euler_jumps(a, order, degrees=degrees)
         if jumps.size:
-            out.append(_problem(P.EULER_JUMPS, target, jumps, times, P.WARNING, True,
-                                "Euler steps that an equivalent triple makes shorter"))
+            out.append(_problem(P.EULER_JUMPS, target, jumps, times))
     return out

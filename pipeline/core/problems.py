@@ -4,28 +4,58 @@ Problems found in an asset are *reported*, not raised. Codes are a contract: too
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, asdict
+from dataclasses import dataclass, asdict
 import math
 from typing import Any
 
-# codes (stable)
-SIGN_FLIPS = "sign_flips"            # consecutive quaternion keys with negative dot
-EULER_JUMPS = "euler_jumps"          # Euler steps that a nearer equivalent triple would shorten
-NON_UNIT = "non_unit"                # quaternion keys whose norm is off 1 by more than a tolerance
-ZERO_QUAT = "zero_quat"              # quaternion keys of (near) zero norm: not a rotation
-NAN_VALUES = "nan"                   # NaN/inf in values or times
-AMBIGUOUS_180 = "ambiguous_180"      # steps of ~180 deg (|dot| < 1e-6): shortest path undefined
-NON_INCREASING_TIMES = "non_increasing_times"
-UNSUPPORTED = "unsupported"          # a rotation the tool saw but does not handle (spline, clips...)
-PRECISION_LOSS = "precision_loss"    # cleaned values the storage type cannot hold accurately
-
-CODES = (SIGN_FLIPS, EULER_JUMPS, NON_UNIT, ZERO_QUAT, NAN_VALUES, AMBIGUOUS_180,
-         NON_INCREASING_TIMES, UNSUPPORTED, PRECISION_LOSS)
-
 ERROR = "error"
 WARNING = "warning"
-INFO = "info"
-SEVERITIES = (ERROR, WARNING, INFO)
+
+
+@dataclass(frozen=True)
+class Check:
+    """One named check (OpenUSD's named validators are the model): its stable ``code``, its
+    ``severity``, whether ``clean`` fixes it, whether ``inspect`` shows it as a column (and
+    the JSON channel rows count it under its own key), and a one-line description."""
+    code: str
+    severity: str
+    fixable: bool
+    column: bool
+    description: str
+
+
+#: every problem code rotclean reports, in display order. Adding a check = one entry here
+#: and one detector (core/diagnostics.py, or a format reader for file-level problems).
+REGISTRY: dict[str, Check] = {}
+
+
+def _check(code: str, severity: str, fixable: bool, description: str, *,
+           column: bool = False) -> str:
+    REGISTRY[code] = Check(code, severity, fixable, column, description)
+    return code
+
+
+SIGN_FLIPS = _check("sign_flips", WARNING, True, column=True, description=(
+    "steps with negative quaternion dot (long way round)"))
+EULER_JUMPS = _check("euler_jumps", WARNING, True, column=True, description=(
+    "Euler steps that an equivalent triple makes shorter"))
+NON_UNIT = _check("non_unit", WARNING, True, column=True, description=(
+    "quaternion keys whose norm is off 1 by more than a tolerance"))
+AMBIGUOUS_180 = _check("ambiguous_180", WARNING, False, column=True, description=(
+    "steps of ~180 deg: the shortest path is undefined"))
+UNSUPPORTED = _check("unsupported", WARNING, False, column=True, description=(
+    "a rotation rotclean saw but does not handle (spline, clips, matrix...); left unchanged"))
+ZERO_QUAT = _check("zero_quat", ERROR, False, description=(
+    "zero-length quaternion keys are not rotations"))
+NAN_VALUES = _check("nan", ERROR, False, description="keys with NaN/inf values or times")
+NON_INCREASING_TIMES = _check("non_increasing_times", ERROR, False, description=(
+    "key times not strictly increasing"))
+PRECISION_LOSS = _check("precision_loss", WARNING, False, description=(
+    "cleaned values the storage type cannot hold accurately"))
+
+CODES = tuple(REGISTRY)
+#: the codes ``inspect`` shows as columns and the JSON channel rows count by name
+COLUMNS = tuple(c for c, chk in REGISTRY.items() if chk.column)
 
 
 @dataclass(frozen=True)
@@ -39,11 +69,20 @@ class Problem:
     code: str
     target: str
     count: int
-    severity: str = WARNING
+    severity: str | None = None      # None: the code's registry severity
     message: str = ""
     first_times: tuple[float, ...] = ()
     first_indices: tuple[int, ...] = ()
-    fixable: bool = True
+    fixable: bool | None = None      # None: whether ``clean`` fixes the code (registry)
+
+    def __post_init__(self):
+        check = REGISTRY[self.code]            # an unregistered code is a programming error
+        if self.severity is None:
+            object.__setattr__(self, "severity", check.severity)
+        if self.fixable is None:
+            object.__setattr__(self, "fixable", check.fixable)
+        if not self.message:
+            object.__setattr__(self, "message", check.description)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

@@ -20,8 +20,8 @@ __all__ = ["normalize", "fix_sign_flips", "slerp", "quat_dot", "quat_multiply", 
 
 #: rows per chunk for streaming passes (keeps temporaries in cache)
 _CHUNK = 1 << 14
-#: floor for a sine before dividing by it (0/_TINY == 0, x/_TINY finite for |x| <= 1)
-_TINY = 1e-300
+#: floor for a sine before dividing by it (0/TINY == 0, x/TINY finite for |x| <= 1)
+TINY = 1e-300
 
 
 def as_quats(quats, name: str = "quats", *, ndim: int | None = 2) -> np.ndarray:
@@ -104,7 +104,7 @@ def quat_exp(v) -> np.ndarray:
     v = np.asarray(v, dtype=np.float64)
     th = np.sqrt(np.einsum("...i,...i->...", v, v))
     out = np.empty(v.shape[:-1] + (4,))
-    out[..., :3] = v * (np.sin(th) / np.maximum(th, _TINY))[..., None]
+    out[..., :3] = v * (np.sin(th) / np.maximum(th, TINY))[..., None]
     out[..., 3] = np.cos(th)
     return out
 
@@ -118,7 +118,7 @@ def quat_log(q) -> np.ndarray:
     q = as_quats(q, "q", ndim=None)
     v = q[..., :3]
     s = np.sqrt(np.einsum("...i,...i->...", v, v))
-    return v * (np.arctan2(s, q[..., 3]) / np.maximum(s, _TINY))[..., None]
+    return v * (np.arctan2(s, q[..., 3]) / np.maximum(s, TINY))[..., None]
 
 
 def fix_sign_flips(quats) -> np.ndarray:
@@ -191,5 +191,5 @@ def _slerp_unit(p, q, c, u):
     s = np.sqrt(np.einsum("...i,...i->...", r, r))
     w = np.arctan2(s, c)
     uw = u * w
-    return p * np.cos(uw)[..., None] + r * (np.sin(uw) / np.maximum(s, _TINY))[..., None]
+    return p * np.cos(uw)[..., None] + r * (np.sin(uw) / np.maximum(s, TINY))[..., None]
 

@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from .quat import _TINY, as_quats, fix_sign_flips, normalize
+from .quat import TINY, as_quats, fix_sign_flips, normalize
 
 __all__ = ["sample_slerp", "sample_bezier", "sample_step", "sample_cubicspline", "uniform_grid"]
 
@@ -346,7 +346,7 @@ def _cm_basis(p, q):
     c = _cm_dot(p, q)
     r = q - p * c
     s = np.sqrt(_cm_dot(r, r))
-    r /= np.maximum(s, _TINY)
+    r /= np.maximum(s, TINY)
     return r, np.arctan2(s, c)
 
 
@@ -369,7 +369,7 @@ def _gs_slerp(a, b, hu, out, ws):
     th = np.arctan2(s, c, out=ws("sl_th", *lead, m))
     th *= hu
     cs, sn = _cos_sin_2x(th, c, th)
-    np.maximum(s, _TINY, out=s)
+    np.maximum(s, TINY, out=s)
     sn /= s
     r *= sn[..., None, :]
     ac = np.multiply(a, cs[..., None, :], out=ws("sl_a", *lead, 4, m))
@@ -411,7 +411,7 @@ def _tangents(tp, qp, k0, k1):
     if k1 == n:
         rate[-1] *= 0.5
     rate /= tp[k0 + 2:k1 + 2] - tp[k0:k1]   # t_{k+1} - t_{k-1}: twice the mean duration
-    np.maximum(nv, _TINY, out=nv)
+    np.maximum(nv, TINY, out=nv)
     uq /= nv
     return uq, rate
 
@@ -486,7 +486,7 @@ def _bezier_table(tp, qp, s, e, cols=None):
     np.multiply(a, cab, out=r1)
     np.subtract(b, r1, out=r1)
     sab = np.sqrt(_cm_dot(r1, r1))
-    r1 /= np.maximum(sab, _TINY)
+    r1 /= np.maximum(sab, TINY)
     np.arctan2(sab, cab, out=tab[3])
     tab[3] *= 0.5
     return tab

@@ -9,20 +9,12 @@ import errno
 import os
 import tempfile
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Iterator
 
-from ..errors import RotcleanIOError, OutputExistsError
+from ..errors import RotcleanIOError
+from .paths import check_writable
 
 TMP_MARKER = ".rotclean-tmp-"
-
-
-def check_writable(dst: Path, *, overwrite: bool) -> None:
-    dst = Path(dst)
-    if dst.exists() and not overwrite:
-        raise OutputExistsError("output exists; pass --overwrite to replace it", path=dst)
-    parent = dst.parent if str(dst.parent) else Path(".")
-    if not parent.is_dir():
-        raise RotcleanIOError(f"output folder {str(parent)!r} does not exist", path=dst)
 
 
 def temp_path_for(dst: Path) -> Path:
@@ -54,7 +46,7 @@ def _fsync(path: Path) -> None:
         os.close(fd)
 
 
-def _oserror(exc: OSError, dst) -> RotcleanIOError:
+def oserror(exc: OSError, dst) -> RotcleanIOError:
     cause = exc.strerror or str(exc)
     if exc.errno == errno.ENOSPC:
         cause = "no space left on device"
@@ -119,7 +111,7 @@ def atomic_outputs(dsts: list[Path], *, overwrite: bool = False) -> Iterator[lis
             for d in dsts:
                 tmps.append(temp_path_for(d))
         except OSError as exc:
-            raise _oserror(exc, dsts[len(tmps)]) from exc
+            raise oserror(exc, dsts[len(tmps)]) from exc
         yield tmps
         try:
             for t, d in zip(tmps, dsts):
@@ -133,18 +125,9 @@ def atomic_outputs(dsts: list[Path], *, overwrite: bool = False) -> Iterator[lis
                 finally:
                     os.close(dirfd)
         except OSError as exc:
-            raise _oserror(exc, dsts[0]) from exc
+            raise oserror(exc, dsts[0]) from exc
     except BaseException:
         for t in tmps:
             with contextlib.suppress(OSError):
                 os.unlink(t)
         raise
-
-
-def write_bytes_atomic(dst: Path, data: bytes, *, overwrite: bool = False) -> None:
-    with atomic_outputs([dst], overwrite=overwrite) as (tmp,):
-        try:
-            with open(tmp, "wb") as f:
-                f.write(data)
-        except OSError as exc:
-            raise _oserror(exc, dst) from exc

@@ -34,7 +34,7 @@ from urllib.parse import unquote
 
 import numpy as np
 
-from ..errors import FormatError, UnsafePathError, UnsupportedError, RotcleanIOError
+from ...errors import FormatError, RotcleanIOError, UnsafePathError, UnsupportedError
 
 GLB_MAGIC = b"glTF"
 CHUNK_JSON = 0x4E4F534A

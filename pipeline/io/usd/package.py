@@ -22,7 +22,7 @@ from pathlib import Path
 
 from pxr import Ar, Sdf, Tf
 
-from ..errors import FormatError, RotcleanIOError, UnsafePathError
+from ...errors import FormatError, RotcleanIOError, UnsafePathError
 
 __all__ = ["safe_extract", "rezip", "layer_arcs", "sublayer_offset_fixes",
            "restore_sublayer_offsets", "underlying_format", "LAYER_SUFFIXES"]

@@ -14,7 +14,7 @@ from typing import Iterator
 
 from pxr import Tf
 
-from ..errors import FormatError, RotcleanError
+from ...errors import FormatError, RotcleanError
 
 __all__ = ["usd_call", "tf_message", "Trapped"]
 

@@ -1,0 +1,374 @@
+"""rotclean command line. Each command parses its options and calls one library function.
+
+Exit codes: 0 success / nothing to fix; 1 a file failed / something needs fixing; 2 usage
+errors (click's own). Reports go to stdout (``--json``: one JSON object per file, JSON
+lines); errors, progress and the summary line go to stderr. A user error is one line,
+``rotclean: error: <file>: <target>: <cause>``, never a traceback.
+"""
+from __future__ import annotations
+
+import functools
+import json
+import re
+import sys
+import time
+from dataclasses import fields
+
+import click
+
+from . import batch
+from .core.problems import COLUMNS
+from .errors import RotcleanError, OptionError
+from .options import CleanOptions, DEFAULTS, RESAMPLE_METHODS, STEP_MODES
+from .report import FileReport
+
+CONTEXT = dict(help_option_names=["-h", "--help"], max_content_width=100)
+
+
+
+# --------------------------------------------------------------------------- helpers
+def _err(msg: str) -> None:
+    click.echo(f"rotclean: error: {cli_words(msg)}", err=True)
+
+
+#: API parameter -> command-line flag, for the messages the library writes in API terms
+FLAGS = {**{f.name: "--" + f.name.replace("_", "-") for f in fields(CleanOptions)},
+         "overwrite": "--overwrite", "in_place": "--in-place", "override": "--override",
+         "dry_run": "--dry-run"}
+
+
+def cli_words(msg: str) -> str:
+    """A library message in command-line terms: ```fps``` and ``overwrite=True`` become
+    ``--fps`` and ``--overwrite``; other words are kept."""
+    msg = re.sub(r"\b(\w+)=(?:True|LAYER)\b",
+                 lambda m: (FLAGS[m[1]] + (" LAYER" if m[0].endswith("LAYER") else ""))
+                 if m[1] in FLAGS else m[0], msg)
+    return re.sub(r"`(\w+)`", lambda m: FLAGS.get(m[1], m[0]), msg)
+
+
+def _note(msg: str) -> None:
+    click.echo(f"rotclean: {msg}", err=True)
+
+
+def _user_errors(f):
+    """Turn a RotcleanError escaping a command into one stderr line and exit 1 (usage-type
+    OptionErrors into click's usage error, exit 2)."""
+    @functools.wraps(f)
+    def wrapper(*args, **kwargs):
+        try:
+            return f(*args, **kwargs)
+        except OptionError as exc:
+            raise click.UsageError(cli_words(str(exc)))
+        except RotcleanError as exc:
+            _err(str(exc))
+            sys.exit(1)
+    return wrapper
+
+
+class _Progress:
+    """click's progress bar on stderr, only for interactive batches of several files."""
+
+    def __init__(self, total: int, enabled: bool, label: str):
+        self.bar = None
+        if enabled and total > 1:
+            self.bar = click.progressbar(length=total, label=label, file=sys.stderr,
+                                         show_pos=True)
+            self.bar.__enter__()
+
+    def step(self, _report=None):
+        if self.bar is not None:
+            self.bar.update(1)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.__exit__(None, None, None)
+            self.bar = None
+
+
+def _progress_wanted(as_json: bool) -> bool:
+    return not as_json and sys.stderr.isatty()
+
+
+def _fmt_times(ts, n=3):
+    return ", ".join(f"{t:g}s" for t in list(ts)[:n])
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 'es' if word.endswith(('x', 's')) else 's'}"
+
+
+def _summary(reports: list[FileReport], started: float, *, fixes: bool) -> str:
+    """``files, channels, fixes (or problems), failures, time`` for the end of a batch."""
+    failed = sum(1 for r in reports if r.status != "ok")
+    chans = sum(len(r.channels) for r in reports)
+    if fixes:
+        n = sum(r.summary["sign_flips_fixed"] + r.summary["euler_jumps_fixed"]
+                + r.summary["non_unit_fixed"] for r in reports)
+        what = _plural(n, "fix")
+    else:
+        n = sum(p.count for r in reports for p in r.all_problems() if p.code in COLUMNS)
+        what = _plural(n, "problem")
+    return (f"{_plural(len(reports), 'file')}, {_plural(chans, 'channel')}, {what}, "
+            f"{_plural(failed, 'failure')}, {time.perf_counter() - started:.2f}s")
+
+
+def _problem_summary(ch: dict) -> str:
+    parts = []
+    for code in COLUMNS:
+        if ch.get(code):
+            first = ch["first_times"].get(code) or []
+            at = f" @ {_fmt_times(first, 2)}" if first else ""
+            parts.append(f"{code} {ch[code]}{at}")
+    return "; ".join(parts) or "ok"
+
+
+def _print_inspect(rep: FileReport) -> None:
+    d = rep.to_dict()
+    click.echo(f"{rep.input} ({rep.format}, {_plural(len(rep.channels), 'rotation channel')})")
+    rows = [("TARGET", "REPR", "INTERP", "KEYS", "TIME", "PROBLEMS")]
+    for ch in d["channels"]:
+        rep_ = ch["representation"] + (f" {ch['order']}" if ch["order"] else "")
+        tr = ch["time_range"]
+        trs = f"{tr[0]:g}-{tr[1]:g}s" if tr else "-"
+        rows.append((ch["target"], rep_, ch["interpolation"], str(ch["keys"]), trs,
+                     _problem_summary(ch)))
+    widths = [max(len(r[i]) for r in rows) for i in range(5)]
+    for r in rows:
+        click.echo("  " + "  ".join(c.ljust(w) for c, w in zip(r[:5], widths)) + "  " + r[5])
+    for w in [*rep.warnings, *(p for c in rep.channels for p in c.problems
+                               if p.code == "unsupported")]:
+        click.echo(f"  warning: {w}")
+
+
+def _clean_line(rep: FileReport) -> str:
+    s = rep.summary
+    dest = rep.output or "(dry run, nothing written)"
+    resampled = sum(1 for c in rep.channels if c.resampled)
+    extra = f", {resampled} resampled" if resampled else ""
+    warn = len(rep.warnings) + sum(len(c.unfixable_warnings()) for c in rep.channels)
+    wtxt = f", {_plural(warn, 'warning')}" if warn else ""
+    return (f"{rep.input} -> {dest}: {_plural(s['channels'], 'channel')}, "
+            f"{s['channels_changed']} changed, {s['sign_flips_fixed']} sign flip(s) fixed, "
+            f"{s['euler_jumps_fixed']} Euler jump(s) fixed, {s['non_unit_fixed']} key(s) "
+            f"normalized{extra}{wtxt}")
+
+
+def _no_files(paths) -> None:
+    _err("no glTF or USD files found in " + ", ".join(paths))
+    sys.exit(1)
+
+
+# --------------------------------------------------------------------------- options
+paths_arg = click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=str))
+json_opt = click.option("--json", "as_json", is_flag=True,
+                        help="One JSON object per file on stdout (JSON lines).")
+glob_opt = click.option("--glob", default=None, metavar="PATTERN",
+                        help="In folders, only files matching PATTERN (e.g. '*.glb').")
+jobs_opt = click.option("-j", "--jobs", type=click.IntRange(min=1), default=None,
+                        help="Worker processes (default: number of CPUs).")
+
+
+def _clean_option_decls() -> dict:
+    """One click option per :class:`CleanOptions` field, defaults from ``DEFAULTS``."""
+    return {
+        "resample": click.option(
+            "--resample", type=click.Choice(RESAMPLE_METHODS), default=DEFAULTS.resample,
+            help="Resample every channel on a uniform grid (slerp, or C1 spherical Bezier "
+                 "through the keys)."),
+        "fps": click.option(
+            "--fps", type=float, default=DEFAULTS.fps, metavar="N",
+            help="Grid rate for --resample, samples per second (default: glTF 30, USD the "
+                 "stage's timeCodesPerSecond)."),
+        "fix_flips": click.option(
+            "--fix-flips/--no-fix-flips", "fix_flips", default=DEFAULTS.fix_flips,
+            show_default=True, help="Fix quaternion sign flips (shortest-path rule)."),
+        "euler_filter": click.option(
+            "--euler-filter/--no-euler-filter", "euler_filter", default=DEFAULTS.euler_filter,
+            show_default=True,
+            help="Unroll Euler curves (USD rotate ops) to the nearest equivalent angles."),
+        "normalize": click.option(
+            "--normalize/--no-normalize", "normalize", default=DEFAULTS.normalize,
+            show_default=True, help="Normalize non-unit quaternion keys."),
+        "step": click.option(
+            "--step", type=click.Choice(STEP_MODES), default=DEFAULTS.step, show_default=True,
+            help="STEP channels under --resample: hold the keys or interpolate."),
+        "output_float": click.option(
+            "--output-float", "output_float", is_flag=True, default=DEFAULTS.output_float,
+            help="glTF: write quantized (normalized integer) rotations as float."),
+    }
+
+
+#: the clean options the CLI takes: every field of CleanOptions, in declaration order
+CLEAN_OPTION_NAMES = tuple(f.name for f in fields(CleanOptions))
+
+
+def clean_option_params():
+    """The click options for every :class:`CleanOptions` field (a field without a declared
+    option is a KeyError at import). Parameter names are the field names, so
+    ``CleanOptions(**those)`` is the result."""
+    decls = _clean_option_decls()
+    return [decls[name] for name in CLEAN_OPTION_NAMES]
+
+
+def _clean_options(f):
+    for o in reversed(clean_option_params()):
+        f = o(f)
+    return f
+
+
+def _options_from_params(params: dict) -> CleanOptions:
+    """The CleanOptions of a command's parameters; its rules are CleanOptions' own
+    (``__post_init__``), so the CLI and the API refuse the same things."""
+    kw = {k: params.pop(k) for k in CLEAN_OPTION_NAMES}
+    try:
+        return CleanOptions(**kw)
+    except OptionError as exc:
+        raise click.UsageError(cli_words(str(exc)))
+
+
+# --------------------------------------------------------------------------- commands
+@click.group(context_settings=CONTEXT)
+@click.version_option(package_name="rotclean", prog_name="rotclean")
+def main():
+    """Clean rotation animation in USD and glTF assets: fix quaternion sign flips, unroll
+    Euler curves, resample with slerp or C1 spherical Bezier, keep everything else."""
+
+
+def _run_inspect(paths, glob, jobs, as_json, label):
+    started = time.perf_counter()
+    n = len(batch.discover(paths, glob=glob))
+    if n == 0:
+        _no_files(paths)
+    progress = _Progress(n, _progress_wanted(as_json), label)
+    try:
+        reps = batch.run_inspect(paths, glob=glob, jobs=jobs, on_result=progress.step)
+    finally:
+        progress.close()
+    return reps, started
+
+
+def _finish(reps, started, as_json: bool, show, *, fixes: bool) -> None:
+    """Reports on stdout (JSON lines, or ``show(rep)`` per good file), errors and the
+    summary on stderr, then exit 1 if any file failed."""
+    for rep in reps:
+        if as_json:
+            click.echo(rep.to_json())
+        elif rep.status == "ok":
+            show(rep)
+    for rep in reps:
+        if rep.status != "ok":
+            _err(rep.error)
+    _note(_summary(reps, started, fixes=fixes))
+    sys.exit(1 if any(r.status != "ok" for r in reps) else 0)
+
+
+@main.command(context_settings=CONTEXT, short_help="List rotation channels and their problems.")
+@paths_arg
+@json_opt
+@glob_opt
+@jobs_opt
+@_user_errors
+def inspect(paths, as_json, glob, jobs):
+    """Show each rotation channel and the problems found (changes nothing)."""
+    reps, started = _run_inspect(paths, glob, jobs, as_json, "inspecting")
+    _finish(reps, started, as_json, _print_inspect, fixes=False)
+
+
+@main.command(context_settings=CONTEXT, short_help="Lint: exit 1 when something needs fixing.")
+@paths_arg
+@json_opt
+@click.option("--strict", is_flag=True, help="Also fail (exit 1) on warnings.")
+@glob_opt
+@jobs_opt
+@_user_errors
+def check(paths, as_json, strict, glob, jobs):
+    """Lint for pipeline gates: exit 0 when nothing needs fixing, 1 when something does."""
+    reps, started = _run_inspect(paths, glob, jobs, as_json, "checking")
+    failing = False
+    for rep in reps:
+        bad = rep.status != "ok" or rep.needs_fixing() or (strict and rep.has_warnings())
+        failing |= bad
+        if as_json:
+            d = rep.to_dict()
+            d["passed"] = not bad
+            click.echo(json.dumps(d))
+            continue
+        if rep.status != "ok":
+            continue
+        for p in rep.all_problems():
+            if p.fixable or strict or p.severity == "error":
+                click.echo(f"{rep.input}: {p}")
+    for rep in reps:
+        if rep.status != "ok":
+            _err(rep.error)
+    _note(_summary(reps, started, fixes=False))
+    sys.exit(1 if failing else 0)
+
+
+@main.command(context_settings=CONTEXT, short_help="Fix flips and Euler wraps; write cleaned files.")
+@paths_arg
+@click.option("-o", "--output", "out", type=click.Path(path_type=str), default=None,
+              metavar="OUT", help="Output file, or folder for several inputs / a folder input "
+                                  "(mirrors the input tree).")
+@_clean_options
+@click.option("--in-place", is_flag=True,
+              help="Modify the inputs (USD: the layer holding the samples).")
+@click.option("--override", type=click.Path(path_type=str), default=None, metavar="LAYER",
+              help="USD: write a new layer that sublayers the input with only the cleaned "
+                   "opinions.")
+@click.option("--overwrite", is_flag=True, help="Replace existing outputs.")
+@click.option("--dry-run", is_flag=True,
+              help="Report what would change and what would fail; write nothing.")
+@glob_opt
+@jobs_opt
+@json_opt
+@_user_errors
+def clean(paths, out, in_place, override, overwrite, dry_run, glob, jobs, as_json, **params):
+    """Fix flips and wraps, optionally resample, and write cleaned files."""
+    options = _options_from_params(params)
+    given = (out is not None) + in_place + (override is not None)
+    if given > 1:
+        raise click.UsageError("use only one of -o/--output, --in-place and --override")
+    if given == 0 and not dry_run:
+        raise click.UsageError("give -o/--output OUT, --in-place or --override LAYER")
+    started = time.perf_counter()
+    planned = batch.plan(paths, out, in_place=in_place or override is not None, glob=glob)
+    if not planned:
+        _no_files(paths)
+    progress = _Progress(len(planned), _progress_wanted(as_json), "cleaning")
+    try:
+        reps = batch.run_clean(paths, out, in_place=in_place, override=override,
+                               overwrite=overwrite, dry_run=dry_run, glob=glob, jobs=jobs,
+                               options=options, on_result=progress.step, planned=planned)
+    except KeyboardInterrupt:
+        progress.close()
+        _err("interrupted")
+        sys.exit(130)
+    finally:
+        progress.close()
+    _finish(reps, started, as_json, lambda rep: click.echo(_clean_line(rep)), fixes=True)
+
+
+@main.command(context_settings=CONTEXT, short_help="Plot channels before/after cleaning to a PNG.")
+@click.argument("path", type=click.Path(path_type=str))
+@click.option("-o", "--output", "out", type=click.Path(path_type=str), required=True,
+              metavar="FILE.png", help="PNG to write.")
+@click.option("-t", "--target", "targets", multiple=True, metavar="T",
+              help="Channel to plot: its target, a glob ('*Arm*') or a substring. Repeatable. "
+                   "Default: the channels that change, up to 6.")
+@_clean_options
+@click.option("--overwrite", is_flag=True, help="Replace an existing PNG.")
+@_user_errors
+def plot(path, out, targets, overwrite, **params):
+    """Plot channels before/after cleaning: curves and angular speed, flips marked."""
+    options = _options_from_params(params)
+    from .plot import plot_file
+    rep = plot_file(path, out, targets=list(targets) or None, overwrite=overwrite,
+                    options=options)
+    n = len(rep.channels)
+    click.echo(f"{path} -> {out}: {_plural(n, 'channel')} read, "
+               f"{rep.summary['channels_changed']} changed by cleaning")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,345 @@
+"""glTF write planning: what the writer changes (samplers, accessors, views, buffers) for the
+changed channels, and nothing else. See the package docstring."""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ...errors import ChannelDataError
+from ...model import CUBICSPLINE, RotationChannel
+from ...options import DEFAULTS, CleanOptions
+from . import binary as gb
+from .reader import GltfAsset
+
+
+def _partition(items, same):
+    """Group ``(ref, value)`` pairs into classes of equal values, in first-seen order."""
+    classes: list[tuple[Any, list]] = []
+    for ref, val in items:
+        for rep, refs in classes:
+            if same(rep, val):
+                refs.append(ref)
+                break
+        else:
+            classes.append((val, [ref]))
+    return classes
+
+
+class _Payload:
+    """New accessor data in its stored component type: either encoded when written, from
+    ``build()`` (float64 values; so a big asset's new outputs never all sit in memory at
+    once), or already encoded (``encoded``, the streaming path)."""
+    __slots__ = ("build", "encoded", "ctype", "norm", "count", "ncomp", "nbytes")
+
+    def __init__(self, build, ctype, norm, count, ncomp, *, encoded=None):
+        self.build, self.ctype, self.norm, self.count, self.ncomp = build, ctype, norm, count, ncomp
+        self.encoded = encoded
+        self.nbytes = int(count * ncomp * gb.DTYPES[ctype].itemsize)
+
+    def array(self) -> np.ndarray:
+        if self.encoded is not None:
+            return self.encoded
+        return gb.encode(self.build(), self.ctype, self.norm).reshape(self.count, self.ncomp)
+
+    def encode_now(self) -> "_Payload":
+        """The same payload holding its encoded array (the float64 source can be dropped)."""
+        return _Payload(None, self.ctype, self.norm, self.count, self.ncomp,
+                        encoded=self.array())
+
+
+def _same_payload(p: "_Payload | None", q: "_Payload | None") -> bool:
+    if p is None or q is None:
+        return p is q
+    return p is q or (p.ctype == q.ctype and p.norm == q.norm and p.count == q.count
+                      and np.array_equal(p.array(), q.array()))
+
+
+@dataclass(eq=False)
+class _Change:
+    """What a changed channel writes: its interpolation and new accessor data (``input``
+    is ``None`` when the key times did not change)."""
+    interpolation: str
+    output: _Payload
+    input: _Payload | None
+
+
+def _same_change(x: _Change | None, y: _Change | None) -> bool:
+    if x is None or y is None:
+        return x is y
+    return x is y or (x.interpolation == y.interpolation and _same_payload(x.output, y.output)
+                      and _same_payload(x.input, y.input))
+
+
+def change_for(ch: RotationChannel, orig: RotationChannel, options: CleanOptions,
+            where) -> _Change:
+    """The accessor data ``ch`` (a cleaned ``orig``) needs, encoded lazily."""
+    ctype, norm = orig.meta["component_type"], orig.meta["normalized"]
+    if options.output_float or ctype == gb.FLOAT:
+        ctype, norm = gb.FLOAT, False
+    if ch.interpolation == CUBICSPLINE:
+        def build(ch=ch):
+            return np.stack([ch.in_tangents, ch.values, ch.out_tangents], axis=1).reshape(-1, 4)
+        count = 3 * ch.num_keys
+    else:
+        def build(ch=ch):
+            return ch.values
+        count = ch.num_keys
+    output = _Payload(build, ctype, norm, count, 4)
+    inp = None
+    if not (ch.times is orig.times or (ch.times.shape == orig.times.shape
+                                       and np.array_equal(ch.times, orig.times))):
+        t32 = np.ascontiguousarray(ch.times, dtype="<f4")
+        if t32.size > 1 and not np.all(np.diff(t32) > 0):
+            i = int(np.argmax(np.diff(t32) <= 0)) + 1
+            raise ChannelDataError(f"key times are not strictly increasing once stored as "
+                                   f"float32 (key {i}, t={ch.times[i]!r})", path=where,
+                                   target=ch.target)
+        inp = _Payload(None, gb.FLOAT, False, t32.size, 1, encoded=t32.reshape(-1, 1))
+    return _Change(ch.interpolation, output, inp)
+
+
+def chunk(piece):
+    """A buffer piece as a bytes-like object (encoding a pending :class:`_Payload`)."""
+    return memoryview(piece.array()).cast("B") if isinstance(piece, _Payload) else piece
+
+
+def join_pieces(pieces) -> bytes:
+    return b"".join(bytes(chunk(p)) for p in pieces)
+
+
+@dataclass
+class Plan:
+    doc: dict                      # the new JSON document
+    buffers: list                  # per buffer: list of pieces (bytes/memoryview) in order
+    lengths: list                  # per buffer: total byte length
+    changed_buffers: set           # buffer indices whose bytes changed
+
+
+def plan_asset(asset: GltfAsset, options: CleanOptions = DEFAULTS) -> Plan:
+    """The plan for ``asset``'s changed channels (their new data encoded when written)."""
+    where = asset.path if asset.path is not None else "<GLTF2>"
+    changes = {c.key: change_for(c, asset.original[c.key], options, where)
+               for c in asset.changed_channels() if c.key in asset.original}
+    members = [(ch.key, ch.meta) for ch in asset.original.values()]
+    return plan_changes(asset.doc, asset.buffers, members, changes, where)
+
+
+def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict, where) -> Plan:
+    """The new document and buffer pieces (pure).
+
+    ``members``: ``(key, meta)`` of every rotation channel as read; ``changes``: key ->
+    :class:`_Change` of the channels that changed; ``where`` names the file in errors (a
+    bufferView the reader did not use but the compaction must move is checked here)."""
+    doc = src_doc
+    if not changes:
+        return Plan(doc, [[b] for b in src_buffers], [len(b) for b in src_buffers], set())
+    # the compaction below moves every view of a touched buffer: all must be sound
+    src_views = src_doc.get("bufferViews") or []
+    for v in range(len(src_views)):
+        gb.view_range(src_views, src_buffers, v, where)
+    doc = copy.deepcopy(doc)
+    anims = doc["animations"]
+    accessors = doc.setdefault("accessors", [])
+    views = doc.setdefault("bufferViews", [])
+    meta_of = dict(members)
+
+    # 1. sampler groups: split samplers whose channels now differ
+    groups: dict[tuple, list] = {}
+    for key, meta in members:
+        groups.setdefault((meta["animation"], meta["sampler"]), []).append(
+            (key, changes.get(key)))
+    rewrites = []  # (a, s, change, original channel's meta)
+    for (a, s), group in groups.items():
+        classes = _partition(group, _same_change)
+        classes.sort(key=lambda cl: cl[0] is not None)  # the unchanged class keeps the sampler
+        for k, (result, keys) in enumerate(classes):
+            if result is None:
+                continue
+            sidx = s
+            if k > 0:
+                sidx = len(anims[a]["samplers"])
+                anims[a]["samplers"].append(copy.deepcopy(anims[a]["samplers"][s]))
+                for key in keys:
+                    anims[key[0]]["channels"][key[1]]["sampler"] = sidx
+            rewrites.append((a, sidx, result, meta_of[keys[0]]))
+
+    # 2. payloads per (sampler, role)
+    requests = []  # (accessor index, (a, s, role), encoded array, is_input)
+    for a, s, change, meta in rewrites:
+        anims[a]["samplers"][s]["interpolation"] = change.interpolation
+        requests.append((meta["output_accessor"], (a, s, "output"), change.output, False))
+        if change.input is not None:
+            requests.append((meta["input_accessor"], (a, s, "input"), change.input, True))
+
+    # 3. accessor users: every sampler reference + mesh/skin/other references
+    users: dict[int, int] = {}
+    for anim in anims:
+        for smp in anim.get("samplers") or []:
+            for role in ("input", "output"):
+                if type(smp.get(role)) is int:
+                    users[smp[role]] = users.get(smp[role], 0) + 1
+    for i in _non_animation_accessor_refs(doc):
+        users[i] = users.get(i, 0) + 1
+
+    by_acc: dict[int, list] = {}
+    for acc_i, ref, payload, is_input in requests:
+        by_acc.setdefault(acc_i, []).append((ref, (payload, is_input)))
+    new_data: dict[int, _Payload] = {}   # new view index -> data
+    for acc_i, reqs in by_acc.items():
+        classes = _partition(reqs, lambda p, q: _same_payload(p[0], q[0]))
+        in_place = len(reqs) == users.get(acc_i, 0)
+        old = accessors[acc_i]
+        for k, ((payload, is_input), refs) in enumerate(classes):
+            ctype, norm = payload.ctype, payload.norm
+            buf = _buffer_of(doc, old)
+            vidx = len(views)
+            views.append({"buffer": buf, "byteLength": payload.nbytes})
+            new_data[vidx] = payload
+            new = {key: v for key, v in old.items() if key not in (
+                "bufferView", "byteOffset", "sparse", "min", "max", "count", "componentType",
+                "normalized")}
+            new.update(bufferView=vidx, componentType=ctype, count=payload.count)
+            if norm:
+                new["normalized"] = True
+            if is_input or "min" in old or "max" in old:
+                arr, conv = payload.array(), (float if ctype == gb.FLOAT else int)
+                new["min"] = [conv(x) for x in arr.min(axis=0)]
+                new["max"] = [conv(x) for x in arr.max(axis=0)]
+                del arr
+            if k == 0 and in_place:
+                accessors[acc_i] = new
+                target_i = acc_i
+            else:
+                target_i = len(accessors)
+                accessors.append(new)
+            for a, s, role in refs:
+                anims[a]["samplers"][s][role] = target_i
+
+    # 4. drop views that only old animation data used, compact their buffers
+    live_before = set(_view_refs(src_doc))
+    live_after = set(_view_refs(doc))
+    dead = {v for v in live_before - live_after if 0 <= v < len(src_views)}
+    touched = {views[v]["buffer"] for v in dead} | {views[v]["buffer"] for v in new_data}
+    keep = [v for v in range(len(views)) if v not in dead]
+    remap = {old: new for new, old in enumerate(keep)}
+    _remap_view_refs(doc, remap)
+    doc["bufferViews"] = [views[v] for v in keep]
+
+    pieces, lengths = [], []
+    for b, data in enumerate(src_buffers):
+        if b not in touched:
+            pieces.append([data])
+            lengths.append(len(data))
+            continue
+        out, cursor = [], 0
+
+        def put(chunk, start):
+            nonlocal cursor
+            if start > cursor:
+                out.append(bytes(start - cursor))
+            out.append(chunk)
+            cursor = start + (chunk.nbytes if isinstance(chunk, _Payload) else len(chunk))
+
+        old_views = [(v, views[v]) for v in keep if views[v]["buffer"] == b and v not in new_data]
+        for lo, hi, members in _merge_ranges(old_views):
+            start = _align(cursor, 16) + lo % 16
+            put(data[lo:hi], start)
+            for v in members:
+                views[v]["byteOffset"] = views[v].get("byteOffset", 0) - lo + start
+        for v in keep:
+            if v in new_data and views[v]["buffer"] == b:
+                start = _align(cursor, 4)
+                put(new_data[v], start)
+                views[v]["byteOffset"] = start
+        for v in keep:
+            if views[v].get("byteOffset") == 0:
+                del views[v]["byteOffset"]
+        pieces.append(out)
+        lengths.append(cursor)
+        doc["buffers"][b]["byteLength"] = cursor
+    return Plan(doc, pieces, lengths, touched)
+
+
+def _align(n: int, k: int) -> int:
+    return n + (-n % k)
+
+
+def _merge_ranges(views):
+    """Merge the byte ranges of ``[(index, view)]`` into ``[(lo, hi, [indices])]``."""
+    rng = sorted(((v.get("byteOffset", 0), v.get("byteOffset", 0) + v["byteLength"], i)
+                  for i, v in views))
+    out = []
+    for lo, hi, i in rng:
+        if out and lo <= out[-1][1]:
+            out[-1][1] = max(out[-1][1], hi)
+            out[-1][2].append(i)
+        else:
+            out.append([lo, hi, [i]])
+    return out
+
+
+def _buffer_of(doc, acc) -> int:
+    views = doc.get("bufferViews") or []
+    for v in (acc.get("bufferView"), (acc.get("sparse") or {}).get("values", {}).get("bufferView")):
+        if isinstance(v, int) and 0 <= v < len(views):
+            return views[v].get("buffer", 0)
+    if not doc.get("buffers"):
+        doc["buffers"] = [{"byteLength": 1}]
+    return 0
+
+
+def _walk(obj, fn, key=None):
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if fn(obj, k, v) is None:
+                _walk(v, fn, k)
+    elif isinstance(obj, list):
+        for v in obj:
+            _walk(v, fn, key)
+
+
+def _view_refs(doc):
+    """Every ``bufferView`` index referenced anywhere (accessors, sparse, images, extensions)."""
+    refs = []
+
+    def fn(parent, k, v):
+        if k == "bufferView" and isinstance(v, int) and not isinstance(v, bool):
+            refs.append(v)
+    for key, val in doc.items():
+        if key != "bufferViews":
+            _walk(val, fn)
+    return refs
+
+
+def _remap_view_refs(doc, remap):
+    def fn(parent, k, v):
+        if k == "bufferView" and isinstance(v, int) and not isinstance(v, bool) and v in remap:
+            parent[k] = remap[v]
+    for key, val in doc.items():
+        if key != "bufferViews":
+            _walk(val, fn)
+
+
+def _objects(value) -> list:
+    """The objects of a JSON array (nothing when ``value`` is not an array)."""
+    return [x for x in value if type(x) is dict] if type(value) is list else []
+
+
+def _non_animation_accessor_refs(doc):
+    """Accessor indices used by meshes and skins (anything but samplers). Only counts users
+    (so a shared accessor is split, not rewritten): a malformed mesh or skin part holds no
+    reference and is skipped, the writer leaves it as it was."""
+    refs = []
+    for mesh in _objects(doc.get("meshes")):
+        for prim in _objects(mesh.get("primitives")):
+            attrs = prim.get("attributes")
+            if type(attrs) is dict:
+                refs.extend(attrs.values())
+            refs.extend(x for t in _objects(prim.get("targets")) for x in t.values())
+            refs.append(prim.get("indices"))
+    for skin in _objects(doc.get("skins")):
+        refs.append(skin.get("inverseBindMatrices"))
+    return [r for r in refs if type(r) is int]

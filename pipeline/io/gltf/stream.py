@@ -1,0 +1,58 @@
+"""glTF streaming clean (what ``rotclean clean x.glb`` runs): one channel decoded at a time
+from a memory-mapped input, encoded at once, same plan and writer as ``write``."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ...core.problems import Problem
+from ...options import DEFAULTS, CleanOptions
+from .. import by_name
+from ..paths import check_destination
+from . import binary as gb
+from .plan import change_for, plan_changes
+from .reader import FORMAT, GltfAsset, iter_channels, open_gltf
+from .writer import write_plan
+
+#: drop the input's resident mapped pages after about this many bytes have been decoded
+_RELEASE_EVERY = 32 << 20
+
+
+def stream_file(src, dst, fn, *, overwrite: bool = False,
+                options: CleanOptions = DEFAULTS) -> list[Problem]:
+    """Read ``src``, pass each rotation channel through ``fn`` and write the result to ``dst``
+    (``None``: everything but the write, a dry run); returns the file-level warnings.
+
+    ``fn(channel) -> channel`` returns the same object when nothing changed (as
+    ``clean_channel`` does). The output is the file ``write(asset, dst)`` gives after
+    ``read`` + replacing each channel by ``fn(channel)``, but only one channel is decoded
+    (float64) at a time: the input is memory-mapped, each changed channel is encoded into
+    its stored component type as soon as ``fn`` returns, and its float64 arrays dropped.
+    Peak memory is about the input's animation data once (plus the mapped pages in use),
+    not three float64 copies of it."""
+    src = Path(src)
+    if dst is not None:
+        dst = Path(dst)
+        check_destination(by_name("gltf"), dst)
+    doc, buffers, container, _ = open_gltf(src, mapped=True)
+    warnings: list[Problem] = []
+    members, changes = [], {}
+    mapped = 0  # bytes of mapped input decoded since its pages were last released
+    for ch in iter_channels(doc, buffers, src, warnings, cache_size=4):
+        new = fn(ch)
+        members.append((ch.key, ch.meta))
+        if new is not ch:
+            change = change_for(new, ch, options, src)
+            change.output = change.output.encode_now()
+            changes[ch.key] = change
+        mapped += ch.values.nbytes * (3 if ch.in_tangents is not None else 1)
+        ch = new = None
+        if mapped >= _RELEASE_EVERY:  # decoded pages are not needed again (kept views are
+            mapped = 0                # re-read from the page cache when written)
+            for b in buffers:
+                gb.release_pages(b)
+    plan = plan_changes(doc, buffers, members, changes, src)
+    if dst is not None:
+        asset = GltfAsset(path=src, format=FORMAT, channels=[], doc=doc, buffers=buffers,
+                          container=container)
+        write_plan(asset, plan, dst, overwrite=overwrite)
+    return warnings

@@ -1,0 +1,329 @@
+"""USD writers: a copy (``write``), the layers in place (``write_in_place``), an override
+layer (``write_override``) and a live stage (``apply``)."""
+from __future__ import annotations
+
+import os
+import posixpath
+import shutil
+import tempfile
+from pathlib import Path
+
+from pxr import Ar, Sdf, Usd, UsdUtils
+
+from ...asset import Asset
+from ...errors import FormatError, OptionError, RotcleanError, RotcleanIOError, UnsupportedError
+from ...options import DEFAULTS
+from .. import by_name
+from ..atomic import atomic_outputs, oserror
+from ..paths import check_destination, check_writable
+from .diag import usd_call
+from .edits import Edit, author_at_source, author_at_stage_path, edits_of
+from .package import (
+    LAYER_SUFFIXES,
+    restore_sublayer_offsets,
+    rezip,
+    safe_extract,
+    underlying_format,
+)
+from .samples import author_time_samples, to_layer_time
+
+
+def _export_args(dst: Path, source_real_path: str) -> dict:
+    """A ``.usd`` output keeps the source's underlying format (a .usdz source: its root
+    layer's); other suffixes name their format."""
+    if dst.suffix.lower() != ".usd":
+        return {}
+    return {"format": underlying_format(source_real_path)}
+
+
+def _export(layer: Sdf.Layer, tmp: Path, dst: Path, source_real_path: str) -> None:
+    with usd_call(dst, "cannot write output", RotcleanIOError):
+        ok = layer.Export(str(tmp), "", _export_args(dst, source_real_path))
+    if not ok:
+        raise RotcleanIOError("cannot write output: USD could not export the layer", path=dst)
+
+
+def _package_path(stage: Usd.Stage) -> str | None:
+    """The .usdz file the root layer lives in, or None."""
+    root = stage.GetRootLayer()
+    real = root.realPath or ""
+    return real if real.lower().endswith(".usdz") else None
+
+
+def _inner_path(layer: Sdf.Layer, package: str | None) -> str | None:
+    """Path of ``layer`` inside ``package`` ("" for the package's root layer), else None."""
+    if not package:
+        return None
+    real = layer.realPath or ""
+    if real == package:
+        return ""
+    prefix = package + "["
+    if real.startswith(prefix) and real.endswith("]"):
+        return real[len(prefix):-1]
+    return None
+
+
+def _is_url(p: str) -> bool:
+    """URLs and resolver-specific identifiers are left as they are."""
+    head = p.split("[", 1)[0]
+    return "://" in head or head.startswith("anon:")
+
+
+def _relocate_asset_paths(layer: Sdf.Layer, src_dir: str, package: str | None,
+                          dst_dir: str | None) -> None:
+    """Re-anchor relative asset paths of a root layer copy moved from ``src_dir`` (or from
+    inside ``package``) to ``dst_dir`` (None: make them absolute)."""
+    src_dir = os.path.abspath(src_dir)
+    if package is None and dst_dir is not None and os.path.abspath(dst_dir) == src_dir:
+        return
+
+    def moved(p: str) -> str:
+        if not p or os.path.isabs(p) or _is_url(p):
+            return p
+        outer, bracket, rest = p.partition("[")
+        if package is not None and not outer.startswith("../"):
+            target, inner = package, posixpath.normpath(p)
+            if dst_dir is None:
+                return f"{target}[{inner}]"
+            return f"{_rel(target, dst_dir)}[{inner}]"
+        target = os.path.normpath(os.path.join(src_dir, outer))
+        new = target if dst_dir is None else _rel(target, dst_dir)
+        return new + bracket + rest
+
+    offsets = list(layer.subLayerOffsets)      # ModifyAssetPaths drops sublayer offsets
+    UsdUtils.ModifyAssetPaths(layer, moved)
+    for i, off in enumerate(offsets[:len(layer.subLayerPaths)]):
+        layer.subLayerOffsets[i] = off
+
+
+def _rel(target: str, dst_dir: str) -> str:
+    rel = os.path.relpath(target, os.path.abspath(dst_dir)).replace(os.sep, "/")
+    return rel if rel.startswith("../") else "./" + rel
+
+
+def _root_copy(stage: Usd.Stage, suffix: str) -> Sdf.Layer:
+    copy = Sdf.Layer.CreateAnonymous("rotclean" + suffix)
+    copy.TransferContent(stage.GetRootLayer())
+    return copy
+
+
+# --------------------------------------------------------------------------- writing
+
+def write(asset: Asset, dst, *, overwrite: bool = False, options=DEFAULTS) -> None:
+    """Write a copy of ``asset``'s file with the changed channels' samples (atomic)."""
+    dst = Path(dst)
+    check_destination(by_name("usd"), dst)
+    check_writable(dst, overwrite=overwrite)
+    edits = edits_of(asset)
+    stage: Usd.Stage = asset.native
+    if dst.suffix.lower() == ".usdz":
+        _write_usdz(asset, edits, dst, overwrite=overwrite)
+        return
+    root = stage.GetRootLayer()
+    package = _package_path(stage)
+    src_real = root.realPath or ""
+    with usd_call(dst, "cannot build output", RotcleanIOError):
+        out = _root_copy(stage, dst.suffix.lower())
+        for e in edits:
+            if e.src.where.layer == root:
+                author_at_source(out, e)
+            else:
+                author_at_stage_path(out, e)
+        src_dir = os.path.dirname(package or src_real) or "."
+        _relocate_asset_paths(out, src_dir, package, str(dst.parent) or ".")
+    with atomic_outputs([dst], overwrite=overwrite) as (tmp,):
+        _export(out, tmp, dst, src_real)
+
+
+def _write_usdz(asset: Asset, edits: list[Edit], dst: Path, *, overwrite: bool) -> None:
+    """A .usdz input: :func:`_repackage` it (its layers edited, nothing else changes). Any
+    other input: stage the root layer copy and package it with UsdUtils, then put back the
+    sublayer offsets the packager drops (see package.py)."""
+    stage: Usd.Stage = asset.native
+    root = stage.GetRootLayer()
+    package = _package_path(stage)
+    if package:
+        _repackage(package, edits, dst, overwrite=overwrite, root_overrides=True)
+        return
+    try:
+        staging = tempfile.mkdtemp(prefix=".rotclean-usdz-", dir=str(dst.parent) or ".")
+    except OSError as exc:
+        raise oserror(exc, dst) from None
+    try:
+        with usd_call(dst, "cannot build the .usdz package", RotcleanIOError):
+            src_real = root.realPath or ""
+            name = Path(src_real).name if src_real else "root.usdc"
+            if name.lower().endswith(".usd"):
+                name = name[:-4] + "." + underlying_format(src_real)
+            root_file = os.path.join(staging, name)
+            out = _root_copy(stage, Path(name).suffix)
+            for e in edits:
+                if e.src.where.layer == root:
+                    author_at_source(out, e)
+                else:
+                    author_at_stage_path(out, e)
+            _relocate_asset_paths(out, os.path.dirname(src_real) or ".", None, None)
+            if not out.Export(root_file):
+                raise RotcleanIOError("cannot stage the root layer", path=dst)
+        with atomic_outputs([dst], overwrite=overwrite) as (tmp,):
+            with usd_call(dst, "cannot write the .usdz package", RotcleanIOError):
+                os.unlink(tmp)       # the packager writes the file itself
+                ok = UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(root_file), str(tmp))
+                if not ok or not tmp.exists():
+                    raise RotcleanIOError("cannot write the .usdz package: UsdUtils failed",
+                                          path=dst)
+                restore_sublayer_offsets(tmp, root_file, dst)
+    except OSError as exc:       # staging files (extract, copies): disk full, permissions
+        if isinstance(exc, RotcleanError):
+            raise
+        raise oserror(exc, dst) from None
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _repackage(package: str, edits: list[Edit], dst: Path, *, overwrite: bool,
+               root_overrides: bool) -> None:
+    """Extract ``package``, author each edit in the entry holding its samples, save, and
+    re-zip every entry in its order as ``dst`` (atomic). Edits whose samples live outside
+    the package become stage-path overrides in its root layer when ``root_overrides`` (the
+    package is the stage's root), else they are refused."""
+    try:
+        staging = tempfile.mkdtemp(prefix=".rotclean-usdz-", dir=str(dst.parent) or ".")
+    except OSError as exc:
+        raise oserror(exc, dst) from None
+    held: list[Sdf.Layer] = []
+    try:
+        with usd_call(dst, "cannot build the .usdz package", RotcleanIOError):
+            names = safe_extract(package, staging)
+            if not names or not names[0].lower().endswith(LAYER_SUFFIXES):
+                raise FormatError("the first entry of the .usdz package is not a USD layer",
+                                  path=package)
+            staged_root = Sdf.Layer.FindOrOpen(os.path.join(staging, names[0]))
+            held.append(staged_root)
+            for e in edits:
+                inner = _inner_path(e.src.where.layer, package)
+                if inner is None and root_overrides:
+                    author_at_stage_path(staged_root, e)
+                elif inner is None or "[" in inner:
+                    raise UnsupportedError(f"samples of <{e.src.attr_path}> live in "
+                                           f"{e.src.where.layer.identifier}, a package nested "
+                                           f"in a package; not edited in place", path=package)
+                elif inner == "":
+                    author_at_source(staged_root, e)
+                else:
+                    layer = Sdf.Layer.FindOrOpen(os.path.join(staging, inner))
+                    held.append(layer)
+                    author_at_source(layer, e)
+            for layer in held:
+                if layer.dirty and not layer.Save():
+                    raise RotcleanIOError("cannot save a staged layer", path=dst)
+        with atomic_outputs([dst], overwrite=overwrite) as (tmp,):
+            with usd_call(dst, "cannot write the .usdz package", RotcleanIOError):
+                rezip(staging, names, str(tmp), dst=dst)
+    except OSError as exc:       # staging files (extract, copies): disk full, permissions
+        if isinstance(exc, RotcleanError):
+            raise
+        raise oserror(exc, dst) from None
+    finally:
+        held.clear()
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _package_of(layer: Sdf.Layer) -> str | None:
+    """The .usdz file holding ``layer`` (its root or an entry), or None."""
+    real = layer.realPath or ""
+    if Ar.IsPackageRelativePath(real):
+        return Ar.SplitPackageRelativePathOuter(real)[0]
+    return real if real.lower().endswith(".usdz") else None
+
+
+def write_in_place(asset: Asset, *, options=DEFAULTS) -> None:
+    """Edit the layer(s) holding the changed samples; each file replaced atomically (the
+    original stays until the new file is complete). A .usdz holding samples (the input
+    itself or one it references) is repackaged with its edited entries."""
+    edits = edits_of(asset)
+    if not edits:
+        return
+    by_package: dict[str, list[Edit]] = {}
+    in_files: list[Edit] = []
+    for e in edits:
+        package = _package_of(e.src.where.layer)
+        if package:
+            by_package.setdefault(package, []).append(e)
+        else:
+            in_files.append(e)
+    for package, package_edits in by_package.items():
+        _repackage(package, package_edits, Path(package), overwrite=True,
+                   root_overrides=False)
+    layers: dict[str, Sdf.Layer] = {}
+    for e in in_files:
+        layer = e.src.where.layer
+        if not layer.realPath:
+            raise RotcleanIOError(f"samples of <{e.src.attr_path}> live in an anonymous "
+                                  f"layer; nothing to write in place", path=asset.path)
+        layers[layer.identifier] = layer
+    if not layers:
+        return
+    try:
+        with usd_call(asset.path, "cannot edit the layer", RotcleanIOError):
+            for e in in_files:
+                author_at_source(e.src.where.layer, e)
+        paths = [Path(layer.realPath) for layer in layers.values()]
+        with atomic_outputs(paths, overwrite=True) as tmps:
+            for layer, tmp, path in zip(layers.values(), tmps, paths):
+                _export(layer, tmp, path, layer.realPath)
+    except BaseException:
+        for layer in layers.values():         # the files are untouched: so is the stage
+            layer.Reload(True)
+        raise
+
+
+_OVERRIDE_METADATA = ("timeCodesPerSecond", "framesPerSecond", "startTimeCode", "endTimeCode",
+                      "upAxis", "metersPerUnit", "kilogramsPerUnit", "defaultPrim")
+
+
+def write_override(asset: Asset, layer_path, *, overwrite: bool = False) -> None:
+    """Write a new layer that sublayers the input and holds only the cleaned opinions."""
+    dst = Path(layer_path)
+    if dst.suffix.lower() not in LAYER_SUFFIXES:
+        raise OptionError(f"an override layer must be one of {', '.join(LAYER_SUFFIXES)}, "
+                          f"got {dst.suffix!r}", path=dst)
+    stage: Usd.Stage = asset.native
+    root = stage.GetRootLayer()
+    src_real = root.realPath
+    if not src_real:
+        raise RotcleanIOError("the stage has no file to sublayer", path=dst)
+    if os.path.abspath(dst) == os.path.abspath(src_real):
+        raise OptionError("the override layer cannot be the input itself", path=dst)
+    check_writable(dst, overwrite=overwrite)
+    edits = edits_of(asset)
+    with usd_call(dst, "cannot build the override layer", RotcleanIOError):
+        out = Sdf.Layer.CreateAnonymous("rotclean-override" + dst.suffix.lower())
+        src_pseudo = root.pseudoRoot
+        for key in _OVERRIDE_METADATA:
+            if src_pseudo.HasInfo(key):
+                out.pseudoRoot.SetInfo(key, src_pseudo.GetInfo(key))
+        if not root.HasTimeCodesPerSecond():
+            out.timeCodesPerSecond = stage.GetTimeCodesPerSecond()
+        out.subLayerPaths.append(_rel(src_real, str(dst.parent) or "."))
+        for e in edits:
+            author_at_stage_path(out, e)
+    with atomic_outputs([dst], overwrite=overwrite) as (tmp,):
+        _export(out, tmp, dst, src_real)
+
+
+def apply(asset: Asset) -> None:
+    """Author the changed channels into the stage's current edit target (not saved)."""
+    stage: Usd.Stage = asset.native
+    edits = edits_of(asset)
+    target = stage.GetEditTarget()
+    layer = target.GetLayer()
+    offset = target.GetMapFunction().timeOffset          # edit-target layer -> stage
+    with usd_call(asset.path, "cannot author into the edit target", RotcleanError):
+        for e in edits:
+            spec_path = target.MapToSpecPath(e.src.attr_path)
+            if spec_path.isEmpty:
+                raise UnsupportedError(f"<{e.src.attr_path}> cannot be authored in the edit "
+                                       f"target {layer.identifier}", path=asset.path)
+            author_time_samples(layer, spec_path, e.type_name,
+                                to_layer_time(e.stage_times, offset), e.values)
