@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .quat import quat_multiply
+
 __all__ = ["validate_order", "quat_from_euler", "euler_from_quat", "unroll_euler",
            "unwrap_angles", "GIMBAL_TOL"]
 
@@ -55,18 +57,6 @@ def validate_order(order) -> str:
                 all(low[i] != low[i + 1] for i in range(len(low) - 1)):
             return order
     raise ValueError(f"{_ORDER_MSG}, got {order!r}")
-
-
-# ---------------------------------------------------------------- small private quaternion helpers
-
-def _qmul(p, q):
-    """Hamilton product p*q of (..., 4) xyzw arrays (private: keeps this module independent)."""
-    px, py, pz, pw = np.moveaxis(p, -1, 0)
-    qx, qy, qz, qw = np.moveaxis(q, -1, 0)
-    return np.stack((pw * qx + px * qw + py * qz - pz * qy,
-                     pw * qy - px * qz + py * qw + pz * qx,
-                     pw * qz + px * qy - py * qx + pz * qw,
-                     pw * qw - px * qx - py * qy - pz * qz), axis=-1)
 
 
 def _axis_quat(axis: int, angle):
@@ -146,7 +136,7 @@ def quat_from_euler(angles, order: str, *, degrees: bool = False) -> np.ndarray:
     q = _axis_quat(axes[0], a[..., 0])
     for n in range(1, len(axes)):
         e = _axis_quat(axes[n], a[..., n])
-        q = _qmul(e, q) if order.islower() else _qmul(q, e)
+        q = quat_multiply(e, q) if order.islower() else quat_multiply(q, e)
     return q
 
 

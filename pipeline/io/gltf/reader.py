@@ -30,23 +30,20 @@ class GltfAsset(Asset):
     container: str = "gltf"                          # "glb" or "gltf" (the source's layout)
     native_json: str | None = field(default=None, repr=False)  # text ``native`` is built from
 
+    # ``native`` (a field of Asset) is a property here: the ``pygltflib.GLTF2`` of the
+    # document, parsed on first use (pygltflib is slow to import and to parse: the CLI never
+    # needs it). The dataclass __init__ assigns it through the setter.
+    @property
+    def native(self):
+        obj = self.__dict__.get("_native_obj")
+        if obj is None and self.native_json is not None:
+            obj = _native(self.native_json, self.path)
+            self.__dict__["_native_obj"] = obj
+        return obj
 
-def _get_native(self):
-    """``pygltflib.GLTF2`` of the document, parsed on first use (pygltflib is slow to import
-    and to parse: the CLI never needs it)."""
-    obj = self.__dict__.get("_native_obj")
-    if obj is None and self.__dict__.get("native_json") is not None:
-        obj = _native(self.native_json, self.path)
-        self.__dict__["_native_obj"] = obj
-    return obj
-
-
-def _set_native(self, value):
-    self.__dict__["_native_obj"] = value
-
-
-GltfAsset.native = property(_get_native, _set_native)
-
+    @native.setter
+    def native(self, value):
+        self.__dict__["_native_obj"] = value
 
 # ============================================================================= reading
 def read(path) -> GltfAsset:

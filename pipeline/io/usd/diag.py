@@ -16,7 +16,7 @@ from pxr import Tf
 
 from ...errors import FormatError, RotcleanError
 
-__all__ = ["usd_call", "tf_message", "Trapped"]
+__all__ = ["usd_call", "tf_message"]
 
 
 #: distinct USD error texts kept in one message (a failing write repeats the same few)
@@ -42,33 +42,20 @@ def tf_message(exc: BaseException) -> str:
     return msg
 
 
-class Trapped:
-    """What a :func:`usd_call` block trapped: USD warnings and (non-raised) errors."""
-
-    def __init__(self):
-        self.warnings: list[str] = []
-        self.errors: list[str] = []
-
-
 @contextlib.contextmanager
-def usd_call(path, action: str, error_cls: type[RotcleanError] = FormatError,
-             *, fail_on_errors: bool = True) -> Iterator[Trapped]:
-    """Run a block of USD calls with its diagnostics trapped.
+def usd_call(path, action: str, error_cls: type[RotcleanError] = FormatError) -> Iterator[None]:
+    """Run a block of USD calls with its diagnostics trapped (kept off stderr).
 
-    A ``Tf.ErrorException`` (or a USD error posted without raising, when ``fail_on_errors``)
-    becomes ``error_cls("<action>: <cause>", path=path)``. USD warnings are collected in the
-    yielded :class:`Trapped` and kept off stderr.
+    A ``Tf.ErrorException``, or a USD error posted without raising, becomes
+    ``error_cls("<action>: <cause>", path=path)``; USD warnings are dropped.
     """
-    trapped = Trapped()
     with Tf.DiagnosticTrap() as trap:
         try:
-            yield trapped
+            yield
         except Tf.ErrorException as exc:
             trap.Clear()
             raise error_cls(f"{action}: {tf_message(exc)}", path=path) from None
-        finally:
-            trapped.warnings = [_tidy(w.commentary) for w in trap.GetWarnings()]
-            trapped.errors = [_tidy(e.commentary) for e in trap.GetErrors()]
-            trap.Clear()
-    if fail_on_errors and trapped.errors:
-        raise error_cls(f"{action}: {trapped.errors[0]}", path=path)
+        errors = [_tidy(e.commentary) for e in trap.GetErrors()]
+        trap.Clear()
+    if errors:
+        raise error_cls(f"{action}: {errors[0]}", path=path)

@@ -53,9 +53,13 @@ def underlying_format(path: str) -> str:
         return "usdc"
 
 
-def export_args(path: str) -> dict:
-    """``Sdf.Layer.Export`` arguments that keep a ``.usd`` file's underlying format."""
-    return {"format": underlying_format(path)} if path.lower().endswith(".usd") else {}
+def export_args(dst: str, source: str | None = None) -> dict:
+    """``Sdf.Layer.Export`` arguments for writing ``dst``: a ``.usd`` output keeps the
+    underlying format of ``source`` (default: ``dst`` itself; a .usdz source: its root
+    layer's); other suffixes name their format."""
+    if not str(dst).lower().endswith(".usd"):
+        return {}
+    return {"format": underlying_format(str(source if source is not None else dst))}
 
 
 def safe_extract(package: str, into: str) -> list[str]:

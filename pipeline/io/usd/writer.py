@@ -23,22 +23,15 @@ from .package import (
     restore_sublayer_offsets,
     rezip,
     safe_extract,
+    export_args,
     underlying_format,
 )
 from .samples import author_time_samples, to_layer_time
 
 
-def _export_args(dst: Path, source_real_path: str) -> dict:
-    """A ``.usd`` output keeps the source's underlying format (a .usdz source: its root
-    layer's); other suffixes name their format."""
-    if dst.suffix.lower() != ".usd":
-        return {}
-    return {"format": underlying_format(source_real_path)}
-
-
 def _export(layer: Sdf.Layer, tmp: Path, dst: Path, source_real_path: str) -> None:
     with usd_call(dst, "cannot write output", RotcleanIOError):
-        ok = layer.Export(str(tmp), "", _export_args(dst, source_real_path))
+        ok = layer.Export(str(tmp), "", export_args(str(dst), source_real_path))
     if not ok:
         raise RotcleanIOError("cannot write output: USD could not export the layer", path=dst)
 
