@@ -9,6 +9,7 @@ reports and the same output bytes as ``jobs=1``.
 """
 from __future__ import annotations
 
+import contextlib
 import fnmatch
 import multiprocessing
 import os
@@ -34,12 +35,38 @@ class Job:
     dst: Path | None
 
 
-def default_jobs() -> int:
-    """Worker processes when none are asked for: the CPUs this process may use."""
+def cpus() -> int:
+    """The CPUs this process may use."""
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):
         return os.cpu_count() or 1
+
+
+#: the default ``-j`` rule (measured on the 2-core CI machine, see README "Batches"): a worker
+#: pool costs about POOL_START seconds (start the workers, import numpy/pxr in each); one
+#: file costs about PER_FILE seconds plus PER_MB per megabyte in one process. A batch whose
+#: estimate is below POOL_WORTH_IT runs in this process.
+POOL_START, PER_FILE, PER_MB = 1.5, 0.015, 0.05
+POOL_WORTH_IT = 2 * POOL_START
+
+
+def serial_estimate(srcs: Sequence) -> float:
+    """Seconds one process needs for ``srcs`` by the rule above (unreadable sizes count 0)."""
+    size = 0
+    for s in srcs:
+        with contextlib.suppress(OSError):
+            size += os.stat(s).st_size
+    return PER_FILE * len(srcs) + PER_MB * size / 1e6
+
+
+def default_jobs(srcs: Sequence = ()) -> int:
+    """Worker processes when none are asked for: 1 when one process finishes the batch in
+    about ``2 * POOL_START`` seconds or less (a pool would only add its start-up), else the
+    CPUs this process may use."""
+    if len(srcs) < 2 or serial_estimate(srcs) < POOL_WORTH_IT:
+        return 1
+    return min(cpus(), len(srcs))
 
 
 def _is_asset(p: Path) -> bool:
@@ -94,13 +121,18 @@ def discover(paths: Sequence, *, glob: str | None = None,
 
 def _out_is_folder(paths: Sequence, out: Path) -> bool:
     """One input file and an ``out`` that is not an existing folder and has a file suffix:
-    ``out`` is the output file. Anything else: ``out`` is a folder."""
+    ``out`` is the output file. Anything else: ``out`` is a folder; several inputs (or a
+    folder) with an ``out`` named like an asset file (``x.glb``) is refused rather than
+    becoming a folder of that name."""
     single_file = len(paths) == 1 and not Path(paths[0]).is_dir()
+    if out.is_dir() or str(out).endswith(("/", os.sep)):
+        return True
     if not single_file:
+        if out.suffix.lower() in SUFFIXES:
+            raise OptionError(f"`out` {str(out)!r} names a {out.suffix} file, but there are "
+                              f"several inputs (or a folder): give an output folder")
         return True
-    if out.is_dir():
-        return True
-    return str(out).endswith(("/", os.sep)) or not out.suffix
+    return not out.suffix
 
 
 def plan(paths: Sequence, out=None, *, in_place: bool = False,
@@ -131,7 +163,7 @@ def plan(paths: Sequence, out=None, *, in_place: bool = False,
         d = os.path.abspath(j.dst)
         if d in srcs:
             raise OptionError(f"output {str(j.dst)!r} is an input; write to another folder or "
-                              f"use --in-place", path=j.src)
+                              f"use in_place=True", path=j.src)
         if d in dsts:
             raise OptionError(f"{str(dsts[d])!r} and {str(j.src)!r} would both be written to "
                               f"{str(j.dst)!r}; clean them in separate runs", path=j.src)
@@ -171,8 +203,9 @@ def _clean_one(job: Job, opts: CleanOptions, in_place: bool, override, overwrite
     made: list[Path] = []
     try:
         try:
-            if job.dst is not None and not dry_run:
-                made = _make_parents(job.dst.parent)
+            dst = job.dst if job.dst is not None else override
+            if dst is not None and not dry_run:
+                made = _make_parents(Path(dst).parent)
             return clean_file(job.src, job.dst, in_place=in_place, override=override,
                               overwrite=overwrite, dry_run=dry_run, options=opts)
         except BaseException:
@@ -225,7 +258,8 @@ def _pool_map(fn, items: list[tuple], jobs: int | None,
     """``[fn(*it) for it in items]``, in a process pool when ``jobs > 1`` and there is more
     than one item; results in input order, ``on_result`` called as each one finishes."""
     n = len(items)
-    jobs = default_jobs() if jobs is None else int(jobs)
+    jobs = default_jobs([it[0].src if isinstance(it[0], Job) else it[0] for it in items]) \
+        if jobs is None else int(jobs)
     if jobs < 1:
         raise OptionError(f"Expected `jobs` to be at least 1, got {jobs}")
     if jobs == 1 or n <= 1:
@@ -264,11 +298,11 @@ def run_clean(paths: Sequence, out=None, *, in_place: bool = False, override=Non
     of an earlier :func:`plan` call with the same arguments."""
     given = (out is not None) + bool(in_place) + (override is not None)
     if given > 1:
-        raise OptionError("use only one of an output (-o), --in-place and --override")
+        raise OptionError("use only one of `out`, in_place=True and override=LAYER")
     if given == 0 and not dry_run:
-        raise OptionError("give -o OUT, --in-place or --override LAYER")
+        raise OptionError("give `out`, in_place=True or override=LAYER")
     if override is not None and (len(paths) != 1 or Path(paths[0]).is_dir()):
-        raise OptionError("--override takes exactly one input file")
+        raise OptionError("override=LAYER takes exactly one input file")
     jobs_ = planned if planned is not None else \
         plan(paths, out, in_place=in_place or override is not None, glob=glob)
     items = [(j, options, in_place, override, overwrite, dry_run) for j in jobs_]

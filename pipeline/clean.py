@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import core
-from .core.problems import (ERROR, SIGN_FLIPS, EULER_JUMPS, NON_UNIT, AMBIGUOUS_180,
+from .core.problems import (REGISTRY, ERROR, SIGN_FLIPS, EULER_JUMPS, NON_UNIT, AMBIGUOUS_180,
                             PRECISION_LOSS, Problem)
 from .errors import ChannelDataError
 from .model import RotationChannel, EULER, STEP, LINEAR, CUBICSPLINE
@@ -94,11 +94,7 @@ def _raise_on_errors(report: ChannelReport) -> None:
                 idx = ", ".join(str(i) for i in p.first_indices[:3])
                 more = " ..." if p.count > 3 else ""
                 where = f" at key {idx}{more}"
-            what = {
-                "nan": "non-finite value (NaN or inf)",
-                "zero_quat": "zero-length quaternion (not a rotation)",
-                "non_increasing_times": "key times are not strictly increasing",
-            }.get(p.code, p.code)
+            what = REGISTRY[p.code].stops_clean or p.code
             raise ChannelDataError(f"{what}{where} ({p.count} key(s)); fix the export, "
                                    f"rotclean does not guess", target=report.target)
 

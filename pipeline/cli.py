@@ -20,7 +20,7 @@ from . import batch
 from .core.problems import COLUMNS
 from .errors import RotcleanError, OptionError
 from .options import CleanOptions, DEFAULTS, RESAMPLE_METHODS, STEP_MODES
-from .report import FileReport
+from .report import FileReport, short_target
 
 CONTEXT = dict(help_option_names=["-h", "--help"], max_content_width=100)
 
@@ -34,7 +34,7 @@ def _err(msg: str) -> None:
 #: API parameter -> command-line flag, for the messages the library writes in API terms
 FLAGS = {**{f.name: "--" + f.name.replace("_", "-") for f in fields(CleanOptions)},
          "overwrite": "--overwrite", "in_place": "--in-place", "override": "--override",
-         "dry_run": "--dry-run"}
+         "dry_run": "--dry-run", "out": "-o/--output", "jobs": "-j/--jobs"}
 
 
 def cli_words(msg: str) -> str:
@@ -130,7 +130,7 @@ def _print_inspect(rep: FileReport) -> None:
         rep_ = ch["representation"] + (f" {ch['order']}" if ch["order"] else "")
         tr = ch["time_range"]
         trs = f"{tr[0]:g}-{tr[1]:g}s" if tr else "-"
-        rows.append((ch["target"], rep_, ch["interpolation"], str(ch["keys"]), trs,
+        rows.append((short_target(ch["target"]), rep_, ch["interpolation"], str(ch["keys"]), trs,
                      _problem_summary(ch)))
     widths = [max(len(r[i]) for r in rows) for i in range(5)]
     for r in rows:
@@ -165,7 +165,8 @@ json_opt = click.option("--json", "as_json", is_flag=True,
 glob_opt = click.option("--glob", default=None, metavar="PATTERN",
                         help="In folders, only files matching PATTERN (e.g. '*.glb').")
 jobs_opt = click.option("-j", "--jobs", type=click.IntRange(min=1), default=None,
-                        help="Worker processes (default: number of CPUs).")
+                        help="Worker processes (default: 1 when one process finishes the batch in about 3 s, "
+                             "else the number of CPUs; see README).")
 
 
 def _clean_option_decls() -> dict:

@@ -23,8 +23,9 @@ from typing import Sequence
 
 import numpy as np
 
-from .errors import MissingDependencyError, OptionError, RotcleanIOError
+from .errors import MissingDependencyError, OptionError, RotcleanIOError, UnsupportedError
 from .model import RotationChannel
+from .report import short_target
 
 __all__ = ["plot_channels", "plot_file", "select_channels", "angular_speed", "flip_times",
            "jump_times", "MAX_CHANNELS"]
@@ -102,25 +103,21 @@ def angular_speed(ch: RotationChannel) -> tuple[np.ndarray, np.ndarray]:
 
 
 def flip_times(ch: RotationChannel) -> np.ndarray:
-    """Times of the keys that arrive through a sign flip (dot < 0 with the previous key)."""
+    """Times of the keys that arrive through a sign flip: the detector ``inspect`` uses
+    (:func:`pipeline.core.find_sign_flips`: dot < 0, steps of ~180° excluded as ambiguous)."""
     if not ch.is_quat or ch.num_keys < 2:
         return np.empty(0)
-    q = np.asarray(ch.values, dtype=np.float64)
-    d = np.einsum("ij,ij->i", q[:-1], q[1:])
-    return ch.times[1:][d < 0]
+    from . import core
+    return ch.times[core.find_sign_flips(ch.values)]
 
 
-def jump_times(before: RotationChannel, after: RotationChannel) -> np.ndarray:
-    """Times of the Euler keys whose step from the previous key the cleaned curve shortens
-    (an unwrap or an alternate-solution jump). Compared key for key, so only meaningful when
-    both channels have the same times (not resampled)."""
-    if before.is_quat or before.num_keys < 2:
+def jump_times(ch: RotationChannel) -> np.ndarray:
+    """Times of the Euler keys whose step from the previous key an equivalent triple
+    shortens: the detector ``inspect`` uses (:func:`pipeline.core.find_euler_jumps`)."""
+    if ch.is_quat or ch.num_keys < 2 or not np.isfinite(ch.values).all():
         return np.empty(0)
-    if after.num_keys != before.num_keys or not np.array_equal(after.times, before.times):
-        return np.empty(0)
-    sb = np.abs(np.diff(before.values, axis=0)).sum(axis=1)
-    sa = np.abs(np.diff(after.values, axis=0)).sum(axis=1)
-    return before.times[1:][sa < sb - 1e-9]
+    from . import core
+    return ch.times[core.find_euler_jumps(ch.values, ch.order)]
 
 
 def _curves(ch: RotationChannel) -> tuple[np.ndarray, list[str], str]:
@@ -166,7 +163,7 @@ def plot_channels(pairs: Sequence[tuple[RotationChannel, RotationChannel]], path
     Figure, FigureCanvasAgg = _require_matplotlib()
     pairs = list(pairs)
     if not pairs:
-        raise OptionError("nothing to plot: the file has no rotation channels")
+        raise OptionError("nothing to plot: no channels were selected")
     path = Path(path)
     n = len(pairs)
     fig = Figure(figsize=(12, 3.2 * n + (0.6 if title else 0)), dpi=dpi,
@@ -191,13 +188,19 @@ def plot_channels(pairs: Sequence[tuple[RotationChannel, RotationChannel]], path
                  label=name)
         ax_c.plot([], [], linestyle="--", color="black", alpha=0.45, label="before")
         ax_c.set_ylabel(ylabel)
-        ax_c.set_title(before.target, fontsize=9, loc="left")
+        ax_c.set_title(short_target(before.target), fontsize=9, loc="left")
         ax_c.grid(True, alpha=0.3)
 
-        tb, sb = angular_speed(before)
-        ta, sa = angular_speed(after)
-        ax_s.plot(tb, sb, linestyle="--", color="tab:orange", alpha=0.6, label="before")
-        ax_s.plot(ta, sa, linestyle="-", color="tab:purple", label="after")
+        _, sb = angular_speed(before)
+        _, sa = angular_speed(after)
+        # one constant speed per key interval (what a linear player does), drawn as steps:
+        # readable for 2-key channels too, where a line through interval midpoints is a dot
+        if sb.size:
+            ax_s.stairs(sb, before.times, linestyle="--", color="tab:orange", alpha=0.6,
+                        label="before", baseline=None)
+        if sa.size:
+            ax_s.stairs(sa, after.times, linestyle="-", color="tab:purple", label="after",
+                        baseline=None)
         ax_s.set_ylabel("angular speed (deg/s)")
         ax_s.grid(True, alpha=0.3)
         top = float(np.nanmax(np.concatenate([sb, sa, [0.0]])))
@@ -210,7 +213,7 @@ def plot_channels(pairs: Sequence[tuple[RotationChannel, RotationChannel]], path
             ax_s.set_ylim(0.0, max(1.0, 1.1 * top))
             ax_s.ticklabel_format(axis="y", useOffset=False, style="plain")
 
-        marks = np.concatenate([flip_times(before), jump_times(before, after)])
+        marks = flip_times(before) if before.is_quat else jump_times(before)
         kind = "sign flip" if before.is_quat else "Euler jump"
         for j, t in enumerate(marks):
             for ax in (ax_c, ax_s):
@@ -260,11 +263,25 @@ def plot_file(src, dst, *, targets: Sequence[str] | None = None,
         dst.parent.mkdir(parents=True, exist_ok=True)
     report = clean(asset, opts)
     report.input = str(src)
+    pairs = [(b, a) for b, a in zip(before, asset.channels) if b.num_keys >= 1]
+    if not pairs:
+        raise UnsupportedError(_nothing_to_plot(asset), path=src)
     try:
-        pairs = select_channels(list(zip(before, asset.channels)), targets,
-                                max_channels=max_channels)
+        pairs = select_channels(pairs, targets, max_channels=max_channels)
         plot_channels(pairs, dst, title=f"{Path(src).name}: before (dashed) / after (solid)")
     except OptionError as exc:
         raise exc.locate(path=src)
     report.output = str(dst)
     return report
+
+
+def _nothing_to_plot(asset) -> str:
+    """Why a file has no plottable channel, naming what was found."""
+    found = [f"{short_target(c.target)} (no keys)" for c in asset.channels]
+    found += [f"{short_target(w.target)} ({w.message.split(';')[0]})" for w in asset.warnings
+              if w.code == "unsupported"]
+    if not found:
+        return "nothing to plot: the file has no animated rotation channels"
+    more = f" and {len(found) - 6} more" if len(found) > 6 else ""
+    return ("nothing to plot: no animated rotation channel rotclean can read; found "
+            + ", ".join(found[:6]) + more)

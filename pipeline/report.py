@@ -12,7 +12,36 @@ from typing import Any
 
 from .core.problems import COLUMNS, CODES, ERROR, WARNING, Problem
 
-__all__ = ["Problem", "ChannelReport", "FileReport"]
+__all__ = ["Problem", "ChannelReport", "FileReport", "short_target"]
+
+#: targets longer than this are shortened for display (tables, plot titles); JSON keeps them
+SHORT_TARGET = 60
+
+
+def short_target(target: str, width: int = SHORT_TARGET) -> str:
+    """``target`` for display in ``width`` characters: a long USD joint path keeps its last
+    joints (``</Anim.rotations[joint ".../Forearm/Hand"]>``), a long prim path its last
+    prims (``</.../Arm/Hand.xformOp:orient>``). Full targets stay in ``--json``."""
+    if len(target) <= width:
+        return target
+    head, sep, joint = target.partition('[joint "')
+    if sep:
+        path = joint.rstrip('"]>')
+        room = width - len(head) - len(sep) - len('"]>') - 4
+        parts = path.split("/")
+        kept = []
+        while parts and len("/".join([parts[-1], *kept])) <= max(room, len(parts[-1])):
+            kept.insert(0, parts.pop())
+        return f'{head}{sep}{".../" if parts else ""}{"/".join(kept)}"]>'
+    if target.startswith("</") and target.endswith(">"):
+        prim, dot, prop = target[2:-1].partition(".")
+        parts = prim.split("/")
+        kept = []
+        room = width - len(prop) - 8
+        while parts and len("/".join([parts[-1], *kept])) <= max(room, len(parts[-1])):
+            kept.insert(0, parts.pop())
+        return f"</{'.../' if parts else ''}{'/'.join(kept)}{dot}{prop}>"
+    return target[: width - 3] + "..."
 
 
 @dataclass

@@ -14,7 +14,7 @@ from pipeline import CleanOptions, DEFAULTS
 from pipeline.errors import OptionError, OutputExistsError, RotcleanError
 
 from conftest import assert_same_rotation
-from cli_helpers import (USD_FLIP, GLTF_CLEAN, flipped_glb, bad_file, digest, negative_dots)
+from cli_helpers import (USD_FLIP, GLTF_CLEAN, flipped_glb, bad_file, digest, negative_dots, run)
 
 
 def _cli_params(command):
@@ -151,3 +151,61 @@ def test_clean_gltf_in_memory(tmp_path):
     for a, b in zip(pipeline.read(src).channels, pipeline.read(out).channels):
         assert_same_rotation(a.values, b.values, atol=1e-6)
         assert np.array_equal(a.times, b.times)
+
+
+# --------------------------------------------------------------------------- one rule, one place
+@pytest.mark.parametrize("kwargs, flag, api", [
+    (dict(fps=30), "--fps", "`fps` is the grid rate of a resample: it needs `resample`"),
+    (dict(step="interpolate"), "--step", "`step` 'interpolate' says how STEP channels are "
+                                         "resampled: it needs `resample`"),
+])
+def test_option_rules_are_the_same_in_the_api_and_the_cli(tmp_path, kwargs, flag, api):
+    """CleanOptions.__post_init__ holds the rule: the API and the CLI refuse alike, each in
+    its own words (the API names parameters, the CLI names flags)."""
+    with pytest.raises(OptionError) as e:
+        pipeline.clean_file(GLTF_CLEAN, tmp_path / "o.gltf", **kwargs)
+    assert api in str(e.value) and "--" not in str(e.value)
+    args = [flag, str(next(iter(kwargs.values())))]
+    r = run("clean", GLTF_CLEAN, "-o", tmp_path / "o.gltf", *args)
+    assert r.exit_code == 2
+    assert api.replace("`fps`", "--fps").replace("`step`", "--step").replace(
+        "`resample`", "--resample") in r.stderr
+    assert not (tmp_path / "o.gltf").exists()
+
+
+def test_output_float_is_refused_for_usd_in_both_words(tmp_path):
+    with pytest.raises(OptionError, match=r"`output_float` is for glTF files"):
+        pipeline.clean_file(USD_FLIP, tmp_path / "o.usdz", output_float=True)
+    r = run("clean", USD_FLIP, "-o", tmp_path / "o.usdz", "--output-float")
+    assert r.exit_code == 1
+    assert f"rotclean: error: {USD_FLIP}: --output-float is for glTF files" in r.stderr
+    assert not (tmp_path / "o.usdz").exists()
+
+
+def test_library_messages_name_parameters_not_flags(tmp_path):
+    dst = tmp_path / "o.gltf"
+    dst.write_bytes(b"x")
+    messages = []
+    for call in (lambda: pipeline.clean_file(GLTF_CLEAN, dst),
+                 lambda: pipeline.clean_file(GLTF_CLEAN, GLTF_CLEAN),
+                 lambda: pipeline.clean_file(GLTF_CLEAN, override=tmp_path / "o.usda"),
+                 lambda: pipeline.clean_file(GLTF_CLEAN, tmp_path / "o.usda"),
+                 lambda: pipeline.clean_file(GLTF_CLEAN)):
+        with pytest.raises(RotcleanError) as e:
+            call()
+        messages.append(str(e.value))
+    assert all("--" not in m for m in messages), messages
+    assert messages[0].endswith("output exists (overwrite=True replaces it)")
+    assert "use in_place=True" in messages[1]
+    assert "override layers are for USD files" in messages[2]
+    assert messages[3].endswith("cannot write gltf to a .usda file; rotclean keeps the format "
+                                "(use .gltf or .glb)")
+    r = run("clean", GLTF_CLEAN, "-o", dst)
+    assert f"{dst}: output exists (--overwrite replaces it)" in r.stderr
+
+
+def test_one_input_check_one_wording(tmp_path):
+    for path in (tmp_path / "missing.glb", tmp_path / "missing.usda"):
+        with pytest.raises(RotcleanError) as e:
+            pipeline.read(path)
+        assert str(e.value) == f"{path}: file not found"

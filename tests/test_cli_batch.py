@@ -150,3 +150,39 @@ def test_inspect_and_check_accept_folders_and_jobs(tmp_path):
         [without_timing(d) for d in json_lines(r2.stdout)]
     assert run("check", root, "-j", "2").exit_code == 1
     assert run("check", root, "--glob", "double_pendulum.gltf").exit_code == 0
+
+
+def test_a_file_name_output_for_several_inputs_is_a_usage_error(tmp_path):
+    root = _tree(tmp_path / "in")
+    for args in ([root / "a_chain.glb", root / "z_chain.glb"], [root]):
+        r = run("clean", *args, "-o", tmp_path / "x.glb")
+        assert r.exit_code == 2, r.output
+        assert "names a .glb file, but there are several inputs (or a folder)" in r.stderr
+        assert "-o/--output" in r.stderr
+        assert not (tmp_path / "x.glb").exists()
+
+
+def test_override_into_a_missing_folder_creates_it(tmp_path):
+    layer = tmp_path / "new" / "deeper" / "fix.usda"
+    r = run("clean", USD_FLIP, "--override", layer)
+    assert r.exit_code == 0, r.output
+    assert layer.is_file() and "sign flip" in r.stdout
+
+
+def test_default_jobs_rule(tmp_path):
+    """No pool for a batch one process finishes in a few seconds (the pool's start-up would
+    dominate); a pool for many files or much data. Deterministic: sizes, not timings."""
+    small = []
+    for i in range(20):
+        p = tmp_path / f"s{i}.glb"
+        p.write_bytes(b"x" * 10_000)
+        small.append(p)
+    assert batch.default_jobs(small) == 1
+    assert batch.default_jobs(small[:1]) == 1
+    many = small * 15                                     # 300 files
+    assert batch.serial_estimate(many) > batch.POOL_WORTH_IT
+    assert batch.default_jobs(many) == min(batch.cpus(), len(many))
+    big = tmp_path / "big.glb"
+    with open(big, "wb") as f:
+        f.truncate(100_000_000)                           # sparse: 100 MB, no disk used
+    assert batch.default_jobs([big, small[0]]) == min(batch.cpus(), 2)

@@ -67,8 +67,24 @@ def test_flip_and_jump_times():
     assert plot.flip_times(before).tolist() == [before.times[20], before.times[22]]
     assert plot.flip_times(after).size == 0
     eb, ea = _euler_wrap()
-    assert plot.jump_times(eb, ea).tolist() == [eb.times[3]]
-    assert plot.jump_times(ea, ea).size == 0
+    assert plot.jump_times(eb).tolist() == [eb.times[3]]
+    assert plot.jump_times(ea).size == 0
+
+
+def test_plot_marks_exactly_what_inspect_reports():
+    """Same detector as inspect: a ~180 deg step (dot ~ 0) is ambiguous, not a flip, and
+    is not marked; the real flips are."""
+    from pipeline.clean import inspect_channel
+    before, _ = _spin(n=12, rate_deg=90.0, dt=0.1, flips=[6])
+    q = before.values.copy()
+    q[9] = [0.0, -q[8][3], 0.0, q[8][1]]          # orthogonal to key 8: dot exactly 0
+    ch = before.replace(values=q)
+    rep = inspect_channel(ch)
+    flips = next(p for p in rep.problems if p.code == "sign_flips")
+    amb = next(p for p in rep.problems if p.code == "ambiguous_180")
+    marked = plot.flip_times(ch)
+    assert marked.tolist() == [ch.times[i] for i in flips.first_indices]
+    assert not set(ch.times[list(amb.first_indices)]) & set(marked.tolist())
 
 
 def test_select_channels_by_exact_glob_and_substring():
@@ -107,6 +123,31 @@ def test_plot_channels_writes_a_nontrivial_png(tmp_path):
 def test_plot_channels_needs_something_to_plot(tmp_path):
     with pytest.raises(OptionError, match="nothing to plot"):
         plot.plot_channels([], tmp_path / "p.png")
+
+
+def test_two_key_channels_get_a_readable_speed_panel(tmp_path):
+    """With 2 keys the speed is one value over one interval: drawn as a step across the
+    whole interval (a line through interval midpoints would be a single invisible dot)."""
+    before, after = _spin(n=2, rate_deg=90.0, dt=1.0)
+    out = tmp_path / "two.png"
+    plot.plot_channels([(before, after)], out)
+    px = _png_pixels(out)[..., :3]
+    right = px[:, px.shape[1] // 2:]       # the speed panel
+    purple = (np.abs(right - np.array([0x94, 0x67, 0xbd]) / 255).max(axis=-1) < 0.08)
+    cols = np.flatnonzero(purple.any(axis=0))
+    assert cols.size and cols.max() - cols.min() > right.shape[1] * 0.5, cols
+
+
+def test_plot_of_a_file_without_animated_rotations_exits_1_and_says_why(tmp_path):
+    from cli_helpers import run
+    src = tmp_path / "static.usda"
+    src.write_text('#usda 1.0\ndef Xform "A" {\n  float3 xformOp:rotateXYZ = (0, 90, 0)\n'
+                   '  uniform token[] xformOpOrder = ["xformOp:rotateXYZ"]\n}\n')
+    r = run("plot", src, "-o", tmp_path / "p.png")
+    assert r.exit_code == 1, r.output
+    assert r.stderr.strip().splitlines()[0] == (
+        f"rotclean: error: {src}: nothing to plot: the file has no animated rotation channels")
+    assert not (tmp_path / "p.png").exists()
 
 
 def test_plot_file_on_a_real_sample(tmp_path):

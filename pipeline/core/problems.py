@@ -22,6 +22,8 @@ class Check:
     fixable: bool
     column: bool
     description: str
+    #: for an ERROR: what the message says when this problem stops ``clean`` on a channel
+    stops_clean: str = ""
 
 
 #: every problem code rotclean reports, in display order. Adding a check = one entry here
@@ -30,8 +32,8 @@ REGISTRY: dict[str, Check] = {}
 
 
 def _check(code: str, severity: str, fixable: bool, description: str, *,
-           column: bool = False) -> str:
-    REGISTRY[code] = Check(code, severity, fixable, column, description)
+           column: bool = False, stops_clean: str = "") -> str:
+    REGISTRY[code] = Check(code, severity, fixable, column, description, stops_clean)
     return code
 
 
@@ -46,10 +48,12 @@ AMBIGUOUS_180 = _check("ambiguous_180", WARNING, False, column=True, description
 UNSUPPORTED = _check("unsupported", WARNING, False, column=True, description=(
     "a rotation rotclean saw but does not handle (spline, clips, matrix...); left unchanged"))
 ZERO_QUAT = _check("zero_quat", ERROR, False, description=(
-    "zero-length quaternion keys are not rotations"))
-NAN_VALUES = _check("nan", ERROR, False, description="keys with NaN/inf values or times")
+    "zero-length quaternion keys are not rotations"),
+    stops_clean="zero-length quaternion (not a rotation)")
+NAN_VALUES = _check("nan", ERROR, False, description="keys with NaN/inf values or times",
+                    stops_clean="non-finite value (NaN or inf)")
 NON_INCREASING_TIMES = _check("non_increasing_times", ERROR, False, description=(
-    "key times not strictly increasing"))
+    "key times not strictly increasing"), stops_clean="key times are not strictly increasing")
 PRECISION_LOSS = _check("precision_loss", WARNING, False, description=(
     "cleaned values the storage type cannot hold accurately"))
 

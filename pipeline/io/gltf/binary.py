@@ -51,7 +51,6 @@ NUM_COMPONENTS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3
 COMPONENT_NAMES = {BYTE: "BYTE", UNSIGNED_BYTE: "UNSIGNED_BYTE", SHORT: "SHORT",
                    UNSIGNED_SHORT: "UNSIGNED_SHORT", UNSIGNED_INT: "UNSIGNED_INT", FLOAT: "FLOAT"}
 
-Buffer = "bytes | bytearray | memoryview"
 #: largest accessor without a bufferView (all zeros, maybe sparse) allocated: a declared
 #: count is refused beyond this instead of allocating whatever a file claims
 MAX_ZERO_FILL = 1 << 28
