@@ -13,8 +13,8 @@ import pipeline
 from pipeline import CleanOptions, DEFAULTS
 from pipeline.errors import OptionError, OutputExistsError, RotcleanError
 
-from conftest import assert_same_rotation
-from cli_helpers import (USD_FLIP, GLTF_CLEAN, flipped_glb, bad_file, digest, negative_dots, run)
+from helpers import assert_same_rotation
+from helpers.cli import (USD_FLIP, GLTF_CLEAN, flipped_glb, bad_file, digest, negative_dots, run)
 
 
 def _cli_params(command):
@@ -77,6 +77,7 @@ def test_clean_file_with_options_and_report(tmp_path):
     assert {c.keys_out for c in rep.channels} == {11}
     opts = CleanOptions(resample="slerp", fps=10)
     rep2 = pipeline.clean_file(src, tmp_path / "o2.glb", options=opts)
+    assert rep2.to_dict()["channels"] == rep.to_dict()["channels"]
     assert digest(tmp_path / "o.glb") == digest(tmp_path / "o2.glb")
 
 

@@ -5,7 +5,7 @@ import re
 
 import pytest
 
-from cli_helpers import (USD_FLIP, USD_EULER, GLTF_CLEAN, GLTF_AMBIGUOUS, GLTF_INVALID, run,
+from helpers.cli import (USD_FLIP, USD_EULER, GLTF_CLEAN, GLTF_AMBIGUOUS, GLTF_INVALID, run,
                          json_lines, flipped_glb, bad_file, copy, digest, negative_dots)
 
 INSPECT_CHANNEL_FIELDS = {"target", "representation", "order", "interpolation", "keys",

@@ -8,7 +8,7 @@ import pytest
 from pipeline import batch
 from pipeline.errors import OptionError
 
-from cli_helpers import (USD_FLIP, USD_EULER, GLTF_CLEAN, run, json_lines, flipped_glb,
+from helpers.cli import (USD_FLIP, USD_EULER, GLTF_CLEAN, run, json_lines, flipped_glb,
                          bad_file, copy, digest, tree_digests, negative_dots, without_timing)
 
 

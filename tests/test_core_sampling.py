@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.spatial.transform import Rotation as R, Slerp
 
-from conftest import assert_same_rotation
+from helpers import assert_same_rotation
 from pipeline.core import sampling
 from pipeline.core.quat import (angle_between, fix_sign_flips, normalize, quat_conjugate, quat_dot,
                                quat_exp, quat_log, quat_multiply, slerp)

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from faults_helpers import (assert_rejected, bytes_case, edit_json, error_lines, folder_digests, glb_join,
+from helpers.faults import (assert_rejected, bytes_case, edit_json, error_lines, folder_digests, glb_join,
                             glb_split, run, smooth_track, temp_files, tiny_gltf)
 from pipeline.errors import RotcleanError, UnsafePathError
 from pipeline.io import gltf
@@ -316,7 +316,7 @@ def test_symlinked_buffer_pointing_outside_is_refused(tmp_path):
 
 def test_legacy_id_target_real_asset_is_rejected(tmp_path):
     """The real Khronos AnimatedTriangle sample (glTF 1.0-style `id` target)."""
-    from gltf_helpers import copy_sample
+    from helpers.gltf import copy_sample
     src = copy_sample("AnimatedTriangle", tmp_path / "in")
     assert_rejected(src, "animations[0].channels[0]", '"id"')
 

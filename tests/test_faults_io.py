@@ -25,9 +25,9 @@ from pathlib import Path
 
 import pytest
 
-from cli_helpers import USD_FLIP, flipped_glb, negative_dots
-from conftest import ROOT, SAMPLES
-from faults_helpers import (error_lines, folder_digests, run, temp_files, tiny_gltf)
+from helpers.cli import USD_FLIP, flipped_glb, negative_dots
+from helpers import ROOT, SAMPLES
+from helpers.faults import (error_lines, folder_digests, run, temp_files, tiny_gltf)
 import pipeline
 from pipeline import batch
 from pipeline.errors import RotcleanIOError

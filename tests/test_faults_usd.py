@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from pxr import Sdf
 
-from faults_helpers import (assert_inspect_rejects, assert_rejected, bytes_case, error_lines,
+from helpers.faults import (assert_inspect_rejects, assert_rejected, bytes_case, error_lines,
                             folder_digests, run, temp_files)
 from pipeline.errors import RotcleanError
-from usd_helpers import USD_SAMPLES
+from helpers.usd import USD_SAMPLES
 
 ORIENT = '''#usda 1.0
 (

@@ -20,13 +20,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from helpers import ROOT, SAMPLES
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from conftest import ROOT, SAMPLES
 import pipeline
 from pipeline.clean import clean_channel, inspect_channel
 from pipeline.errors import RotcleanError
-from pipeline.model import EULER, QUAT, RotationChannel
+from pipeline.model import EULER, RotationChannel
 from pipeline.options import CleanOptions
 
 EXAMPLES = int(os.environ.get("ROTCLEAN_FUZZ_EXAMPLES", "200"))
@@ -133,7 +134,7 @@ def _paths(obj, prefix=()):
 
 
 def _json_of(src: Path) -> tuple[dict, bytes | None]:
-    from faults_helpers import glb_split
+    from helpers.faults import glb_split
     data = src.read_bytes()
     return glb_split(data) if data[:4] == b"glTF" else (json.loads(data), None)
 
@@ -141,7 +142,7 @@ def _json_of(src: Path) -> tuple[dict, bytes | None]:
 @FUZZ
 @given(which=st.sampled_from(GLTF_FILES + ["synth.glb"]), data=st.data())
 def test_mutated_gltf_json_fields_raise_only_rotclean_errors(which, data):
-    from faults_helpers import glb_join
+    from helpers.faults import glb_join
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         src = _gltf_sample(which, tmp)

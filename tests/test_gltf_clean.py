@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import pipeline
-from conftest import ROOT, assert_same_rotation
-from gltf_helpers import (REAL, assert_valid, copy_sample, load_doc, make_synth, mesh_arrays,
+from helpers import ROOT, assert_same_rotation
+from helpers.gltf import (REAL, assert_valid, copy_sample, load_doc, make_synth, mesh_arrays,
                           non_animation_accessors, play_slerp, synth_gltf, untouched,
                           accessor_values)
 from pipeline.errors import ChannelDataError

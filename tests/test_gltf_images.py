@@ -12,8 +12,8 @@ import pytest
 import pipeline
 from pipeline.errors import RotcleanIOError, UnsafePathError
 
-from conftest import SAMPLES
-from gltf_helpers import assert_valid
+from helpers import SAMPLES
+from helpers.gltf import assert_valid
 
 CUBE = SAMPLES / "gltf" / "blender_03_animated_cube"
 def _png_1x1() -> bytes:

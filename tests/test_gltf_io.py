@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st, HealthCheck
 
-from conftest import assert_same_rotation
-from gltf_helpers import (REAL, assert_valid, copy_sample, load_doc, make_synth, untouched,
+from helpers import assert_same_rotation
+from helpers.gltf import (REAL, assert_valid, copy_sample, load_doc, make_synth, untouched,
                           accessor_values, non_animation_accessors, mesh_arrays, synth_gltf)
 from pipeline.errors import (FormatError, RotcleanIOError, UnsafePathError, UnsupportedError,
                              OutputExistsError, RotcleanError)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import pipeline
-from gltf_helpers import REAL, assert_valid, copy_sample, make_synth, synth_gltf
+from helpers.gltf import REAL, assert_valid, copy_sample, make_synth, synth_gltf
 from pipeline.clean import clean_channel
 from pipeline.errors import ChannelDataError, FormatError
 from pipeline.io import gltf

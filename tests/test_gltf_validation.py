@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from faults_helpers import assert_rejected, smooth_track, tiny_gltf
+from helpers.faults import assert_rejected, smooth_track, tiny_gltf
 import pipeline
 from pipeline import api
 from pipeline.errors import FormatError

@@ -8,11 +8,8 @@ import types
 
 import numpy as np
 import pytest
-
-import pipeline
-
-from conftest import ROOT, assert_same_rotation
-from cli_helpers import USD_FLIP, flipped_glb, digest, negative_dots
+from helpers import ROOT, assert_same_rotation
+from helpers.cli import digest, flipped_glb, negative_dots
 
 HOOKS = ROOT / "samples" / "hooks"
 
@@ -37,7 +34,7 @@ def gltf_hook(monkeypatch):
 
 def _flipped_stage(path):
     """What an exporter has in memory: an orient op with a run of negated keys."""
-    from pxr import Usd, UsdGeom, Gf
+    from pxr import Gf, Usd, UsdGeom
     stage = Usd.Stage.CreateNew(str(path))
     op = UsdGeom.Xform.Define(stage, "/Char/Hand").AddOrientOp()
     for i, a in enumerate(np.linspace(0.0, 2.5 * np.pi, 30)):
@@ -98,7 +95,7 @@ def test_maya_chaser_runs_post_export_on_the_stage(tmp_path, usd_hook):
 
 
 def test_maya_chaser_fails_the_export_on_bad_data(tmp_path, usd_hook):
-    from pxr import Usd, UsdGeom, Gf
+    from pxr import Gf, Usd, UsdGeom
 
     class Base:
         def __init__(self, *a, **k):

@@ -10,7 +10,7 @@ from pipeline import plot
 from pipeline.errors import MissingDependencyError, OptionError
 from pipeline.model import RotationChannel
 
-from cli_helpers import USD_FLIP
+from helpers.cli import USD_FLIP
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -139,7 +139,7 @@ def test_two_key_channels_get_a_readable_speed_panel(tmp_path):
 
 
 def test_plot_of_a_file_without_animated_rotations_exits_1_and_says_why(tmp_path):
-    from cli_helpers import run
+    from helpers.cli import run
     src = tmp_path / "static.usda"
     src.write_text('#usda 1.0\ndef Xform "A" {\n  float3 xformOp:rotateXYZ = (0, 90, 0)\n'
                    '  uniform token[] xformOpOrder = ["xformOp:rotateXYZ"]\n}\n')

@@ -7,8 +7,8 @@ import shlex
 
 import pytest
 
-from conftest import ROOT
-from cli_helpers import run
+from helpers import ROOT
+from helpers.cli import run
 
 README = (ROOT / "README.md").read_text(encoding="utf-8")
 BLOCKS = re.findall(r"```(\w+)\n(.*?)```", README, flags=re.S)

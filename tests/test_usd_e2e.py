@@ -10,15 +10,9 @@ from click.testing import CliRunner
 from pipeline import api
 from pipeline.core import find_sign_flips
 from pipeline.io import usd
-from usd_helpers import (PRECISION_TOL, REAL_ASSETS, chordal, copy_sample, diff_snapshots,
+from helpers.usd import (PRECISION_TOL, REAL_ASSETS, chordal, copy_sample, diff_snapshots,
                          max_euler_step, quats_of, snapshot, usdz_package_errors,
                          validation_failures)
-
-
-@pytest.fixture(scope="module")
-def synth(tmp_path_factory):
-    from synth_usd import generate
-    return generate(tmp_path_factory.mktemp("synth"))
 
 
 @pytest.mark.parametrize("src", REAL_ASSETS, ids=lambda p: p.parent.name)

@@ -2,19 +2,30 @@
 and bad inputs raising one-line RotcleanErrors."""
 from __future__ import annotations
 
+import json
 import zipfile
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from click.testing import CliRunner
+from helpers import SAMPLES
+from helpers.usd import REAL_ASSETS, USD_SAMPLES
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 from scipy.spatial.transform import Rotation
 
-from pipeline.errors import (ChannelDataError, FormatError, RotcleanError, RotcleanIOError,
-                             UnsupportedError)
+import pipeline
+from cli import main
+from pipeline.errors import (
+    ChannelDataError,
+    FormatError,
+    RotcleanError,
+    RotcleanIOError,
+    UnsupportedError,
+)
 from pipeline.io import usd
 from pipeline.io.usd.convert import euler_to_usd, usd_to_euler
-from usd_helpers import REAL_ASSETS, USD_SAMPLES
 
 ORDERS = ("xyz", "xzy", "yxz", "yzx", "zxy", "zyx")
 OPS = {o: getattr(UsdGeom.XformOp, f"TypeRotate{o.upper()}") for o in (*ORDERS, "x", "y", "z")}
@@ -261,3 +272,42 @@ def test_blocked_samples_are_reported_not_read(tmp_path):
     (w,) = asset.warnings
     assert w.code == "unsupported" and "block" in w.message
     assert w.target == "</A.xformOp:rotateXYZ>"
+
+
+# --------------------------------------------------------------------------- rotations seen but not handled: inspect rows of their own
+OPS_MISC = SAMPLES / "usd" / "synth" / "ops_misc.usda"
+
+
+def test_inspect_api_has_one_row_per_unsupported_rotation():
+    rep = pipeline.inspect(OPS_MISC)
+    rows = {c.target: c for c in rep.channels if c.counts()["unsupported"]}
+    assert {t: (c.representation, c.order, c.interpolation, c.keys_in, c.counts()["unsupported"])
+            for t, c in rows.items()} == {
+        "</World/Splined.xformOp:rotateX>": ("euler", "x", "SPLINE", 0, 1),
+        "</World/Clipped.xformOp:rotateY>": ("euler", "y", "-", 0, 10),
+        "</World/Matrix.xformOp:transform>": ("matrix", None, "-", 0, 3),
+    }
+    assert not rep.warnings                     # not reported twice
+    assert rep.has_warnings() and rep.needs_fixing()   # the Euler jumps of the other ops
+
+
+def test_inspect_json_and_table_show_the_rows_and_the_reasons():
+    r = CliRunner().invoke(main, ["inspect", "--json", str(OPS_MISC)])
+    assert r.exit_code == 0
+    d = json.loads(r.stdout)
+    clipped = next(c for c in d["channels"] if c["target"] == "</World/Clipped.xformOp:rotateY>")
+    assert (clipped["unsupported"], clipped["keys"], clipped["sign_flips"]) == (10, 0, 0)
+    assert "value clips" in clipped["problems"][0]["message"]
+    r = CliRunner().invoke(main, ["inspect", str(OPS_MISC)])
+    lines = r.stdout.splitlines()
+    assert any(ln.split()[:5] == ["</World/Splined.xformOp:rotateX>", "euler", "x", "SPLINE", "0"]
+               for ln in lines)
+    assert ("  warning: </World/Splined.xformOp:rotateX>: unsupported: 1 attribute carries a "
+            "spline; not handled") in lines
+
+
+def test_check_prints_each_unsupported_rotation_once():
+    r = CliRunner().invoke(main, ["check", "--strict", str(OPS_MISC)])
+    assert r.exit_code == 1
+    hits = [ln for ln in r.stdout.splitlines() if "unsupported" in ln]
+    assert len(hits) == 3 and len(set(hits)) == 3

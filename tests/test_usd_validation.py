@@ -9,15 +9,9 @@ import pytest
 from pxr import Usd, UsdValidation
 
 from pipeline import api
-from usd_helpers import (COMPLIANCE_VALIDATORS, USDZ_PACKAGE_VALIDATORS, compliance_validator_names,
+from helpers.usd import (COMPLIANCE_VALIDATORS, USDZ_PACKAGE_VALIDATORS, compliance_validator_names,
                          load_validators, usdz_package_errors, validation_errors,
                          validation_failures)
-
-
-@pytest.fixture(scope="module")
-def synth(tmp_path_factory):
-    from synth_usd import generate
-    return generate(tmp_path_factory.mktemp("synth"))
 
 
 def test_every_compliance_rule_has_registered_validators():

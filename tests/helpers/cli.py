@@ -5,16 +5,14 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
-import sys
 import zipfile
 from pathlib import Path
 
 import numpy as np
 from click.testing import CliRunner
 
-from conftest import SAMPLES
+from . import SAMPLES
 
-sys.path.insert(0, str(SAMPLES))
 import synth_gltf  # noqa: E402
 
 from pipeline import cli  # noqa: E402

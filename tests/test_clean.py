@@ -1,15 +1,43 @@
-"""Regressions found by the QA sweep of the CLI over every sample (one test per bug)."""
+"""Half-precision Euler ops unrolled over many turns are warned about, not silently degraded."""
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pipeline import core
 from pipeline.clean import clean_channel
-from pipeline.model import RotationChannel
+from pipeline.model import EULER, RotationChannel
 from pipeline.options import CleanOptions
 
 
+def _spin(turns: float, precision: str) -> RotationChannel:
+    t = np.linspace(0.0, 2.0, 121)
+    deg = np.linspace(0.0, 360.0 * turns, t.size)
+    wrapped = (deg + 180.0) % 360.0 - 180.0              # what a +-180 exporter writes
+    return RotationChannel(target="</A.xformOp:rotateZ>", times=t,
+                           values=np.radians(wrapped)[:, None], representation=EULER,
+                           order="z", meta={"precision": precision})
+
+
+def test_half_op_unrolled_far_warns_with_the_error_it_will_carry():
+    new, rep = clean_channel(_spin(12, "half"))
+    assert new is not _spin(12, "half") and rep.euler_jumps_fixed > 0
+    warn = [p for p in rep.problems if p.code == "precision_loss"]
+    assert len(warn) == 1
+    p = warn[0]
+    assert p.severity == "warning" and not p.fixable and p.count > 0
+    assert "reach 4320 deg" in p.message and "off by up to 2 deg" in p.message
+    assert p.first_times[0] > 0.0                      # first sample past 256 deg, not key 0
+
+
+def test_float_op_and_short_half_spin_do_not_warn():
+    for ch in (_spin(12, "float"), _spin(0.6, "half")):
+        _, rep = clean_channel(ch)
+        assert not [p for p in rep.problems if p.code == "precision_loss"]
+
+
+# --------------------------------------------------------------------------- resampled grids keep the shortest-path rule
 def _spin_z(times, angles):
     """Quaternions (xyzw) of rotations by ``angles`` about z."""
     h = np.asarray(angles) / 2
@@ -46,8 +74,8 @@ def test_resampled_output_keeps_the_shortest_path_rule(seed, fps):
 
 
 def test_cli_resampled_usd_spin_passes_check(tmp_path):
+    from helpers.cli import run
     from pxr import Gf, Usd, UsdGeom
-    from cli_helpers import run
     src = tmp_path / "spin.usda"
     stage = Usd.Stage.CreateNew(str(src))
     stage.SetTimeCodesPerSecond(24)

@@ -4,19 +4,15 @@ from __future__ import annotations
 import math
 import posixpath
 import shutil
-import sys
 from pathlib import Path
 
 import numpy as np
 from pxr import Sdf, Usd, UsdValidation
 from scipy.spatial.transform import Rotation
 
-ROOT = Path(__file__).resolve().parents[1]
-USD_SAMPLES = ROOT / "samples" / "usd"
-SHARED = ROOT.parent / "shared" / "assets"
+from . import ROOT, SAMPLES, SHARED_ASSETS as SHARED  # noqa: F401
 
-if str(ROOT / "samples") not in sys.path:
-    sys.path.insert(0, str(ROOT / "samples"))
+USD_SAMPLES = SAMPLES / "usd"
 
 #: every real USD asset (copied from ../shared/assets into samples/usd/<name>/)
 REAL_ASSETS = sorted(p for p in USD_SAMPLES.glob("*/*.usd*") if p.parent.name != "synth")

@@ -8,18 +8,16 @@ import json
 import shutil
 import struct
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 
-from conftest import ROOT, SAMPLES
+from . import ROOT, SAMPLES
 
 GLTF_SAMPLES = SAMPLES / "gltf"
-VALIDATOR_SCRIPT = Path(__file__).with_name("validate_gltf.mjs")
+VALIDATOR_SCRIPT = ROOT / "tests" / "validate_gltf.mjs"
 VALIDATOR_MODULE = ROOT / "node_modules" / "gltf-validator"
 
-sys.path.insert(0, str(SAMPLES))
 import synth_gltf  # noqa: E402
 
 #: real assets (folder name -> main file); AnimatedTriangle is invalid glTF 2.0 on purpose

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cli_helpers import run  # noqa: F401  (re-exported for the fault tests)
+from .cli import run  # noqa: F401  (re-exported for the fault tests)
 
 from pipeline.io.atomic import TMP_MARKER
 
