@@ -1,4 +1,5 @@
-"""Half-precision Euler ops unrolled over many turns are warned about, not silently degraded."""
+"""pipeline.clean on single channels: half-precision Euler ops unrolled over many turns are
+warned about, not silently degraded; resampled grids keep the shortest-path rule."""
 from __future__ import annotations
 
 import numpy as np
@@ -21,8 +22,10 @@ def _spin(turns: float, precision: str) -> RotationChannel:
 
 
 def test_half_op_unrolled_far_warns_with_the_error_it_will_carry():
-    new, rep = clean_channel(_spin(12, "half"))
-    assert new is not _spin(12, "half") and rep.euler_jumps_fixed > 0
+    ch = _spin(12, "half")
+    new, rep = clean_channel(ch)
+    assert new is not ch and rep.euler_jumps_fixed > 0
+    assert np.abs(np.diff(new.values[:, 0])).max() < np.radians(40)     # unrolled
     warn = [p for p in rep.problems if p.code == "precision_loss"]
     assert len(warn) == 1
     p = warn[0]

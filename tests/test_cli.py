@@ -55,7 +55,8 @@ def test_inspect_json_fields_and_values_on_real_usdz():
     assert ch["time_range"] == [0.0, 1.0]
     assert (ch["sign_flips"], ch["euler_jumps"], ch["ambiguous_180"], ch["unsupported"]) == \
         (1, 0, 0, 0)
-    assert isinstance(ch["non_unit"], int)   # 0.707 is stored for sqrt(1/2): tolerance-dependent
+    # 0.707 is stored for sqrt(1/2): norms are off 1 by 1.5e-4, inside the quatf tolerance 1e-3
+    assert ch["non_unit"] == 0
     assert ch["first_times"]["sign_flips"] == [1.0]
 
 

@@ -13,7 +13,7 @@ from helpers import assert_same_rotation
 from helpers.gltf import (REAL, assert_valid, copy_sample, load_doc, make_synth, untouched,
                           accessor_values, non_animation_accessors, mesh_arrays, synth_gltf)
 from pipeline.errors import (FormatError, RotcleanIOError, UnsafePathError, UnsupportedError,
-                             OutputExistsError, RotcleanError)
+                             OutputExistsError)
 from pipeline.io import gltf
 from pipeline.io.gltf import binary as gb
 from pipeline.model import CUBICSPLINE, LINEAR, STEP
@@ -437,7 +437,7 @@ def test_bad_input_is_a_one_line_error(tmp_path, label, edit, exc, words):
     with pytest.raises(exc) as e:
         gltf.read(src)
     msg = str(e.value)
-    assert isinstance(e.value, RotcleanError)
+    assert type(e.value) is exc, f"{type(e.value).__name__} is a subclass of {exc.__name__}"
     assert str(src) in msg and words in msg and "\n" not in msg
 
 
@@ -465,7 +465,17 @@ def test_empty_or_textless_data_uri_round_trip(tmp_path):
     src = make_synth("sparse", tmp_path)
     doc = json.loads(src.read_text())
     assert base64.b64decode(doc["buffers"][0]["uri"].split(",", 1)[1])
-    assert gltf.to_bytes(gltf.read(src), ".glb")[:4] == b"glTF"
+    a = gltf.read(src)
+    data = gltf.to_bytes(a, ".glb")
+    assert data[:4] == b"glTF"
+    out = tmp_path / "again.glb"
+    out.write_bytes(data)
+    b = gltf.read(out)
+    assert [c.target for c in b.channels] == [c.target for c in a.channels]
+    for x, y in zip(a.channels, b.channels, strict=True):
+        np.testing.assert_array_equal(x.times, y.times)
+        np.testing.assert_array_equal(x.values, y.values)
+    assert untouched(load_doc(src)) == untouched(load_doc(out))
 
 
 def test_native_is_a_pygltflib_view_built_on_demand(tmp_path):
