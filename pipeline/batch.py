@@ -47,7 +47,7 @@ def cpus() -> int:
 #: pool costs about POOL_START seconds (start the workers, import numpy/pxr in each); one
 #: file costs about PER_FILE seconds plus PER_MB per megabyte in one process. A batch whose
 #: estimate is below POOL_WORTH_IT runs in this process.
-POOL_START, PER_FILE, PER_MB = 1.5, 0.015, 0.05
+POOL_START, PER_FILE, PER_MB = 1.5, 0.015, 0.02
 POOL_WORTH_IT = 2 * POOL_START
 
 

@@ -184,5 +184,5 @@ def test_default_jobs_rule(tmp_path):
     assert batch.default_jobs(many) == min(batch.cpus(), len(many))
     big = tmp_path / "big.glb"
     with open(big, "wb") as f:
-        f.truncate(100_000_000)                           # sparse: 100 MB, no disk used
+        f.truncate(200_000_000)                           # sparse: 200 MB, no disk used
     assert batch.default_jobs([big, small[0]]) == min(batch.cpus(), 2)
