@@ -10,7 +10,7 @@ import numpy as np
 
 from ...asset import Asset
 from ...core.problems import UNSUPPORTED, Problem
-from ...errors import ChannelDataError, FormatError, RotcleanError, UnsupportedError
+from ...errors import ChannelDataError, FormatError, UnsupportedError, context
 from ...model import CUBICSPLINE, INTERPOLATIONS, LINEAR, QUAT, RotationChannel
 from .. import by_name
 from ..paths import check_input
@@ -299,15 +299,10 @@ def iter_channels(doc, buffers, where, warnings: list, *, cache_size: int | None
                                  label="target node")
             gb.want_object(nodes[node], f"nodes[{node}]", where)
             target = channel_target(doc, a, c, node)
-            try:
+            with context(target=target):
                 s = gb.want_index(ch, "sampler", cptr, len(samplers), "sampler", where,
                                   where=aptr)
                 channel = _read_channel(doc, samplers[s], a, c, s, node, target, cache, where)
-            except RotcleanError as exc:
-                if exc.target is None:
-                    exc.target = target
-                    exc.args = (str(exc),)
-                raise
             yield channel
 
 
