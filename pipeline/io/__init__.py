@@ -44,8 +44,9 @@ class Format:
         try:
             return importlib.import_module(self.module)
         except ImportError as exc:  # only a missing third-party dependency lands here
-            if getattr(exc, "name", "") and exc.name.startswith("pipeline"):
-                raise
+            if isinstance(exc, MissingDependencyError) or (
+                    getattr(exc, "name", "") and exc.name.startswith("pipeline")):
+                raise                       # e.g. usd_version: pxr too old, two USD builds
             raise MissingDependencyError(
                 f"reading {self.name} files needs {self.requires}: pip install "
                 f"{self.requires} ({exc})") from exc

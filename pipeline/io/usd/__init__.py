@@ -30,9 +30,16 @@ precision and packing, at time codes (unchanged times are written bit-identical)
 * :func:`write_override` -- a new layer that sublayers the input and holds only the cleaned
   opinions (non-destructive, USD-native).
 * :func:`apply` -- author into a live stage's edit target (for ``clean_stage``).
+
+The ``pxr`` used is imported and checked first by :func:`pipeline.io.usd_version.import_pxr`
+(inside Blender: Blender's own build; too old a USD: a one-line error naming both versions).
 """
-from .reader import SUFFIXES, SampleSource, UsdKey, from_stage, read
-from .writer import apply, write, write_in_place, write_override
+from ..usd_version import import_pxr
+
+import_pxr()
+
+from .reader import SUFFIXES, SampleSource, UsdKey, from_stage, read  # noqa: E402
+from .writer import apply, write, write_in_place, write_override  # noqa: E402
 
 __all__ = ["SUFFIXES", "read", "from_stage", "write", "write_in_place", "write_override",
            "apply", "UsdKey", "SampleSource"]

@@ -25,8 +25,11 @@ from .convert import (
 )
 from .diag import usd_call
 from .samples import SampleSpec, find_sample_spec, read_time_samples, to_stage_time
+from ..usd_version import spline_source
 
 SUFFIXES = by_name("usd").suffixes
+#: Usd.ResolveInfoSourceSpline, None on a USD without splines (25.02, Blender 4.5's)
+_SPLINE_SOURCE = spline_source(Usd)
 SKEL_ROTATIONS = "rotations"
 
 
@@ -125,7 +128,7 @@ def _rotation_attrs(prim: Usd.Prim):
 def _is_animated(attr: Usd.Attribute) -> bool:
     return attr.GetResolveInfo().GetSource() in (
         Usd.ResolveInfoSourceTimeSamples, Usd.ResolveInfoSourceValueClips,
-        Usd.ResolveInfoSourceSpline) or (hasattr(attr, "HasSpline") and attr.HasSpline())
+        _SPLINE_SOURCE) or (hasattr(attr, "HasSpline") and attr.HasSpline())
 
 
 def _instanced_rotations(stage: Usd.Stage) -> list[Problem]:
@@ -184,7 +187,7 @@ def _channels_of(attr: Usd.Attribute, op: str, tcps: float, interpolation: str,
         warnings.append(_unsupported(target, attr.GetNumTimeSamples(),
                                      "samples come from value clips; not handled"))
         return []
-    if source == Usd.ResolveInfoSourceSpline:
+    if _SPLINE_SOURCE is not None and source == _SPLINE_SOURCE:
         warnings.append(_unsupported(target, 1, "attribute carries a spline; not handled"))
         return []
     if source != Usd.ResolveInfoSourceTimeSamples:
