@@ -28,7 +28,9 @@ def usd_hook():
 
 @pytest.fixture
 def gltf_hook(monkeypatch):
-    monkeypatch.delitem(sys.modules, "bpy", raising=False)
+    # None in sys.modules makes ``import bpy`` raise ImportError even where a real bpy is
+    # installed (deleting the entry would import the real one)
+    monkeypatch.setitem(sys.modules, "bpy", None)
     return _load("blender_gltf_hook")
 
 
