@@ -11,9 +11,12 @@ DCC's build), so inside a DCC rotclean must import the DCC's ``pxr``:
   :data:`OLDEST_SUPPORTED`, raising a one-line :class:`~pipeline.errors.MissingDependencyError`
   that names both versions. If another ``pxr`` is already imported in a Blender process, it
   says so instead of mixing builds.
-* :data:`HAS_SPLINES` / :data:`SPLINE_SOURCE`: USD splines (``Usd.ResolveInfoSourceSpline``,
-  ``Usd.Attribute.HasSpline``) exist only in newer builds than 25.02; :func:`require` raises
-  an :class:`~pipeline.errors.UnsupportedError` naming the feature and the versions.
+* :func:`spline_source` / :func:`has` / :func:`require`: USD splines
+  (``Usd.ResolveInfoSourceSpline``, ``Usd.Attribute.HasSpline``) exist only in builds newer
+  than 25.02; :func:`require` raises an :class:`~pipeline.errors.UnsupportedError` naming
+  the feature, the version it needs and the version in use.
+* :func:`diagnostic_trap`: ``Tf.DiagnosticTrap`` where it exists; on older USD a stand-in
+  on ``Tf.Error.Mark`` that traps errors (USD warnings then reach stderr).
 
 The USD format module calls :func:`import_pxr` before its own ``from pxr import ...``.
 """
@@ -32,6 +35,7 @@ OLDEST_SUPPORTED = (0, 25, 2)
 NEWER_FEATURES = {
     "splines": ((0, 25, 5), lambda Usd: hasattr(Usd, "ResolveInfoSourceSpline")),
 }
+# Tf.DiagnosticTrap (USD warnings kept off stderr) is missing in 25.02 too: see diagnostic_trap
 
 
 def version_str(v) -> str:
@@ -124,3 +128,35 @@ def spline_source(Usd=None):
     if Usd is None:
         Usd = importlib.import_module("pxr.Usd")
     return getattr(Usd, "ResolveInfoSourceSpline", None)
+
+
+class _MarkTrap:
+    """``Tf.DiagnosticTrap``'s interface on ``Tf.Error.Mark`` (USD 25.02): errors posted
+    inside the block are collected and cleared; warnings cannot be trapped there."""
+
+    def __init__(self, Tf):
+        self._mark = Tf.Error.Mark()
+
+    def __enter__(self):
+        self._mark.SetMark()
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def GetErrors(self):  # noqa: N802 (Tf's names)
+        return list(self._mark.GetErrors())
+
+    def GetWarnings(self):  # noqa: N802
+        return []
+
+    def Clear(self):  # noqa: N802
+        self._mark.Clear()
+
+
+def diagnostic_trap(Tf=None):
+    """A ``Tf.DiagnosticTrap()``, or :class:`_MarkTrap` on a USD without it."""
+    if Tf is None:
+        Tf = importlib.import_module("pxr.Tf")
+    trap = getattr(Tf, "DiagnosticTrap", None)
+    return trap() if trap is not None else _MarkTrap(Tf)
