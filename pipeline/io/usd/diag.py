@@ -15,6 +15,7 @@ from typing import Iterator
 from pxr import Tf
 
 from ...errors import FormatError, RotcleanError
+from ..usd_version import diagnostic_trap
 
 __all__ = ["usd_call", "tf_message"]
 
@@ -49,7 +50,7 @@ def usd_call(path, action: str, error_cls: type[RotcleanError] = FormatError) ->
     A ``Tf.ErrorException``, or a USD error posted without raising, becomes
     ``error_cls("<action>: <cause>", path=path)``; USD warnings are dropped.
     """
-    with Tf.DiagnosticTrap() as trap:
+    with diagnostic_trap(Tf) as trap:
         try:
             yield
         except Tf.ErrorException as exc:

@@ -23,6 +23,7 @@ from pathlib import Path
 from pxr import Ar, Sdf, Tf
 
 from ...errors import FormatError, RotcleanIOError, UnsafePathError
+from ..usd_version import diagnostic_trap
 
 __all__ = ["safe_extract", "rezip", "layer_arcs", "sublayer_offset_fixes",
            "restore_sublayer_offsets", "underlying_format", "LAYER_SUFFIXES"]
@@ -94,7 +95,7 @@ def _open_relative(anchor: Sdf.Layer, asset_path: str) -> Sdf.Layer | None:
     """The layer ``asset_path`` names as seen from ``anchor`` (None when it does not open)."""
     if not asset_path:
         return None
-    with Tf.DiagnosticTrap() as trap:
+    with diagnostic_trap(Tf) as trap:
         try:
             layer = Sdf.Layer.FindOrOpenRelativeToLayer(anchor, asset_path)
         except Tf.ErrorException:
