@@ -125,8 +125,9 @@ class _FakeTimers:
         self.calls.append((fn, first_interval))
 
 
-def _fake_bpy():
-    return types.SimpleNamespace(app=types.SimpleNamespace(timers=_FakeTimers()))
+def _fake_bpy(background=False):
+    return types.SimpleNamespace(app=types.SimpleNamespace(timers=_FakeTimers(),
+                                                           background=background))
 
 
 def test_blender_callback_cleans_the_file_after_the_exporter_writes_it(tmp_path, gltf_hook,
@@ -187,3 +188,37 @@ def test_blender_addon_metadata_and_callback_name(gltf_hook):
     assert gltf_hook.bl_info["category"] == "Import-Export"
     with pytest.raises(RuntimeError, match="outside Blender"):
         gltf_hook.glTF2_post_export_callback({"gltf_filepath": "x.glb"})
+
+
+def test_blender_post_export_hook_cleans_the_written_file(tmp_path, gltf_hook, monkeypatch):
+    bpy = _fake_bpy()
+    monkeypatch.setattr(gltf_hook, "bpy", bpy)
+    exported = tmp_path / "anim.glb"
+    settings = {"gltf_filepath": str(exported)}
+    ext = gltf_hook.glTF2ExportUserExtension()
+    ext.pre_export_hook(settings)                     # the exporter: before gathering
+    gltf_hook.glTF2_post_export_callback(settings)    # before writing: nothing to schedule
+    assert bpy.app.timers.calls == [] and gltf_hook._PENDING == {}
+    flipped_glb(exported)                             # the exporter writes the file
+    ext.post_export_hook(settings)                    # after writing, inside the operator
+    assert negative_dots(exported) == 0
+
+
+def test_blender_background_mode_cleans_at_exit_without_a_timer(tmp_path, gltf_hook,
+                                                                 monkeypatch, capsys):
+    bpy = _fake_bpy(background=True)
+    monkeypatch.setattr(gltf_hook, "bpy", bpy)
+    registered = []
+    monkeypatch.setattr(gltf_hook.atexit, "register", registered.append)
+    exported = tmp_path / "farm.glb"
+    missing = tmp_path / "never.glb"
+    gltf_hook.glTF2_post_export_callback({"gltf_filepath": str(exported)})  # older exporter
+    gltf_hook.glTF2_post_export_callback({"gltf_filepath": str(missing)})
+    assert bpy.app.timers.calls == []                 # a pending timer hangs bpy 4.5 at exit
+    assert registered == [gltf_hook.clean_pending_at_exit]   # once, for every export
+    flipped_glb(exported)
+    assert gltf_hook.clean_pending_at_exit() == [str(exported)]
+    assert negative_dots(exported) == 0 and gltf_hook._PENDING == {}
+    out = capsys.readouterr().out                     # stdout: what Blender's console shows
+    assert "rotclean: farm.glb: " in out and "sign flip(s) fixed" in out
+    assert f"rotclean: error: {missing} was not written" in out
