@@ -94,7 +94,8 @@ def build_scene():
 
 
 def sample_rotations(scene):
-    """World rotation (x, y, z, w) of every object and pose bone at every frame."""
+    """World rotation (x, y, z, w) of every object and pose bone (``bone:<name>``: the USD
+    importer names the armature after its data) at every frame."""
     out = {}
     for f in FRAMES:
         scene.frame_set(f)
@@ -104,7 +105,7 @@ def sample_rotations(scene):
             if ob.type == "ARMATURE":
                 for pb in ob.pose.bones:
                     q = (m @ pb.matrix).to_quaternion()
-                    out.setdefault(f"{ob.name}/{pb.name}", []).append(_xyzw(q))
+                    out.setdefault(f"bone:{pb.name}", []).append(_xyzw(q))
     return out
 
 
@@ -121,12 +122,38 @@ def pxr_info():
         usd_core = importlib.metadata.version("usd-core")
     except importlib.metadata.PackageNotFoundError:
         usd_core = None
-    info = {"bpy_dir": os.path.dirname(bpy.__file__), "usd_core": usd_core,
+    info = {"bpy_dir": bpy.utils.resource_path("LOCAL"), "usd_core": usd_core,
             "pxr_file": getattr(mod, "__file__", None)}
     if mod is not None:
         from pxr import Usd
         info["pxr_version"] = list(Usd.GetVersion())
     return info
+
+
+def _keep_raw_copies():
+    """Wrap the hooks' clean steps to save the export as it was before the clean, under the
+    same name in a ``raw/`` folder beside it: the glTF files as written, the USD stage's
+    root layer as the hook received it."""
+    import shutil
+    gltf_hook = sys.modules["blender_gltf_hook"]
+    usd_hook = sys.modules["blender_usd_hook"]
+    clean_gltf, clean_usd = gltf_hook.clean_exported_file, usd_hook.clean_export_stage
+
+    def gltf_raw(path, **kw):
+        p = Path(path)
+        (p.parent / "raw").mkdir(exist_ok=True)
+        for f in [p] + ([p.with_suffix(".bin")] if p.suffix == ".gltf" else []):
+            shutil.copy(f, p.parent / "raw" / f.name)
+        return clean_gltf(path, **kw)
+
+    def usd_raw(stage, **kw):
+        p = Path(stage.GetRootLayer().realPath)
+        (p.parent / "raw").mkdir(exist_ok=True)
+        stage.GetRootLayer().Export(str(p.parent / "raw" / p.name))
+        return clean_usd(stage, **kw)
+
+    gltf_hook.clean_exported_file = gltf_raw
+    usd_hook.clean_export_stage = usd_raw
 
 
 EXPORTS = {
@@ -149,6 +176,8 @@ def export(job):
         for name in ("blender_gltf_hook", "blender_usd_hook"):
             mod = addon_utils.enable(name, default_set=True, handle_error=None)
             assert mod is not None, f"add-on {name} did not enable"
+        if job.get("keep_raw"):               # a copy of what Blender wrote, before the clean
+            _keep_raw_copies()
         if job.get("drop_post_export_hook"):   # behave like an exporter without post_export_hook
             del sys.modules["blender_gltf_hook"].glTF2ExportUserExtension
     enabled_now = [a for a in bpy.context.preferences.addons.keys() if a.startswith("blender_")]
@@ -167,6 +196,15 @@ def import_(job):
     path = job["file"]
     if path.endswith((".glb", ".gltf")):
         bpy.ops.import_scene.gltf(filepath=path)
+        # the importer plays the first glTF animation and stashes the others (one per object
+        # here) in muted NLA tracks: play each object's own
+        for ob in bpy.context.scene.objects:
+            ad = ob.animation_data
+            if ad is not None and ad.action is None and ad.nla_tracks:
+                action = ad.nla_tracks[0].strips[0].action
+                ad.action = action
+                if getattr(ad, "action_slot", "") is None and action.slots:
+                    ad.action_slot = action.slots[0]
     else:
         bpy.ops.wm.usd_import(filepath=path, merge_parent_xform=False)
     scene = bpy.context.scene
