@@ -74,3 +74,17 @@ def test_another_pxr_already_imported_in_blender_is_refused(tmp_path, monkeypatc
     assert "two USD builds" in msg and str(site) in msg and "--no-deps" in msg
     assert "\n" not in msg
     assert sys.modules["pxr"] is pxr
+
+
+def test_usd_call_traps_errors_on_a_usd_without_diagnostic_trap(monkeypatch):
+    from pxr import Tf
+    from pipeline.errors import FormatError
+    from pipeline.io.usd import diag
+    old_tf = types.SimpleNamespace(Error=Tf.Error)          # 25.02: no Tf.DiagnosticTrap
+    assert isinstance(usd_version.diagnostic_trap(old_tf), usd_version._MarkTrap)
+    monkeypatch.setattr(diag, "diagnostic_trap", lambda _tf: usd_version.diagnostic_trap(old_tf))
+    with pytest.raises(FormatError, match=r"^x\.usda: opening: .*boom"):
+        with diag.usd_call("x.usda", "opening"):
+            Tf.RaiseRuntimeError("boom")
+    with diag.usd_call("x.usda", "nothing wrong"):
+        pass
