@@ -222,3 +222,49 @@ def test_blender_background_mode_cleans_at_exit_without_a_timer(tmp_path, gltf_h
     out = capsys.readouterr().out                     # stdout: what Blender's console shows
     assert "rotclean: farm.glb: " in out and "sign flip(s) fixed" in out
     assert f"rotclean: error: {missing} was not written" in out
+
+
+# ------------------------------------------------------------------------------ Blender USD
+@pytest.fixture
+def blender_usd_hook(monkeypatch):
+    monkeypatch.setitem(sys.modules, "bpy", None)
+    return _load("blender_usd_hook")
+
+
+def test_blender_usd_hook_cleans_the_stage_it_is_handed(tmp_path, blender_usd_hook, capsys):
+    stage, attr = _flipped_stage(tmp_path / "shot.usda")
+    q0 = _attr_quats(attr)
+    hook = blender_usd_hook._hook_class(object)
+    assert hook.bl_idname == "rotclean_usd_hook"
+    assert hook.on_export(types.SimpleNamespace(get_stage=lambda: stage)) is True
+    q = _attr_quats(attr)
+    assert (np.einsum("ij,ij->i", q[:-1], q[1:]) >= 0).all()
+    assert_same_rotation(q0, q, atol=1e-6)
+    assert "rotclean: shot.usda: 2 sign flip(s) and 0 Euler jump(s) fixed in 1 of 1" in \
+        capsys.readouterr().out
+
+
+def test_blender_usd_hook_reports_data_it_cannot_clean(blender_usd_hook, capsys):
+    from pxr import Usd, UsdGeom, Gf
+    stage = Usd.Stage.CreateInMemory()
+    op = UsdGeom.Xform.Define(stage, "/X").AddOrientOp()
+    op.Set(Gf.Quatf(1, 0, 0, 0), Usd.TimeCode(0))
+    op.Set(Gf.Quatf(0, 0, 0, 0), Usd.TimeCode(1))
+    ctx = types.SimpleNamespace(get_stage=lambda: stage)
+    assert blender_usd_hook._hook_class(object).on_export(ctx) is False
+    assert "rotclean: error: " in capsys.readouterr().out
+
+
+def test_blender_usd_hook_registers_through_bpy(blender_usd_hook, monkeypatch, capsys):
+    with pytest.raises(RuntimeError, match="outside Blender"):
+        blender_usd_hook.register()
+    registered = []
+    bpy = types.SimpleNamespace(types=types.SimpleNamespace(USDHook=object),
+                                utils=types.SimpleNamespace(register_class=registered.append,
+                                                            unregister_class=registered.remove))
+    monkeypatch.setattr(blender_usd_hook, "bpy", bpy)
+    blender_usd_hook.register()
+    assert [c.bl_idname for c in registered] == ["rotclean_usd_hook"]
+    assert "rotclean: USD export hook registered (pxr " in capsys.readouterr().out
+    blender_usd_hook.unregister()
+    assert registered == []
