@@ -242,3 +242,28 @@ def test_background_fallback_cleans_at_exit_and_exits(tmp_path):
     assert proc.stdout.index("scene.py: export done") < proc.stdout.index(
         "rotclean: sampled.glb: ")                  # cleaned after the script, at exit
     assert _problems(path) == 0 and _check_cli(path).returncode == 0
+
+
+# ---------------------------------------------------------------------------- newer USD
+def test_splines_on_blenders_usd_are_reported_not_a_failure(tmp_path):
+    """A rotation spline (written here by usd-core 26.11): on Blender's pxr rotclean still
+    reports it as unsupported, and asking for spline support names both versions."""
+    from pxr import Usd, UsdGeom, Ts
+    path = tmp_path / "spline.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    attr = UsdGeom.Xform.Define(stage, "/X").AddRotateZOp().GetAttr()
+    spline = Ts.Spline("float")
+    for t, v in ((0, 0.0), (10, 270.0)):
+        spline.SetKnot(Ts.Knot(typeName="float", time=t, value=v))
+    attr.SetSpline(spline)
+    stage.Save()
+    res, _ = _blender(tmp_path / "b", "inspect", {"file": str(path)})
+    rep = res["report"]
+    assert rep["status"] == "ok", rep
+    (row,) = rep["channels"]
+    assert row["target"] == "</X.xformOp:rotateZ>" and row["unsupported"] == 1, row
+    v = res["pxr"]["pxr_version"]
+    if tuple(v) < (0, 25, 5):
+        assert "25.05" in res["require_splines"] and f"{v[1]}.{v[2]:02d}" in res["require_splines"]
+    else:
+        assert res["require_splines"] is None

@@ -11,10 +11,11 @@ DCC's build), so inside a DCC rotclean must import the DCC's ``pxr``:
   :data:`OLDEST_SUPPORTED`, raising a one-line :class:`~pipeline.errors.MissingDependencyError`
   that names both versions. If another ``pxr`` is already imported in a Blender process, it
   says so instead of mixing builds.
-* :func:`spline_source` / :func:`has` / :func:`require`: USD splines
-  (``Usd.ResolveInfoSourceSpline``, ``Usd.Attribute.HasSpline``) exist only in builds newer
-  than 25.02; :func:`require` raises an :class:`~pipeline.errors.UnsupportedError` naming
-  the feature, the version it needs and the version in use.
+* :func:`spline_source` / :func:`has` / :func:`require`: USD splines are evaluated from
+  25.05 on (``Usd.ResolveInfoSourceSpline``, ``Get`` at a time); 25.02 parses them and
+  answers ``Usd.Attribute.HasSpline`` (the reader still reports them as ``unsupported``) but
+  ``Get`` returns None. :func:`require` raises an :class:`~pipeline.errors.UnsupportedError`
+  naming the feature, the version it needs and the version in use.
 * :func:`diagnostic_trap`: ``Tf.DiagnosticTrap`` where it exists; on older USD a stand-in
   on ``Tf.Error.Mark`` that traps errors (USD warnings then reach stderr).
 

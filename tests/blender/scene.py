@@ -213,7 +213,22 @@ def import_(job):
     print("scene.py: import done", flush=True)
 
 
+def inspect(job):
+    """rotclean on Blender's pxr: inspect a file, and what a newer-USD feature says."""
+    import pipeline
+    from pipeline.io import usd_version
+    rep = pipeline.inspect(job["file"])
+    try:
+        usd_version.require("splines")
+        splines = None
+    except pipeline.RotcleanError as exc:
+        splines = str(exc)
+    result = {"report": json.loads(rep.to_json()), "require_splines": splines,
+              "pxr": pxr_info()}
+    Path(job["result"]).write_text(json.dumps(result))
+
+
 if __name__ == "__main__":
     cmd, job_file = sys.argv[1], sys.argv[2]
     job = json.loads(Path(job_file).read_text())
-    {"export": export, "import": import_}[cmd](job)
+    {"export": export, "import": import_, "inspect": inspect}[cmd](job)
