@@ -28,7 +28,9 @@ def usd_hook():
 
 @pytest.fixture
 def gltf_hook(monkeypatch):
-    monkeypatch.delitem(sys.modules, "bpy", raising=False)
+    # None in sys.modules makes ``import bpy`` raise ImportError even where a real bpy is
+    # installed (deleting the entry would import the real one)
+    monkeypatch.setitem(sys.modules, "bpy", None)
     return _load("blender_gltf_hook")
 
 
@@ -123,8 +125,9 @@ class _FakeTimers:
         self.calls.append((fn, first_interval))
 
 
-def _fake_bpy():
-    return types.SimpleNamespace(app=types.SimpleNamespace(timers=_FakeTimers()))
+def _fake_bpy(background=False):
+    return types.SimpleNamespace(app=types.SimpleNamespace(timers=_FakeTimers(),
+                                                           background=background))
 
 
 def test_blender_callback_cleans_the_file_after_the_exporter_writes_it(tmp_path, gltf_hook,
@@ -185,3 +188,83 @@ def test_blender_addon_metadata_and_callback_name(gltf_hook):
     assert gltf_hook.bl_info["category"] == "Import-Export"
     with pytest.raises(RuntimeError, match="outside Blender"):
         gltf_hook.glTF2_post_export_callback({"gltf_filepath": "x.glb"})
+
+
+def test_blender_post_export_hook_cleans_the_written_file(tmp_path, gltf_hook, monkeypatch):
+    bpy = _fake_bpy()
+    monkeypatch.setattr(gltf_hook, "bpy", bpy)
+    exported = tmp_path / "anim.glb"
+    settings = {"gltf_filepath": str(exported)}
+    ext = gltf_hook.glTF2ExportUserExtension()
+    ext.pre_export_hook(settings)                     # the exporter: before gathering
+    gltf_hook.glTF2_post_export_callback(settings)    # before writing: nothing to schedule
+    assert bpy.app.timers.calls == [] and gltf_hook._PENDING == {}
+    flipped_glb(exported)                             # the exporter writes the file
+    ext.post_export_hook(settings)                    # after writing, inside the operator
+    assert negative_dots(exported) == 0
+
+
+def test_blender_background_mode_cleans_at_exit_without_a_timer(tmp_path, gltf_hook,
+                                                                 monkeypatch, capsys):
+    bpy = _fake_bpy(background=True)
+    monkeypatch.setattr(gltf_hook, "bpy", bpy)
+    registered = []
+    monkeypatch.setattr(gltf_hook.atexit, "register", registered.append)
+    exported = tmp_path / "farm.glb"
+    missing = tmp_path / "never.glb"
+    gltf_hook.glTF2_post_export_callback({"gltf_filepath": str(exported)})  # older exporter
+    gltf_hook.glTF2_post_export_callback({"gltf_filepath": str(missing)})
+    assert bpy.app.timers.calls == []                 # a pending timer hangs bpy 4.5 at exit
+    assert registered == [gltf_hook.clean_pending_at_exit]   # once, for every export
+    flipped_glb(exported)
+    assert gltf_hook.clean_pending_at_exit() == [str(exported)]
+    assert negative_dots(exported) == 0 and gltf_hook._PENDING == {}
+    out = capsys.readouterr().out                     # stdout: what Blender's console shows
+    assert "rotclean: farm.glb: " in out and "sign flip(s) fixed" in out
+    assert f"rotclean: error: {missing} was not written" in out
+
+
+# ------------------------------------------------------------------------------ Blender USD
+@pytest.fixture
+def blender_usd_hook(monkeypatch):
+    monkeypatch.setitem(sys.modules, "bpy", None)
+    return _load("blender_usd_hook")
+
+
+def test_blender_usd_hook_cleans_the_stage_it_is_handed(tmp_path, blender_usd_hook, capsys):
+    stage, attr = _flipped_stage(tmp_path / "shot.usda")
+    q0 = _attr_quats(attr)
+    hook = blender_usd_hook._hook_class(object)
+    assert hook.bl_idname == "rotclean_usd_hook"
+    assert hook.on_export(types.SimpleNamespace(get_stage=lambda: stage)) is True
+    q = _attr_quats(attr)
+    assert (np.einsum("ij,ij->i", q[:-1], q[1:]) >= 0).all()
+    assert_same_rotation(q0, q, atol=1e-6)
+    assert "rotclean: shot.usda: 2 sign flip(s) and 0 Euler jump(s) fixed in 1 of 1" in \
+        capsys.readouterr().out
+
+
+def test_blender_usd_hook_reports_data_it_cannot_clean(blender_usd_hook, capsys):
+    from pxr import Usd, UsdGeom, Gf
+    stage = Usd.Stage.CreateInMemory()
+    op = UsdGeom.Xform.Define(stage, "/X").AddOrientOp()
+    op.Set(Gf.Quatf(1, 0, 0, 0), Usd.TimeCode(0))
+    op.Set(Gf.Quatf(0, 0, 0, 0), Usd.TimeCode(1))
+    ctx = types.SimpleNamespace(get_stage=lambda: stage)
+    assert blender_usd_hook._hook_class(object).on_export(ctx) is False
+    assert "rotclean: error: " in capsys.readouterr().out
+
+
+def test_blender_usd_hook_registers_through_bpy(blender_usd_hook, monkeypatch, capsys):
+    with pytest.raises(RuntimeError, match="outside Blender"):
+        blender_usd_hook.register()
+    registered = []
+    bpy = types.SimpleNamespace(types=types.SimpleNamespace(USDHook=object),
+                                utils=types.SimpleNamespace(register_class=registered.append,
+                                                            unregister_class=registered.remove))
+    monkeypatch.setattr(blender_usd_hook, "bpy", bpy)
+    blender_usd_hook.register()
+    assert [c.bl_idname for c in registered] == ["rotclean_usd_hook"]
+    assert "rotclean: USD export hook registered (pxr " in capsys.readouterr().out
+    blender_usd_hook.unregister()
+    assert registered == []
