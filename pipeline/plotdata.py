@@ -20,8 +20,9 @@ A speed that is not finite is ``null`` (then the running sum skips it).
 At most :data:`MAX_POINTS` points per series: curves keep a uniform subset of the keys plus
 the keys either side of every marked flip/jump; the speed keeps the largest value of each of
 ``MAX_POINTS`` consecutive buckets, so a spike is never decimated away. ``flips`` are the
-times of keys that arrive through a sign flip (negative dot), ``jumps`` those of Euler keys
-whose step the cleaned curve shortens (at most :data:`MAX_MARKS` each; the counts are in the
+times of keys that arrive through a sign flip (negative dot), ``ambiguous`` through a ~180
+degree step (the diagnostics' definitions), ``jumps`` those of Euler keys whose step the
+cleaned curve shortens (at most :data:`MAX_MARKS` each; the counts are in the
 channel's record).
 """
 from __future__ import annotations
@@ -31,7 +32,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from .model import RotationChannel
-from .plot import angular_speed, flip_times, jump_times
+from .plot import angular_speed, jump_times
 
 __all__ = ["channel_samples", "add_samples", "samples_for_files", "attach_samples", "decode", "MAX_POINTS", "MAX_MARKS",
            "SAMPLES_VERSION"]
@@ -97,6 +98,16 @@ def _speed_buckets(t: np.ndarray, s: np.ndarray, max_points: int):
     return t[pick], s[pick]
 
 
+def _quat_marks(ch: RotationChannel) -> tuple[np.ndarray, np.ndarray]:
+    """Times of the keys arriving through a sign flip and through an ambiguous ~180 degree
+    step, as the diagnostics count them (``core.find_sign_flips`` / ``find_ambiguous_180``)."""
+    if not ch.is_quat or ch.num_keys < 2:
+        return np.empty(0), np.empty(0)
+    from . import core
+    return (ch.times[core.find_sign_flips(ch.values)],
+            ch.times[core.find_ambiguous_180(ch.values)])
+
+
 def _values(ch: RotationChannel) -> tuple[np.ndarray, float]:
     if ch.is_quat:
         return np.asarray(ch.values, dtype=np.float64), QSCALE
@@ -117,9 +128,9 @@ def channel_samples(before: RotationChannel, after: RotationChannel, *,
                     max_points: int = MAX_POINTS) -> dict:
     """The compact ``samples`` record of one channel, before and after cleaning (see the
     module docstring for the layout)."""
-    flips = flip_times(before)
+    flips, ambiguous = _quat_marks(before)
     jumps = jump_times(before, after)
-    marks = np.sort(np.concatenate([flips, jumps]))
+    marks = np.sort(np.concatenate([flips, jumps, ambiguous]))
     quat = before.is_quat
     b = _curve(before, marks, max_points)
     a = _curve(after, marks, max_points)
@@ -132,6 +143,7 @@ def channel_samples(before: RotationChannel, after: RotationChannel, *,
         "before": b, "after": a,
         "flips": [round(float(t), 6) for t in flips[:MAX_MARKS]],
         "jumps": [round(float(t), 6) for t in jumps[:MAX_MARKS]],
+        "ambiguous": [round(float(t), 6) for t in ambiguous[:MAX_MARKS]],
         "keys": [before.num_keys, after.num_keys],
         "points": [len(b["t"]), len(a["t"])],
     }
