@@ -163,9 +163,23 @@
   var rows = [], columns = [], tbody, shownEl, sortState = {key: null, dir: 1}, visible = [];
   var activeRow = null;
 
+  var prefix = "";
+  function commonFolder(paths) {
+    if (!paths.length) return "";
+    var p = paths[0];
+    paths.forEach(function (q) {
+      var i = 0;
+      while (i < p.length && i < q.length && p[i] === q[i]) i++;
+      p = p.slice(0, i);
+    });
+    var cut = p.lastIndexOf("/");
+    return cut >= 0 ? p.slice(0, cut + 1) : "";
+  }
+  function shortPath(x) { return (x.r.input || "").slice(prefix.length); }
+
   function buildColumns(codes) {
     columns = [
-      {key: "path", label: "File", cls: "path", get: function (x) { return x.r.input || ""; }},
+      {key: "path", label: "File", cls: "path", get: shortPath},
       {key: "status", label: "Status", get: function (x) { return STATUS[x.status].rank; },
         cell: function (x) {
           return el("span", {cls: "st st-" + x.status, text: STATUS[x.status].label});
@@ -222,7 +236,7 @@
     visible = rows.filter(function (x) {
       if (st && x.status !== st) return false;
       if (code && !(x.counts[code] > 0)) return false;
-      if (q && (x.r.input || "").toLowerCase().indexOf(q) < 0) return false;
+      if (q && shortPath(x).toLowerCase().indexOf(q) < 0) return false;
       return true;
     });
     visible.sort(compare);
@@ -293,8 +307,9 @@
       [el("thead", null, [trh]), tbody]);
     var wrap = el("div", {cls: "table-wrap"}, [table,
       el("p", {cls: "empty", id: "no-rows", text: "No file matches the filters.", hidden: ""})]);
+    var under = prefix ? el("span", {cls: "under"}, [" under ", el("code", {id: "path-prefix", text: prefix})]) : null;
     root.appendChild(el("section", {"aria-labelledby": "files-h"}, [
-      el("h2", {id: "files-h", text: "Files"}), filters, wrap]));
+      el("h2", {id: "files-h"}, ["Files", under]), filters, wrap]));
     fPath.addEventListener("input", applyView);
     fStatus.addEventListener("change", applyView);
     fCode.addEventListener("change", applyView);
@@ -412,7 +427,7 @@
     if (ch.euler_jumps_fixed) f.push(plural(ch.euler_jumps_fixed, "Euler jump") + " fixed");
     if (ch.non_unit_fixed) f.push(ch.non_unit_fixed + " normalized");
     if (ch.resampled) f.push("resampled (" + ch.resampled + ")");
-    if (ch.samples_changed && !ch.resampled) f.push(ch.samples_changed + " samples changed");
+    if (ch.samples_changed && !ch.resampled) f.push(plural(ch.samples_changed, "sample") + " changed");
     return f.join(", ") || "none";
   }
   function channelRow(ch) {
@@ -643,6 +658,7 @@
     var codes = CODES.filter(function (k) {
       return ALWAYS.indexOf(k) >= 0 || rows.some(function (x) { return x.counts[k] > 0; });
     });
+    prefix = commonFolder(records.map(function (r) { return r.input || ""; }));
     renderSummary(app, rows, codes);
     buildColumns(codes);
     renderTable(app, codes);
