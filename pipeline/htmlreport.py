@@ -2,9 +2,9 @@
 per-file details with lazily drawn SVG before/after plots.
 
 The page embeds the records exactly as ``--json`` prints them (one ``FileReport.to_dict()``
-per line; ``check`` adds ``passed``), optionally with the ``samples`` field of
-:mod:`pipeline.plotdata` on the channels that had problems, and its script renders
-everything from them: one source of truth, no network (CSS and JS are inlined from the
+per line; ``check`` adds ``passed``) and, beside them, the ``samples`` of
+:mod:`pipeline.plotdata` that the channels with problems may carry (one line per record,
+parsed only when that file is opened); its script renders everything from them: one source of truth, no network (CSS and JS are inlined from the
 package data files ``pipeline/htmlreport_assets/report.css`` / ``report.js``).
 
 Embedding is safe for any path or message: the JSON lines sit in a
@@ -22,7 +22,8 @@ from typing import Iterable, Sequence
 
 from .errors import InputError, RotcleanIOError
 
-__all__ = ["render_html", "write_html", "load_jsonl", "records_of", "embed_json", "DEFAULT_TITLE"]
+__all__ = ["render_html", "write_html", "load_jsonl", "records_of", "split_samples",
+           "embed_json", "DEFAULT_TITLE"]
 
 DEFAULT_TITLE = "rotclean report"
 _ASSETS = "htmlreport_assets"
@@ -45,6 +46,28 @@ def _clean_value(v):
     if isinstance(v, (list, tuple)):
         return [_clean_value(x) for x in v]
     return str(v)
+
+
+def split_samples(records: Sequence[dict]) -> tuple[list[dict], list[dict]]:
+    """``(records without samples, [{channel index: samples} per record])``: the page embeds
+    the records as ``--json`` prints them and the curve samples (:mod:`pipeline.plotdata`)
+    beside them, one line per record, parsed only when that file is opened. The input
+    dicts are not changed."""
+    plain, samples = [], []
+    for r in records:
+        chans = r.get("channels") if isinstance(r, dict) else None
+        found = {}
+        if isinstance(chans, list) and any(isinstance(c, dict) and "samples" in c for c in chans):
+            new = []
+            for k, c in enumerate(chans):
+                if isinstance(c, dict) and "samples" in c:
+                    found[str(k)] = c["samples"]
+                    c = {key: v for key, v in c.items() if key != "samples"}
+                new.append(c)
+            r = {**r, "channels": new}
+        plain.append(r)
+        samples.append(found)
+    return plain, samples
 
 
 def render_html(records: Sequence[dict], *, options: dict | None = None,
@@ -70,8 +93,10 @@ def render_html(records: Sequence[dict], *, options: dict | None = None,
             "%Y-%m-%d %H:%M UTC"),
         "records": len(records),
     }
+    plain, samples = split_samples(records)
     try:
-        lines = "\n".join(embed_json(r) for r in records)
+        lines = "\n".join(embed_json(r) for r in plain)
+        sample_lines = "\n".join(embed_json(s) for s in samples)
     except ValueError as exc:  # NaN/inf are not JSON
         raise InputError(f"records are not JSON-serialisable ({exc})") from exc
     t = html.escape(str(title))
@@ -86,7 +111,9 @@ def render_html(records: Sequence[dict], *, options: dict | None = None,
         "enable JavaScript to see it.</p></noscript>\n<main id=\"app\"></main>\n",
         "<script type=\"application/json\" id=\"rotclean-meta\">", embed_json(meta),
         "</script>\n<script type=\"application/x-ndjson\" id=\"rotclean-records\">\n",
-        lines, "\n</script>\n<script>\n", _asset("report.js"), "</script>\n</body>\n</html>\n",
+        lines, "\n</script>\n",
+        "<script type=\"application/x-ndjson\" id=\"rotclean-samples\">\n", sample_lines,
+        "\n</script>\n<script>\n", _asset("report.js"), "</script>\n</body>\n</html>\n",
     ])
 
 

@@ -36,12 +36,28 @@ def test_page_embeds_the_records_and_a_path_cannot_end_the_script():
     page = htmlreport.render_html(recs, options={"resample": None}, title="T <b>&",
                                   command="check")
     assert embedded_records(page) == recs
-    # only the page's own 3 script elements open and close; no comment is opened
-    assert page.count("<script") == 3 and page.count("</script>") == 3
+    # only the page's own 4 script elements open and close; no comment is opened
+    assert page.count("<script") == 4 and page.count("</script>") == 4
     assert "<!--" not in page and "\u2028" not in page
     assert "<title>T &lt;b&gt;&amp;</title>" in page
     meta = json.loads(re.search(r'id="rotclean-meta">(.*?)</script>', page).group(1))
     assert meta["options"] == {"resample": None} and meta["command"] == "check"
+
+
+def embedded_samples(page: str) -> list[dict]:
+    m = re.search(r'id="rotclean-samples">\n(.*?)\n</script>', page, re.S)
+    return [json.loads(line) for line in m.group(1).split("\n")]
+
+
+def test_curve_samples_sit_beside_the_records_as_json_prints_them():
+    ch = {"target": "</A.xformOp:orient>", "sign_flips": 1, "samples": {"v": 1, "x": "</"}}
+    recs = [_record("a", channels=[{"target": "</B>"}, ch]), _record("b")]
+    page = htmlreport.render_html(recs)
+    assert "samples" in recs[0]["channels"][1]          # the caller's dicts are unchanged
+    plain = json.loads(json.dumps(recs))
+    del plain[0]["channels"][1]["samples"]
+    assert embedded_records(page) == plain
+    assert embedded_samples(page) == [{"1": {"v": 1, "x": "</"}}, {}]
 
 
 def test_page_is_self_contained():

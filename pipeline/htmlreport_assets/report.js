@@ -52,7 +52,16 @@
   function fmtNum(x) { return x == null ? "-" : (Math.abs(x) >= 1000 ? x.toFixed(0) : +x.toPrecision(4) + ""); }
 
   // ------------------------------------------------------------------ data
-  var meta = {}, records = [];
+  var meta = {}, records = [], sampleLines = null;
+  function samplesOf(i) {
+    // curve samples are parsed only when a file is opened: one line per record, in order
+    if (sampleLines === null) {
+      var s = document.getElementById("rotclean-samples");
+      sampleLines = s ? s.textContent.replace(/^\n/, "").split("\n") : [];
+    }
+    var line = sampleLines[i];
+    return line && line !== "{}" ? JSON.parse(line) : {};
+  }
   function loadData() {
     meta = JSON.parse(document.getElementById("rotclean-meta").textContent || "{}");
     var text = document.getElementById("rotclean-records").textContent;
@@ -240,19 +249,41 @@
       return true;
     });
     visible.sort(compare);
-    var frag = document.createDocumentFragment();
-    visible.forEach(function (x) { frag.appendChild(x.tr); });
     tbody.textContent = "";
-    tbody.appendChild(frag);
+    drawn = 0;
+    drawRows(PAGE);
     shownEl.textContent = "Showing " + visible.length + " of " + plural(rows.length, "file");
     document.getElementById("no-rows").hidden = visible.length > 0;
     if (!activeRow || visible.indexOf(activeRow) < 0) setActive(visible[0] || null, false);
   }
 
+  // rows are built and laid out a page at a time (a 2,000-file table at once costs seconds
+  // of layout): the next page comes when the end of the table scrolls into view, from the
+  // "more" button, or when the keyboard moves past the last drawn row
+  var PAGE = 150, drawn = 0, moreBtn, moreObserver;
+  function drawRows(n) {
+    var end = Math.min(visible.length, drawn + n);
+    if (end > drawn) {
+      var frag = document.createDocumentFragment();
+      for (var i = drawn; i < end; i++) {
+        var x = visible[i];
+        if (!x.tr) x.tr = buildRow(x, x.i);
+        frag.appendChild(x.tr);
+      }
+      tbody.appendChild(frag);
+      drawn = end;
+    }
+    var left = visible.length - drawn;
+    moreBtn.hidden = left <= 0;
+    moreBtn.textContent = "Show " + Math.min(left, PAGE) + " more of " + left + " remaining rows";
+  }
+
   function setActive(x, focus) {
-    if (activeRow) activeRow.tr.setAttribute("tabindex", "-1");
+    if (activeRow && activeRow.tr) activeRow.tr.setAttribute("tabindex", "-1");
     activeRow = x;
     if (x) {
+      var j = visible.indexOf(x);
+      if (j >= drawn) drawRows(j + 1 - drawn + PAGE);
       x.tr.setAttribute("tabindex", "0");
       if (focus) x.tr.focus();
     }
@@ -305,8 +336,20 @@
     var table = el("table", {cls: "files", id: "file-table",
       "aria-label": "Files (Enter or Space opens a file's details; arrow keys move)"},
       [el("thead", null, [trh]), tbody]);
+    moreBtn = el("button", {type: "button", cls: "more", id: "more-rows", hidden: ""});
+    moreBtn.addEventListener("click", function () { drawRows(PAGE); });
     var wrap = el("div", {cls: "table-wrap"}, [table,
-      el("p", {cls: "empty", id: "no-rows", text: "No file matches the filters.", hidden: ""})]);
+      el("p", {cls: "empty", id: "no-rows", text: "No file matches the filters.", hidden: ""}),
+      moreBtn]);
+    if ("IntersectionObserver" in window) {
+      moreObserver = new IntersectionObserver(function (es) {
+        if (!es.some(function (e) { return e.isIntersecting; })) return;
+        moreObserver.unobserve(moreBtn);   // observing again reports the new state
+        drawRows(PAGE);
+        if (!moreBtn.hidden) moreObserver.observe(moreBtn);
+      }, {root: wrap, rootMargin: "400px"});
+      moreObserver.observe(moreBtn);
+    }
     var under = prefix ? el("span", {cls: "under"}, [" under ", el("code", {id: "path-prefix", text: prefix})]) : null;
     root.appendChild(el("section", {"aria-labelledby": "files-h"}, [
       el("h2", {id: "files-h"}, ["Files", under]), filters, wrap]));
@@ -387,6 +430,11 @@
       })));
     }
     var chans = r.channels || [];
+    if (!x.samplesLoaded) {
+      var smp = samplesOf(x.i);
+      chans.forEach(function (c, k) { if (smp[k]) c.samples = smp[k]; });
+      x.samplesLoaded = true;
+    }
     var bad = chans.filter(chanHasProblems), good = chans.filter(function (c) { return !chanHasProblems(c); });
     if (observer) observer.disconnect();
     observer = "IntersectionObserver" in window ? new IntersectionObserver(function (es) {
@@ -662,7 +710,6 @@
     renderSummary(app, rows, codes);
     buildColumns(codes);
     renderTable(app, codes);
-    rows.forEach(function (x) { x.tr = buildRow(x, x.i); });
     details = el("aside", {id: "details", hidden: "", role: "region", "aria-labelledby": "details-title"});
     document.body.appendChild(details);
     details.addEventListener("keydown", function (ev) { if (ev.key === "Escape") closeDetails(); });
@@ -673,6 +720,13 @@
     document.documentElement.setAttribute("data-ready", "1");
     window.rotcleanReport = {renderMs: performance.now() - t0, renderedAt: performance.now(),
       files: records.length};
+    // after the first frame with the table laid out and painted
+    requestAnimationFrame(function () {
+      setTimeout(function () {
+        window.rotcleanReport.paintedAt = performance.now();
+        document.documentElement.setAttribute("data-painted", "1");
+      }, 0);
+    });
   }
   main();
 })();
