@@ -120,12 +120,16 @@ def render_html(records: Sequence[dict], *, options: dict | None = None,
 def write_html(records: Sequence[dict], dst, *, overwrite: bool = True, **kwargs) -> Path:
     """Render ``records`` (see :func:`render_html`, same keyword arguments) and write the page
     to ``dst`` atomically; returns the path. The folder must exist."""
-    from .io.atomic import write_bytes_atomic
+    from .io.atomic import atomic_outputs, oserror
     dst = Path(dst)
     if dst.suffix.lower() not in (".html", ".htm"):
         raise RotcleanIOError(f"report must be an .html file, got {dst.name!r}", path=dst)
-    page = render_html(records, **kwargs)
-    write_bytes_atomic(dst, page.encode("utf-8"), overwrite=overwrite)
+    data = render_html(records, **kwargs).encode("utf-8")
+    with atomic_outputs([dst], overwrite=overwrite) as (tmp,):
+        try:
+            tmp.write_bytes(data)
+        except OSError as exc:
+            raise oserror(exc, dst) from exc
     return dst
 
 
