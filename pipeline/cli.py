@@ -167,6 +167,30 @@ glob_opt = click.option("--glob", default=None, metavar="PATTERN",
 jobs_opt = click.option("-j", "--jobs", type=click.IntRange(min=1), default=None,
                         help="Worker processes (default: 1 when one process finishes the batch in about 3 s, "
                              "else the number of CPUs; see README).")
+report_opt = click.option(
+    "--report", "report_html", type=click.Path(path_type=str), default=None,
+    metavar="FILE.html",
+    help="Also write a self-contained HTML report of the batch, with before/after plots of "
+         "the channels that had problems (replaced if it exists).")
+
+
+def _check_report(report_html):
+    """Refuse a bad --report path before the batch runs."""
+    if report_html is not None:
+        from .htmlreport import check_destination
+        check_destination(report_html)
+
+
+def _write_report(report_html, reps, started, *, command, options=DEFAULTS, jobs=None,
+                  records=None, presamples=None) -> None:
+    """The --report page (pipeline.htmlreport) of a finished batch, before the exit."""
+    if report_html is None:
+        return
+    from .htmlreport import write_batch_report
+    write_batch_report(records if records is not None else reps, report_html, command=command,
+                       options=options, wall_time=time.perf_counter() - started, jobs=jobs,
+                       presamples=presamples)
+    _note(f"report: {report_html}")
 
 
 def _clean_option_decls() -> dict:
@@ -248,9 +272,10 @@ def _run_inspect(paths, glob, jobs, as_json, label):
     return reps, started
 
 
-def _finish(reps, started, as_json: bool, show, *, fixes: bool) -> None:
+def _finish(reps, started, as_json: bool, show, *, fixes: bool, report=None) -> None:
     """Reports on stdout (JSON lines, or ``show(rep)`` per good file), errors and the
-    summary on stderr, then exit 1 if any file failed."""
+    summary on stderr, the HTML report (``report``: a no-argument callable), then exit 1
+    if any file failed."""
     for rep in reps:
         if as_json:
             click.echo(rep.to_json())
@@ -260,6 +285,8 @@ def _finish(reps, started, as_json: bool, show, *, fixes: bool) -> None:
         if rep.status != "ok":
             _err(rep.error)
     _note(_summary(reps, started, fixes=fixes))
+    if report is not None:
+        report()
     sys.exit(1 if any(r.status != "ok" for r in reps) else 0)
 
 
@@ -281,17 +308,22 @@ def inspect(paths, as_json, glob, jobs):
 @click.option("--strict", is_flag=True, help="Also fail (exit 1) on warnings.")
 @glob_opt
 @jobs_opt
+@report_opt
 @_user_errors
-def check(paths, as_json, strict, glob, jobs):
+def check(paths, as_json, strict, glob, jobs, report_html):
     """Lint for pipeline gates: exit 0 when nothing needs fixing, 1 when something does."""
+    _check_report(report_html)
     reps, started = _run_inspect(paths, glob, jobs, as_json, "checking")
     failing = False
+    records = []
     for rep in reps:
         bad = rep.status != "ok" or rep.needs_fixing() or (strict and rep.has_warnings())
         failing |= bad
-        if as_json:
+        if as_json or report_html is not None:
             d = rep.to_dict()
             d["passed"] = not bad
+            records.append(d)
+        if as_json:
             click.echo(json.dumps(d))
             continue
         if rep.status != "ok":
@@ -303,6 +335,7 @@ def check(paths, as_json, strict, glob, jobs):
         if rep.status != "ok":
             _err(rep.error)
     _note(_summary(reps, started, fixes=False))
+    _write_report(report_html, reps, started, command="check", jobs=jobs, records=records)
     sys.exit(1 if failing else 0)
 
 
@@ -323,10 +356,13 @@ def check(paths, as_json, strict, glob, jobs):
 @glob_opt
 @jobs_opt
 @json_opt
+@report_opt
 @_user_errors
-def clean(paths, out, in_place, override, overwrite, dry_run, glob, jobs, as_json, **params):
+def clean(paths, out, in_place, override, overwrite, dry_run, glob, jobs, as_json, report_html,
+          **params):
     """Fix flips and wraps, optionally resample, and write cleaned files."""
     options = _options_from_params(params)
+    _check_report(report_html)
     given = (out is not None) + in_place + (override is not None)
     if given > 1:
         raise click.UsageError("use only one of -o/--output, --in-place and --override")
@@ -336,6 +372,11 @@ def clean(paths, out, in_place, override, overwrite, dry_run, glob, jobs, as_jso
     planned = batch.plan(paths, out, in_place=in_place or override is not None, glob=glob)
     if not planned:
         _no_files(paths)
+    presamples = None
+    if report_html is not None and in_place and not dry_run:
+        # the inputs are about to be rewritten: take the report's curves from them first
+        from .plotdata import samples_for_files
+        presamples = samples_for_files([str(j.src) for j in planned], options, jobs=jobs)
     progress = _Progress(len(planned), _progress_wanted(as_json), "cleaning")
     try:
         reps = batch.run_clean(paths, out, in_place=in_place, override=override,
@@ -347,7 +388,9 @@ def clean(paths, out, in_place, override, overwrite, dry_run, glob, jobs, as_jso
         sys.exit(130)
     finally:
         progress.close()
-    _finish(reps, started, as_json, lambda rep: click.echo(_clean_line(rep)), fixes=True)
+    _finish(reps, started, as_json, lambda rep: click.echo(_clean_line(rep)), fixes=True,
+            report=lambda: _write_report(report_html, reps, started, command="clean",
+                                         options=options, jobs=jobs, presamples=presamples))
 
 
 @main.command(context_settings=CONTEXT, short_help="Plot channels before/after cleaning to a PNG.")
@@ -369,6 +412,35 @@ def plot(path, out, targets, overwrite, **params):
     n = len(rep.channels)
     click.echo(f"{path} -> {out}: {_plural(n, 'channel')} read, "
                f"{rep.summary['channels_changed']} changed by cleaning")
+
+
+@main.command("report", context_settings=CONTEXT,
+              short_help="HTML report of a run's JSON lines (--json output).")
+@click.argument("jsonl", type=click.Path(path_type=str), metavar="REPORT.jsonl")
+@click.option("-o", "--output", "out", type=click.Path(path_type=str), required=True,
+              metavar="FILE.html", help="HTML page to write (replaced if it exists).")
+@click.option("--plots", is_flag=True,
+              help="Re-read the inputs named in the records and add before/after plots of "
+                   "the channels with problems, cleaned in memory with the clean options "
+                   "given here (use the run's; inputs changed by --in-place show the "
+                   "cleaned curves as 'before').")
+@click.option("--title", default=None, metavar="TEXT", help="Page title.")
+@_clean_options
+@jobs_opt
+@_user_errors
+def report(jsonl, out, plots, title, jobs, **params):
+    """Write a self-contained HTML report from the JSON lines that `rotclean clean|check
+    --json` printed (REPORT.jsonl, or - for stdin)."""
+    options = _options_from_params(params)
+    from .htmlreport import (DEFAULT_TITLE, check_destination, load_jsonl, parse_jsonl,
+                             write_batch_report)
+    check_destination(out)
+    records = parse_jsonl(sys.stdin.read()) if jsonl == "-" else load_jsonl(jsonl)
+    write_batch_report(records, out, options=options if plots else None, samples=plots,
+                       jobs=jobs, title=title or DEFAULT_TITLE)
+    failed = sum(1 for r in records if r.get("status") != "ok")
+    click.echo(f"{jsonl} -> {out}: {_plural(len(records), 'file')}, "
+               f"{_plural(failed, 'failure')}")
 
 
 if __name__ == "__main__":

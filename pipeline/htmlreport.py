@@ -16,13 +16,15 @@ from __future__ import annotations
 import datetime as _dt
 import html
 import json
+from dataclasses import fields
 from importlib import resources
 from pathlib import Path
 from typing import Iterable, Sequence
 
-from .errors import InputError, RotcleanIOError
+from .errors import InputError, OptionError, RotcleanIOError
 
-__all__ = ["render_html", "write_html", "load_jsonl", "records_of", "split_samples",
+__all__ = ["render_html", "write_html", "write_batch_report", "load_jsonl", "parse_jsonl",
+           "check_destination", "records_of", "split_samples",
            "embed_json", "DEFAULT_TITLE"]
 
 DEFAULT_TITLE = "rotclean report"
@@ -148,6 +150,11 @@ def load_jsonl(path) -> list[dict]:
         raise InputError(f"not UTF-8 text ({exc.reason} at byte {exc.start})", path=p) from None
     except OSError as exc:
         raise RotcleanIOError(exc.strerror or str(exc), path=p) from None
+    return parse_jsonl(text, p)
+
+
+def parse_jsonl(text: str, name="<stdin>") -> list[dict]:
+    """:func:`load_jsonl` of text already read (``name`` is the file named in errors)."""
     out: list[dict] = []
     for n, line in enumerate(text.splitlines(), 1):
         if not line.strip():
@@ -156,18 +163,70 @@ def load_jsonl(path) -> list[dict]:
             rec = json.loads(line)
         except json.JSONDecodeError as exc:
             raise InputError(f"line {n}: not JSON ({exc.msg} at column {exc.colno})",
-                             path=p) from None
+                             path=name) from None
         if not isinstance(rec, dict):
             raise InputError(f"line {n}: expected a JSON object (a file report), got "
-                             f"{type(rec).__name__}", path=p)
+                             f"{type(rec).__name__}", path=name)
         if "input" not in rec or "status" not in rec:
             raise InputError(f"line {n}: not a rotclean file report (no \"input\"/\"status\"); "
-                             f"make it with --json", path=p)
+                             f"make it with --json", path=name)
         out.append(rec)
     return out
 
 
+def check_destination(dst) -> Path:
+    """Refuse a report path that is not ``.html``/``.htm`` before a batch runs."""
+    dst = Path(dst)
+    if dst.suffix.lower() not in (".html", ".htm"):
+        raise OptionError(f"the report must be an .html file, got {dst.name!r}", path=dst)
+    if dst.is_dir():
+        raise OptionError("the report path is a folder; give a file name ending in .html",
+                          path=dst)
+    return dst
+
+
+def write_batch_report(reports: Iterable, dst, *, command: str | None = None, options=None,
+                       wall_time: float | None = None, samples: bool = True,
+                       jobs: int | None = 1, presamples: dict | None = None,
+                       title: str = DEFAULT_TITLE) -> Path:
+    """The report of a batch run: ``reports`` (FileReports or their dicts, in order) with
+    curve samples for the channels that had problems (``samples=True``: inputs re-read and
+    cleaned in memory with ``options``, a CleanOptions; or ``presamples``, the table of
+    :func:`pipeline.plotdata.samples_for_files` taken before an ``--in-place`` run), written
+    atomically to ``dst`` (missing folders are made; an existing report is replaced).
+    The page lists ``options`` as the options used (none when ``options`` is None)."""
+    from . import plotdata
+    from .options import DEFAULTS
+    dst = check_destination(dst)
+    opts = options if options is not None else DEFAULTS
+    records = records_of(reports)
+    if presamples is not None:
+        plotdata.attach_samples(records, presamples)
+    elif samples:
+        plotdata.add_samples(records, opts, jobs=jobs)
+    if str(dst.parent):
+        try:
+            dst.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RotcleanIOError(f"cannot make the report's folder: {exc.strerror or exc}",
+                                  path=dst) from None
+    shown = ({f.name: getattr(opts, f.name) for f in fields(opts)}
+             if options is not None else None)
+    return write_html(records, dst, options=shown, command=command, wall_time=wall_time,
+                      title=title)
+
+
 def records_of(reports: Iterable) -> list[dict]:
-    """Report objects (``FileReport``) or dicts as the dicts the page embeds."""
-    return [r if isinstance(r, dict) else r.to_dict() for r in reports]
+    """Report objects (``FileReport``) or dicts as the dicts the page embeds (dicts are
+    copied one level deep, so adding samples leaves the caller's records alone)."""
+    out = []
+    for r in reports:
+        if isinstance(r, dict):
+            if isinstance(r.get("channels"), list):
+                r = {**r, "channels": [dict(c) if isinstance(c, dict) else c
+                                       for c in r["channels"]]}
+        else:
+            r = r.to_dict()
+        out.append(r)
+    return out
 
