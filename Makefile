@@ -50,7 +50,7 @@ demo: $(VENV)/.installed
 	$(VENV)/bin/rotclean inspect samples/usd/AnimatedTriangle/AnimatedTriangle.usdz
 	$(VENV)/bin/rotclean clean samples/usd/AnimatedTriangle/AnimatedTriangle.usdz -o out/demo/AnimatedTriangle.usdz
 	$(PY) samples/synth_gltf.py out/demo/synth
-	$(VENV)/bin/rotclean clean out/demo/synth -o out/demo/clean
+	$(VENV)/bin/rotclean clean out/demo/synth -o out/demo/clean --report out/demo/report.html
 	$(VENV)/bin/rotclean check out/demo/AnimatedTriangle.usdz out/demo/clean
 
 test: $(STAMP) node_modules/.installed $(BSTAMP)
