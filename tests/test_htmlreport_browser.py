@@ -51,7 +51,12 @@ def report(tmp_path_factory):
     records = plotdata.add_samples([r.to_dict() for r in reps], opts, jobs=1)
     page = tmp / "report.html"
     htmlreport.write_html(records, page, options=dict(opts.__dict__), command="clean")
-    return {"records": records, "page": page, "tmp": tmp, "hostile": str(hostile)}
+    # a big report of the same records under other names (more rows than one page draws)
+    many = [{**r, "input": f"{r['input']}.{k}"} for k in range(12) for r in records]
+    big = tmp / "big.html"
+    htmlreport.write_html(many, big)
+    return {"records": records, "page": page, "tmp": tmp, "hostile": str(hostile),
+            "big": big, "many": many}
 
 
 def _drive(report, **plan) -> dict:
@@ -79,7 +84,7 @@ def test_report_in_chromium(report):
     search = "blender"
     code = "euler_jumps"
     out = _drive(report, search=search, code=code, status="error", sortCol="code:sign_flips",
-                 plotInput=plot_input[-40:], errorInput="evil<")
+                 plotInput=plot_input[-40:], errorInput="evil<", bigReport=str(report["big"]))
     assert out["errors"] == [] and out["requests"] == []
     assert out["title"] == "rotclean report"
 
@@ -156,6 +161,14 @@ def test_report_in_chromium(report):
     assert p["before"] >= 4 and p["after"] >= 4          # 4 components (+ speed) each
     assert p["flipMarks"] >= 2 * rec["channels"][0]["sign_flips"]   # both panels
     assert "1 sign flip" in p["label"] and p["width"] >= 400
+
+    # a big table: 150 rows first, more on scrolling, End reaches the last record
+    many = report["many"]
+    assert len(many) > 300 and out["big"]["initial"] == 150
+    assert 150 < out["big"]["afterScroll"] < len(many)
+    assert out["big"]["afterEnd"] == len(many)
+    assert out["big"]["focusedLast"] == str(len(many) - 1)
+    assert out["big"]["openedTitle"] == many[-1]["input"]
 
     png = Path(report["tmp"] / "shot.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and out["screenshotBytes"] == len(png) > 30_000

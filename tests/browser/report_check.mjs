@@ -109,6 +109,27 @@ try {
   out.channelTargets = await page.$$eval("#details .chan", (cs) => cs.map((c) => c.dataset.target));
   await page.screenshot({ path: plan.screenshot });
   out.screenshotBytes = statSync(plan.screenshot).size;
+
+  // a big report: rows are drawn a page at a time, on scroll and on keyboard moves
+  if (plan.bigReport) {
+    const big = await b.context.newPage();
+    big.on("pageerror", (e) => out.errors.push(`pageerror: ${e}`));
+    await big.goto(pathToFileURL(resolve(plan.bigReport)).href);
+    await big.waitForSelector("html[data-ready='1']");
+    const count = () => big.locator("#file-table tbody tr").count();
+    out.big = { initial: await count() };
+    await big.locator(".table-wrap").evaluate((w) => { w.scrollTop = w.scrollHeight; });
+    await big.waitForFunction((n) => document.querySelectorAll("#file-table tbody tr").length > n, out.big.initial);
+    out.big.afterScroll = await count();
+    await big.locator('#file-table tbody tr td[data-col="path"]').first().click();
+    await big.keyboard.press("Escape");
+    await big.keyboard.press("End");
+    out.big.afterEnd = await count();
+    out.big.focusedLast = await big.evaluate(() => document.activeElement.dataset.index);
+    await big.keyboard.press("Enter");
+    out.big.openedTitle = await big.locator("#details-title").textContent();
+    await big.close();
+  }
   out.requests = b.requests;
 } catch (e) {
   out.exception = String(e && e.stack || e);
