@@ -113,7 +113,9 @@ def test_report_in_chromium(report):
     for row, rec in zip(rows, records):
         assert (row["status_key"] == "error") == (rec["status"] == "error")
         assert row["channels"] == str(len(rec["channels"]))
-        assert row["error"] == (rec["error"] or "")
+        # the error without the leading "path: " (the row names the file)
+        assert row["error"] == (rec["error"] or "").removeprefix(rec["input"] + ": ")
+        assert (row["error"] != "") == (rec["status"] == "error")
         counts = _counts(rec)
         for c in codes:
             assert row[f"code:{c}"] == str(counts[c]), (rec["input"], c)

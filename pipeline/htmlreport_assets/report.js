@@ -207,7 +207,11 @@
         get: function (x) { return (x.r.summary || {}).channels_changed || 0; }},
       {key: "elapsed", label: "Time", num: true, get: function (x) { return x.r.elapsed || 0; },
         text: function (x) { return fmtTime(x.r.elapsed || 0); }},
-      {key: "error", label: "Error", cls: "err", get: function (x) { return x.r.error || ""; }}
+      // the row names the file already: its error is shown without the leading "path: "
+      {key: "error", label: "Error", cls: "err", get: function (x) {
+        var e = x.r.error || "", p = (x.r.input || "") + ": ";
+        return e.indexOf(p) === 0 ? e.slice(p.length) : e;
+      }}
     );
   }
 
@@ -659,6 +663,9 @@
     var note = s.keys[0] > s.points[0] || s.keys[1] > s.points[1] ?
       "keys " + s.keys[0] + " \u2192 " + s.keys[1] + " (" + s.points[0] + " / " + s.points[1] + " shown)" :
       "keys " + s.keys[0] + " \u2192 " + s.keys[1];
+    var nf = (s.flips || []).length, nj = (s.jumps || []).length;
+    if (nf < nFlips) note += "; first " + nf + " of " + nFlips + " flips marked";
+    if (nj < nJumps) note += "; first " + nj + " of " + nJumps + " jumps marked";
     svg.appendChild(text(W - R, y2 - 5, note, {"text-anchor": "end", "font-size": 10, fill: "#555"}));
     return svg;
   }
