@@ -73,7 +73,8 @@ def make_records(n_files: int, seed: int = 17) -> list[dict]:
                                    f"{i % 9} has 4 elements, expected {i % 9 + 5} (one per key)")
             records.append(rep.to_dict())
             continue
-        n_ch = int(rng.choice([1, 2, 4, 6, 8, 12, 20, 40], p=[.15, .15, .2, .15, .15, .1, .07, .03]))
+        n_ch = int(rng.choice([1, 2, 4, 6, 8, 12, 20, 40],
+                              p=[.15, .15, .2, .15, .15, .1, .07, .03]))
         rep = FileReport(input=path, output=path.replace("/shots/", "/clean/"), format="gltf")
         pairs = []
         t0 = time.perf_counter()
@@ -85,7 +86,7 @@ def make_records(n_files: int, seed: int = 17) -> list[dict]:
         rep.elapsed = time.perf_counter() - t0 + float(rng.uniform(0.005, 0.05))
         rec = rep.to_dict()
         for c, (before, after) in zip(rec["channels"], pairs):
-            if plotdata._wants_plot(c):
+            if plotdata.wants_plot(c):
                 c["samples"] = plotdata.channel_samples(before, after)
         records.append(rec)
     return records

@@ -4,8 +4,9 @@ per-file details with lazily drawn SVG before/after plots.
 The page embeds the records exactly as ``--json`` prints them (one ``FileReport.to_dict()``
 per line; ``check`` adds ``passed``) and, beside them, the ``samples`` of
 :mod:`pipeline.plotdata` that the channels with problems may carry (one line per record,
-parsed only when that file is opened); its script renders everything from them: one source of truth, no network (CSS and JS are inlined from the
-package data files ``pipeline/htmlreport_assets/report.css`` / ``report.js``).
+parsed only when that file is opened); its script renders everything from them: one
+source of truth, no network (CSS and JS are inlined from the package data files
+``pipeline/htmlreport_assets/report.css`` / ``report.js``).
 
 Embedding is safe for any path or message: the JSON lines sit in a
 ``<script type="application/x-ndjson">`` element with ``<``, ``>`` and ``&`` written as JSON

@@ -34,8 +34,8 @@ import numpy as np
 from .model import RotationChannel
 from .plot import angular_speed, jump_times
 
-__all__ = ["channel_samples", "add_samples", "samples_for_files", "attach_samples", "decode", "MAX_POINTS", "MAX_MARKS",
-           "SAMPLES_VERSION"]
+__all__ = ["channel_samples", "add_samples", "samples_for_files", "attach_samples",
+           "wants_plot", "decode", "MAX_POINTS", "MAX_MARKS", "SAMPLES_VERSION"]
 
 #: most points of one series (curve keys or speed buckets)
 MAX_POINTS = 96
@@ -153,7 +153,7 @@ def channel_samples(before: RotationChannel, after: RotationChannel, *,
 PLOTTED_CODES = ("sign_flips", "euler_jumps", "non_unit", "ambiguous_180", "precision_loss")
 
 
-def _wants_plot(ch: dict) -> bool:
+def wants_plot(ch: dict) -> bool:
     return (ch.get("keys_in") or 0) > 1 and any(
         (p.get("count") or 0) > 0 and p.get("code") in PLOTTED_CODES
         for p in ch.get("problems") or [])
@@ -175,7 +175,7 @@ def _file_samples(path: str, options, targets: tuple[str, ...] | None,
             if ch.target in out:
                 continue
             if wanted is None:
-                if not _wants_plot(inspect_channel(ch).to_dict()):
+                if not wants_plot(inspect_channel(ch).to_dict()):
                     continue
             elif ch.target not in wanted:
                 continue
@@ -206,7 +206,7 @@ def attach_samples(records: Iterable[dict], table: dict[str, dict[str, dict]]) -
     for rec in records:
         found = table.get(rec.get("input")) or {}
         for c in rec.get("channels") or []:
-            if _wants_plot(c) and c.get("target") in found:
+            if wants_plot(c) and c.get("target") in found:
                 c["samples"] = found[c["target"]]
     return records
 
@@ -228,7 +228,7 @@ def add_samples(records: Iterable[dict], options=None, *, jobs: int | None = 1,
     for i, rec in enumerate(records):
         if rec.get("status") != "ok":
             continue
-        chans = [c for c in rec.get("channels") or [] if _wants_plot(c)]
+        chans = [c for c in rec.get("channels") or [] if wants_plot(c)]
         if chans:
             todo.append((i, chans))
     items = [(records[i]["input"], opts, tuple(c["target"] for c in chans), max_points)

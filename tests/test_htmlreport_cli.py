@@ -25,7 +25,8 @@ def test_clean_report_embeds_the_json_lines_and_the_flip_curve(tmp_path):
     res = run(*args, "--report", page)
     assert res.exit_code == plain.exit_code == 0, res.stderr
     recs = json_lines(res.stdout)
-    assert recs == [{**r, "elapsed": recs[i]["elapsed"]} for i, r in enumerate(json_lines(plain.stdout))]
+    before = json_lines(plain.stdout)
+    assert recs == [{**r, "elapsed": recs[i]["elapsed"]} for i, r in enumerate(before)]
     assert _no_samples_anywhere(recs)                   # --json is unchanged by --report
     assert f"rotclean: report: {page}" in res.stderr
     html = page.read_text()
