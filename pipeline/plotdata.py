@@ -21,9 +21,8 @@ At most :data:`MAX_POINTS` points per series: curves keep a uniform subset of th
 the keys either side of every marked flip/jump; the speed keeps the largest value of each of
 ``MAX_POINTS`` consecutive buckets, so a spike is never decimated away. ``flips`` are the
 times of keys that arrive through a sign flip (negative dot), ``ambiguous`` through a ~180
-degree step (the diagnostics' definitions), ``jumps`` those of Euler keys whose step the
-cleaned curve shortens (at most :data:`MAX_MARKS` each; the counts are in the
-channel's record).
+degree step, ``jumps`` those of Euler keys whose step ``unroll_euler`` changes (the
+diagnostics' own definitions, so the marks match the counts; at most :data:`MAX_MARKS` each).
 """
 from __future__ import annotations
 
@@ -32,7 +31,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from .model import RotationChannel
-from .plot import angular_speed, jump_times
+from .plot import angular_speed
 
 __all__ = ["channel_samples", "add_samples", "samples_for_files", "attach_samples",
            "wants_plot", "decode", "MAX_POINTS", "MAX_MARKS", "SAMPLES_VERSION"]
@@ -108,6 +107,15 @@ def _quat_marks(ch: RotationChannel) -> tuple[np.ndarray, np.ndarray]:
             ch.times[core.find_ambiguous_180(ch.values)])
 
 
+def _jump_marks(ch: RotationChannel) -> np.ndarray:
+    """Times of the Euler keys whose step ``unroll_euler`` changes (``core.find_euler_jumps``,
+    the definition the ``euler_jumps`` count uses)."""
+    if ch.is_quat or ch.num_keys < 2 or not np.isfinite(ch.values).all():
+        return np.empty(0)
+    from . import core
+    return ch.times[core.find_euler_jumps(ch.values, ch.order)]
+
+
 def _values(ch: RotationChannel) -> tuple[np.ndarray, float]:
     if ch.is_quat:
         return np.asarray(ch.values, dtype=np.float64), QSCALE
@@ -129,7 +137,7 @@ def channel_samples(before: RotationChannel, after: RotationChannel, *,
     """The compact ``samples`` record of one channel, before and after cleaning (see the
     module docstring for the layout)."""
     flips, ambiguous = _quat_marks(before)
-    jumps = jump_times(before, after)
+    jumps = _jump_marks(before)
     marks = np.sort(np.concatenate([flips, jumps, ambiguous]))
     quat = before.is_quat
     b = _curve(before, marks, max_points)

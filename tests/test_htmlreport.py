@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pipeline import htmlreport, plotdata
-from pipeline.core import find_ambiguous_180, find_sign_flips
+from pipeline.core import find_ambiguous_180, find_euler_jumps, find_sign_flips
 from pipeline.errors import InputError, RotcleanIOError
 from pipeline.model import RotationChannel
 
@@ -178,6 +178,7 @@ def test_euler_samples_are_degrees_and_mark_jumps():
     assert s["kind"] == "euler" and s["labels"] == ["z"] and s["unit"] == "deg"
     assert np.allclose(plotdata.decode(s["before"]["v"][0], s["vscale"]), deg, atol=0.05)
     assert s["jumps"] == pytest.approx([t[3]])
+    assert s["jumps"] == pytest.approx(t[find_euler_jumps(before.values, "z")].tolist())
 
 
 def test_add_samples_only_on_channels_with_problems(tmp_path):

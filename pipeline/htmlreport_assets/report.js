@@ -666,7 +666,7 @@
     var nf = (s.flips || []).length, nj = (s.jumps || []).length;
     if (nf < nFlips) note += "; first " + nf + " of " + nFlips + " flips marked";
     if (nj < nJumps) note += "; first " + nj + " of " + nJumps + " jumps marked";
-    svg.appendChild(text(W - R, y2 - 5, note, {"text-anchor": "end", "font-size": 10, fill: "#555"}));
+    svg.appendChild(text(L, y2 + H2 + 26, note, {"font-size": 10, fill: "#555"}));
     return svg;
   }
 
