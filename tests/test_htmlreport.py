@@ -13,6 +13,8 @@ from pipeline.core import find_ambiguous_180, find_euler_jumps, find_sign_flips
 from pipeline.errors import InputError, RotcleanIOError
 from pipeline.model import RotationChannel
 
+from helpers.htmlreport import embedded_meta, embedded_records, embedded_samples
+
 HOSTILE = "a</script><script>alert(1)</script><!--&\u2028é.gltf"
 
 
@@ -24,13 +26,6 @@ def _record(path="x.gltf", status="ok", error=None, channels=()):
             "warnings": [], "channels": list(channels)}
 
 
-def embedded_records(page: str) -> list[dict]:
-    m = re.search(r'<script type="application/x-ndjson" id="rotclean-records">\n(.*?)\n</script>',
-                  page, re.S)
-    assert m, "no embedded records"
-    return [json.loads(line) for line in m.group(1).split("\n") if line.strip()]
-
-
 def test_page_embeds_the_records_and_a_path_cannot_end_the_script():
     recs = [_record(HOSTILE, "error", f"{HOSTILE}: not glTF"), _record("b.gltf")]
     page = htmlreport.render_html(recs, options={"resample": None}, title="T <b>&",
@@ -40,13 +35,8 @@ def test_page_embeds_the_records_and_a_path_cannot_end_the_script():
     assert page.count("<script") == 4 and page.count("</script>") == 4
     assert "<!--" not in page and "\u2028" not in page
     assert "<title>T &lt;b&gt;&amp;</title>" in page
-    meta = json.loads(re.search(r'id="rotclean-meta">(.*?)</script>', page).group(1))
+    meta = embedded_meta(page)
     assert meta["options"] == {"resample": None} and meta["command"] == "check"
-
-
-def embedded_samples(page: str) -> list[dict]:
-    m = re.search(r'id="rotclean-samples">\n(.*?)\n</script>', page, re.S)
-    return [json.loads(line) for line in m.group(1).split("\n")]
 
 
 def test_curve_samples_sit_beside_the_records_as_json_prints_them():
@@ -182,7 +172,7 @@ def test_euler_samples_are_degrees_and_mark_jumps():
 
 
 def test_add_samples_only_on_channels_with_problems(tmp_path):
-    from cli_helpers import USD_FLIP, GLTF_CLEAN, GLTF_INVALID
+    from helpers.cli import USD_FLIP, GLTF_CLEAN, GLTF_INVALID
     from pipeline import batch
     reps = batch.run_inspect([USD_FLIP, GLTF_CLEAN, GLTF_INVALID], jobs=1)
     recs = [r.to_dict() for r in reps]

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import ROOT, SAMPLES
+from helpers import ROOT, SAMPLES
 from pipeline import batch, htmlreport, plotdata
 from pipeline.options import CleanOptions
 

@@ -2,11 +2,10 @@
 --json prints (curve samples beside them), and --json itself is unchanged."""
 from __future__ import annotations
 
-import json
 import shutil
 
-from cli_helpers import GLTF_CLEAN, GLTF_INVALID, USD_FLIP, json_lines, run
-from test_htmlreport import embedded_records, embedded_samples
+from helpers.cli import GLTF_CLEAN, GLTF_INVALID, USD_FLIP, json_lines, run
+from helpers.htmlreport import embedded_meta, embedded_records, embedded_samples
 
 
 def _no_samples_anywhere(obj) -> bool:
@@ -34,7 +33,7 @@ def test_clean_report_embeds_the_json_lines_and_the_flip_curve(tmp_path):
     samples = embedded_samples(html)
     assert list(samples[0]) == ["0"] and samples[0]["0"]["flips"] == [1.0]
     assert samples[1] == {}
-    meta = json.loads(html.split('id="rotclean-meta">', 1)[1].split("</script>", 1)[0])
+    meta = embedded_meta(html)
     assert meta["command"] == "clean" and meta["options"]["fix_flips"] is True
 
 
