@@ -24,3 +24,6 @@ def test_wheel_installs_only_the_pipeline_package(tmp_path):
     assert tops == {"pipeline"}, tops
     assert "rotclean = pipeline.cli:main" in eps.decode()
     assert "pipeline/cli.py" in names and "pipeline/io/gltf/reader.py" in names
+    # the HTML report's script and style are package data (pipeline/htmlreport.py reads them)
+    assert {"pipeline/htmlreport_assets/report.js",
+            "pipeline/htmlreport_assets/report.css"} <= set(names)
