@@ -3,9 +3,12 @@
 (.ci/run installs both)."""
 from __future__ import annotations
 
+import functools
+import http.server
 import json
 import shutil
 import subprocess
+import threading
 from pathlib import Path
 
 import pytest
@@ -73,18 +76,34 @@ def _drive(report, **plan) -> dict:
     return out
 
 
-def _by_path(rows):
-    return {r["path"]: r for r in rows}
+class _QuietHandler(http.server.SimpleHTTPRequestHandler):
+    def log_message(self, *args):
+        pass
 
 
-def test_report_in_chromium(report):
+@pytest.fixture
+def http_root(report):
+    """A loopback HTTP server for the report's folder (stopped after the test)."""
+    handler = functools.partial(_QuietHandler, directory=str(report["tmp"]))
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield f"http://127.0.0.1:{server.server_address[1]}"
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+def test_report_in_chromium(report, http_root):
     records = report["records"]
     assert any(r["status"] == "error" and r["input"] == report["hostile"] for r in records)
     plot_input = next(r["input"] for r in records if r["input"].endswith(USD_FLIP))
     search = "blender"
     code = "euler_jumps"
     out = _drive(report, search=search, code=code, status="error", sortCol="code:sign_flips",
-                 plotInput=plot_input[-40:], errorInput="evil<", bigReport=str(report["big"]))
+                 plotInput=plot_input[-40:], errorInput="evil<", bigReport=str(report["big"]),
+                 httpUrl=f"{http_root}/{report['page'].name}")
     assert out["errors"] == [] and out["requests"] == []
     assert out["title"] == "rotclean report"
 
@@ -171,6 +190,9 @@ def test_report_in_chromium(report):
     assert out["big"]["afterEnd"] == len(many)
     assert out["big"]["focusedLast"] == str(len(many) - 1)
     assert out["big"]["openedTitle"] == many[-1]["input"]
+
+    # served over HTTP it is the same page
+    assert out["http"] == {"status": 200, "rows": len(records)}
 
     png = Path(report["tmp"] / "shot.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and out["screenshotBytes"] == len(png) > 30_000

@@ -9,8 +9,9 @@ export const ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-q
   "--no-first-run", "--disable-background-networking", "--disable-component-update",
   "--disable-sync"];
 
-/** A persistent context in a fresh user-data-dir; returns {context, close}. */
-export async function launch({ width = 1280, height = 800 } = {}) {
+/** A persistent context in a fresh user-data-dir; returns {context, requests, close}.
+ *  Requests to anything but file:, data: and the origins in `allow` are refused and listed. */
+export async function launch({ width = 1280, height = 800, allow = [] } = {}) {
   if (!existsSync(CHROMIUM)) {
     throw new Error(`chromium not found at ${CHROMIUM}: apt-get install -y chromium`);
   }
@@ -23,7 +24,8 @@ export async function launch({ width = 1280, height = 800 } = {}) {
   const requests = [];
   await context.route("**/*", (route) => {
     const url = route.request().url();
-    if (url.startsWith("file:") || url.startsWith("data:")) return route.continue();
+    if (url.startsWith("file:") || url.startsWith("data:") ||
+        allow.some((o) => url.startsWith(o + "/"))) return route.continue();
     requests.push(url);
     return route.abort();
   });

@@ -9,7 +9,8 @@ import { launch } from "./launch.mjs";
 
 const plan = JSON.parse(readFileSync(process.argv[2], "utf8"));
 const out = { errors: [], steps: {} };
-const b = await launch({ width: 1280, height: 800 });
+const b = await launch({ width: 1280, height: 800,
+  allow: plan.httpUrl ? [new URL(plan.httpUrl).origin] : [] });
 
 async function rows(page) {
   return page.$$eval("#file-table tbody tr", (trs) => trs.map((tr) => {
@@ -129,6 +130,16 @@ try {
     await big.keyboard.press("Enter");
     out.big.openedTitle = await big.locator("#details-title").textContent();
     await big.close();
+  }
+  // the same page served over HTTP (a loopback server of the test) works alike
+  if (plan.httpUrl) {
+    const web = await b.context.newPage();
+    web.on("console", (m) => { if (m.type() === "error") out.errors.push(`http console: ${m.text()}`); });
+    web.on("pageerror", (e) => out.errors.push(`http pageerror: ${e}`));
+    const resp = await web.goto(plan.httpUrl);
+    await web.waitForSelector("html[data-ready='1']");
+    out.http = { status: resp.status(), rows: await web.locator("#file-table tbody tr").count() };
+    await web.close();
   }
   out.requests = b.requests;
 } catch (e) {
