@@ -157,7 +157,8 @@
           el("td", {text: v === null ? "default" : String(v)})]));
       });
       opts = el("div", {id: "options"}, [el("table", {cls: "mini"}, [
-        el("caption", {text: "Options used" + (meta.command ? " (" + meta.command + ")" : ""),
+        el("caption", {text: meta.command === "check" ? "Clean options (of the \u2018after\u2019 curves)" :
+          "Options used" + (meta.command ? " (" + meta.command + ")" : ""),
           style: "text-align:left;font-weight:600"}), ob])]);
     } else {
       opts = el("div", {id: "options"}, [el("p", {cls: "note",
