@@ -6,6 +6,7 @@ from __future__ import annotations
 import functools
 import http.server
 import json
+import os
 import shutil
 import subprocess
 import threading
@@ -18,7 +19,7 @@ from pipeline import batch, htmlreport, plotdata
 from pipeline.options import CleanOptions
 
 CHECK_SCRIPT = ROOT / "tests" / "browser" / "report_check.mjs"
-CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM = Path(os.environ.get("ROTCLEAN_CHROMIUM", "/usr/bin/chromium"))   # as launch.mjs
 USD_FLIP = "AnimatedTriangle.usdz"
 CODE_KEYS = ("sign_flips", "euler_jumps", "non_unit", "ambiguous_180", "unsupported",
              "precision_loss", "zero_quat", "nan", "non_increasing_times")
