@@ -21,3 +21,7 @@ from .diagnostics import (  # noqa: F401
     find_non_increasing_times, find_euler_jumps, diagnose_quats, diagnose_euler,
 )
 from .problems import Problem  # noqa: F401
+from .euler_auto import (  # noqa: F401
+    EULER_FILTER_MODES, euler_filter_mode, classify_euler_steps, unroll_euler_auto,
+    filter_euler, in_principal_range, played_turn_steps, densify_euler,
+)
