@@ -12,12 +12,16 @@ What cleaning does, in order:
    shortest-path rule (each key in the hemisphere of the previous one). Steps of about 180°
    (|dot| < 1e-6) are *ambiguous*: they are reported and the sign relation across them is
    kept as authored, never guessed. CUBICSPLINE tangents are negated with their value.
-3. Euler: ``core.unroll_euler`` with the channel's own order (360° unwraps and the
-   alternate solution), so every sample is the same rotation and the curve is continuous.
+3. Euler: the Euler filter in ``options.euler_filter`` mode with the channel's own order:
+   ``always`` is ``core.unroll_euler`` (360° unwraps and the alternate solution, every step
+   the shortest); ``auto`` (default) unrolls only representation artefacts and keeps authored
+   turns (``core.unroll_euler_auto``); ``off`` keeps every angle. Every sample stays the same
+   rotation.
 4. Resample (optional) on a uniform grid from the first to the last key through the
    quaternion form: slerp or C1 spherical Bézier for LINEAR channels, the glTF Hermite curve
    for CUBICSPLINE, hold for STEP (unless ``step="interpolate"``). Euler channels are written
-   back as Euler of the same order, each sample the triple closest to the original curve.
+   back as Euler of the same order, each sample the triple closest to the original curve,
+   and keep every turn they play (see ``_resample_euler``).
 """
 from __future__ import annotations
 
@@ -73,13 +77,15 @@ def unit_tolerance(ch: RotationChannel) -> float:
     return FLOAT_UNIT_TOL
 
 
-def inspect_channel(ch: RotationChannel) -> ChannelReport:
-    """Problems of ``ch`` as a report (nothing is changed, nothing raised)."""
+def inspect_channel(ch: RotationChannel, euler_filter="auto") -> ChannelReport:
+    """Problems of ``ch`` as a report (nothing is changed, nothing raised); Euler jumps are
+    the steps the Euler filter in mode ``euler_filter`` would change."""
     if ch.is_quat:
         problems = core.diagnose_quats(ch.times, ch.values, ch.target,
                                        non_unit_tol=unit_tolerance(ch))
     else:
-        problems = core.diagnose_euler(ch.times, ch.values, ch.order, ch.target)
+        problems = core.diagnose_euler(ch.times, ch.values, ch.order, ch.target,
+                                       mode=euler_filter)
     return ChannelReport(
         target=ch.target, representation=ch.representation, order=ch.order,
         interpolation=ch.interpolation, keys_in=ch.num_keys, keys_out=ch.num_keys,
@@ -156,9 +162,8 @@ def snap_to_keys(grid: np.ndarray, times: np.ndarray, fps: float) -> np.ndarray:
     return np.where(np.abs(grid - near) <= tol, near, grid)
 
 
-def _resample(ch: RotationChannel, q: np.ndarray, in_t, out_t, opts: CleanOptions,
-              default_fps: float | None):
-    """Sample the (cleaned) quaternion curve on the uniform grid. Returns (times, quats, interp)."""
+def _grid(ch: RotationChannel, opts: CleanOptions, default_fps: float | None) -> np.ndarray:
+    """The uniform resample grid of ``ch`` (first to last key, snapped to key times)."""
     fps = opts.fps or default_fps or ch.meta.get("default_fps") or FALLBACK_FPS
     t = ch.times
     n = (float(t[-1]) - float(t[0])) * float(fps)
@@ -171,6 +176,18 @@ def _resample(ch: RotationChannel, q: np.ndarray, in_t, out_t, opts: CleanOption
         raise ChannelDataError(f"key times near {float(t[-1]):g} s are too coarse in float64 "
                                f"(step {np.spacing(float(t[-1])):g} s) to resample at {fps:g} "
                                f"fps; refused", target=ch.target)
+    return grid
+
+
+def _resample(ch: RotationChannel, q: np.ndarray, in_t, out_t, opts: CleanOptions,
+              default_fps: float | None, *, grid=None, times=None):
+    """Sample the (cleaned) quaternion curve on the uniform grid. Returns (times, quats, interp).
+
+    ``grid`` (default: :func:`_grid`) and ``times`` (the key times of ``q``, default
+    ``ch.times``; Euler channels pass densified keys) may be given."""
+    if grid is None:
+        grid = _grid(ch, opts, default_fps)
+    t = ch.times if times is None else times
     # overflow on degenerate input (keys 5e-324 s apart) is caught by the finiteness check
     # below and reported as one error line, not as numpy RuntimeWarnings on stderr
     with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
@@ -219,7 +236,7 @@ def _check_half_range(ch: RotationChannel, times: np.ndarray, values: np.ndarray
 def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
                   default_fps: float | None = None) -> tuple[RotationChannel, ChannelReport]:
     """Clean one channel. Returns ``(channel, report)``; ``channel is ch`` when nothing changed."""
-    report = inspect_channel(ch)
+    report = inspect_channel(ch, options.euler_filter)
     _raise_on_errors(report)
     if ch.num_keys == 0:
         return ch, report
@@ -249,8 +266,9 @@ def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
         raise ChannelDataError(f"angle {a[huge][0]:g} rad at key {i} is beyond "
                                f"±{MAX_EULER_ANGLE:g} rad (float64 keeps no usable precision "
                                f"for unrolling there); refused", target=ch.target)
-    if options.euler_filter and ch.num_keys > 1:
-        un = core.unroll_euler(a, ch.order)
+    mode = options.euler_filter
+    if mode != "off" and ch.num_keys > 1:
+        un, _ = core.filter_euler(a, ch.order, mode, times=ch.times)
         row_changed = np.any(np.abs(un - a) > 1e-12, axis=1)
         if row_changed.any():
             jumps = _problem(report, EULER_JUMPS)
@@ -259,17 +277,9 @@ def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
     else:
         row_changed = np.zeros(ch.num_keys, dtype=bool)
     if options.resample and ch.num_keys > 1:
-        q = core.fix_sign_flips(core.quat_from_euler(a, ch.order))
-        times, values, interp = _resample(ch, q, None, None, options, default_fps)
-        # each resampled triple is the equivalent closest to the (continuous) original curve
-        if interp == STEP:
-            ref = core.sample_step(ch.times, a, times)
-        else:
-            ref = np.stack([np.interp(times, ch.times, a[:, k]) for k in range(a.shape[1])],
-                           axis=1)
-        e = core.euler_from_quat(values, ch.order, reference=ref)
-        if options.euler_filter:
-            e = core.unroll_euler(e, ch.order)
+        times, e, interp = _resample_euler(ch, a, options, default_fps)
+        if mode != "off":
+            e, _ = core.filter_euler(e, ch.order, mode, times=times)
         report.resampled = options.resample
         report.keys_out = int(times.shape[0])
         report.samples_changed = report.keys_out
@@ -280,3 +290,34 @@ def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
         return ch, report
     _check_half_range(ch, ch.times, a, report)
     return ch.replace(values=_ro(a)), report
+
+
+def _resample_euler(ch: RotationChannel, a: np.ndarray, options: CleanOptions,
+                    default_fps: float | None):
+    """Resample the (filtered) Euler track ``a`` without losing a turn.
+
+    USD plays a rotate op by interpolating its angles linearly, so a step between two keys may
+    be several turns (0 -> 1440 deg), which the shortest quaternion path between the keys
+    drops. Steps the quaternion path does not follow (``core.played_turn_steps``) first get
+    intermediate keys on the linear playback (``core.densify_euler``: parts of at most 90 deg,
+    or the grid points inside the step), then the quaternion curve is sampled as for any
+    channel and each sample written as the triple closest to the linear playback. For a
+    single-axis op a slerp between keys less than 180 deg apart *is* the linear playback, so
+    ``slerp`` reproduces the input's playback at every grid sample exactly (to rounding).
+    """
+    grid = _grid(ch, options, default_fps)
+    kt, ka = ch.times, a
+    if ch.interpolation != STEP or options.step != "hold":
+        steps = core.played_turn_steps(a, ch.order)
+        if steps.any():
+            kt, ka = core.densify_euler(ch.times, a, grid, steps=steps)
+    q = core.fix_sign_flips(core.quat_from_euler(ka, ch.order))
+    times, values, interp = _resample(ch, q, None, None, options, default_fps, grid=grid,
+                                      times=kt)
+    # each resampled triple is the equivalent closest to the (continuous) played curve
+    if interp == STEP:
+        ref = core.sample_step(ch.times, a, times)
+    else:
+        ref = np.stack([np.interp(times, ch.times, a[:, k]) for k in range(a.shape[1])],
+                       axis=1)
+    return times, core.euler_from_quat(values, ch.order, reference=ref), interp

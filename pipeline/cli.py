@@ -19,7 +19,7 @@ import click
 from . import batch
 from .core.problems import COLUMNS
 from .errors import RotcleanError, OptionError
-from .options import CleanOptions, DEFAULTS, RESAMPLE_METHODS, STEP_MODES
+from .options import CleanOptions, DEFAULTS, EULER_FILTER_MODES, RESAMPLE_METHODS, STEP_MODES
 from .report import FileReport, short_target
 
 CONTEXT = dict(help_option_names=["-h", "--help"], max_content_width=100)
@@ -184,9 +184,12 @@ def _clean_option_decls() -> dict:
             "--fix-flips/--no-fix-flips", "fix_flips", default=DEFAULTS.fix_flips,
             show_default=True, help="Fix quaternion sign flips (shortest-path rule)."),
         "euler_filter": click.option(
-            "--euler-filter/--no-euler-filter", "euler_filter", default=DEFAULTS.euler_filter,
-            show_default=True,
-            help="Unroll Euler curves (USD rotate ops) to the nearest equivalent angles."),
+            "--euler-filter", "euler_filter", type=click.Choice(EULER_FILTER_MODES),
+            default=DEFAULTS.euler_filter, show_default=True, is_flag=False,
+            flag_value="always",
+            help="Euler curves (USD rotate ops): auto unrolls wraps (179 -> -179) and keeps "
+                 "authored turns (0 -> 1440 between keys); always unrolls every step to the "
+                 "nearest equivalent angles; off keeps every angle."),
         "normalize": click.option(
             "--normalize/--no-normalize", "normalize", default=DEFAULTS.normalize,
             show_default=True, help="Normalize non-unit quaternion keys."),
@@ -211,8 +214,13 @@ def clean_option_params():
     return [decls[name] for name in CLEAN_OPTION_NAMES]
 
 
+#: ``--no-euler-filter``: the former off switch, an alias of ``--euler-filter off``
+no_euler_filter_opt = click.option("--no-euler-filter", "no_euler_filter", is_flag=True,
+                                   default=False, help="Same as --euler-filter off.")
+
+
 def _clean_options(f):
-    for o in reversed(clean_option_params()):
+    for o in reversed([*clean_option_params(), no_euler_filter_opt]):
         f = o(f)
     return f
 
@@ -221,6 +229,11 @@ def _options_from_params(params: dict) -> CleanOptions:
     """The CleanOptions of a command's parameters; its rules are CleanOptions' own
     (``__post_init__``), so the CLI and the API refuse the same things."""
     kw = {k: params.pop(k) for k in CLEAN_OPTION_NAMES}
+    if params.pop("no_euler_filter", False):
+        if kw["euler_filter"] not in (DEFAULTS.euler_filter, "off"):
+            raise click.UsageError(f"--no-euler-filter contradicts --euler-filter "
+                                   f"{kw['euler_filter']}")
+        kw["euler_filter"] = "off"
     try:
         return CleanOptions(**kw)
     except OptionError as exc:

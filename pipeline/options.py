@@ -6,6 +6,8 @@ from dataclasses import dataclass, fields, replace
 from .errors import OptionError
 
 RESAMPLE_METHODS = ("slerp", "bezier")
+#: Euler filter modes (see ``pipeline.core.euler_auto``); True/False are accepted as always/off
+EULER_FILTER_MODES = ("auto", "always", "off")
 STEP_MODES = ("hold", "interpolate")
 
 
@@ -18,8 +20,11 @@ class CleanOptions:
     fps: float | None = None
     #: fix quaternion sign flips (shortest-path rule).
     fix_flips: bool = True
-    #: unroll Euler curves to the nearest equivalent angles (USD rotate ops).
-    euler_filter: bool = True
+    #: Euler curves (USD rotate ops): "auto" unrolls representation artefacts (wraps such as
+    #: 179 -> -179) and keeps authored turns (0 -> 1440 between two keys); "always" unrolls
+    #: every step to the nearest equivalent angles; "off" keeps every angle. True/False are
+    #: accepted as "always"/"off" and stored as those strings.
+    euler_filter: str = "auto"
     #: normalize non-unit quaternion keys.
     normalize: bool = True
     #: STEP channels under ``resample``: "hold" keeps step semantics, "interpolate" slerps.
@@ -39,6 +44,12 @@ class CleanOptions:
             if not (fps > 0 and fps < 1e6):
                 raise OptionError(f"Expected `fps` to be a positive number below 1e6, got {self.fps!r}")
             object.__setattr__(self, "fps", fps)
+        ef = self.euler_filter
+        if ef is True or ef is False:
+            object.__setattr__(self, "euler_filter", "always" if ef else "off")
+        elif not (isinstance(ef, str) and ef in EULER_FILTER_MODES):
+            raise OptionError(f"Expected `euler_filter` to be one of {EULER_FILTER_MODES} "
+                              f"(or True/False for always/off), got {ef!r}")
         if self.step not in STEP_MODES:
             raise OptionError(f"Expected `step` to be one of {STEP_MODES}, got {self.step!r}")
         if self.resample is None:

@@ -14,6 +14,7 @@ import numpy as np
 
 from . import problems as P
 from .euler import unroll_euler, validate_order
+from .euler_auto import filter_euler
 
 __all__ = ["find_sign_flips", "count_sign_flips", "find_ambiguous_180", "check_quats",
            "find_non_increasing_times", "find_euler_jumps", "diagnose_quats", "diagnose_euler",
@@ -111,8 +112,12 @@ def find_non_increasing_times(times) -> np.ndarray:
 
 
 def find_euler_jumps(angles, order: str, *, degrees: bool = False,
-                     atol: float = 1e-9) -> np.ndarray:
-    """Step indices i that :func:`~pipeline.core.euler.unroll_euler` would change.
+                     atol: float = 1e-9, mode="always", times=None,
+                     return_kept: bool = False):
+    """Step indices i that the Euler filter in ``mode`` would change (default ``"always"``:
+    :func:`~pipeline.core.euler.unroll_euler`; ``"auto"``: :func:`~pipeline.core.euler_auto.
+    unroll_euler_auto`, which needs ``times`` for its neighbour evidence; ``"off"``: none).
+    With ``return_kept`` also the jumps ``auto`` keeps as authored (empty for other modes).
 
     A step is a jump when the unrolled track's step differs from the input's by more than
     ``atol`` (radians, or degrees with ``degrees=True``) in some component: typically a step
@@ -124,11 +129,13 @@ def find_euler_jumps(angles, order: str, *, degrees: bool = False,
     if a.ndim != 2 or a.shape[1] != len(order):
         raise ValueError(f"Expected `angles` of order {order!r} to have shape "
                          f"(N, {len(order)}), got {a.shape}")
+    none = np.zeros(0, dtype=np.int64)
     if a.shape[0] < 2:
-        return np.zeros(0, dtype=np.int64)
-    out = unroll_euler(a, order, degrees=degrees)
+        return (none, none) if return_kept else none
+    out, kept = filter_euler(a, order, mode, times=times, degrees=degrees)
     diff = np.abs(np.diff(out, axis=0) - np.diff(a, axis=0)).max(axis=1)
-    return np.flatnonzero(diff > atol) + 1
+    jumps = np.flatnonzero(diff > atol) + 1
+    return (jumps, kept) if return_kept else jumps
 
 
 # ---------------------------------------------------------------- Problem records
@@ -189,10 +196,13 @@ def diagnose_quats(times, quats, target: str, *, non_unit_tol: float = NON_UNIT_
 
 
 def diagnose_euler(times, angles, order: str, target: str, *,
-                   degrees: bool = False) -> list[P.Problem]:
+                   degrees: bool = False, mode="auto") -> list[P.Problem]:
     """Problems of an Euler track (N, k): ``nan`` (ERROR), ``non_increasing_times`` (ERROR),
-    both not fixable, and ``euler_jumps`` (WARNING, fixable by ``unroll_euler``; only checked
-    when all values are finite)."""
+    both not fixable, then (only checked when all values and times are finite and increasing)
+    ``euler_jumps`` (WARNING, fixable: the steps the Euler filter in ``mode`` changes) and,
+    in mode ``auto``, ``ambiguous_euler_step`` (WARNING, not fixable: steps a shorter
+    equivalent exists for but that are kept as authored, e.g. a deliberate 0 -> 1440 deg
+    turn between two keys)."""
     order = validate_order(order)
     a = np.asarray(angles, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != len(order):
@@ -207,7 +217,11 @@ def diagnose_euler(times, angles, order: str, target: str, *,
     if non_inc.size:
         out.append(_problem(P.NON_INCREASING_TIMES, target, non_inc, times))
     if finite_v.all():
-        jumps = find_euler_jumps(a, order, degrees=degrees)
+        good_t = not nan_t.any() and not non_inc.size
+        jumps, kept = find_euler_jumps(a, order, degrees=degrees, mode=mode,
+                                       times=times if good_t else None, return_kept=True)
         if jumps.size:
             out.append(_problem(P.EULER_JUMPS, target, jumps, times))
+        if kept.size:
+            out.append(_problem(P.AMBIGUOUS_EULER_STEP, target, kept, times))
     return out

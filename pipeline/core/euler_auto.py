@@ -142,8 +142,9 @@ def classify_euler_steps(angles, order: str, *, times=None, degrees: bool = Fals
         alt = _alt_affine(order, half)
         if alt is not None:
             # authored neighbour steps as they appear in the unrolled representation
-            d_prev = _lin_pow(s[:-2], alt[0]) * d[:-2]   # step j-1 in the frame of key j-1
-            d_next = _lin_pow(s[2:], alt[0]) * d[2:]     # step j+1 in the frame of key j+1
+            # (diff index j: key j -> key j+1; its neighbours end at key j / start at key j+1)
+            d_prev = _lin_pow(s[1:-2], alt[0]) * d[:-2]
+            d_next = _lin_pow(s[2:-1], alt[0]) * d[2:]
         else:
             d_prev, d_next = d[:-2], d[2:]
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):

@@ -45,6 +45,9 @@ NON_UNIT = _check("non_unit", WARNING, True, column=True, description=(
     "quaternion keys whose norm is off 1 by more than a tolerance"))
 AMBIGUOUS_180 = _check("ambiguous_180", WARNING, False, column=True, description=(
     "steps of ~180 deg: the shortest path is undefined"))
+AMBIGUOUS_EULER_STEP = _check("ambiguous_euler_step", WARNING, False, column=True, description=(
+    "Euler steps kept as authored although an equivalent triple is shorter (a deliberate turn "
+    "between keys, or a wrap with no evidence; --euler-filter always unrolls them)"))
 UNSUPPORTED = _check("unsupported", WARNING, False, column=True, description=(
     "a rotation rotclean saw but does not handle (spline, clips, matrix...); left unchanged"))
 ZERO_QUAT = _check("zero_quat", ERROR, False, description=(
