@@ -193,11 +193,13 @@ def _clean_streamed(fmt: _io.Format, src: Path, dst, opts: CleanOptions, *,
     return report
 
 
-def inspect(path) -> FileReport:
-    """Report the rotation channels of a file and their problems, changing nothing."""
+def inspect(path, *, euler_filter="auto") -> FileReport:
+    """Report the rotation channels of a file and their problems, changing nothing.
+    Euler jumps are the steps ``clean`` with that ``euler_filter`` mode would change."""
     t0 = time.perf_counter()
+    mode = CleanOptions(euler_filter=euler_filter).euler_filter
     asset = read(path)
-    rows = [inspect_channel(ch) for ch in asset.channels]
+    rows = [inspect_channel(ch, mode) for ch in asset.channels]
     others = []
     for w in asset.warnings:
         if w.code == UNSUPPORTED:
@@ -228,10 +230,10 @@ def unsupported_row(problem) -> ChannelReport:
                          interpolation=interp, keys_in=0, keys_out=0, problems=[problem])
 
 
-def check(path) -> FileReport:
+def check(path, *, euler_filter="auto") -> FileReport:
     """Lint a file: the same report as :func:`inspect`; ``report.needs_fixing()`` says whether
     ``clean`` would change something (or something is an error)."""
-    return inspect(path)
+    return inspect(path, euler_filter=euler_filter)
 
 
 def clean_stage(stage, options: CleanOptions | None = None, **kwargs) -> FileReport:

@@ -27,7 +27,8 @@ Output of ``auto``: with ``G_i`` the composition of ``T_{j-1} T_j^-1`` over the 
 ``j <= i``, key ``i`` becomes ``G_i(T_i(a_i))``: every key is the same rotation as the input,
 steps between artefacts are those of ``always``, and a kept step is the authored step exactly
 (up to the sign of the middle angle when the alternate solution is in use, which plays the same
-rotations). Everything is vectorized (prefix XOR and cumulative sums over the keys).
+rotations); the two keys of a kept step keep their authored first/third split at gimbal lock.
+Everything is vectorized (prefix XOR and cumulative sums over the keys).
 """
 from __future__ import annotations
 
@@ -202,6 +203,9 @@ def unroll_euler_auto(angles, order: str, *, times=None, degrees: bool = False,
         exact = _lin_pow(s_tot, lin) * a + b_tot
         via_u = _lin_pow(sg, lin) * u + bg
         at_lock = np.any(np.abs(r) > 1e-12 * half, axis=1)
+        # both keys of a kept step keep their authored split, so the step plays as authored
+        at_lock[kept_idx] = False
+        at_lock[kept_idx - 1] = False
         out = np.where(at_lock[:, None], via_u, exact)
     if return_kept:
         return out, kept_idx
