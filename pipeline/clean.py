@@ -278,8 +278,6 @@ def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
         row_changed = np.zeros(ch.num_keys, dtype=bool)
     if options.resample and ch.num_keys > 1:
         times, e, interp = _resample_euler(ch, a, options, default_fps)
-        if mode != "off":
-            e, _ = core.filter_euler(e, ch.order, mode, times=times)
         report.resampled = options.resample
         report.keys_out = int(times.shape[0])
         report.samples_changed = report.keys_out
@@ -304,13 +302,15 @@ def _resample_euler(ch: RotationChannel, a: np.ndarray, options: CleanOptions,
     channel and each sample written as the triple closest to the linear playback. For a
     single-axis op a slerp between keys less than 180 deg apart *is* the linear playback, so
     ``slerp`` reproduces the input's playback at every grid sample exactly (to rounding).
+    Densifying rather than interpolating angles keeps the quaternion curve's shape (slerp,
+    Bezier) wherever keys are less than a half turn apart, i.e. resampling of dense curves is
+    as before.
     """
     grid = _grid(ch, options, default_fps)
     kt, ka = ch.times, a
-    if ch.interpolation != STEP or options.step != "hold":
-        steps = core.played_turn_steps(a, ch.order)
-        if steps.any():
-            kt, ka = core.densify_euler(ch.times, a, grid, steps=steps)
+    steps = core.played_turn_steps(a, ch.order)
+    if steps.any() and (ch.interpolation != STEP or options.step != "hold"):
+        kt, ka = core.densify_euler(ch.times, a, grid, steps=steps)
     q = core.fix_sign_flips(core.quat_from_euler(ka, ch.order))
     times, values, interp = _resample(ch, q, None, None, options, default_fps, grid=grid,
                                       times=kt)
@@ -320,4 +320,12 @@ def _resample_euler(ch: RotationChannel, a: np.ndarray, options: CleanOptions,
     else:
         ref = np.stack([np.interp(times, ch.times, a[:, k]) for k in range(a.shape[1])],
                        axis=1)
-    return times, core.euler_from_quat(values, ch.order, reference=ref), interp
+    e = core.euler_from_quat(values, ch.order, reference=ref)
+    # a decode near gimbal lock may pick the other solution: unroll the grid like the keys,
+    # except inside the key steps that play a turn (always: everywhere; off: nowhere)
+    mode = options.euler_filter
+    if mode == "always":
+        e = core.unroll_euler(e, ch.order)
+    elif mode == "auto" and times.size > 1:
+        e = core.unroll_euler_keeping(e, ch.order, core.grid_steps_in(ch.times, steps, times))
+    return times, e, interp

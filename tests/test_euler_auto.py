@@ -304,3 +304,65 @@ def test_densify_uses_grid_points_when_the_grid_is_coarse():
     np.testing.assert_allclose(np.degrees(ka[:, 0]), [0, 360, 720, 1080, 1440])
     kt, ka = densify_euler(t, a, steps=np.array([True]))
     assert kt.size == 17 and np.allclose(np.diff(np.degrees(ka[:, 0])), 90.0)
+
+
+# ----------------------------------------------------------------------------- resampling
+
+@settings(max_examples=120)
+@given(rows=_track(wide, 1), gaps=st.lists(st.integers(1, 40), min_size=24, max_size=24),
+       fps=st.sampled_from([None, 0.3, 5.0, 24.0]), mode=st.sampled_from(["off", "auto"]),
+       axis=st.sampled_from("xyz"))
+def test_slerp_resample_of_a_single_axis_op_is_its_linear_playback(rows, gaps, fps, mode, axis):
+    """At every grid sample the written angle is the linear interpolation of the (filtered)
+    keys, i.e. what USD plays: no turn is lost, however many turns a step has."""
+    a = R(np.array(rows))
+    t = np.r_[0.0, np.cumsum(gaps)][:a.shape[0]] / 24.0
+    ch = RotationChannel(f"</A.xformOp:rotate{axis.upper()}>", t, a, representation=EULER,
+                         order=axis, meta={"default_fps": 24.0})
+    new, rep = clean_channel(ch, CleanOptions(resample="slerp", fps=fps, euler_filter=mode))
+    keys, _ = filter_euler(a, axis, mode, times=t)
+    want = np.interp(new.times, t, keys[:, 0])
+    np.testing.assert_allclose(new.values[:, 0], want, rtol=0, atol=1e-9 * max(1.0, np.abs(a).max()))
+    assert rep.keys_out == new.times.size
+
+
+@settings(max_examples=80)
+@given(start=st.tuples(principal, st.floats(-80.0, 80.0), principal),
+       moves=st.lists(st.tuples(st.integers(0, 2), wide), min_size=1, max_size=8),
+       order=st.sampled_from(("xyz", "zyx", "yxz", "XYZ", "ZXY")),
+       fps=st.sampled_from([None, 1.0, 6.0]), mode=st.sampled_from(["off", "auto"]))
+def test_slerp_resample_of_one_component_at_a_time_is_usd_playback(start, moves, order, fps,
+                                                                    mode):
+    """A step that moves one angle of a three-axis op is a geodesic (a one-parameter subgroup
+    times a constant), so USD's linear playback of it is a slerp however many turns it makes:
+    the slerp resample must reproduce it at every grid sample, turns included."""
+    rows = [np.array(start, float)]
+    for comp, amount in moves:
+        nxt = rows[-1].copy()
+        nxt[comp] += amount
+        rows.append(nxt)
+    a = R(np.array(rows))
+    a[:, 1] = np.clip(a[:, 1], -R(80.0), R(80.0))          # stay away from gimbal lock
+    t = np.arange(a.shape[0]) * 0.5
+    ch = RotationChannel("</A.xformOp:rotateXYZ>", t, a, representation=EULER, order=order,
+                         meta={"default_fps": 24.0})
+    new, _ = clean_channel(ch, CleanOptions(resample="slerp", fps=fps, euler_filter=mode))
+    keys, _ = filter_euler(a, order, mode, times=t)
+    play = np.stack([np.interp(new.times, t, keys[:, k]) for k in range(3)], axis=1)
+    assert_same_rotation(core.quat_from_euler(new.values, order),
+                         core.quat_from_euler(play, order), atol=1e-7)
+    np.testing.assert_allclose(new.values, play, rtol=0, atol=1e-7 * max(1.0, np.abs(a).max()))
+
+
+def test_unroll_keeping_and_grid_steps_in():
+    a = R(np.array([[0.0], [1440.0], [1450.0], [1100.0]]))
+    out = core.unroll_euler_keeping(a, "z", [True, False, False])
+    np.testing.assert_allclose(np.degrees(out[:, 0]), [0, 1440, 1450, 1460])
+    np.testing.assert_allclose(np.degrees(core.unroll_euler_keeping(a, "z", [False] * 3)[:, 0]),
+                               [0, 0, 10, 20], atol=1e-9)
+    t = np.array([0.0, 1.0, 2.0, 3.0])
+    steps = np.array([False, True, False])
+    assert core.grid_steps_in(t, steps, np.arange(0.0, 3.1, 0.5)).tolist() == \
+        [False, False, True, True, False, False]
+    assert core.grid_steps_in(t, steps, np.array([0.0, 1.5, 3.0])).tolist() == [True, True]
+    assert core.grid_steps_in(t, steps, np.array([0.0, 1.0, 3.0])).tolist() == [False, True]

@@ -37,7 +37,7 @@ import numpy as np
 from .euler import GIMBAL_TOL, _as_angles, _order_info, unroll_euler, validate_order
 
 __all__ = ["EULER_FILTER_MODES", "euler_filter_mode", "classify_euler_steps",
-           "unroll_euler_auto", "filter_euler", "in_principal_range", "played_turn_steps",
+           "unroll_euler_auto", "unroll_euler_keeping", "grid_steps_in", "filter_euler", "in_principal_range", "played_turn_steps",
            "densify_euler"]
 
 EULER_FILTER_MODES = ("auto", "always", "off")
@@ -175,41 +175,68 @@ def unroll_euler_auto(angles, order: str, *, times=None, degrees: bool = False,
     """
     order = validate_order(order)
     a = _as_angles(angles, len(order))
-    u, jump, artefact, (s, b, r) = classify_euler_steps(
+    u, jump, artefact, parts = classify_euler_steps(
         a, order, times=times, degrees=degrees, gimbal_tol=gimbal_tol)
     kept = jump & ~artefact
-    kept_idx = np.flatnonzero(kept) + 1
-    if not kept.any():
-        out = u
-    else:
-        half = 180.0 if degrees else np.pi
-        k = a.shape[1]
-        alt = _alt_affine(order, half)
-        lin = alt[0] if alt is not None else np.ones(k)
-        n = a.shape[0]
-        # K_i = T_{i-1} T_i^-1 at kept steps, identity elsewhere
-        sk = np.zeros(n, dtype=bool)
-        bk = np.zeros((n, k))
-        sk[1:] = kept & (s[1:] != s[:-1])
-        bk[1:] = np.where(kept[:, None],
-                          b[:-1] - _lin_pow(sk[1:], lin) * b[1:], 0.0)
-        # G_i = G_{i-1} K_i: prefix XOR of s, and sum of L^{sG_{i-1}} bK_i
-        sg = np.logical_xor.accumulate(sk)
-        sg_prev = np.r_[False, sg[:-1]]
-        bg = np.cumsum(_lin_pow(sg_prev, lin) * bk, axis=0)
-        # exact form G_i T_i (a_i) where T_i is exact; G_i (u_i) at re-split locks
-        s_tot = sg ^ s
-        b_tot = _lin_pow(sg, lin) * b + bg
-        exact = _lin_pow(s_tot, lin) * a + b_tot
-        via_u = _lin_pow(sg, lin) * u + bg
-        at_lock = np.any(np.abs(r) > 1e-12 * half, axis=1)
-        # both keys of a kept step keep their authored split, so the step plays as authored
-        at_lock[kept_idx] = False
-        at_lock[kept_idx - 1] = False
-        out = np.where(at_lock[:, None], via_u, exact)
+    out = _keep_steps(a, u, parts, kept, order, degrees)
     if return_kept:
-        return out, kept_idx
+        return out, np.flatnonzero(kept) + 1
     return out
+
+
+def unroll_euler_keeping(angles, order: str, keep, *, degrees: bool = False,
+                         gimbal_tol: float = GIMBAL_TOL) -> np.ndarray:
+    """``always`` except across the steps selected by ``keep`` (N-1,) bool, which keep their
+    authored step (how a resampled grid keeps the turns of the key steps it samples)."""
+    order = validate_order(order)
+    a = _as_angles(angles, len(order))
+    u, jump, _, parts = classify_euler_steps(a, order, degrees=degrees, gimbal_tol=gimbal_tol)
+    return _keep_steps(a, u, parts, jump & np.asarray(keep, dtype=bool), order, degrees)
+
+
+def _keep_steps(a, u, parts, kept, order, degrees):
+    """The ``always`` track ``u`` re-anchored after each kept jump (module docstring)."""
+    if not kept.any():
+        return u
+    s, b, r = parts
+    kept_idx = np.flatnonzero(kept) + 1
+    half = 180.0 if degrees else np.pi
+    k = a.shape[1]
+    alt = _alt_affine(order, half)
+    lin = alt[0] if alt is not None else np.ones(k)
+    n = a.shape[0]
+    # K_i = T_{i-1} T_i^-1 at kept steps, identity elsewhere
+    sk = np.zeros(n, dtype=bool)
+    bk = np.zeros((n, k))
+    sk[1:] = kept & (s[1:] != s[:-1])
+    bk[1:] = np.where(kept[:, None], b[:-1] - _lin_pow(sk[1:], lin) * b[1:], 0.0)
+    # G_i = G_{i-1} K_i: prefix XOR of s, and sum of L^{sG_{i-1}} bK_i
+    sg = np.logical_xor.accumulate(sk)
+    sg_prev = np.r_[False, sg[:-1]]
+    bg = np.cumsum(_lin_pow(sg_prev, lin) * bk, axis=0)
+    # exact form G_i T_i (a_i) where T_i is exact; G_i (u_i) at re-split locks
+    s_tot = sg ^ s
+    b_tot = _lin_pow(sg, lin) * b + bg
+    exact = _lin_pow(s_tot, lin) * a + b_tot
+    via_u = _lin_pow(sg, lin) * u + bg
+    at_lock = np.any(np.abs(r) > 1e-12 * half, axis=1)
+    # both keys of a kept step keep their authored split, so the step plays as authored
+    at_lock[kept_idx] = False
+    at_lock[kept_idx - 1] = False
+    return np.where(at_lock[:, None], via_u, exact)
+
+
+def grid_steps_in(times, steps, grid) -> np.ndarray:
+    """(M-1,) bool: grid step j (``grid[j]`` -> ``grid[j+1]``) overlaps a key step ``i``
+    (``times[i]`` -> ``times[i+1]``) selected by ``steps`` (N-1,) bool."""
+    t = np.asarray(times, dtype=np.float64)
+    g = np.asarray(grid, dtype=np.float64)
+    if g.size < 2 or t.size < 2:
+        return np.zeros(max(g.size - 1, 0), dtype=bool)
+    i0 = np.clip(np.searchsorted(t, g[:-1], side="right") - 1, 0, t.size - 2)
+    i1 = np.clip(np.searchsorted(t, g[1:], side="left") - 1, 0, t.size - 2)
+    c = np.r_[0, np.cumsum(np.asarray(steps, dtype=np.int64))]
+    return (c[i1 + 1] - c[i0]) > 0
 
 
 def filter_euler(angles, order: str, mode="auto", *, times=None, degrees: bool = False,
