@@ -16,6 +16,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.core.euler import quat_from_euler, euler_from_quat, unroll_euler  # noqa: E402
 from pipeline.core.diagnostics import diagnose_quats, diagnose_euler  # noqa: E402
+from pipeline.core.euler_auto import filter_euler  # noqa: E402
 
 
 def best_of(fn, repeat=5):
@@ -59,6 +60,14 @@ def main(n: int = 1_000_000) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         row("unroll_euler xyz, 2% lock keys", n, best_of(lambda: unroll_euler(locked, "xyz")))
+    row("filter_euler auto xyz (10% swaps)", n,
+        best_of(lambda: filter_euler(wrapped, "xyz", "auto", times=t)),
+        best_of(lambda: unroll_euler(wrapped, "xyz")), "always (unroll_euler)")
+    turns = smooth.copy()
+    turns[::1000, 2] += 4 * np.pi                    # authored spikes: kept steps, evidence
+    row("filter_euler auto xyz, 0.2% kept turns", n,
+        best_of(lambda: filter_euler(turns, "xyz", "auto", times=t)),
+        best_of(lambda: unroll_euler(turns, "xyz")), "always (unroll_euler)")
     flipped = q * np.where(rng.random(n) < 0.1, -1.0, 1.0)[:, None]
     row("diagnose_quats", n, best_of(lambda: diagnose_quats(t, flipped, "t")))
     row("diagnose_euler", n, best_of(lambda: diagnose_euler(t, wrapped, "xyz", "t")))

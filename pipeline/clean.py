@@ -322,10 +322,10 @@ def _resample_euler(ch: RotationChannel, a: np.ndarray, options: CleanOptions,
                        axis=1)
     e = core.euler_from_quat(values, ch.order, reference=ref)
     # a decode near gimbal lock may pick the other solution: unroll the grid like the keys,
-    # except inside the key steps that play a turn (always: everywhere; off: nowhere)
+    # except across grid steps whose playback is itself a turn (always: everywhere; off: no)
     mode = options.euler_filter
     if mode == "always":
         e = core.unroll_euler(e, ch.order)
     elif mode == "auto" and times.size > 1:
-        e = core.unroll_euler_keeping(e, ch.order, core.grid_steps_in(ch.times, steps, times))
+        e = core.unroll_euler_keeping(e, ch.order, core.played_turn_steps(ref, ch.order))
     return times, e, interp

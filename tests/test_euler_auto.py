@@ -354,15 +354,9 @@ def test_slerp_resample_of_one_component_at_a_time_is_usd_playback(start, moves,
     np.testing.assert_allclose(new.values, play, rtol=0, atol=1e-7 * max(1.0, np.abs(a).max()))
 
 
-def test_unroll_keeping_and_grid_steps_in():
+def test_unroll_keeping():
     a = R(np.array([[0.0], [1440.0], [1450.0], [1100.0]]))
     out = core.unroll_euler_keeping(a, "z", [True, False, False])
     np.testing.assert_allclose(np.degrees(out[:, 0]), [0, 1440, 1450, 1460])
     np.testing.assert_allclose(np.degrees(core.unroll_euler_keeping(a, "z", [False] * 3)[:, 0]),
                                [0, 0, 10, 20], atol=1e-9)
-    t = np.array([0.0, 1.0, 2.0, 3.0])
-    steps = np.array([False, True, False])
-    assert core.grid_steps_in(t, steps, np.arange(0.0, 3.1, 0.5)).tolist() == \
-        [False, False, True, True, False, False]
-    assert core.grid_steps_in(t, steps, np.array([0.0, 1.5, 3.0])).tolist() == [True, True]
-    assert core.grid_steps_in(t, steps, np.array([0.0, 1.0, 3.0])).tolist() == [False, True]

@@ -24,5 +24,4 @@ from .problems import Problem  # noqa: F401
 from .euler_auto import (  # noqa: F401
     EULER_FILTER_MODES, euler_filter_mode, classify_euler_steps, unroll_euler_auto,
     filter_euler, in_principal_range, played_turn_steps, densify_euler, unroll_euler_keeping,
-    grid_steps_in,
 )

@@ -37,7 +37,7 @@ import numpy as np
 from .euler import GIMBAL_TOL, _as_angles, _order_info, unroll_euler, validate_order
 
 __all__ = ["EULER_FILTER_MODES", "euler_filter_mode", "classify_euler_steps",
-           "unroll_euler_auto", "unroll_euler_keeping", "grid_steps_in", "filter_euler", "in_principal_range", "played_turn_steps",
+           "unroll_euler_auto", "unroll_euler_keeping", "filter_euler", "in_principal_range", "played_turn_steps",
            "densify_euler"]
 
 EULER_FILTER_MODES = ("auto", "always", "off")
@@ -128,39 +128,37 @@ def classify_euler_steps(angles, order: str, *, times=None, degrees: bool = Fals
     principal = in_principal_range(a, degrees=degrees)
     artefact = jump & principal[1:] & principal[:-1]
 
-    # neighbour evidence (only where it can decide something)
-    need = jump & ~artefact
-    if n >= 4 and np.any(need[1:-1]):
+    # neighbour evidence, computed only for the jumps it can decide (diff index j: the step
+    # key j -> key j+1; both neighbour steps j-1 and j+1 must exist)
+    j = np.flatnonzero(jump[1:-1] & ~artefact[1:-1]) + 1
+    if j.size:
         if times is None:
-            dt = np.ones(n - 1)
+            ratio_prev = ratio_next = np.ones(j.size)
         else:
             t = np.asarray(times, dtype=np.float64)
             if t.shape != (n,):
                 raise ValueError(f"Expected `times` to have shape ({n},), got {t.shape}")
             dt = np.diff(t)
-        d = np.diff(a, axis=0)                          # authored steps
-        e = np.diff(u, axis=0)                          # unrolled steps
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+                ratio_prev, ratio_next = dt[j] / dt[j - 1], dt[j] / dt[j + 1]
+        d_prev = a[j] - a[j - 1]                        # authored neighbour steps
+        d_next = a[j + 2] - a[j + 1]
         alt = _alt_affine(order, half)
         if alt is not None:
-            # authored neighbour steps as they appear in the unrolled representation
-            # (diff index j: key j -> key j+1; its neighbours end at key j / start at key j+1)
-            d_prev = _lin_pow(s[1:-2], alt[0]) * d[:-2]
-            d_next = _lin_pow(s[2:-1], alt[0]) * d[2:]
-        else:
-            d_prev, d_next = d[:-2], d[2:]
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            p_prev = d_prev * (dt[1:-1] / dt[:-2])[:, None]
-            p_next = d_next * (dt[1:-1] / dt[2:])[:, None]
-        ej = e[1:-1]
+            # ... as they appear in the unrolled representation (frames of keys j, j+1)
+            d_prev = _lin_pow(s[j], alt[0]) * d_prev
+            d_next = _lin_pow(s[j + 1], alt[0]) * d_next
+        e = u[j + 1] - u[j]                             # the unrolled step
+        with np.errstate(invalid="ignore", over="ignore"):
+            p_prev = d_prev * ratio_prev[:, None]
+            p_next = d_next * ratio_next[:, None]
 
         def continues(p):
             mag = np.abs(p).max(axis=1)
-            dev = np.abs(ej - p).max(axis=1)
+            dev = np.abs(e - p).max(axis=1)
             return np.isfinite(mag) & (mag > MIN_MOTION * half / np.pi) & \
                 (dev <= CONTINUE_FRACTION * mag)
-        evidence = np.zeros(n - 1, dtype=bool)
-        evidence[1:-1] = continues(p_prev) & continues(p_next)
-        artefact |= need & evidence
+        artefact[j] |= continues(p_prev) & continues(p_next)
     return u, jump, artefact, (s, b, r)
 
 
@@ -224,19 +222,6 @@ def _keep_steps(a, u, parts, kept, order, degrees):
     at_lock[kept_idx] = False
     at_lock[kept_idx - 1] = False
     return np.where(at_lock[:, None], via_u, exact)
-
-
-def grid_steps_in(times, steps, grid) -> np.ndarray:
-    """(M-1,) bool: grid step j (``grid[j]`` -> ``grid[j+1]``) overlaps a key step ``i``
-    (``times[i]`` -> ``times[i+1]``) selected by ``steps`` (N-1,) bool."""
-    t = np.asarray(times, dtype=np.float64)
-    g = np.asarray(grid, dtype=np.float64)
-    if g.size < 2 or t.size < 2:
-        return np.zeros(max(g.size - 1, 0), dtype=bool)
-    i0 = np.clip(np.searchsorted(t, g[:-1], side="right") - 1, 0, t.size - 2)
-    i1 = np.clip(np.searchsorted(t, g[1:], side="left") - 1, 0, t.size - 2)
-    c = np.r_[0, np.cumsum(np.asarray(steps, dtype=np.int64))]
-    return (c[i1 + 1] - c[i0]) > 0
 
 
 def filter_euler(angles, order: str, mode="auto", *, times=None, degrees: bool = False,
