@@ -218,7 +218,8 @@ def test_auto_equals_always_on_principal_range_data(rows, order):
 @given(rows=_track(principal, 1))
 def test_auto_equals_always_on_principal_single_axis(rows):
     a = R(np.array(rows))
-    np.testing.assert_array_equal(filter_euler(a, "x", "auto")[0], filter_euler(a, "x", "always")[0])
+    np.testing.assert_array_equal(filter_euler(a, "x", "auto")[0],
+                                  filter_euler(a, "x", "always")[0])
 
 
 @settings(max_examples=200)
@@ -322,7 +323,8 @@ def test_slerp_resample_of_a_single_axis_op_is_its_linear_playback(rows, gaps, f
     new, rep = clean_channel(ch, CleanOptions(resample="slerp", fps=fps, euler_filter=mode))
     keys, _ = filter_euler(a, axis, mode, times=t)
     want = np.interp(new.times, t, keys[:, 0])
-    np.testing.assert_allclose(new.values[:, 0], want, rtol=0, atol=1e-9 * max(1.0, np.abs(a).max()))
+    np.testing.assert_allclose(new.values[:, 0], want, rtol=0,
+                               atol=1e-9 * max(1.0, np.abs(a).max()))
     assert rep.keys_out == new.times.size
 
 

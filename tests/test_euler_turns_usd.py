@@ -169,7 +169,8 @@ def test_cli_modes_and_the_no_euler_filter_alias(tmp_path):
     res = run("clean", src, "-o", tmp_path / "x.usda", "--euler-filter", "always",
               "--no-euler-filter")
     assert res.exit_code == 2 and "contradicts" in res.stderr
-    assert run("clean", src, "-o", tmp_path / "y.usda", "--euler-filter", "sometimes").exit_code == 2
+    res = run("clean", src, "-o", tmp_path / "y.usda", "--euler-filter", "sometimes")
+    assert res.exit_code == 2
 
 
 def test_dense_wrapped_rotate_op_is_still_fixed_by_default(tmp_path):

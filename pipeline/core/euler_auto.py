@@ -37,8 +37,8 @@ import numpy as np
 from .euler import GIMBAL_TOL, _as_angles, _order_info, unroll_euler, validate_order
 
 __all__ = ["EULER_FILTER_MODES", "euler_filter_mode", "classify_euler_steps",
-           "unroll_euler_auto", "unroll_euler_keeping", "filter_euler", "in_principal_range", "played_turn_steps",
-           "densify_euler"]
+           "unroll_euler_auto", "unroll_euler_keeping", "filter_euler", "in_principal_range",
+           "played_turn_steps", "densify_euler"]
 
 EULER_FILTER_MODES = ("auto", "always", "off")
 
@@ -261,7 +261,8 @@ def densify_euler(times, angles, grid=None, *, steps, max_step=None, degrees: bo
     """Insert keys on USD's linear playback of an Euler track so that the quaternion form of
     each selected step turns by at most ``max_step`` (default 90 deg).
 
-    ``steps`` (N-1,) bool selects the steps to split (e.g. :func:`played_turn_steps`). A selected step of L1 size ``D`` is split into ``ceil(D / max_step)`` equal parts; the
+    ``steps`` (N-1,) bool selects the steps to split (e.g. :func:`played_turn_steps`). A
+    selected step of L1 size ``D`` is split into ``ceil(D / max_step)`` equal parts; the
     geodesic angle of an Euler step is at most its L1 size, so each part turns by at most
     ``max_step`` and a slerp between the new keys follows the played path (exactly, for a
     single-axis op). When ``grid`` is given and a step holds fewer grid points than the parts
