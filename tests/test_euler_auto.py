@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from conftest import assert_same_rotation
+from helpers import assert_same_rotation
 from pipeline import core
 from pipeline.clean import clean_channel, inspect_channel
 from pipeline.core import problems as P

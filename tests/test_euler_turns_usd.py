@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 from pxr import Usd, UsdGeom
 
-from cli_helpers import run
-from conftest import SHARED_ASSETS
+from helpers import SHARED_ASSETS
+from helpers.cli import run
+from helpers.playback import max_playback_diff, sample_times
 from pipeline import api
 from pipeline.io import usd
-from playback_helpers import max_playback_diff, sample_times
 
 TOP = SHARED_ASSETS / "usd_openusd_animatedTop"
 SPHERE2 = SHARED_ASSETS / "usd_mayausd_sphere2" / "sphere2.usda"
