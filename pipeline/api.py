@@ -131,7 +131,8 @@ def _check_destinations(fmt: _io.Format, src: Path, dst, in_place: bool, overrid
 
 
 def clean_file(src, dst=None, *, in_place: bool = False, override=None, overwrite: bool = False,
-               dry_run: bool = False, options: CleanOptions | None = None, **kwargs) -> FileReport:
+               dry_run: bool = False, options: CleanOptions | None = None, siblings=None,
+               **kwargs) -> FileReport:
     """Read ``src``, clean it and write the result; returns the report.
 
     Exactly one destination: ``dst`` (a new file, same format family as ``src``),
@@ -140,7 +141,9 @@ def clean_file(src, dst=None, *, in_place: bool = False, override=None, overwrit
     opinions). An existing output is refused without ``overwrite=True``; the input is never
     modified unless ``in_place``. ``dry_run=True`` does everything but write (so it fails
     where the real run would, e.g. on an existing output) and ``dst`` may then be omitted.
-    Clean options (``resample``, ``fps``, ``euler_filter`` ...) as in :func:`clean`."""
+    Clean options (``resample``, ``fps``, ``euler_filter`` ...) as in :func:`clean`.
+    ``siblings`` (input path -> output path of the other files of a batch): USD asset paths
+    to those files point at their outputs."""
     opts = options_from(options, **kwargs)
     t0 = time.perf_counter()
     src = Path(src)
@@ -162,13 +165,14 @@ def clean_file(src, dst=None, *, in_place: bool = False, override=None, overwrit
     if not dry_run:
         with _file_context(src):
             if in_place:
-                fmt.write_in_place(asset, options=opts)
-                report.output = str(src)
+                written = fmt.write_in_place(asset, options=opts)
+                # the files rewritten (USD: the layers holding the samples), else the input
+                report.output = ", ".join(map(str, written or ())) or str(src)
             elif override is not None:
                 fmt.write_override(asset, override, overwrite=overwrite)
                 report.output = str(override)
             else:
-                fmt.write(asset, dst, overwrite=overwrite, options=opts)
+                fmt.write(asset, dst, overwrite=overwrite, options=opts, siblings=siblings)
                 report.output = str(dst)
     report.elapsed = time.perf_counter() - t0
     return report

@@ -196,7 +196,7 @@ def _remove_empty(folders: list[Path]) -> None:
 
 
 def _clean_one(job: Job, opts: CleanOptions, in_place: bool, override, overwrite: bool,
-               dry_run: bool) -> FileReport:
+               dry_run: bool, siblings=None) -> FileReport:
     """Clean one file; never raises for a bad file (the report says what went wrong)."""
     from .api import clean_file
     t0 = time.perf_counter()
@@ -207,7 +207,8 @@ def _clean_one(job: Job, opts: CleanOptions, in_place: bool, override, overwrite
             if dst is not None and not dry_run:
                 made = _make_parents(Path(dst).parent)
             return clean_file(job.src, job.dst, in_place=in_place, override=override,
-                              overwrite=overwrite, dry_run=dry_run, options=opts)
+                              overwrite=overwrite, dry_run=dry_run, options=opts,
+                              siblings=siblings)
         except BaseException:
             _remove_empty(made)  # a failed file leaves no empty folders behind
             raise
@@ -305,7 +306,10 @@ def run_clean(paths: Sequence, out=None, *, in_place: bool = False, override=Non
         raise OptionError("override=LAYER takes exactly one input file")
     jobs_ = planned if planned is not None else \
         plan(paths, out, in_place=in_place or override is not None, glob=glob)
-    items = [(j, options, in_place, override, overwrite, dry_run) for j in jobs_]
+    # outputs of a batch refer to each other where their inputs did
+    siblings = {os.path.abspath(j.src): os.path.abspath(j.dst) for j in jobs_
+                if j.dst is not None} if len(jobs_) > 1 else None
+    items = [(j, options, in_place, override, overwrite, dry_run, siblings) for j in jobs_]
     return _pool_map(_clean_one, items, jobs, on_result)
 
 

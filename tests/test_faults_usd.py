@@ -118,10 +118,6 @@ CASES = [
     ("usdz zip signature, then garbage", bytes_case("x.usdz", b"PK\x03\x04" + b"\0" * 60),
      ["not a readable USD"]),
     ("usdz with no layer", _zip("x.usdz", [("readme.txt", "no layer")]), ["x.usdz"]),
-    ("usdz whose sublayer is missing", _zip("x.usdz", [("root.usda", SUBLAYER_MISSING)]),
-     ["nope.usda"]),
-    ("sublayer does not exist", _text("x.usda", SUBLAYER_MISSING), ["sublayer", "nope.usda"]),
-    ("reference to a missing file", _text("x.usda", REFERENCE_MISSING), ["gone.usda"]),
     ("timeCodesPerSecond zero", _text("x.usda", ORIENT.replace("= 24", "= 0")),
      ["timeCodesPerSecond"]),
     ("rotations shorter than joints", _text("x.usda", SKEL),
@@ -139,6 +135,14 @@ CASES = [
      ["</A.xformOp:rotateX>", "key 1"]),
 ]
 IDS = [c[0] for c in CASES]
+#: a partial checkout: the file opens, each missing path is an ``unresolved_asset`` warning
+#: and what composes is cleaned (issue 11 part 4)
+MISSING_CASES = [
+    ("usdz whose sublayer is missing", _zip("x.usdz", [("root.usda", SUBLAYER_MISSING)]),
+     "nope.usda"),
+    ("sublayer does not exist", _text("x.usda", SUBLAYER_MISSING), "nope.usda"),
+    ("reference to a missing file", _text("x.usda", REFERENCE_MISSING), "gone.usda"),
+]
 
 
 @pytest.mark.parametrize("label,make,words", CASES, ids=IDS)
@@ -178,7 +182,28 @@ def test_in_place_on_a_bad_file_leaves_it_byte_identical(tmp_path):
     assert folder_digests(d) == before and temp_files(d) == []
 
 
-@pytest.mark.parametrize("label,make,words", CASES[:20], ids=IDS[:20])
+@pytest.mark.parametrize("label,make,missing", MISSING_CASES,
+                         ids=[c[0] for c in MISSING_CASES])
+def test_missing_layers_are_warned_and_the_rest_is_cleaned(tmp_path, label, make, missing):
+    d = tmp_path / "in"
+    d.mkdir()
+    src = make(d)
+    before = folder_digests(d)
+    r = run("check", "--json", src)
+    (rep,) = [json.loads(x) for x in r.stdout.splitlines()]
+    assert rep["status"] == "ok", rep["error"]
+    (w,) = [w for w in rep["warnings"] if w["code"] == "unresolved_asset"]
+    assert missing in w["target"] and w["count"] == 1
+    out = tmp_path / "out" / src.name
+    out.parent.mkdir()
+    r = run("clean", src, "-o", out, "--json")
+    assert r.exit_code == 0, r.stderr
+    assert out.is_file() and folder_digests(d) == before
+    targets = [c["target"] for c in json.loads(r.stdout)["channels"]]
+    assert targets == (["</A.xformOp:orient>"] if "sublayer" in label else [])
+
+
+@pytest.mark.parametrize("label,make,words", CASES[:17], ids=IDS[:17])
 def test_inspect_reports_unreadable_files(tmp_path, label, make, words):
     d = tmp_path / "in"
     d.mkdir()

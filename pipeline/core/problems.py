@@ -60,6 +60,9 @@ NON_INCREASING_TIMES = _check("non_increasing_times", ERROR, False, description=
 PRECISION_LOSS = _check("precision_loss", WARNING, False, description=(
     "cleaned values the storage type cannot hold accurately"))
 
+UNRESOLVED_ASSET = _check("unresolved_asset", WARNING, False, description=(
+    "a reference, payload or sublayer that does not resolve; what composes is still cleaned"))
+
 CODES = tuple(REGISTRY)
 #: the codes ``inspect`` shows as columns and the JSON channel rows count by name
 COLUMNS = tuple(c for c, chk in REGISTRY.items() if chk.column)

@@ -39,6 +39,9 @@ class Format:
     #: resample grid rate when ``fps`` is not given; None: per file (USD: the stage's
     #: timeCodesPerSecond, one sample per time code), carried by each channel's meta
     default_fps: float | None = None
+    #: ``write`` takes ``siblings`` (input -> output of the other files of a batch), so
+    #: the paths between outputs point at each other
+    siblings: bool = False
 
     def load(self) -> ModuleType:
         try:
@@ -54,8 +57,9 @@ class Format:
     def read(self, path):
         return self.load().read(path)
 
-    def write(self, asset, dst, *, overwrite: bool = False, options=None):
-        return self.load().write(asset, dst, overwrite=overwrite, **_opts(options))
+    def write(self, asset, dst, *, overwrite: bool = False, options=None, siblings=None):
+        extra = {"siblings": siblings} if siblings and self.siblings else {}
+        return self.load().write(asset, dst, overwrite=overwrite, **_opts(options), **extra)
 
     def write_in_place(self, asset, *, options=None):
         if not self.in_place:
@@ -91,7 +95,7 @@ def register(fmt: Format) -> Format:
 register(Format("gltf", (".gltf", ".glb"), "pipeline.io.gltf", "pygltflib",
                 stream=True, default_fps=30.0))
 register(Format("usd", (".usd", ".usda", ".usdc", ".usdz"), "pipeline.io.usd", "usd-core",
-                in_place=True, override=True))
+                in_place=True, override=True, siblings=True))
 
 SUFFIXES = tuple(FORMATS)
 

@@ -2,6 +2,8 @@
 joints), times in seconds in stage time. See the package docstring."""
 from __future__ import annotations
 
+import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -9,7 +11,7 @@ import numpy as np
 from pxr import Sdf, Usd, UsdSkel
 
 from ...asset import Asset
-from ...core.problems import UNSUPPORTED, Problem
+from ...core.problems import UNRESOLVED_ASSET, UNSUPPORTED, Problem
 from ...errors import ChannelDataError, FormatError, UnsupportedError
 from ...model import EULER, LINEAR, QUAT, STEP, RotationChannel
 from .. import by_name
@@ -78,9 +80,41 @@ def read(path) -> Asset:
             raise FormatError("not a readable USD file", path=p)
         _reload_stale_layers(stage)
         errors = stage.GetCompositionErrors() if hasattr(stage, "GetCompositionErrors") else []
-    if errors:
-        raise FormatError(f"cannot compose the stage: {' '.join(str(errors[0]).split())}", path=p)
-    return from_stage(stage, path=p)
+    missing, others = unresolved_assets(errors)
+    if others:
+        raise FormatError(f"cannot compose the stage: {' '.join(str(others[0]).split())}", path=p)
+    asset = from_stage(stage, path=p)
+    asset.warnings[:0] = missing
+    return asset
+
+
+_MISSING = re.compile(r"Could not (?:open asset|load sublayer) @([^@]*)@ "
+                      r"(?:for (\w+) introduced by @([^@]*)@(<[^>]*>)?|of layer @([^@]*)@)")
+
+
+def unresolved_assets(errors) -> tuple[list[Problem], list]:
+    """Split composition errors into ``unresolved_asset`` warnings (a reference, payload or
+    sublayer whose file is missing: one warning per missing path, counting the arcs that
+    name it; what composes is still read and cleaned) and the other errors (refused)."""
+    found: dict[str, list[str]] = {}
+    others = []
+    for err in errors:
+        text = " ".join(str(err).split())
+        m = _MISSING.search(text)
+        if m is None or os.path.exists(m.group(1)):     # a file there is broken, not missing
+            others.append(err)
+            continue
+        path, arc, layer, site, parent = m.groups()
+        where = (f"{arc} in {Path(layer).name}{site or ''}" if arc
+                 else f"sublayer of {Path(parent).name}")
+        found.setdefault(path, []).append(where)
+    out = []
+    for path, arcs in found.items():
+        more = f" and {len(arcs) - 1} more" if len(arcs) > 1 else ""
+        out.append(Problem(code=UNRESOLVED_ASSET, target=f"@{path}@", count=len(arcs),
+                           message=f"arc(s) to a file that does not resolve ({arcs[0]}{more}); "
+                                   f"the rest of the stage is inspected and cleaned"))
+    return out, others
 
 
 def _reload_stale_layers(stage: Usd.Stage) -> None:
@@ -211,9 +245,10 @@ def _channels_of(attr: Usd.Attribute, op: str, tcps: float, interpolation: str,
     try:
         raw = samples_to_numpy(values, vtype)
     except (TypeError, ValueError, RuntimeError) as exc:
-        if any(isinstance(v, Sdf.ValueBlock) for v in values):
-            warnings.append(_unsupported(target, len(values), "time samples contain value "
-                                         "blocks; not handled"))
+        blocked = sum(1 for v in values if isinstance(v, Sdf.ValueBlock))
+        if blocked:
+            warnings.append(_unsupported(target, blocked, f"of {len(values)} time samples "
+                                         f"are value blocks; not handled"))
             return []
         raise ChannelDataError(f"time samples of type {vtype.type_name} cannot be read: "
                                f"{' '.join(str(exc).split())}", path=path, target=target)

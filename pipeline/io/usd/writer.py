@@ -63,11 +63,15 @@ def _is_url(p: str) -> bool:
 
 
 def _relocate_asset_paths(layer: Sdf.Layer, src_dir: str, package: str | None,
-                          dst_dir: str | None) -> None:
+                          dst_dir: str | None, siblings=None) -> None:
     """Re-anchor relative asset paths of a root layer copy moved from ``src_dir`` (or from
-    inside ``package``) to ``dst_dir`` (None: make them absolute)."""
+    inside ``package``) to ``dst_dir`` (None: make them absolute). A path to a file in
+    ``siblings`` (absolute input path -> absolute output path: the other files of a batch)
+    points at that file's output instead, so the outputs compose with each other."""
     src_dir = os.path.abspath(src_dir)
-    if package is None and dst_dir is not None and os.path.abspath(dst_dir) == src_dir:
+    siblings = siblings or {}
+    if (package is None and dst_dir is not None and os.path.abspath(dst_dir) == src_dir
+            and not siblings):
         return
 
     def moved(p: str) -> str:
@@ -80,6 +84,7 @@ def _relocate_asset_paths(layer: Sdf.Layer, src_dir: str, package: str | None,
                 return f"{target}[{inner}]"
             return f"{_rel(target, dst_dir)}[{inner}]"
         target = os.path.normpath(os.path.join(src_dir, outer))
+        target = siblings.get(target, target)
         new = target if dst_dir is None else _rel(target, dst_dir)
         return new + bracket + rest
 
@@ -87,6 +92,11 @@ def _relocate_asset_paths(layer: Sdf.Layer, src_dir: str, package: str | None,
     UsdUtils.ModifyAssetPaths(layer, moved)
     for i, off in enumerate(offsets[:len(layer.subLayerPaths)]):
         layer.subLayerOffsets[i] = off
+
+
+def _abs_map(siblings) -> dict[str, str]:
+    return {os.path.normpath(os.path.abspath(k)): os.path.normpath(os.path.abspath(v))
+            for k, v in (siblings or {}).items()}
 
 
 def _rel(target: str, dst_dir: str) -> str:
@@ -102,8 +112,10 @@ def _root_copy(stage: Usd.Stage, suffix: str) -> Sdf.Layer:
 
 # --------------------------------------------------------------------------- writing
 
-def write(asset: Asset, dst, *, overwrite: bool = False, options=DEFAULTS) -> None:
-    """Write a copy of ``asset``'s file with the changed channels' samples (atomic)."""
+def write(asset: Asset, dst, *, overwrite: bool = False, options=DEFAULTS,
+          siblings=None) -> None:
+    """Write a copy of ``asset``'s file with the changed channels' samples (atomic).
+    ``siblings``: see :func:`_relocate_asset_paths` (a folder batch passes its file map)."""
     dst = Path(dst)
     check_destination(by_name("usd"), dst)
     check_writable(dst, overwrite=overwrite)
@@ -123,7 +135,8 @@ def write(asset: Asset, dst, *, overwrite: bool = False, options=DEFAULTS) -> No
             else:
                 author_at_stage_path(out, e)
         src_dir = os.path.dirname(package or src_real) or "."
-        _relocate_asset_paths(out, src_dir, package, str(dst.parent) or ".")
+        _relocate_asset_paths(out, src_dir, package, str(dst.parent) or ".",
+                              _abs_map(siblings))
     with atomic_outputs([dst], overwrite=overwrite) as (tmp,):
         _export(out, tmp, dst, src_real)
 
@@ -230,13 +243,14 @@ def _package_of(layer: Sdf.Layer) -> str | None:
     return real if real.lower().endswith(".usdz") else None
 
 
-def write_in_place(asset: Asset, *, options=DEFAULTS) -> None:
+def write_in_place(asset: Asset, *, options=DEFAULTS) -> list[Path]:
     """Edit the layer(s) holding the changed samples; each file replaced atomically (the
     original stays until the new file is complete). A .usdz holding samples (the input
-    itself or one it references) is repackaged with its edited entries."""
+    itself or one it references) is repackaged with its edited entries. Returns the files
+    rewritten (none when nothing changed)."""
     edits = edits_of(asset)
     if not edits:
-        return
+        return []
     by_package: dict[str, list[Edit]] = {}
     in_files: list[Edit] = []
     for e in edits:
@@ -255,8 +269,9 @@ def write_in_place(asset: Asset, *, options=DEFAULTS) -> None:
             raise RotcleanIOError(f"samples of <{e.src.attr_path}> live in an anonymous "
                                   f"layer; nothing to write in place", path=asset.path)
         layers[layer.identifier] = layer
+    written = [Path(p) for p in by_package]
     if not layers:
-        return
+        return written
     try:
         with usd_call(asset.path, "cannot edit the layer", RotcleanIOError):
             for e in in_files:
@@ -269,10 +284,18 @@ def write_in_place(asset: Asset, *, options=DEFAULTS) -> None:
         for layer in layers.values():         # the files are untouched: so is the stage
             layer.Reload(True)
         raise
+    return written + paths
 
 
+#: root-layer metadata that only the stage's root layer contributes (timing, playback range,
+#: units, default prim) or that tools read from it (custom data, comment, doc): copied to an
+#: override layer, which becomes the root, where the input authors it. Nothing else is
+#: authored: with the input's own timeCodesPerSecond/framesPerSecond (or neither) on the
+#: override layer, the input, now a sublayer, composes with ratio 1 (its samples keep their
+#: times).
 _OVERRIDE_METADATA = ("timeCodesPerSecond", "framesPerSecond", "startTimeCode", "endTimeCode",
-                      "upAxis", "metersPerUnit", "kilogramsPerUnit", "defaultPrim")
+                      "upAxis", "metersPerUnit", "kilogramsPerUnit", "defaultPrim",
+                      "customLayerData", "comment", "documentation")
 
 
 def write_override(asset: Asset, layer_path, *, overwrite: bool = False) -> None:
@@ -296,8 +319,6 @@ def write_override(asset: Asset, layer_path, *, overwrite: bool = False) -> None
         for key in _OVERRIDE_METADATA:
             if src_pseudo.HasInfo(key):
                 out.pseudoRoot.SetInfo(key, src_pseudo.GetInfo(key))
-        if not root.HasTimeCodesPerSecond():
-            out.timeCodesPerSecond = stage.GetTimeCodesPerSecond()
         out.subLayerPaths.append(_rel(src_real, str(dst.parent) or "."))
         for e in edits:
             author_at_stage_path(out, e)
