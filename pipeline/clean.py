@@ -31,7 +31,7 @@ from . import core
 from .core.problems import (REGISTRY, ERROR, SIGN_FLIPS, EULER_JUMPS, NON_UNIT, AMBIGUOUS_180,
                             PRECISION_LOSS, Problem)
 from .errors import ChannelDataError
-from .model import RotationChannel, EULER, STEP, LINEAR, CUBICSPLINE
+from .model import RotationChannel, EULER, MATRIX, STEP, LINEAR, CUBICSPLINE
 from .options import CleanOptions, DEFAULTS
 from .report import ChannelReport
 
@@ -80,6 +80,9 @@ def unit_tolerance(ch: RotationChannel) -> float:
 def inspect_channel(ch: RotationChannel, euler_filter="auto") -> ChannelReport:
     """Problems of ``ch`` as a report (nothing is changed, nothing raised); Euler jumps are
     the steps the Euler filter in mode ``euler_filter`` would change."""
+    if ch.representation == MATRIX:
+        from .clean_matrix import inspect_matrix_channel
+        return inspect_matrix_channel(ch)
     if ch.is_quat:
         problems = core.diagnose_quats(ch.times, ch.values, ch.target,
                                        non_unit_tol=unit_tolerance(ch))
@@ -236,6 +239,9 @@ def _check_half_range(ch: RotationChannel, times: np.ndarray, values: np.ndarray
 def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
                   default_fps: float | None = None) -> tuple[RotationChannel, ChannelReport]:
     """Clean one channel. Returns ``(channel, report)``; ``channel is ch`` when nothing changed."""
+    if ch.representation == MATRIX:
+        from .clean_matrix import clean_matrix_channel
+        return clean_matrix_channel(ch, options, default_fps=default_fps)
     report = inspect_channel(ch, options.euler_filter)
     _raise_on_errors(report)
     if ch.num_keys == 0:

@@ -103,7 +103,8 @@ def _summary(reports: list[FileReport], started: float, *, fixes: bool) -> str:
     chans = sum(len(r.channels) for r in reports)
     if fixes:
         n = sum(r.summary["sign_flips_fixed"] + r.summary["euler_jumps_fixed"]
-                + r.summary["non_unit_fixed"] for r in reports)
+                + r.summary["non_unit_fixed"] + r.summary.get("matrix_shrink_fixed", 0)
+                for r in reports)
         what = _plural(n, "fix")
     else:
         n = sum(p.count for r in reports for p in r.all_problems() if p.code in COLUMNS)
@@ -145,6 +146,8 @@ def _clean_line(rep: FileReport) -> str:
     dest = rep.output or "(dry run, nothing written)"
     resampled = sum(1 for c in rep.channels if c.resampled)
     extra = f", {resampled} resampled" if resampled else ""
+    if s.get("matrix_shrink_fixed"):
+        extra += f", {s['matrix_shrink_fixed']} matrix shrink step(s) refined"
     warn = len(rep.warnings) + sum(len(c.unfixable_warnings()) for c in rep.channels)
     wtxt = f", {_plural(warn, 'warning')}" if warn else ""
     return (f"{rep.input} -> {dest}: {_plural(s['channels'], 'channel')}, "
@@ -223,6 +226,11 @@ def _clean_option_decls() -> dict:
         "output_float": click.option(
             "--output-float", "output_float", is_flag=True, default=DEFAULTS.output_float,
             help="glTF: write quantized (normalized integer) rotations as float."),
+        "fix_matrices": click.option(
+            "--fix-matrices/--no-fix-matrices", "fix_matrices", default=DEFAULTS.fix_matrices,
+            show_default=True,
+            help="USD xformOp:transform: insert keys where interpolating the matrices "
+                 "shrinks the object (rotation slerped, scale and translation linear)."),
     }
 
 

@@ -30,14 +30,16 @@ import numpy as np
 
 QUAT = "quat"
 EULER = "euler"
-REPRESENTATIONS = (QUAT, EULER)
+#: 4x4 transform matrices (USD ``xformOp:transform``), values (N, 16) row-major, row vectors
+MATRIX = "matrix"
+REPRESENTATIONS = (QUAT, EULER, MATRIX)
 
 STEP = "STEP"
 LINEAR = "LINEAR"
 CUBICSPLINE = "CUBICSPLINE"
 INTERPOLATIONS = (STEP, LINEAR, CUBICSPLINE)
 
-__all__ = ["RotationChannel", "QUAT", "EULER", "STEP", "LINEAR", "CUBICSPLINE",
+__all__ = ["RotationChannel", "QUAT", "EULER", "MATRIX", "STEP", "LINEAR", "CUBICSPLINE",
            "REPRESENTATIONS", "INTERPOLATIONS"]
 
 
@@ -96,6 +98,10 @@ class RotationChannel:
         if self.representation == QUAT:
             if self.values.shape[1] != 4:
                 raise ValueError(f"{self.target}: quaternion values must have shape (N, 4), "
+                                 f"got {self.values.shape}")
+        elif self.representation == MATRIX:
+            if self.values.shape[1] != 16:
+                raise ValueError(f"{self.target}: matrix values must have shape (N, 16), "
                                  f"got {self.values.shape}")
         else:
             if not self.order or self.values.shape[1] != len(self.order):

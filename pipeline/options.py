@@ -31,6 +31,8 @@ class CleanOptions:
     step: str = "hold"
     #: glTF: write normalized-integer rotation outputs as float instead of re-quantizing.
     output_float: bool = False
+    #: animated matrices: insert keys where component-wise interpolation shrinks the object.
+    fix_matrices: bool = True
 
     def __post_init__(self):
         if self.resample not in (None, *RESAMPLE_METHODS):

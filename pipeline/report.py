@@ -57,6 +57,8 @@ class ChannelReport:
     euler_jumps_fixed: int = 0
     non_unit_fixed: int = 0
     samples_changed: int = 0
+    #: matrix steps that shrank by more than 1%, refined by inserted keys
+    matrix_shrink_fixed: int = 0
     resampled: str | None = None
     problems: list[Problem] = field(default_factory=list)
 
@@ -67,7 +69,7 @@ class ChannelReport:
     @property
     def changed(self) -> bool:
         return bool(self.samples_changed or self.sign_flips_fixed or self.euler_jumps_fixed
-                    or self.non_unit_fixed or self.resampled)
+                    or self.non_unit_fixed or self.resampled or self.matrix_shrink_fixed)
 
     def unfixable_warnings(self) -> list[Problem]:
         """Problems ``clean`` cannot fix (``ambiguous_180``, ``unsupported``...): they remain
@@ -99,6 +101,7 @@ class ChannelReport:
             "sign_flips_fixed": self.sign_flips_fixed,
             "euler_jumps_fixed": self.euler_jumps_fixed,
             "non_unit_fixed": self.non_unit_fixed,
+            "matrix_shrink_fixed": self.matrix_shrink_fixed,
             "samples_changed": self.samples_changed,
             "resampled": self.resampled,
             "problems": [p.to_dict() for p in self.problems],
@@ -142,6 +145,7 @@ class FileReport:
             "sign_flips_fixed": sum(c.sign_flips_fixed for c in self.channels),
             "euler_jumps_fixed": sum(c.euler_jumps_fixed for c in self.channels),
             "non_unit_fixed": sum(c.non_unit_fixed for c in self.channels),
+            "matrix_shrink_fixed": sum(c.matrix_shrink_fixed for c in self.channels),
             "channels_changed": sum(1 for c in self.channels if c.changed),
         }
 

@@ -9,6 +9,7 @@ from click.testing import CliRunner
 
 from pipeline import api
 from pipeline.core import find_sign_flips
+from pipeline.core.matrix import diagnose_matrices
 from pipeline.io import usd
 from helpers.usd import (PRECISION_TOL, REAL_ASSETS, chordal, copy_sample, diff_snapshots,
                          max_euler_step, quats_of, snapshot, usdz_package_errors,
@@ -54,6 +55,15 @@ def _check_synth(src, dst, *, resampled=False):
     for b, a in zip(before.channels, after.channels):
         tol = PRECISION_TOL[b.meta["precision"]]
         assert a.meta["usd_type"] == b.meta["usd_type"]
+        if b.representation == "matrix":
+            # keys inserted where USD's matrix interpolation shrank the object; the
+            # authored keys are kept bit-identical
+            if not resampled:
+                at = np.searchsorted(a.times, b.times)
+                np.testing.assert_array_equal(a.times[at], b.times)
+                np.testing.assert_array_equal(a.values[at], b.values)
+            assert not diagnose_matrices(a.times, a.values, a.target)
+            continue
         if not resampled:
             np.testing.assert_array_equal(a.times, b.times)
             assert chordal(quats_of(a), quats_of(b)).max() <= tol, a.target
@@ -75,7 +85,8 @@ def test_synthetic_assets_are_fixed_and_nothing_else_changes(tmp_path, synth, na
     before = usd.read(synth[name])
     bad = sum(1 for c in before.channels
               if (c.is_quat and len(find_sign_flips(c.values))) or
-              (not c.is_quat and np.rad2deg(max_euler_step(c)) >= 90.0))
+              (c.representation == "euler" and np.rad2deg(max_euler_step(c)) >= 90.0) or
+              (c.representation == "matrix" and diagnose_matrices(c.times, c.values, "")))
     assert bad == len(before.channels)               # every generated curve was damaged
     _check_synth(synth[name], dst)
 

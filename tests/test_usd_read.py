@@ -133,11 +133,11 @@ def test_suffix_invert_static_and_unsupported(tmp_path):
     asset = usd.read(tmp_path / "ops_misc.usda")
     targets = sorted(c.target for c in asset.channels)
     # !invert! entries do not make second channels; static ops are no channels
-    assert targets == ["</World/Pivoted.xformOp:rotateXYZ:tilt>",
+    assert targets == ["</World/Matrix.xformOp:transform>",
+                       "</World/Pivoted.xformOp:rotateXYZ:tilt>",
                        "</World/Pivoted.xformOp:rotateZ:spin>"]
     warn = {w.target: w for w in asset.warnings}
-    assert set(warn) == {"</World/Splined.xformOp:rotateX>", "</World/Clipped.xformOp:rotateY>",
-                         "</World/Matrix.xformOp:transform>"}
+    assert set(warn) == {"</World/Splined.xformOp:rotateX>", "</World/Clipped.xformOp:rotateY>"}
     assert all(w.code == "unsupported" and w.severity == "warning" and not w.fixable
                for w in warn.values())
     assert "spline" in warn["</World/Splined.xformOp:rotateX>"].message
@@ -168,9 +168,10 @@ def test_real_assets_have_their_documented_channels():
         "AnimatedCube": 1, "AnimatedTriangle": 1, "BoxAnimated": 1, "CesiumMan": 19,
         "HWFaceCulling": 2, "InterpolationTest": 3, "RiggedFigure": 19, "RiggedSimple": 2,
         "bakeSkinning_lbs": 3, "dancingCubes": 27, "glSkelSkinning_test_lbs": 3,
-        "glSkeleton": 66, "skinnedArm": 1, "timeSampling": 1}
+        "glSkeleton": 67, "skinnedArm": 1, "timeSampling": 1}
     sk = usd.read(USD_SAMPLES / "glSkeleton" / "skeleton.usda")
-    assert [w.target for w in sk.warnings] == ["</SkelChar.xformOp:transform>"]
+    assert sk.warnings == [] and sk.channels[0].target == "</SkelChar.xformOp:transform>"
+    assert sk.channels[0].representation == "matrix"
     spin = usd.read(USD_SAMPLES / "timeSampling" / "timeSampling.usda").channels[0]
     assert spin.target == "</Sphere.xformOp:rotateZ:spin>"
     np.testing.assert_allclose(np.rad2deg(spin.values[:, 0]), [0.0, 200.0])
@@ -285,7 +286,6 @@ def test_inspect_api_has_one_row_per_unsupported_rotation():
             for t, c in rows.items()} == {
         "</World/Splined.xformOp:rotateX>": ("euler", "x", "SPLINE", 0, 1),
         "</World/Clipped.xformOp:rotateY>": ("euler", "y", "-", 0, 10),
-        "</World/Matrix.xformOp:transform>": ("matrix", None, "-", 0, 3),
     }
     assert not rep.warnings                     # not reported twice
     assert rep.has_warnings() and rep.needs_fixing()   # the Euler jumps of the other ops
@@ -310,4 +310,4 @@ def test_check_prints_each_unsupported_rotation_once():
     r = CliRunner().invoke(main, ["check", "--strict", str(OPS_MISC)])
     assert r.exit_code == 1
     hits = [ln for ln in r.stdout.splitlines() if "unsupported" in ln]
-    assert len(hits) == 3 and len(set(hits)) == 3
+    assert len(hits) == 2 and len(set(hits)) == 2      # the matrix is a channel (issue 11)

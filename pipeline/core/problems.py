@@ -60,6 +60,10 @@ NON_INCREASING_TIMES = _check("non_increasing_times", ERROR, False, description=
 PRECISION_LOSS = _check("precision_loss", WARNING, False, description=(
     "cleaned values the storage type cannot hold accurately"))
 
+MATRIX_SHRINK = _check("matrix_shrink", WARNING, True, column=True, description=(
+    "matrix steps whose component-wise interpolation shrinks the object by more than 1%"))
+MATRIX_NOT_RIGID = _check("matrix_not_rigid", WARNING, False, column=True, description=(
+    "matrix keys that are not a rotation times a scale (shear, mirroring); kept as authored"))
 UNRESOLVED_ASSET = _check("unresolved_asset", WARNING, False, description=(
     "a reference, payload or sublayer that does not resolve; what composes is still cleaned"))
 

@@ -24,7 +24,7 @@ def rotation_attr_names(attr: Usd.Attribute) -> bool:
     name = attr.GetName()
     if name.startswith("xformOp:"):
         op = name.split(":")[1]
-        return op.startswith("rotate") or op == "orient"
+        return op.startswith("rotate") or op in ("orient", "transform")
     return name == "rotations" and attr.GetPrim().GetTypeName() == "SkelAnimation"
 
 
@@ -70,9 +70,11 @@ def snapshot(stage: Usd.Stage, *, skip_rotations: bool = True) -> dict:
             a = f"{p}.{attr.GetName()}"
             snap[(a, "type")] = str(attr.GetTypeName())
             times = tuple(attr.GetTimeSamples())
-            snap[(a, "times")] = times
             if skip_rotations and rotation_attr_names(attr):
+                if not attr.GetName().startswith("xformOp:transform"):
+                    snap[(a, "times")] = times    # matrix fixes insert keys (channel checks)
                 continue
+            snap[(a, "times")] = times
             snap[(a, "default")] = _value(attr.Get(Usd.TimeCode.Default()))
             snap[(a, "samples")] = tuple(_value(attr.Get(t)) for t in times)
         for rel in prim.GetAuthoredRelationships():
@@ -89,6 +91,9 @@ def quats_of(ch) -> np.ndarray:
     """xyzw quaternions of a channel (independent of pipeline.core: scipy)."""
     if ch.is_quat:
         return np.asarray(ch.values)
+    if ch.representation == "matrix":           # polar rotation of each row-vector matrix
+        u, _, vt = np.linalg.svd(np.asarray(ch.values).reshape(-1, 4, 4)[:, :3, :3])
+        return Rotation.from_matrix(np.swapaxes(u @ vt, 1, 2)).as_quat()
     return Rotation.from_euler(ch.order, ch.values).as_quat()
 
 

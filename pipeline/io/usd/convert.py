@@ -35,7 +35,7 @@ _DTYPE = {"half": np.float16, "float": np.float32, "double": np.float64}
 class ValueType:
     """How one USD value type maps to numpy."""
     type_name: str        # "float3", "quath", "quatf[]", ...
-    kind: str             # "scalar" | "vec3" | "quat" | "quat_array"
+    kind: str             # "scalar" | "vec3" | "quat" | "quat_array" | "matrix"
     precision: str        # "half" | "float" | "double"
 
     @property
@@ -50,6 +50,8 @@ class ValueType:
             return getattr(Vt, f"Vec3{letter}Array")
         if self.kind in ("quat", "quat_array"):
             return getattr(Vt, f"Quat{letter}Array")
+        if self.kind == "matrix":
+            return Vt.Matrix4dArray
         return None
 
 
@@ -62,6 +64,8 @@ def value_type(type_name: str) -> ValueType | None:
         return ValueType(t, "vec3", t[:-1])
     if t in ("quath", "quatf", "quatd"):
         return ValueType(t, "quat", _PRECISION[t[-1]])
+    if t == "matrix4d":                  # xformOp:transform (USD has no float matrix op)
+        return ValueType(t, "matrix", "double")
     if t in ("quath[]", "quatf[]", "quatd[]"):
         return ValueType(t, "quat_array", _PRECISION[t[-3]])
     return None
@@ -101,6 +105,8 @@ def samples_to_numpy(values: list, vtype: ValueType) -> np.ndarray:
     if vtype.kind in ("vec3", "quat"):
         arr = np.array(vtype.vt_array(values), dtype=np.float64)
         return arr.reshape(len(values), 3 if vtype.kind == "vec3" else 4)
+    if vtype.kind == "matrix":          # (N, 16) row-major, Gf's row-vector layout
+        return np.array(vtype.vt_array(values), dtype=np.float64).reshape(len(values), 16)
     cls = vtype.vt_array
     arrays = [np.array(v if isinstance(v, cls) else cls(v), dtype=np.float64) for v in values]
     if not arrays:
@@ -121,5 +127,7 @@ def numpy_to_samples(raw: np.ndarray, vtype: ValueType):
         return cast[:, 0].astype(np.float64).tolist()
     if vtype.kind in ("vec3", "quat"):
         return vtype.vt_array.FromNumpy(cast)
+    if vtype.kind == "matrix":
+        return vtype.vt_array.FromNumpy(cast.reshape(-1, 4, 4))
     cls = vtype.vt_array
     return [cls.FromNumpy(cast[i]) for i in range(cast.shape[0])]

@@ -13,7 +13,7 @@ from pxr import Sdf, Usd, UsdSkel
 from ...asset import Asset
 from ...core.problems import UNRESOLVED_ASSET, UNSUPPORTED, Problem
 from ...errors import ChannelDataError, FormatError, UnsupportedError
-from ...model import EULER, LINEAR, QUAT, STEP, RotationChannel
+from ...model import EULER, LINEAR, MATRIX, QUAT, STEP, RotationChannel
 from .. import by_name
 from ..paths import check_input
 from .convert import (
@@ -226,13 +226,8 @@ def _channels_of(attr: Usd.Attribute, op: str, tcps: float, interpolation: str,
         return []
     if source != Usd.ResolveInfoSourceTimeSamples:
         return []                                   # not animated: left alone
-    if op == TRANSFORM_OP:
-        warnings.append(_unsupported(target, attr.GetNumTimeSamples(),
-                                     "animated xformOp:transform matrix; decomposition "
-                                     "is not handled"))
-        return []
     vtype = value_type(attr.GetTypeName())
-    expected = {ORIENT_OP: "quat", SKEL_ROTATIONS: "quat_array"}.get(
+    expected = {ORIENT_OP: "quat", SKEL_ROTATIONS: "quat_array", TRANSFORM_OP: "matrix"}.get(
         op, "scalar" if len(ROTATE_OPS.get(op, "")) == 1 else "vec3")
     if vtype is None or vtype.kind != expected:
         warnings.append(_unsupported(target, attr.GetNumTimeSamples(),
@@ -271,6 +266,10 @@ def _channels_of(attr: Usd.Attribute, op: str, tcps: float, interpolation: str,
                                 values=raw[:, j, :], representation=QUAT,
                                 key=UsdKey(str(attr.GetPath()), j, src), meta=meta, **common)
                 for j, joint in enumerate(joints) if raw.size]
+    if op == TRANSFORM_OP:
+        src = SampleSource(where, attr.GetPath(), vtype, op, None, layer_times, stage_times, raw)
+        return [RotationChannel(target=target, values=raw, representation=MATRIX,
+                                key=UsdKey(str(attr.GetPath()), None, src), meta=meta, **common)]
     if op == ORIENT_OP:
         src = SampleSource(where, attr.GetPath(), vtype, op, None, layer_times, stage_times, raw)
         return [RotationChannel(target=target, values=raw, representation=QUAT,
