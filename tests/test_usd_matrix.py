@@ -8,11 +8,11 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom
 from scipy.spatial.transform import Rotation
 
-from cli_helpers import run
+from helpers.cli import run
 from pipeline import api
 from pipeline.core import matrix as cm
 from pipeline.io import usd
-from usd_helpers import SHARED
+from helpers.usd import SHARED
 
 
 def _rigid(rng, n, *, scale=True):

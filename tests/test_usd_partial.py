@@ -9,8 +9,8 @@ from pathlib import Path
 
 from pxr import Sdf, Tf, Usd
 
-from cli_helpers import run
-from usd_helpers import SHARED
+from helpers.cli import run
+from helpers.usd import SHARED
 
 TEAPOT = SHARED / "usd_usdwg_intentvfx_teapot" / "scenes"
 
