@@ -29,7 +29,7 @@ import numpy as np
 
 from . import core
 from .core.problems import (REGISTRY, ERROR, SIGN_FLIPS, EULER_JUMPS, NON_UNIT, AMBIGUOUS_180,
-                            PRECISION_LOSS, Problem)
+                            PRECISION_LOSS, NOT_RESAMPLED, Problem)
 from .errors import ChannelDataError
 from .model import RotationChannel, EULER, MATRIX, STEP, LINEAR, CUBICSPLINE
 from .options import CleanOptions, DEFAULTS
@@ -239,6 +239,13 @@ def _check_half_range(ch: RotationChannel, times: np.ndarray, values: np.ndarray
 def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
                   default_fps: float | None = None) -> tuple[RotationChannel, ChannelReport]:
     """Clean one channel. Returns ``(channel, report)``; ``channel is ch`` when nothing changed."""
+    if options.resample and ch.meta.get("fixed_times"):
+        # keys that cannot move (USD value clips: they live in clip time): fixed, not resampled
+        new, report = clean_channel(ch, options.replace(resample=None, fps=None, step="hold"),
+                                    default_fps=default_fps)
+        report.problems.append(Problem(code=NOT_RESAMPLED, target=ch.target,
+                                       count=ch.num_keys))
+        return new, report
     if ch.representation == MATRIX:
         from .clean_matrix import clean_matrix_channel
         return clean_matrix_channel(ch, options, default_fps=default_fps)

@@ -211,9 +211,9 @@ def test_inspect_reports_unreadable_files(tmp_path, label, make, words):
 
 
 def test_unsupported_features_are_warned_and_the_rest_is_cleaned(tmp_path):
-    """The synthetic ops_misc sample has a spline and value clips: the file is cleaned
-    (exit 0), each feature is a warning naming its attribute (its animated matrix is a
-    channel of its own since issue 11)."""
+    """The synthetic ops_misc sample has a spline: the file is cleaned (exit 0), the spline
+    is a warning naming its attribute (its animated matrix and value clips are channels of
+    their own since issue 11)."""
     src_dir = tmp_path / "in"
     shutil.copytree(USD_SAMPLES / "synth", src_dir)
     src = src_dir / "ops_misc.usda"
@@ -227,7 +227,7 @@ def test_unsupported_features_are_warned_and_the_rest_is_cleaned(tmp_path):
     assert all(w["code"] == "unsupported" and w["severity"] == "warning"
                for w in rep["warnings"])
     assert any("spline" in m for m in msgs.values()), msgs
-    assert any("value clips" in m for m in msgs.values()), msgs
+    assert not any("value clips" in m for m in msgs.values()), msgs    # a channel now
     assert not any("xformOp:transform" in m for m in msgs.values()), msgs   # a channel now
     assert out.is_file() and folder_digests(src_dir) == before
 

@@ -81,9 +81,10 @@ def _check_synth(src, dst, *, resampled=False):
 def test_synthetic_assets_are_fixed_and_nothing_else_changes(tmp_path, synth, name, suffix):
     dst = tmp_path / f"{name}{suffix}"
     report = api.clean_file(synth[name], dst)
-    assert report.summary["channels_changed"] == len(report.channels) > 0
     before = usd.read(synth[name])
-    bad = sum(1 for c in before.channels
+    clips = sum(1 for c in before.channels if c.meta.get("value_clips"))   # undamaged clip
+    assert report.summary["channels_changed"] == len(report.channels) - clips > 0
+    bad = clips + sum(1 for c in before.channels
               if (c.is_quat and len(find_sign_flips(c.values))) or
               (c.representation == "euler" and np.rad2deg(max_euler_step(c)) >= 90.0) or
               (c.representation == "matrix" and diagnose_matrices(c.times, c.values, "")))

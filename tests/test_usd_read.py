@@ -133,15 +133,16 @@ def test_suffix_invert_static_and_unsupported(tmp_path):
     asset = usd.read(tmp_path / "ops_misc.usda")
     targets = sorted(c.target for c in asset.channels)
     # !invert! entries do not make second channels; static ops are no channels
-    assert targets == ["</World/Matrix.xformOp:transform>",
+    assert targets == ["</World/Clipped.xformOp:rotateY>", "</World/Matrix.xformOp:transform>",
                        "</World/Pivoted.xformOp:rotateXYZ:tilt>",
                        "</World/Pivoted.xformOp:rotateZ:spin>"]
     warn = {w.target: w for w in asset.warnings}
-    assert set(warn) == {"</World/Splined.xformOp:rotateX>", "</World/Clipped.xformOp:rotateY>"}
+    assert set(warn) == {"</World/Splined.xformOp:rotateX>"}   # clips, matrix: channels
     assert all(w.code == "unsupported" and w.severity == "warning" and not w.fixable
                for w in warn.values())
     assert "spline" in warn["</World/Splined.xformOp:rotateX>"].message
-    assert "clip" in warn["</World/Clipped.xformOp:rotateY>"].message
+    clipped = next(c for c in asset.channels if c.target == "</World/Clipped.xformOp:rotateY>")
+    assert clipped.meta["value_clips"] and clipped.num_keys == 10
 
 
 def test_skel_animation_one_channel_per_joint_in_its_own_order(tmp_path):
@@ -285,7 +286,6 @@ def test_inspect_api_has_one_row_per_unsupported_rotation():
     assert {t: (c.representation, c.order, c.interpolation, c.keys_in, c.counts()["unsupported"])
             for t, c in rows.items()} == {
         "</World/Splined.xformOp:rotateX>": ("euler", "x", "SPLINE", 0, 1),
-        "</World/Clipped.xformOp:rotateY>": ("euler", "y", "-", 0, 10),
     }
     assert not rep.warnings                     # not reported twice
     assert rep.has_warnings() and rep.needs_fixing()   # the Euler jumps of the other ops
@@ -296,8 +296,8 @@ def test_inspect_json_and_table_show_the_rows_and_the_reasons():
     assert r.exit_code == 0
     d = json.loads(r.stdout)
     clipped = next(c for c in d["channels"] if c["target"] == "</World/Clipped.xformOp:rotateY>")
-    assert (clipped["unsupported"], clipped["keys"], clipped["sign_flips"]) == (10, 0, 0)
-    assert "value clips" in clipped["problems"][0]["message"]
+    # delivered by value clips: a channel of its own (issue 11), nothing unsupported
+    assert (clipped["unsupported"], clipped["keys"], clipped["sign_flips"]) == (0, 10, 0)
     r = CliRunner().invoke(main, ["inspect", str(OPS_MISC)])
     lines = r.stdout.splitlines()
     assert any(ln.split()[:5] == ["</World/Splined.xformOp:rotateX>", "euler", "x", "SPLINE", "0"]
@@ -310,4 +310,4 @@ def test_check_prints_each_unsupported_rotation_once():
     r = CliRunner().invoke(main, ["check", "--strict", str(OPS_MISC)])
     assert r.exit_code == 1
     hits = [ln for ln in r.stdout.splitlines() if "unsupported" in ln]
-    assert len(hits) == 2 and len(set(hits)) == 2      # the matrix is a channel (issue 11)
+    assert len(hits) == 1      # the matrix and the clips are channels (issue 11)

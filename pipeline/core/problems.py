@@ -64,6 +64,8 @@ MATRIX_SHRINK = _check("matrix_shrink", WARNING, True, column=True, description=
     "matrix steps whose component-wise interpolation shrinks the object by more than 1%"))
 MATRIX_NOT_RIGID = _check("matrix_not_rigid", WARNING, False, column=True, description=(
     "matrix keys that are not a rotation times a scale (shear, mirroring); kept as authored"))
+NOT_RESAMPLED = _check("not_resampled", WARNING, False, description=(
+    "kept its keys under --resample (value clips: the keys live in clip time)"))
 UNRESOLVED_ASSET = _check("unresolved_asset", WARNING, False, description=(
     "a reference, payload or sublayer that does not resolve; what composes is still cleaned"))
 

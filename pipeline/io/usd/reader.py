@@ -25,6 +25,7 @@ from .convert import (
     usd_to_euler,
     value_type,
 )
+from .clips import clip_source
 from .diag import usd_call
 from .samples import SampleSpec, find_sample_spec, read_time_samples, to_stage_time
 from ..usd_version import spline_source
@@ -217,14 +218,10 @@ def _channels_of(attr: Usd.Attribute, op: str, tcps: float, interpolation: str,
         warnings.append(_unsupported(target, 1, "attribute carries a spline; not handled"))
         return []
     source = attr.GetResolveInfo().GetSource()
-    if source == Usd.ResolveInfoSourceValueClips:
-        warnings.append(_unsupported(target, attr.GetNumTimeSamples(),
-                                     "samples come from value clips; not handled"))
-        return []
     if _SPLINE_SOURCE is not None and source == _SPLINE_SOURCE:
         warnings.append(_unsupported(target, 1, "attribute carries a spline; not handled"))
         return []
-    if source != Usd.ResolveInfoSourceTimeSamples:
+    if source not in (Usd.ResolveInfoSourceTimeSamples, Usd.ResolveInfoSourceValueClips):
         return []                                   # not animated: left alone
     vtype = value_type(attr.GetTypeName())
     expected = {ORIENT_OP: "quat", SKEL_ROTATIONS: "quat_array", TRANSFORM_OP: "matrix"}.get(
@@ -233,49 +230,63 @@ def _channels_of(attr: Usd.Attribute, op: str, tcps: float, interpolation: str,
         warnings.append(_unsupported(target, attr.GetNumTimeSamples(),
                                      f"unexpected value type {attr.GetTypeName()} for {op}"))
         return []
-    where = find_sample_spec(attr)
-    if where is None:                               # pragma: no cover - resolve info said so
-        return []
-    layer_times, values = read_time_samples(where.spec)
-    try:
-        raw = samples_to_numpy(values, vtype)
-    except (TypeError, ValueError, RuntimeError) as exc:
-        blocked = sum(1 for v in values if isinstance(v, Sdf.ValueBlock))
-        if blocked:
-            warnings.append(_unsupported(target, blocked, f"of {len(values)} time samples "
-                                         f"are value blocks; not handled"))
-            return []
-        raise ChannelDataError(f"time samples of type {vtype.type_name} cannot be read: "
-                               f"{' '.join(str(exc).split())}", path=path, target=target)
-    stage_times = to_stage_time(layer_times, where.offset)
-    seconds = stage_times / tcps
-    meta = {"precision": vtype.precision, "default_fps": tcps, "time_codes_per_second": tcps,
-            "usd_type": vtype.type_name, "op": op}
-    common = dict(times=seconds, interpolation=interpolation)
-
+    joints = ()
     if op == SKEL_ROTATIONS:
         joints = tuple(str(j) for j in (UsdSkel.Animation(attr.GetPrim()).GetJointsAttr().Get()
                                         or ()))
+    order = ROTATE_OPS.get(op)
+    meta = {"precision": vtype.precision, "default_fps": tcps, "time_codes_per_second": tcps,
+            "usd_type": vtype.type_name, "op": op}
+
+    if source == Usd.ResolveInfoSourceValueClips:
+        def to_numpy(vals):
+            return samples_to_numpy(vals, vtype)
+        try:
+            src, raw = clip_source(attr, op, vtype, order, joints, to_numpy)
+        except (TypeError, ValueError, RuntimeError) as exc:
+            src, raw = None, f"its samples cannot be read ({' '.join(str(exc).split())})"
+        if src is None:
+            warnings.append(_unsupported(target, attr.GetNumTimeSamples(),
+                                         f"samples come from value clips, and {raw}; "
+                                         f"not handled"))
+            return []
+        meta["fixed_times"] = True            # keys live in clip time: never resampled
+        meta["value_clips"] = True
+        stage_times = src.stage_times
+    else:
+        where = find_sample_spec(attr)
+        if where is None:                           # pragma: no cover - resolve info said so
+            return []
+        layer_times, values = read_time_samples(where.spec)
+        try:
+            raw = samples_to_numpy(values, vtype)
+        except (TypeError, ValueError, RuntimeError) as exc:
+            blocked = sum(1 for v in values if isinstance(v, Sdf.ValueBlock))
+            if blocked:
+                warnings.append(_unsupported(target, blocked, f"of {len(values)} time samples "
+                                             f"are value blocks; not handled"))
+                return []
+            raise ChannelDataError(f"time samples of type {vtype.type_name} cannot be read: "
+                                   f"{' '.join(str(exc).split())}", path=path, target=target)
+        stage_times = to_stage_time(layer_times, where.offset)
+        src = SampleSource(where, attr.GetPath(), vtype, op, order, layer_times, stage_times,
+                           raw, joints)
+    seconds = stage_times / tcps
+    common = dict(times=seconds, interpolation=interpolation)
+
+    if op == SKEL_ROTATIONS:
         n_joints = raw.shape[1] if raw.ndim == 3 else 0
         if raw.size and len(joints) != n_joints:
             raise ChannelDataError(f"{n_joints} rotations per sample but {len(joints)} joints",
                                    path=path, target=target)
-        src = SampleSource(where, attr.GetPath(), vtype, op, None, layer_times, stage_times,
-                           raw, joints)
         return [RotationChannel(target=f'<{attr.GetPath()}[joint "{joint}"]>',
                                 values=raw[:, j, :], representation=QUAT,
                                 key=UsdKey(str(attr.GetPath()), j, src), meta=meta, **common)
                 for j, joint in enumerate(joints) if raw.size]
-    if op == TRANSFORM_OP:
-        src = SampleSource(where, attr.GetPath(), vtype, op, None, layer_times, stage_times, raw)
-        return [RotationChannel(target=target, values=raw, representation=MATRIX,
+    if op in (TRANSFORM_OP, ORIENT_OP):
+        return [RotationChannel(target=target, values=raw,
+                                representation=MATRIX if op == TRANSFORM_OP else QUAT,
                                 key=UsdKey(str(attr.GetPath()), None, src), meta=meta, **common)]
-    if op == ORIENT_OP:
-        src = SampleSource(where, attr.GetPath(), vtype, op, None, layer_times, stage_times, raw)
-        return [RotationChannel(target=target, values=raw, representation=QUAT,
-                                key=UsdKey(str(attr.GetPath()), None, src), meta=meta, **common)]
-    order = ROTATE_OPS[op]
-    src = SampleSource(where, attr.GetPath(), vtype, op, order, layer_times, stage_times, raw)
     return [RotationChannel(target=target, values=usd_to_euler(raw, order),
                             representation=EULER, order=order,
                             key=UsdKey(str(attr.GetPath()), None, src), meta=meta, **common)]

@@ -17,6 +17,7 @@ from .. import by_name
 from ..atomic import atomic_outputs, oserror
 from ..paths import check_destination, check_writable
 from .diag import usd_call
+from .clips import ClipSource, author_clip_write, clip_writes, copy_name
 from .edits import Edit, author_at_source, author_at_stage_path, edits_of
 from .package import (
     LAYER_SUFFIXES,
@@ -110,6 +111,59 @@ def _root_copy(stage: Usd.Stage, suffix: str) -> Sdf.Layer:
     return copy
 
 
+# --------------------------------------------------------------------------- value clips
+
+def _split_clip_edits(edits: list[Edit]) -> tuple[list[Edit], list[Edit]]:
+    """(edits of samples in layers, edits of clip-delivered samples)."""
+    clip = [e for e in edits if isinstance(e.src, ClipSource)]
+    return [e for e in edits if not isinstance(e.src, ClipSource)], clip
+
+
+def _no_clip_edits(clip_edits: list[Edit], what: str, path) -> None:
+    if clip_edits:
+        raise UnsupportedError(f"<{clip_edits[0].src.attr_path}> is delivered by value clips, "
+                               f"which {what}; write a .usda/.usdc with -o, --override or "
+                               f"--in-place", path=path)
+
+
+def _clip_copies(clip_edits: list[Edit], out: Sdf.Layer, dst: Path):
+    """Cleaned copies of the clip layers the edits touch, to be written next to ``dst``
+    (``<dst stem>.<clip file name>``), and the clip sets in ``out`` (a root-namespace
+    layer: the root copy or an override layer) re-pointed at them: ``clips`` dictionaries
+    compose key by key, so an ``assetPaths`` opinion there replaces only the paths.
+    Returns ``[(layer copy, path, source real path)]``."""
+    writes = clip_writes(clip_edits)
+    dst_dir = str(dst.parent) or "."
+    copies: dict[str, tuple[Sdf.Layer, Path]] = {}
+    for w in writes:
+        name = copy_name(dst.stem, w.layer)
+        path = Path(dst_dir) / name
+        copy = Sdf.Layer.CreateAnonymous("rotclean-clip" + Path(name).suffix)
+        copy.TransferContent(w.layer)
+        author_clip_write(copy, w)
+        _relocate_asset_paths(copy, os.path.dirname(w.layer.realPath) or ".", None, dst_dir)
+        copies[w.layer.identifier] = (copy, path, w.layer.realPath)
+    done = set()
+    for e in clip_edits:
+        src: ClipSource = e.src
+        if (src.anchor, src.clip_set) in done:
+            continue
+        done.add((src.anchor, src.clip_set))
+        paths = []
+        for layer in src.layers:
+            if layer.identifier in copies:
+                paths.append("./" + copies[layer.identifier][1].name)
+            else:
+                paths.append(_rel(layer.realPath, dst_dir))
+        spec = out.GetPrimAtPath(src.anchor) or Sdf.CreatePrimInLayer(out, src.anchor)
+        clips = dict(spec.GetInfo("clips")) if spec.HasInfo("clips") else {}
+        entry = dict(clips.get(src.clip_set, {}))
+        entry["assetPaths"] = Sdf.AssetPathArray(paths)
+        clips[src.clip_set] = entry
+        spec.SetInfo("clips", clips)
+    return list(copies.values())
+
+
 # --------------------------------------------------------------------------- writing
 
 def write(asset: Asset, dst, *, overwrite: bool = False, options=DEFAULTS,
@@ -119,14 +173,17 @@ def write(asset: Asset, dst, *, overwrite: bool = False, options=DEFAULTS,
     dst = Path(dst)
     check_destination(by_name("usd"), dst)
     check_writable(dst, overwrite=overwrite)
-    edits = edits_of(asset)
+    edits, clip_edits = _split_clip_edits(edits_of(asset))
     stage: Usd.Stage = asset.native
     if dst.suffix.lower() == ".usdz":
+        _no_clip_edits(clip_edits, "are not packaged into a .usdz", dst)
         _write_usdz(asset, edits, dst, overwrite=overwrite)
         return
     root = stage.GetRootLayer()
     package = _package_path(stage)
     src_real = root.realPath or ""
+    if package:
+        _no_clip_edits(clip_edits, "are not written out of a .usdz package", dst)
     with usd_call(dst, "cannot build output", RotcleanIOError):
         out = _root_copy(stage, dst.suffix.lower())
         for e in edits:
@@ -137,8 +194,12 @@ def write(asset: Asset, dst, *, overwrite: bool = False, options=DEFAULTS,
         src_dir = os.path.dirname(package or src_real) or "."
         _relocate_asset_paths(out, src_dir, package, str(dst.parent) or ".",
                               _abs_map(siblings))
-    with atomic_outputs([dst], overwrite=overwrite) as (tmp,):
-        _export(out, tmp, dst, src_real)
+        copies = _clip_copies(clip_edits, out, dst)
+    paths = [dst] + [p for _, p, _ in copies]
+    with atomic_outputs(paths, overwrite=overwrite) as tmps:
+        _export(out, tmps[0], dst, src_real)
+        for (copy, path, real), tmp in zip(copies, tmps[1:]):
+            _export(copy, tmp, path, real)
 
 
 def _write_usdz(asset: Asset, edits: list[Edit], dst: Path, *, overwrite: bool) -> None:
@@ -251,6 +312,13 @@ def write_in_place(asset: Asset, *, options=DEFAULTS) -> list[Path]:
     edits = edits_of(asset)
     if not edits:
         return []
+    edits, clip_edits = _split_clip_edits(edits)
+    clip_layers = {}
+    for w in clip_writes(clip_edits):
+        if _package_of(w.layer) or not w.layer.realPath:
+            raise UnsupportedError(f"clip layer {w.layer.identifier} is inside a package or "
+                                   f"anonymous; not edited in place", path=asset.path)
+        clip_layers[w.layer.identifier] = (w.layer, w)
     by_package: dict[str, list[Edit]] = {}
     in_files: list[Edit] = []
     for e in edits:
@@ -269,6 +337,8 @@ def write_in_place(asset: Asset, *, options=DEFAULTS) -> list[Path]:
             raise RotcleanIOError(f"samples of <{e.src.attr_path}> live in an anonymous "
                                   f"layer; nothing to write in place", path=asset.path)
         layers[layer.identifier] = layer
+    for ident, (layer, _w) in clip_layers.items():
+        layers[ident] = layer
     written = [Path(p) for p in by_package]
     if not layers:
         return written
@@ -276,6 +346,8 @@ def write_in_place(asset: Asset, *, options=DEFAULTS) -> list[Path]:
         with usd_call(asset.path, "cannot edit the layer", RotcleanIOError):
             for e in in_files:
                 author_at_source(e.src.where.layer, e)
+            for layer, w in clip_layers.values():
+                author_clip_write(layer, w)
         paths = [Path(layer.realPath) for layer in layers.values()]
         with atomic_outputs(paths, overwrite=True) as tmps:
             for layer, tmp, path in zip(layers.values(), tmps, paths):
@@ -312,7 +384,7 @@ def write_override(asset: Asset, layer_path, *, overwrite: bool = False) -> None
     if os.path.abspath(dst) == os.path.abspath(src_real):
         raise OptionError("the override layer cannot be the input itself", path=dst)
     check_writable(dst, overwrite=overwrite)
-    edits = edits_of(asset)
+    edits, clip_edits = _split_clip_edits(edits_of(asset))
     with usd_call(dst, "cannot build the override layer", RotcleanIOError):
         out = Sdf.Layer.CreateAnonymous("rotclean-override" + dst.suffix.lower())
         src_pseudo = root.pseudoRoot
@@ -322,14 +394,21 @@ def write_override(asset: Asset, layer_path, *, overwrite: bool = False) -> None
         out.subLayerPaths.append(_rel(src_real, str(dst.parent) or "."))
         for e in edits:
             author_at_stage_path(out, e)
-    with atomic_outputs([dst], overwrite=overwrite) as (tmp,):
-        _export(out, tmp, dst, src_real)
+        # an override cannot change what a clip says, but it can point the clip set at
+        # cleaned copies of the clips, written next to it
+        copies = _clip_copies(clip_edits, out, dst)
+    paths = [dst] + [p for _, p, _ in copies]
+    with atomic_outputs(paths, overwrite=overwrite) as tmps:
+        _export(out, tmps[0], dst, src_real)
+        for (copy, path, real), tmp in zip(copies, tmps[1:]):
+            _export(copy, tmp, path, real)
 
 
 def apply(asset: Asset) -> None:
     """Author the changed channels into the stage's current edit target (not saved)."""
     stage: Usd.Stage = asset.native
-    edits = edits_of(asset)
+    edits, clip_edits = _split_clip_edits(edits_of(asset))
+    _no_clip_edits(clip_edits, "an edit target cannot override", asset.path)
     target = stage.GetEditTarget()
     layer = target.GetLayer()
     offset = target.GetMapFunction().timeOffset          # edit-target layer -> stage
