@@ -236,11 +236,43 @@ def _check_half_range(ch: RotationChannel, times: np.ndarray, values: np.ndarray
         first_indices=tuple(int(i) for i in shown)))
 
 
+def _samples_of_curve(ch: RotationChannel, options: CleanOptions, default_fps):
+    """An Euler channel whose keys are the knots of a curve the format evaluates itself
+    (``meta["evaluate"](seconds, rate)`` -> radians; USD splines): its samples on the
+    resample grid, continuous under ``euler_filter``."""
+    keys, report = clean_channel(ch, options.replace(resample=None, fps=None, step="hold",
+                                                     spline_to_samples=False))
+    if ch.num_keys < 2:
+        return keys, report
+    fps = float(options.fps or default_fps or ch.meta.get("default_fps") or FALLBACK_FPS)
+    grid = snap_to_keys(core.uniform_grid(float(ch.times[0]), float(ch.times[-1]), fps),
+                        ch.times, fps)
+    # the curve through the cleaned keys, as the format evaluates it
+    values = np.asarray(ch.meta["evaluate"](grid, ch.meta.get("time_codes_per_second", fps),
+                                            keys.values), dtype=np.float64)
+    if not np.isfinite(values).all():     # blocked segments have no value to sample
+        report.problems.append(Problem(code=NOT_RESAMPLED, target=ch.target, count=ch.num_keys,
+                                       message="curve has blocked segments (no value to "
+                                               "sample); kept as a curve, its keys cleaned"))
+        return keys, report
+    if options.euler_filter:
+        values = core.unroll_euler(values, ch.order)
+    report.resampled = options.resample
+    report.keys_out = int(grid.size)
+    report.samples_changed = report.keys_out
+    meta = {**ch.meta, "spline_to_samples": True}
+    return ch.replace(times=_ro(grid), values=_ro(values), interpolation=LINEAR,
+                      meta=meta), report
+
+
 def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
                   default_fps: float | None = None) -> tuple[RotationChannel, ChannelReport]:
     """Clean one channel. Returns ``(channel, report)``; ``channel is ch`` when nothing changed."""
     if options.resample and ch.meta.get("fixed_times"):
-        # keys that cannot move (USD value clips: they live in clip time): fixed, not resampled
+        if options.spline_to_samples and ch.meta.get("evaluate") is not None:
+            return _samples_of_curve(ch, options, default_fps)
+        # keys that cannot move (USD value clips: they live in clip time; splines unless
+        # spline_to_samples): fixed, not resampled
         new, report = clean_channel(ch, options.replace(resample=None, fps=None, step="hold"),
                                     default_fps=default_fps)
         report.problems.append(Problem(code=NOT_RESAMPLED, target=ch.target,

@@ -231,6 +231,11 @@ def _clean_option_decls() -> dict:
             show_default=True,
             help="USD xformOp:transform: insert keys where interpolating the matrices "
                  "shrinks the object (rotation slerped, scale and translation linear)."),
+        "spline_to_samples": click.option(
+            "--spline-to-samples", "spline_to_samples", is_flag=True,
+            default=DEFAULTS.spline_to_samples,
+            help="USD splines under --resample: write time samples and remove the spline "
+                 "(default: a spline stays a spline, its knots cleaned)."),
     }
 
 

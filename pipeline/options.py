@@ -33,6 +33,9 @@ class CleanOptions:
     output_float: bool = False
     #: animated matrices: insert keys where component-wise interpolation shrinks the object.
     fix_matrices: bool = True
+    #: USD splines under ``resample``: write time samples and remove the spline (default:
+    #: a spline stays a spline, cleaned knot by knot).
+    spline_to_samples: bool = False
 
     def __post_init__(self):
         if self.resample not in (None, *RESAMPLE_METHODS):
@@ -58,6 +61,9 @@ class CleanOptions:
             if self.fps is not None:
                 raise OptionError("`fps` is the grid rate of a resample: it needs `resample` "
                                   "(slerp or bezier)")
+            if self.spline_to_samples:
+                raise OptionError("`spline_to_samples` says what a resample does to splines: "
+                                  "it needs `resample` (slerp or bezier)")
             if self.step != "hold":
                 raise OptionError(f"`step` {self.step!r} says how STEP channels are resampled: "
                                   f"it needs `resample` (slerp or bezier)")

@@ -211,9 +211,8 @@ def test_inspect_reports_unreadable_files(tmp_path, label, make, words):
 
 
 def test_unsupported_features_are_warned_and_the_rest_is_cleaned(tmp_path):
-    """The synthetic ops_misc sample has a spline: the file is cleaned (exit 0), the spline
-    is a warning naming its attribute (its animated matrix and value clips are channels of
-    their own since issue 11)."""
+    """The synthetic ops_misc sample has a spline, value clips and an animated matrix: the
+    file is cleaned (exit 0), and since issue 11 each of them is a channel of its own."""
     src_dir = tmp_path / "in"
     shutil.copytree(USD_SAMPLES / "synth", src_dir)
     src = src_dir / "ops_misc.usda"
@@ -223,12 +222,10 @@ def test_unsupported_features_are_warned_and_the_rest_is_cleaned(tmp_path):
     r = run("clean", src, "-o", out, "--json")
     assert r.exit_code == 0, r.stderr
     (rep,) = [json.loads(x) for x in r.stdout.splitlines()]
-    msgs = {w["target"]: w["message"] for w in rep["warnings"]}
-    assert all(w["code"] == "unsupported" and w["severity"] == "warning"
-               for w in rep["warnings"])
-    assert any("spline" in m for m in msgs.values()), msgs
-    assert not any("value clips" in m for m in msgs.values()), msgs    # a channel now
-    assert not any("xformOp:transform" in m for m in msgs.values()), msgs   # a channel now
+    assert rep["warnings"] == []           # nothing of it is unsupported any more
+    targets = {c["target"] for c in rep["channels"]}
+    assert {"</World/Splined.xformOp:rotateX>", "</World/Clipped.xformOp:rotateY>",
+            "</World/Matrix.xformOp:transform>"} <= targets
     assert out.is_file() and folder_digests(src_dir) == before
 
 

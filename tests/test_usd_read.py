@@ -135,12 +135,11 @@ def test_suffix_invert_static_and_unsupported(tmp_path):
     # !invert! entries do not make second channels; static ops are no channels
     assert targets == ["</World/Clipped.xformOp:rotateY>", "</World/Matrix.xformOp:transform>",
                        "</World/Pivoted.xformOp:rotateXYZ:tilt>",
-                       "</World/Pivoted.xformOp:rotateZ:spin>"]
-    warn = {w.target: w for w in asset.warnings}
-    assert set(warn) == {"</World/Splined.xformOp:rotateX>"}   # clips, matrix: channels
-    assert all(w.code == "unsupported" and w.severity == "warning" and not w.fixable
-               for w in warn.values())
-    assert "spline" in warn["</World/Splined.xformOp:rotateX>"].message
+                       "</World/Pivoted.xformOp:rotateZ:spin>",
+                       "</World/Splined.xformOp:rotateX>"]
+    assert asset.warnings == []      # clips, matrix and spline are channels (issue 11)
+    splined = next(c for c in asset.channels if c.target == "</World/Splined.xformOp:rotateX>")
+    assert splined.meta["spline"] and splined.num_keys == 2
     clipped = next(c for c in asset.channels if c.target == "</World/Clipped.xformOp:rotateY>")
     assert clipped.meta["value_clips"] and clipped.num_keys == 10
 
@@ -283,11 +282,8 @@ OPS_MISC = SAMPLES / "usd" / "synth" / "ops_misc.usda"
 def test_inspect_api_has_one_row_per_unsupported_rotation():
     rep = pipeline.inspect(OPS_MISC)
     rows = {c.target: c for c in rep.channels if c.counts()["unsupported"]}
-    assert {t: (c.representation, c.order, c.interpolation, c.keys_in, c.counts()["unsupported"])
-            for t, c in rows.items()} == {
-        "</World/Splined.xformOp:rotateX>": ("euler", "x", "SPLINE", 0, 1),
-    }
-    assert not rep.warnings                     # not reported twice
+    # spline, clips and matrix are channels since issue 11: nothing is left unsupported
+    assert rows == {} and not rep.warnings
     assert rep.has_warnings() and rep.needs_fixing()   # the Euler jumps of the other ops
 
 
@@ -300,14 +296,13 @@ def test_inspect_json_and_table_show_the_rows_and_the_reasons():
     assert (clipped["unsupported"], clipped["keys"], clipped["sign_flips"]) == (0, 10, 0)
     r = CliRunner().invoke(main, ["inspect", str(OPS_MISC)])
     lines = r.stdout.splitlines()
-    assert any(ln.split()[:5] == ["</World/Splined.xformOp:rotateX>", "euler", "x", "SPLINE", "0"]
-               for ln in lines)
-    assert ("  warning: </World/Splined.xformOp:rotateX>: unsupported: 1 attribute carries a "
-            "spline; not handled") in lines
+    assert any(ln.split()[:5] == ["</World/Splined.xformOp:rotateX>", "euler", "x", "STEP", "2"]
+               for ln in lines)                  # a held spline: its knots, held
+    assert not any("warning:" in ln for ln in lines)
 
 
 def test_check_prints_each_unsupported_rotation_once():
     r = CliRunner().invoke(main, ["check", "--strict", str(OPS_MISC)])
     assert r.exit_code == 1
     hits = [ln for ln in r.stdout.splitlines() if "unsupported" in ln]
-    assert len(hits) == 1      # the matrix and the clips are channels (issue 11)
+    assert hits == []          # the matrix, the clips and the spline are channels (issue 11)

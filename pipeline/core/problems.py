@@ -65,7 +65,7 @@ MATRIX_SHRINK = _check("matrix_shrink", WARNING, True, column=True, description=
 MATRIX_NOT_RIGID = _check("matrix_not_rigid", WARNING, False, column=True, description=(
     "matrix keys that are not a rotation times a scale (shear, mirroring); kept as authored"))
 NOT_RESAMPLED = _check("not_resampled", WARNING, False, description=(
-    "kept its keys under --resample (value clips: the keys live in clip time)"))
+    "kept its keys under --resample (value clips: keys in clip time; splines)"))
 UNRESOLVED_ASSET = _check("unresolved_asset", WARNING, False, description=(
     "a reference, payload or sublayer that does not resolve; what composes is still cleaned"))
 

@@ -13,6 +13,7 @@ from ...model import RotationChannel
 from .convert import euler_to_usd, numpy_to_samples
 from .reader import SKEL_ROTATIONS, SampleSource, UsdKey
 from .samples import author_time_samples, snap_time_codes, to_layer_time
+from .splines import SplineSource, author_spline_edit
 
 
 @dataclass
@@ -22,6 +23,7 @@ class Edit:
     stage_times: np.ndarray       # time codes
     layer_times: np.ndarray       # time codes in the source layer
     values: object                # sequence ready for Sdf.Layer.SetTimeSample
+    to_samples: bool = False      # a spline written as time samples (spline_to_samples)
 
     @property
     def type_name(self) -> str:
@@ -90,7 +92,8 @@ def edits_of(asset: Asset) -> list[Edit]:
             joints = [_native_values(ch, asset.original[k], src.raw[:, j, :], src, same)
                       for j, (k, ch) in enumerate(zip(keys, chs))]
             raw = np.stack(joints, axis=1)
-        edits.append(Edit(src, stage_tc, layer_tc, numpy_to_samples(raw, src.vtype)))
+        edits.append(Edit(src, stage_tc, layer_tc, numpy_to_samples(raw, src.vtype),
+                          bool(chans[0].meta.get("spline_to_samples"))))
     return edits
 
 
@@ -106,9 +109,15 @@ def _times_mismatch(times: np.ndarray, ref: np.ndarray) -> str:
 
 
 def author_at_source(layer: Sdf.Layer, e: Edit) -> None:
+    if isinstance(e.src, SplineSource):
+        author_spline_edit(layer, e.src.where.path, e, stage_path=False)
+        return
     author_time_samples(layer, e.src.where.path, e.type_name, e.layer_times, e.values)
 
 
 def author_at_stage_path(layer: Sdf.Layer, e: Edit) -> None:
     """Author in a root-namespace layer with identity offset (a root layer / override layer)."""
+    if isinstance(e.src, SplineSource):
+        author_spline_edit(layer, e.src.attr_path, e, stage_path=True)
+        return
     author_time_samples(layer, e.src.attr_path, e.type_name, e.stage_times, e.values)

@@ -26,6 +26,7 @@ from .convert import (
     value_type,
 )
 from .clips import clip_source
+from .splines import all_held, spline_source as read_spline
 from .diag import usd_call
 from .samples import SampleSpec, find_sample_spec, read_time_samples, to_stage_time
 from ..usd_version import spline_source
@@ -211,16 +212,40 @@ def _unsupported(target: str, count: int, message: str) -> Problem:
     return Problem(code=UNSUPPORTED, target=target, count=count, message=message)
 
 
+def _spline_channels(attr, op, tcps, interpolation, warnings, target):
+    """A single-axis rotate op authored as a spline: one Euler channel of its knots."""
+    vtype = value_type(attr.GetTypeName())
+    order = ROTATE_OPS.get(op)
+    reason = "only single-axis rotate ops are read as splines"
+    if order and len(order) == 1 and vtype is not None and vtype.kind == "scalar":
+        src, evaluate = read_spline(attr, op, vtype, order)
+        if src is not None:
+            meta = {"precision": vtype.precision, "default_fps": tcps,
+                    "time_codes_per_second": tcps, "usd_type": vtype.type_name, "op": op,
+                    "spline": True, "fixed_times": True, "evaluate": evaluate}
+            held = all_held(src)
+            return [RotationChannel(target=target, values=usd_to_euler(src.raw, order),
+                                    times=src.stage_times / tcps,
+                                    interpolation=STEP if held else interpolation,
+                                    representation=EULER, order=order,
+                                    key=UsdKey(str(attr.GetPath()), None, src), meta=meta)]
+        reason = evaluate
+    warnings.append(_unsupported(target, 1, f"attribute carries a spline, and {reason}; "
+                                            f"not handled"))
+    return []
+
+
 def _channels_of(attr: Usd.Attribute, op: str, tcps: float, interpolation: str,
                  warnings: list[Problem], path) -> list[RotationChannel]:
     target = f"<{attr.GetPath()}>"
-    if hasattr(attr, "HasSpline") and attr.HasSpline():
-        warnings.append(_unsupported(target, 1, "attribute carries a spline; not handled"))
-        return []
     source = attr.GetResolveInfo().GetSource()
-    if _SPLINE_SOURCE is not None and source == _SPLINE_SOURCE:
-        warnings.append(_unsupported(target, 1, "attribute carries a spline; not handled"))
-        return []
+    if (_SPLINE_SOURCE is not None and source == _SPLINE_SOURCE) or (
+            hasattr(attr, "HasSpline") and attr.HasSpline()):
+        if _SPLINE_SOURCE is None:         # USD 25.02 parses splines but cannot evaluate them
+            warnings.append(_unsupported(target, 1, "attribute carries a spline; not "
+                                                    "handled (splines need USD 25.05)"))
+            return []
+        return _spline_channels(attr, op, tcps, interpolation, warnings, target)
     if source not in (Usd.ResolveInfoSourceTimeSamples, Usd.ResolveInfoSourceValueClips):
         return []                                   # not animated: left alone
     vtype = value_type(attr.GetTypeName())
