@@ -263,7 +263,9 @@ def plot_file(src, dst, *, targets: Sequence[str] | None = None,
         dst.parent.mkdir(parents=True, exist_ok=True)
     report = clean(asset, opts)
     report.input = str(src)
-    pairs = [(b, a) for b, a in zip(before, asset.channels) if b.num_keys >= 1]
+    # matrices (USD xformOp:transform) have no rotation curve to draw here
+    pairs = [(b, a) for b, a in zip(before, asset.channels) if b.num_keys >= 1
+             and b.representation != "matrix"]
     if not pairs:
         raise UnsupportedError(_nothing_to_plot(asset), path=src)
     try:

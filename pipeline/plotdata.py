@@ -180,7 +180,7 @@ def _file_samples(path: str, options, targets: tuple[str, ...] | None,
     try:
         asset = read(path)
         for ch in asset.channels:
-            if ch.target in out:
+            if ch.target in out or ch.representation == "matrix":   # no curve drawn
                 continue
             if wanted is None:
                 if not wants_plot(inspect_channel(ch).to_dict()):
