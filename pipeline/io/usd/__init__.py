@@ -7,14 +7,18 @@ Reading (:func:`read`, :func:`from_stage`) makes one channel per time-sampled ro
 * ``xformOp:rotateABC[:suffix]`` -> ``"euler"`` order ``"abc"`` (extrinsic; A applied first),
   values radians **in the order of the order string** (USD packs (X, Y, Z); see convert.py);
 * ``SkelAnimation.rotations`` (quatf[] per sample) -> one ``"quat"`` channel per joint,
-  target ``</Anim.rotations[joint "Hips/Spine"]>``.
+  target ``</Anim.rotations[joint "Hips/Spine"]>``;
+* ``xformOp:transform[:suffix]`` (matrix4d) -> ``"matrix"``, values (N, 16) row-major;
+* any of these delivered by value clips (clips.py), and ``rotateX/Y/Z`` authored as splines
+  (splines.py: the knots; ``meta["spline"]``).
 
 Times are seconds: stage time codes / timeCodesPerSecond, where a sample stored in another
 layer is mapped through that layer's offset/scale. ``!invert!`` entries are not attributes of
 their own, so each attribute is read once. Ops that are not time-sampled are not channels.
-Splines, value clips, animated ``xformOp:transform`` and animated rotations under instance
-prototypes (not traversed, not editable through instances) are reported in
-``asset.warnings`` (code ``unsupported``) and left alone.
+Animated rotations under instance prototypes (not traversed, not editable through
+instances), value blocks, template clips and splines on a USD that cannot evaluate them are
+reported in ``asset.warnings`` (code ``unsupported``) and left alone. A reference, payload
+or sublayer whose file is missing is an ``unresolved_asset`` warning; the rest is read.
 
 Writing puts back only ``asset.changed_channels()``, in their attribute's own type,
 precision and packing, at time codes (unchanged times are written bit-identical):
@@ -23,8 +27,9 @@ precision and packing, at time codes (unchanged times are written bit-identical)
   input's underlying format; ``.usdz`` packaged with UsdUtils with every sublayer offset
   kept, or, for a ``.usdz`` input, its entries edited and re-zipped in order). Samples stored in the root layer are edited in the copy;
   samples stored in other layers (sublayers, references) become overrides in the copy's
-  root layer, so no file other than ``dst`` is written. Relative asset paths are re-anchored
-  when ``dst`` is in another folder.
+  root layer, so no file other than ``dst`` is written (except cleaned copies of value-clip
+  layers, next to ``dst``). Relative asset paths are re-anchored when ``dst`` is in another
+  folder; paths to the other files of a batch (``siblings``) point at their outputs.
 * :func:`write_in_place` -- edit the layer(s) that hold the samples, each replaced atomically
   (a ``.usdz`` holding samples, the input or one it references, is repackaged).
 * :func:`write_override` -- a new layer that sublayers the input and holds only the cleaned
