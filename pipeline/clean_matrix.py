@@ -4,8 +4,8 @@
 * inspect: non-finite / non-increasing keys (errors), ``matrix_not_rigid`` keys (shear,
   mirroring: reported, never changed) and ``matrix_shrink`` steps (component-wise
   interpolation shrinks the object by more than 1%; the message names the worst one).
-* clean (``fix_matrices``, on by default): a channel with ``matrix_shrink`` gets keys
-  inserted (rotation slerped between the polar rotations, scale and translation linear) until
+* clean (``fix_matrices``, on by default): a channel with ``matrix_shrink`` (whose keys
+  may move: not ``meta["fixed_times"]``, e.g. USD value clips) gets keys inserted (rotation slerped between the polar rotations, scale and translation linear) until
   no step between rigid keys shrinks by more than 0.1%; existing keys stay bit-identical.
 * ``resample``: the grid of the other channels; rotation by slerp or the C1 Bezier, scale and
   translation linear (STEP channels held).
@@ -75,7 +75,8 @@ def clean_matrix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, 
         return ch.replace(times=_ro(grid), values=_ro(values.reshape(-1, 16)),
                           interpolation=interp), report
     shrink = next((p for p in report.problems if p.code == MATRIX_SHRINK), None)
-    if shrink is None or not options.fix_matrices or ch.interpolation == STEP:
+    if (shrink is None or not options.fix_matrices or ch.interpolation == STEP
+            or ch.meta.get("fixed_times")):        # value clips: no keys can be inserted
         return ch, report
     times, values, inserted = cm.refine(ch.times, ch.values)
     report.keys_out = int(times.size)

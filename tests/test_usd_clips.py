@@ -187,3 +187,32 @@ def test_real_clip_files_are_read_without_unsupported_warnings(tmp_path):
     rep = api.check(ELEPHANT)
     assert [c.counts()["sign_flips"] for c in rep.channels] == [0, 0]
     assert len(rep.channels[0].problems) == 0 and rep.channels[0].keys_in == 3023
+
+
+def test_clip_delivered_matrix_shrink_is_reported_and_left(tmp_path):
+    """Keys cannot be inserted into a clip (its keys live in clip time): the shrink stays
+    reported, the clean still writes, nothing in the clip changes."""
+    from pxr import Gf
+    layer = Sdf.Layer.CreateNew(str(tmp_path / "c.usda"))
+    prim = Sdf.CreatePrimInLayer(layer, "/Clip")
+    prim.specifier = Sdf.SpecifierDef
+    attr = Sdf.AttributeSpec(prim, "xformOp:transform", Sdf.ValueTypeNames.Matrix4d)
+    layer.SetTimeSample(attr.path, 0.0, Gf.Matrix4d(1))
+    layer.SetTimeSample(attr.path, 1.0, Gf.Matrix4d().SetRotate(
+        Gf.Rotation(Gf.Vec3d(0, 0, 1), 170)))
+    layer.Save()
+    stage = Usd.Stage.CreateNew(str(tmp_path / "s.usda"))
+    x = UsdGeom.Xform.Define(stage, "/A")
+    x.AddTransformOp()
+    clips = Usd.ClipsAPI(x.GetPrim())
+    clips.SetClipAssetPaths([Sdf.AssetPath("./c.usda")])
+    clips.SetClipPrimPath("/Clip")
+    clips.SetClipActive([(0.0, 0)])
+    stage.GetRootLayer().Save()
+    rep = api.check(tmp_path / "s.usda")
+    assert rep.channels[0].representation == "matrix"
+    assert rep.channels[0].counts()["matrix_shrink"] == 1
+    out = tmp_path / "o" / "s.usda"
+    out.parent.mkdir()
+    r = api.clean_file(tmp_path / "s.usda", out)
+    assert not r.channels[0].changed and sorted(p.name for p in out.parent.iterdir()) == ["s.usda"]
