@@ -216,3 +216,42 @@ def test_clip_delivered_matrix_shrink_is_reported_and_left(tmp_path):
     out.parent.mkdir()
     r = api.clean_file(tmp_path / "s.usda", out)
     assert not r.channels[0].changed and sorted(p.name for p in out.parent.iterdir()) == ["s.usda"]
+
+
+def test_skel_animation_clips_with_flips_are_found_and_fixed_in_the_crate_clip(tmp_path):
+    """The derived elephant clips with sign flips put into its second crate clip (every
+    other sample of joint 0 negated): check fails, clean -o writes a cleaned copy of that
+    clip only, and USD plays the same rotations."""
+    import shutil
+    src_dir = tmp_path / "in"
+    shutil.copytree(ELEPHANT.parent, src_dir)
+    for f in src_dir.iterdir():
+        f.chmod(0o644)
+    clip = Sdf.Layer.FindOrOpen(str(src_dir / "monochord_anim.2.usdc"))
+    path = Sdf.Path("/SoC_ElephantWithMonochord/Object/Elefant_Monochord_Play/_anim.rotations")
+    times = sorted(clip.ListTimeSamplesForPath(path))
+    from pxr import Vt
+    for t in times[1::2]:
+        q = np.array(clip.QueryTimeSample(path, t))
+        q[0] *= -1
+        clip.SetTimeSample(path, t, Vt.QuatfArray.FromNumpy(q.astype(np.float32)))
+    clip.Save()
+    src = src_dir / ELEPHANT.name
+    rep = api.check(src)
+    assert rep.channels[0].counts()["sign_flips"] >= len(times) - 1
+    assert run("check", src).exit_code == 1
+    out = tmp_path / "out" / src.name
+    out.parent.mkdir()
+    r = run("clean", src, "-o", out)
+    assert r.exit_code == 0, r.stderr
+    written = sorted(p.name for p in out.parent.iterdir())
+    # clip 1 is untouched; clip 3 may follow clip 2's parity (shortest-path signs)
+    assert written[0] == "monochord_clips.monochord_anim.2.usdc" and written[-1] == (
+        "monochord_clips.usda") and "monochord_clips.monochord_anim.1.usdc" not in written
+    assert run("check", out).exit_code == 0
+    a, b = Usd.Stage.Open(str(src)), Usd.Stage.Open(str(out))
+    pa = a.GetPrimAtPath(str(path.GetPrimPath())).GetAttribute("rotations")
+    pb = b.GetPrimAtPath(str(path.GetPrimPath())).GetAttribute("rotations")
+    for t in np.linspace(1, 3023, 200):
+        x, y = np.array(pa.Get(t), np.float64), np.array(pb.Get(t), np.float64)
+        assert _same_rotation(x, y), t

@@ -190,8 +190,12 @@ def clip_writes(edits) -> list[ClipWrite]:
                         f"not written", target=f"<{src.attr_path}>")
                 by_time[t] = vals[k]
             layer = src.layers[i]
+            # only what differs from the clip (a clip nothing changed in is not copied)
+            times = np.array(sorted(t for t, v in by_time.items()
+                                    if layer.QueryTimeSample(src.spec_path, t) != v))
+            if times.size == 0:
+                continue
             w = out.setdefault(layer.identifier, ClipWrite(layer))
-            times = np.array(sorted(by_time))
             w.items.append((src.spec_path, e.type_name, times, [by_time[t] for t in times]))
     return list(out.values())
 
