@@ -238,8 +238,9 @@ def _check_half_range(ch: RotationChannel, times: np.ndarray, values: np.ndarray
 
 def _samples_of_curve(ch: RotationChannel, options: CleanOptions, default_fps):
     """An Euler channel whose keys are the knots of a curve the format evaluates itself
-    (``meta["evaluate"](seconds, rate)`` -> radians; USD splines): its samples on the
-    resample grid, continuous under ``euler_filter``."""
+    (``meta["evaluate"](seconds, rate, knots)`` -> radians; USD splines): the curve through
+    the cleaned knots (Euler filter as for any channel), sampled on the resample grid. A
+    spline's values are continuous angles, so the samples need no unrolling."""
     keys, report = clean_channel(ch, options.replace(resample=None, fps=None, step="hold",
                                                      spline_to_samples=False))
     if ch.num_keys < 2:
@@ -255,8 +256,6 @@ def _samples_of_curve(ch: RotationChannel, options: CleanOptions, default_fps):
                                        message="curve has blocked segments (no value to "
                                                "sample); kept as a curve, its keys cleaned"))
         return keys, report
-    if options.euler_filter:
-        values = core.unroll_euler(values, ch.order)
     report.resampled = options.resample
     report.keys_out = int(grid.size)
     report.samples_changed = report.keys_out
