@@ -255,3 +255,24 @@ def test_skel_animation_clips_with_flips_are_found_and_fixed_in_the_crate_clip(t
     for t in np.linspace(1, 3023, 200):
         x, y = np.array(pa.Get(t), np.float64), np.array(pb.Get(t), np.float64)
         assert _same_rotation(x, y), t
+
+
+def test_clip_set_authored_under_a_reference_offset_maps_through_it(clipped, tmp_path):
+    """shot.usda referenced with offset 100: the clip set's times are in shot.usda's time;
+    the channel is read (not refused as unexplained) and clean keeps what USD plays."""
+    outer = Usd.Stage.CreateNew(str(tmp_path / "outer.usda"))
+    p = outer.DefinePrim("/A")
+    p.GetReferences().AddReference("./shot.usda", "/A", Sdf.LayerOffset(100.0))
+    outer.SetTimeCodesPerSecond(24)
+    outer.GetRootLayer().Save()
+    (ch,) = usd.read(tmp_path / "outer.usda").channels
+    src = ch.key.source
+    at = dict(zip(src.stage_times.tolist(), zip(src.clip_index.tolist(),
+                                                src.layer_times.tolist())))
+    assert at[105.0] == (0, 0.0) and at[112.0] == (1, 0.0)
+    out = tmp_path / "o" / "outer.usda"
+    out.parent.mkdir()
+    r = run("clean", tmp_path / "outer.usda", "-o", out)
+    assert r.exit_code == 0, r.stderr
+    (after,) = usd.read(out).channels
+    assert len(find_sign_flips(after.values)) == 0

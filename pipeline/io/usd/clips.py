@@ -108,8 +108,10 @@ def clip_source(attr: Usd.Attribute, op: str, vtype, order, joints, to_numpy):
         for a in assets:
             layer = Sdf.Layer.FindOrOpen(a.resolvedPath) if a.resolvedPath else None
             layers.append(layer)
-        idx = _active(list(api.GetClipActive(name) or []), stage_times)
-        ct = _mapping(list(api.GetClipTimes(name) or []), stage_times)
+        # active/times are in the time of the layer authoring the clip set
+        local = _clip_set_time(anchor, stage_times)
+        idx = _active(list(api.GetClipActive(name) or []), local)
+        ct = _mapping(list(api.GetClipTimes(name) or []), local)
         if idx.size and (idx.max() >= len(layers) or any(layers[i] is None for i in set(idx))):
             reason = "a clip layer it uses does not resolve"
             continue
@@ -125,6 +127,15 @@ def clip_source(attr: Usd.Attribute, op: str, vtype, order, joints, to_numpy):
                          idx, tuple(layers), spec_path, name, anchor.GetPath())
         return src, raw
     return None, reason
+
+
+def _clip_set_time(anchor: Usd.Prim, stage_times: np.ndarray) -> np.ndarray:
+    """Stage times in the time of the strongest layer authoring ``clips`` on ``anchor``
+    (through its sublayer/reference offset)."""
+    for spec, offset in anchor.GetPrimStackWithLayerOffsets():
+        if spec.HasInfo("clips"):
+            return (stage_times - offset.offset) / offset.scale
+    return stage_times
 
 
 def _snap_to_samples(layers, spec_path, idx, ct) -> np.ndarray:
