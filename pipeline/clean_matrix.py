@@ -4,9 +4,10 @@
 * inspect: non-finite / non-increasing keys (errors), ``matrix_not_rigid`` keys (shear,
   mirroring: reported, never changed) and ``matrix_shrink`` steps (component-wise
   interpolation shrinks the object by more than 1%; the message names the worst one).
-* clean (``fix_matrices``, on by default): a channel with ``matrix_shrink`` (whose keys
-  may move: not ``meta["fixed_times"]``, e.g. USD value clips) gets keys inserted (rotation slerped between the polar rotations, scale and translation linear) until
-  no step between rigid keys shrinks by more than 0.1%; existing keys stay bit-identical.
+* clean (``fix_matrices``, on by default): a channel with ``matrix_shrink`` whose keys may
+  move (not ``meta["fixed_times"]``, as USD value clips have) gets keys inserted (rotation
+  slerped between the polar rotations, scale and translation linear) until no step between
+  rigid keys shrinks by more than 0.1%; existing keys stay bit-identical.
 * ``resample``: the grid of the other channels; rotation by slerp or the C1 Bezier, scale and
   translation linear (STEP channels held).
 """

@@ -149,7 +149,8 @@ def _snap_to_samples(layers, spec_path, idx, ct) -> np.ndarray:
             continue
         sel = np.flatnonzero(idx == i)
         j = np.clip(np.searchsorted(have, ct[sel]), 1, max(have.size - 1, 1))
-        cand = np.stack([have[np.minimum(j - 1, have.size - 1)], have[np.minimum(j, have.size - 1)]])
+        last = have.size - 1
+        cand = np.stack([have[np.minimum(j - 1, last)], have[np.minimum(j, last)]])
         near = cand[np.argmin(np.abs(cand - ct[sel]), axis=0), np.arange(sel.size)]
         close = np.abs(near - ct[sel]) <= 1e-6 * np.maximum(1.0, np.abs(near))
         ct[sel] = np.where(close, near, ct[sel])
