@@ -28,17 +28,22 @@ Algorithm (why this one)
 ------------------------
 Greedy farthest reach: from the last kept key ``i``, the farthest ``j`` whose segment
 ``i -> j`` meets the bound at all probes in ``[t_i, t_j]`` is searched by galloping from the
-previous segment's length (doubling) then bisection, each candidate checked exactly with one
-vectorized evaluation over all probes of the segment. For the local models (LINEAR, STEP,
-Hermite with kept tangents) a segment's playback depends only on its two end keys, so the
-check is exact; greedy farthest reach is then optimal whenever feasibility is monotone
-(``i -> j`` feasible implies ``k -> j`` and ``i -> k`` feasible for ``i < k < j``), which holds
-for most real motion; where it does not, the test suite's dynamic program (the true minimum)
-shows the gap (a few percent at most on the tracks tested). Cost: O(N log L) probe
-evaluations for segments of L keys, with a Python loop only over kept segments and search
-steps. A dynamic program over all key pairs would be exact but O(N^2 L). The cubic output is
-not local (a key's tangent depends on its kept neighbours): the check assumes the next kept
-key lies one segment length further, and the global repair pass makes the bound exact.
+previous segment's end (steps 1, 2, 4, ...) then bisection, plus a look at the few ends past
+the first failure (where the motion turns, ``i -> j`` can fail while ``i -> j + 2`` passes);
+each candidate is checked exactly with one vectorized evaluation over all probes of the
+segment. For the local models (LINEAR, STEP, Hermite with kept tangents) a segment's playback
+depends only on its two end keys, so the check is exact, and greedy farthest reach is
+optimal when feasibility is monotone (``i -> j`` feasible implies ``k -> j`` feasible for
+``i < k < j``), which holds for most real motion. Where it does not, the true minimum
+(dynamic program over all key pairs, in tests/test_core_reduce.py) measures the gap: 0 keys on
+the tracks tested. A dynamic program here would be exact but costs O(N^2 L) probe
+evaluations against O(N log L) for the greedy; ``lookahead > 1`` chooses among the largest
+ends of a key the one reaching farthest (breadth-first search over reach layers: exact when
+each key's feasible ends form an interval), at ``lookahead`` times the cost; on the shared
+assets it kept no fewer keys, so it is off by default. The Python loop runs over kept
+segments and search steps only. The cubic output is not local (a key's tangent depends on
+its kept neighbours): its check assumes the next kept key lies one segment length further,
+and the global repair pass makes the bound exact.
 
 A segment longer than one input interval whose end keys have a negative dot product (more
 than 180 degrees of rotation apart) is never taken, so the kept keys of a sign-fixed track
@@ -61,6 +66,10 @@ __all__ = ["Reduction", "reduce_keys", "cubic_tangents", "playback", "playback_e
 STEP, LINEAR, CUBICSPLINE = "STEP", "LINEAR", "CUBICSPLINE"
 #: relative slack on ``tol`` for rounding (1e-12 rad at 1 rad is far below any storage)
 _SLACK = 1e-12
+#: ends checked past the first failing one (non-interval feasibility)
+_SCAN = 3
+#: fractions of the bound the cubic greedy is run with (then repaired to the full bound)
+_CUBIC_MARGINS = (1.0, 0.8, 0.6)
 
 
 @dataclass(frozen=True)
@@ -77,6 +86,9 @@ class Reduction:
     max_error: float
     ok: bool = True
     tangents: tuple[np.ndarray, np.ndarray] | None = None
+    #: for ``cubic=True``: the kept keys as unit quaternions with the signs the tangents
+    #: belong to (write these with the tangents), else None
+    quats: np.ndarray | None = None
 
     @property
     def num_keys(self) -> int:
@@ -277,13 +289,26 @@ class _Track:
         return float(_angle_unit(self.R[sl], self.output(i, j, sl, tang)).max())
 
     def local_tangents(self, p, i, j, nxt):
-        """Cubic tangents at keys i (out) and j (in) from the kept window p, i, j, nxt."""
-        w = [k for k in (p, i, j, nxt) if k is not None]
-        w = sorted(set(w))
-        tin, tout = cubic_tangents(self.t[w], fix_sign_flips(self.Q[w]))
-        sgn = np.sign(_dot(fix_sign_flips(self.Q[w]), self.Q[w]))[:, None]
-        tin, tout = tin * sgn, tout * sgn               # tangents carry the key's own sign
-        return tout[w.index(i)], tin[w.index(j)]
+        """Cubic tangents at keys i (out) and j (in) from the kept window p, i, j, nxt
+        (None: no key there): the formula of :func:`cubic_tangents` for two keys."""
+        return self._key_tangent(p, i, j), self._key_tangent(i, j, nxt)
+
+    def _key_tangent(self, a, k, b):
+        """S3 velocity ``q_k V_k`` of key k between kept neighbours a and b (None at an end),
+        as ``sample_bezier``'s ``_tangents`` computes it (chord ``q_b - q_a`` made orthogonal
+        to ``q_k``; linear ends), with the sign of ``Q[k]``."""
+        Q, t = self.Q, self.t
+        qk = Q[k]
+        qa = np.zeros(4) if a is None else Q[a] * (1.0 if Q[a] @ qk >= 0 else -1.0)
+        qb = np.zeros(4) if b is None else Q[b] * (1.0 if Q[b] @ qk >= 0 else -1.0)
+        d = qb - qa
+        u = d - (qk @ d) * qk
+        nv = float(np.sqrt(u @ u))
+        rate = 2.0 * np.arctan2(nv, qa @ qk + qk @ qb)
+        if a is None or b is None:
+            rate *= 0.5
+        span = t[k if b is None else b] - t[k if a is None else a]
+        return u * (rate / span / max(nv, _TINY))
 
     def errors(self, kept, tang=None) -> np.ndarray:
         """Error at every probe of the playback of the kept keys (sorted indices)."""
@@ -303,7 +328,7 @@ class _Track:
 
 def reduce_keys(times, values, tol, *, interpolation=LINEAR, representation="quat",
                 order=None, in_tangents=None, out_tangents=None, cubic=False,
-                probes=4) -> Reduction:
+                probes=4, lookahead=1) -> Reduction:
     """Fewest keys whose playback stays within ``tol`` radians of the input's (see module).
 
     ``values``: quaternions (N, 4) xyzw (any sign; the playback is sign-fixed like players)
@@ -328,44 +353,106 @@ def reduce_keys(times, values, tol, *, interpolation=LINEAR, representation="qua
         if cubic:
             z = np.zeros((1, 4))
             tang = (z, z.copy())
-        return Reduction(np.array([0]), float(e1.max()) if n > 1 else 0.0, True, tang)
+        return Reduction(np.array([0]), float(e1.max()) if n > 1 else 0.0, True, tang,
+                         tr.Q[:1].copy() if cubic else None)
 
+    if cubic:
+        # the check guesses the next kept key; a margin on the bound leaves room for the
+        # tangents the repair changes: the fewest keys over a few margins wins
+        best = None
+        for f in _CUBIC_MARGINS:
+            k, err, tang = _repair(tr, np.asarray(_greedy_cubic(tr, lim * f)), lim)
+            key = (err.max() > lim, k.shape[0], err.max())
+            if best is None or key < best[0]:
+                best = (key, k, err, tang)
+        _, kept, err, tang = best
+        return Reduction(kept, float(err.max()), bool(err.max() <= lim), tang,
+                         tr.Q[kept].copy())
+    else:
+        cache = {}
+
+        def ok(i, j):
+            r = cache.get((i, j))
+            if r is None:
+                r = cache[(i, j)] = bool((j == i + 1 or _dot(tr.Q[i], tr.Q[j]) >= 0)
+                                         and tr.seg_error(i, j) <= lim)
+            return r
+
+        kept = _select(ok, n, max(1, int(lookahead)))
+    kept, err, tang = _repair(tr, np.asarray(kept), lim)
+    quats = tr.Q[kept].copy() if cubic else None
+    return Reduction(kept, float(err.max()), bool(err.max() <= lim), tang, quats)
+
+
+def _select(ok, n, lookahead):
+    """Kept keys (list) for a local segment test ``ok(i, j)``: layered farthest reach.
+
+    From the current key ``a`` with reach ``r(a)`` (farthest verified end), the next key is,
+    among the up to ``lookahead`` largest verified ends of ``a`` that are new in this layer,
+    the one reaching farthest itself. With every new end as a candidate this is breadth-first
+    search over the layers of keys reachable with k segments, i.e. the true minimum when each
+    key's feasible ends form an interval; ``lookahead=1`` is plain greedy farthest reach.
+    """
+    kept = [0]
+    a, ra, prev = 0, _reach(ok, 0, n, 2), 0
+    while ra < n - 1:
+        cands = [ra]
+        c = ra - 1
+        while len(cands) < lookahead and c > max(a, prev):
+            if ok(a, c):
+                cands.append(c)
+            c -= 1
+        best, rbest = cands[0], -1
+        for c in cands:
+            rc = _reach(ok, c, n, ra)
+            if rc > rbest:
+                best, rbest = c, rc
+        kept.append(best)
+        prev, a, ra = ra, best, rbest
+    kept.append(n - 1)
+    return kept
+
+
+def _greedy_cubic(tr, lim):
+    """Greedy farthest reach for the cubic output: the tangent at a segment's end depends on
+    the next kept key, assumed one segment length further (the repair pass makes it exact)."""
+    n = tr.n
     kept = [0]
     i, guess = 0, 2
     while i < n - 1:
         prev = kept[-2] if len(kept) > 1 else None
 
-        def ok(j):
-            if j > i + 1 and _dot(tr.Q[i], tr.Q[j]) < 0:
+        def ok(i_, j):
+            if j > i_ + 1 and _dot(tr.Q[i_], tr.Q[j]) < 0:
                 return False
-            tang = None
-            if tr.cubic:
-                nxt = j + (j - i) if j + (j - i) <= n - 1 else (n - 1 if j < n - 1 else None)
-                tang = tr.local_tangents(prev, i, j, nxt)
-            return tr.seg_error(i, j, tang) <= lim
+            if j == n - 1:
+                return tr.seg_error(i_, j, tr.local_tangents(prev, i_, j, None)) <= lim
+            for nxt in sorted({min(n - 1, j + max(1, (j - i_) // 2)), min(n - 1, 2 * j - i_)}):
+                if tr.seg_error(i_, j, tr.local_tangents(prev, i_, j, nxt)) > lim:
+                    return False
+            return True
 
-        j = _reach(ok, i, n, guess)
+        j = _reach(ok, i, n, i + guess)
         guess = j - i
         kept.append(j)
         i = j
-    kept = np.array(kept)
-    kept, err, tang = _repair(tr, kept, lim)
-    return Reduction(kept, float(err.max()), bool(err.max() <= lim), tang)
+    return kept
 
 
 def _reach(ok, i, n, guess):
-    """Farthest j in (i, n-1] with ok(j), by galloping from ``i + guess`` then bisection
-    (``i + 1`` is taken when nothing farther passes)."""
+    """Farthest j in (i, n-1] with ok(i, j) found by galloping from the end ``guess`` (up in
+    steps 1, 2, 4, ... while it passes) then bisection; ``i + 1`` when nothing farther passes.
+    Exact when the passing ends form an interval (the usual case)."""
     lo, hi = i + 1, None
-    if lo == n - 1:
-        return lo
-    j = min(n - 1, i + max(2, guess))
-    if ok(j):
-        lo, step = j, max(1, j - i)
+    if lo >= n - 1:
+        return n - 1
+    j = min(n - 1, max(i + 2, guess))
+    if ok(i, j):
+        lo, step = j, 1
         while lo < n - 1:
             j = min(n - 1, lo + step)
             step *= 2
-            if ok(j):
+            if ok(i, j):
                 lo = j
             else:
                 hi = j
@@ -376,17 +463,24 @@ def _reach(ok, i, n, guess):
         hi = j
     while hi - lo > 1:
         mid = (lo + hi) // 2
-        if ok(mid):
+        if ok(i, mid):
             lo = mid
         else:
             hi = mid
+    # the passing ends need not be an interval (a key where the motion turns can fail while
+    # a later one passes): look a few ends past the first failure and continue from there
+    for j in range(lo + 2, min(n, lo + 2 + _SCAN)):
+        if ok(i, j):
+            return _reach(ok, i, n, j)
     return lo
 
 
 def _kept_tangents(tr, kept):
+    """(in, out) tangents of the cubic output of the kept keys, for the signs of
+    ``tr.Q[kept]`` (sign-fixed already: segments never join keys more than 180 deg apart)."""
     q = fix_sign_flips(tr.Q[kept])
     tin, tout = cubic_tangents(tr.t[kept], q)
-    sgn = np.sign(_dot(q, tr.Q[kept]))[:, None]
+    sgn = np.where(_dot(q, tr.Q[kept]) < 0, -1.0, 1.0)[:, None]
     return tin * sgn, tout * sgn
 
 
@@ -406,11 +500,13 @@ def _repair(tr, kept, lim):
             a, b = kept[s], kept[s + 1]
             if b - a < 2:
                 continue                       # nothing left to insert in this segment
-            m = np.flatnonzero(seg == s)
-            w = m[np.argmax(err[m])]           # worst probe
-            k = int(round(w / tr.p1))          # nearest key (probe units)
-            k = min(max(k, a + 1), b - 1)
-            add.append(k)
+            if tr.cubic:
+                k = (a + b) // 2               # even spacing keeps the tangents good
+            else:
+                m = np.flatnonzero(seg == s)
+                w = m[np.argmax(err[m])]       # worst probe
+                k = int(round(w / tr.p1))      # nearest key (probe units)
+            add.append(min(max(k, a + 1), b - 1))
         if not add:
             return kept, err, tang             # all keys of the violating segments kept
         kept = np.union1d(kept, np.array(add, dtype=kept.dtype))
