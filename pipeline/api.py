@@ -14,7 +14,7 @@ from pathlib import Path
 
 from . import io as _io
 from .asset import Asset
-from .clean import clean_channel, inspect_channel
+from .clean import clean_channel, fix_channel, inspect_channel
 from .core.problems import UNSUPPORTED
 from .errors import FormatError, OptionError, RotcleanError, context
 from .io.paths import check_destination, check_input, check_output_free
@@ -81,9 +81,12 @@ def clean(asset: Asset, options: CleanOptions | None = None, **kwargs) -> FileRe
                         warnings=list(asset.warnings))
     with context(path=asset.path):
         for i, ch in enumerate(asset.channels):
-            new, rep = clean_channel(ch, opts, default_fps=ch.meta.get("default_fps"))
+            new, rep = fix_channel(ch, opts, default_fps=ch.meta.get("default_fps"))
             asset.channels[i] = new
             report.channels.append(rep)
+        if opts.reduce is not None:   # after every fix: joints sharing times reduce together
+            from .reduce import reduce_channels
+            asset.channels[:] = reduce_channels(asset.channels, report.channels, opts)
     report.elapsed = time.perf_counter() - t0
     return report
 
@@ -149,10 +152,13 @@ def clean_file(src, dst=None, *, in_place: bool = False, override=None, overwrit
         opts.check_format(fmt.name)
         dst, override = _check_destinations(fmt, src, dst, in_place, override, overwrite,
                                             dry_run)
+    bytes_in = _file_bytes(src)
     if override is None and fmt.stream:
         report = _clean_streamed(fmt, src, None if dry_run else (src if in_place else dst),
                                  opts, overwrite=overwrite or in_place)
         report.dry_run = dry_run
+        report.bytes_in = bytes_in
+        report.bytes_out = _file_bytes(report.output) if report.output else None
         report.elapsed = time.perf_counter() - t0
         return report
     asset = read(src)
@@ -170,8 +176,31 @@ def clean_file(src, dst=None, *, in_place: bool = False, override=None, overwrit
             else:
                 fmt.write(asset, dst, overwrite=overwrite, options=opts)
                 report.output = str(dst)
+    report.bytes_in = bytes_in
+    report.bytes_out = _file_bytes(report.output) if report.output else None
     report.elapsed = time.perf_counter() - t0
     return report
+
+
+def _file_bytes(path) -> int | None:
+    """Size of a written file plus, for a ``.gltf``, its external (relative-URI) buffers;
+    None when it cannot be measured (the report is informative, never a failure)."""
+    try:
+        p = Path(path)
+        total = p.stat().st_size
+        if p.suffix.lower() == ".gltf":
+            import json
+            from urllib.parse import unquote
+            doc = json.loads(p.read_text(encoding="utf-8"))
+            for b in doc.get("buffers") or []:
+                uri = b.get("uri") if isinstance(b, dict) else None
+                if isinstance(uri, str) and not uri.startswith("data:") and "://" not in uri:
+                    f = (p.parent / unquote(uri)).resolve()
+                    if f.is_file() and p.parent.resolve() in f.parents:
+                        total += f.stat().st_size
+        return int(total)
+    except (OSError, ValueError, TypeError, AttributeError):
+        return None
 
 
 def _clean_streamed(fmt: _io.Format, src: Path, dst, opts: CleanOptions, *,

@@ -18,6 +18,8 @@ What cleaning does, in order:
    quaternion form: slerp or C1 spherical Bézier for LINEAR channels, the glTF Hermite curve
    for CUBICSPLINE, hold for STEP (unless ``step="interpolate"``). Euler channels are written
    back as Euler of the same order, each sample the triple closest to the original curve.
+5. Reduce (optional, ``reduce``): the fewest keys whose playback stays within the tolerance
+   of the fixed channel's playback (:mod:`pipeline.reduce`).
 """
 from __future__ import annotations
 
@@ -40,7 +42,7 @@ MAX_RESAMPLE_KEYS = 10_000_000
 #: largest Euler angle magnitude (radians) cleaned; float64 steps are 1.2e-7 rad there
 MAX_EULER_ANGLE = 1e9
 
-__all__ = ["inspect_channel", "clean_channel", "unit_tolerance", "FALLBACK_FPS"]
+__all__ = ["inspect_channel", "clean_channel", "fix_channel", "unit_tolerance", "FALLBACK_FPS"]
 
 
 def _ro(a):
@@ -218,7 +220,21 @@ def _check_half_range(ch: RotationChannel, times: np.ndarray, values: np.ndarray
 
 def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
                   default_fps: float | None = None) -> tuple[RotationChannel, ChannelReport]:
-    """Clean one channel. Returns ``(channel, report)``; ``channel is ch`` when nothing changed."""
+    """Clean one channel. Returns ``(channel, report)``; ``channel is ch`` when nothing changed.
+
+    With ``options.reduce`` the fixed channel then keeps the fewest keys meeting the bound
+    (:func:`pipeline.reduce.reduce_channel`; channels sharing one time axis are reduced
+    together by :func:`pipeline.reduce.reduce_channels`, which ``api.clean`` calls)."""
+    new, report = fix_channel(ch, options, default_fps=default_fps)
+    if options.reduce is not None:
+        from .reduce import reduce_channel
+        new = reduce_channel(new, report, options)
+    return new, report
+
+
+def fix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
+                default_fps: float | None = None) -> tuple[RotationChannel, ChannelReport]:
+    """Steps 1-4 of the module docstring (no reduction)."""
     report = inspect_channel(ch)
     _raise_on_errors(report)
     if ch.num_keys == 0:

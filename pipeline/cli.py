@@ -145,6 +145,14 @@ def _clean_line(rep: FileReport) -> str:
     dest = rep.output or "(dry run, nothing written)"
     resampled = sum(1 for c in rep.channels if c.resampled)
     extra = f", {resampled} resampled" if resampled else ""
+    red = [c for c in rep.channels if c.reduced]
+    if red:
+        err = max(c.reduce_error_deg or 0.0 for c in red)
+        cub = sum(1 for c in red if c.reduced == "CUBICSPLINE")
+        extra += (f", keys {s['keys_in']} -> {s['keys_out']} (max error {err:.3g} deg"
+                  f"{f', {cub} CUBICSPLINE' if cub else ''})")
+    if rep.bytes_in is not None and rep.bytes_out is not None:
+        extra += f", {rep.bytes_in} -> {rep.bytes_out} bytes"
     warn = len(rep.warnings) + sum(len(c.unfixable_warnings()) for c in rep.channels)
     wtxt = f", {_plural(warn, 'warning')}" if warn else ""
     return (f"{rep.input} -> {dest}: {_plural(s['channels'], 'channel')}, "
@@ -196,6 +204,14 @@ def _clean_option_decls() -> dict:
         "output_float": click.option(
             "--output-float", "output_float", is_flag=True, default=DEFAULTS.output_float,
             help="glTF: write quantized (normalized integer) rotations as float."),
+        "reduce": click.option(
+            "--reduce", "reduce", default=DEFAULTS.reduce, metavar="ANGLE",
+            help="Keep the fewest keys whose playback stays within ANGLE of the input's "
+                 "(e.g. 0.05deg, 1e-3rad; a bare number is degrees)."),
+        "cubic": click.option(
+            "--cubic", "cubic", is_flag=True, default=DEFAULTS.cubic,
+            help="glTF with --reduce: write CUBICSPLINE (C1 spherical Bezier tangents), keys "
+                 "chosen for that playback."),
     }
 
 

@@ -26,6 +26,12 @@ class CleanOptions:
     step: str = "hold"
     #: glTF: write normalized-integer rotation outputs as float instead of re-quantizing.
     output_float: bool = False
+    #: None (keep every key) or a tolerance: keep the fewest keys whose playback stays within
+    #: it of the input's, e.g. "0.05deg", "1e-3rad" or a number of degrees (see pipeline.reduce).
+    reduce: str | float | None = None
+    #: glTF: write the reduced channels as CUBICSPLINE (tangents of the C1 spherical Bezier of
+    #: the kept keys), keys chosen for that playback; needs ``reduce``.
+    cubic: bool = False
 
     def __post_init__(self):
         if self.resample not in (None, *RESAMPLE_METHODS):
@@ -41,6 +47,15 @@ class CleanOptions:
             object.__setattr__(self, "fps", fps)
         if self.step not in STEP_MODES:
             raise OptionError(f"Expected `step` to be one of {STEP_MODES}, got {self.step!r}")
+        if self.reduce is not None:
+            from .units import parse_angle
+            parse_angle(self.reduce)          # one-line OptionError for a bad value
+            if self.resample is not None:
+                raise OptionError("`reduce` keeps a subset of the keys and `resample` makes new "
+                                  "ones: give one of them")
+        if self.cubic and self.reduce is None:
+            raise OptionError("`cubic` writes the keys `reduce` keeps as CUBICSPLINE: it needs "
+                              "`reduce` (e.g. 0.05deg)")
         if self.resample is None:
             if self.fps is not None:
                 raise OptionError("`fps` is the grid rate of a resample: it needs `resample` "
@@ -54,6 +69,17 @@ class CleanOptions:
         if self.output_float and fmt != "gltf":
             raise OptionError(f"`output_float` is for glTF files (quantized rotation outputs); "
                               f"a {fmt} file has none")
+        if self.cubic and fmt != "gltf":
+            raise OptionError(f"`cubic` writes glTF CUBICSPLINE samplers; {fmt} rotations "
+                              f"play linear, use `reduce` alone")
+
+    @property
+    def reduce_tol(self) -> float | None:
+        """The ``reduce`` tolerance in radians (None when off)."""
+        if self.reduce is None:
+            return None
+        from .units import parse_angle
+        return parse_angle(self.reduce)
 
     @classmethod
     def from_kwargs(cls, **kwargs) -> "CleanOptions":

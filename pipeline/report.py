@@ -59,6 +59,12 @@ class ChannelReport:
     samples_changed: int = 0
     resampled: str | None = None
     problems: list[Problem] = field(default_factory=list)
+    #: ``reduce``: the interpolation written (LINEAR / STEP / CUBICSPLINE), the measured
+    #: largest playback error (degrees) and, for channels sharing one time axis (USD
+    #: SkelAnimation joints), the keys this channel alone needs (``keys_out`` is the union)
+    reduced: str | None = None
+    reduce_error_deg: float | None = None
+    keys_needed: int | None = None
 
     @property
     def keys(self) -> int:
@@ -67,7 +73,9 @@ class ChannelReport:
     @property
     def changed(self) -> bool:
         return bool(self.samples_changed or self.sign_flips_fixed or self.euler_jumps_fixed
-                    or self.non_unit_fixed or self.resampled)
+                    or self.non_unit_fixed or self.resampled
+                    or (self.reduced and (self.keys_out != self.keys_in
+                                          or self.reduced != self.interpolation)))
 
     def unfixable_warnings(self) -> list[Problem]:
         """Problems ``clean`` cannot fix (``ambiguous_180``, ``unsupported``...): they remain
@@ -101,6 +109,9 @@ class ChannelReport:
             "non_unit_fixed": self.non_unit_fixed,
             "samples_changed": self.samples_changed,
             "resampled": self.resampled,
+            "reduced": self.reduced,
+            "reduce_error_deg": self.reduce_error_deg,
+            "keys_needed": self.keys_needed,
             "problems": [p.to_dict() for p in self.problems],
             "warnings": [str(p) for p in self.unfixable_warnings()],
         }
@@ -117,6 +128,9 @@ class FileReport:
     warnings: list[Problem] = field(default_factory=list)   # file-level (unsupported attrs...)
     elapsed: float = 0.0
     dry_run: bool = False
+    #: file sizes (the main file plus its external buffers), input and written output
+    bytes_in: int | None = None
+    bytes_out: int | None = None
 
     @property
     def ok(self) -> bool:
@@ -143,6 +157,8 @@ class FileReport:
             "euler_jumps_fixed": sum(c.euler_jumps_fixed for c in self.channels),
             "non_unit_fixed": sum(c.non_unit_fixed for c in self.channels),
             "channels_changed": sum(1 for c in self.channels if c.changed),
+            "keys_in": sum(c.keys_in for c in self.channels),
+            "keys_out": sum(c.keys_out for c in self.channels),
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -154,6 +170,8 @@ class FileReport:
             "format": self.format,
             "dry_run": self.dry_run,
             "elapsed": round(self.elapsed, 6),
+            "bytes_in": self.bytes_in,
+            "bytes_out": self.bytes_out,
             "summary": self.summary,
             "warnings": [p.to_dict() for p in self.warnings],
             "channels": [c.to_dict() for c in self.channels],

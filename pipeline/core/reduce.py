@@ -56,11 +56,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .euler import quat_from_euler, validate_order
-from .quat import _TINY, as_quats, fix_sign_flips, normalize, quat_log, quat_multiply
+from .quat import TINY as _TINY, as_quats, fix_sign_flips, normalize, quat_log, quat_multiply
 from .sampling import _check_times, bezier_control_points, sample_cubicspline, sample_slerp, \
     sample_step
 
-__all__ = ["Reduction", "reduce_keys", "cubic_tangents", "playback", "playback_error",
+__all__ = ["Reduction", "reduce_keys", "repair_keys", "cubic_tangents", "playback", "playback_error",
            "probe_times"]
 
 STEP, LINEAR, CUBICSPLINE = "STEP", "LINEAR", "CUBICSPLINE"
@@ -382,6 +382,23 @@ def reduce_keys(times, values, tol, *, interpolation=LINEAR, representation="qua
     kept, err, tang = _repair(tr, np.asarray(kept), lim)
     quats = tr.Q[kept].copy() if cubic else None
     return Reduction(kept, float(err.max()), bool(err.max() <= lim), tang, quats)
+
+
+def repair_keys(times, values, kept, tol, *, interpolation=LINEAR, representation="quat",
+                order=None, in_tangents=None, out_tangents=None, probes=4) -> Reduction:
+    """The given ``kept`` keys (sorted indices; the first and last key are added), measured
+    at every probe and repaired (keys inserted) until the playback meets ``tol``: for channels
+    that must share key times (the union of what each needs is not always enough, since
+    feasibility is not monotone). Local playback models only (no cubic output)."""
+    tol = float(tol)
+    tr = _Track(times, values, interpolation, representation, order, in_tangents,
+                out_tangents, False, int(probes))
+    lim = tol * (1.0 + _SLACK) + 1e-15
+    k = np.union1d(np.asarray(kept, dtype=np.intp), [0, tr.n - 1])
+    if tr.n == 1:
+        return Reduction(np.array([0]), 0.0)
+    k, err, _ = _repair(tr, k, lim)
+    return Reduction(k, float(err.max()), bool(err.max() <= lim))
 
 
 def _select(ok, n, lookahead):

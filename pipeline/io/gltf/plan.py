@@ -218,6 +218,10 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
             for a, s, role in refs:
                 anims[a]["samplers"][s][role] = target_i
 
+    # 3b. views still live but partly dead (old keys of a reduced channel next to the data of
+    # channels that did not change, in one shared view): only the live accessors' bytes stay
+    _repack_partly_dead_views(doc, src_doc, src_buffers, views, new_data)
+
     # 4. drop views that only old animation data used, compact their buffers
     live_before = set(_view_refs(src_doc))
     live_after = set(_view_refs(doc))
@@ -261,6 +265,73 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
         lengths.append(cursor)
         doc["buffers"][b]["byteLength"] = cursor
     return Plan(doc, pieces, lengths, touched)
+
+
+def _repack_partly_dead_views(doc, src_doc, src_buffers, views, new_data) -> None:
+    """Replace each source view that lost accessors in this plan, is used by plain accessors
+    only (no byteStride, no sparse, no matrices, nothing but accessors referencing it) and
+    now has at least 64 unused bytes, by a new view holding just its accessors' bytes
+    (alignment kept modulo 16); accessor byteOffsets are moved with them."""
+    def accessor_refs(d):
+        refs: dict[int, list[int]] = {}
+        for i, acc in enumerate(_objects(d.get("accessors"))):
+            v = acc.get("bufferView")
+            if type(v) is int:
+                refs.setdefault(v, []).append(i)
+        return refs
+    before, after = accessor_refs(src_doc), accessor_refs(doc)
+    all_refs: dict[int, int] = {}
+    for v in _view_refs(doc):
+        all_refs[v] = all_refs.get(v, 0) + 1
+    accessors = doc["accessors"]
+    for v, old_users in before.items():
+        users = after.get(v, [])
+        if (v in new_data or not users or len(users) >= len(old_users)
+                or all_refs.get(v, 0) != len(users) or not 0 <= v < len(views)):
+            continue
+        view = views[v]
+        if "byteStride" in view:
+            continue
+        ranges = []
+        for i in users:
+            acc = accessors[i]
+            ncomp = gb.NUM_COMPONENTS.get(acc.get("type"))
+            dtype = gb.DTYPES.get(acc.get("componentType"))
+            off, count = acc.get("byteOffset", 0), acc.get("count")
+            if (ncomp is None or dtype is None or "sparse" in acc or str(acc["type"])[:3] == "MAT"
+                    or type(off) is not int or type(count) is not int or off < 0 or count < 1):
+                break
+            ranges.append((off, off + count * ncomp * dtype.itemsize, i))
+        else:
+            ranges.sort()
+            merged = []
+            for lo, hi, i in ranges:
+                if merged and lo <= merged[-1][1]:
+                    merged[-1][1] = max(merged[-1][1], hi)
+                    merged[-1][2].append(i)
+                else:
+                    merged.append([lo, hi, [i]])
+            if merged[-1][1] > view["byteLength"]:
+                continue                       # the reader would have refused: leave it
+            if view["byteLength"] - sum(hi - lo for lo, hi, _ in merged) < 64:
+                continue
+            base = view.get("byteOffset", 0)
+            data = src_buffers[view["buffer"]]
+            out, cursor = bytearray(), 0
+            for lo, hi, members in merged:
+                start = _align(cursor, 16) + lo % 16
+                out += bytes(start - cursor) + bytes(data[base + lo:base + hi])
+                cursor = start + hi - lo
+                for i in members:
+                    new_off = accessors[i].get("byteOffset", 0) - lo + start
+                    if new_off:
+                        accessors[i]["byteOffset"] = new_off
+                    else:
+                        accessors[i].pop("byteOffset", None)
+            keep = {k: x for k, x in view.items() if k not in ("byteOffset", "byteLength")}
+            views[v] = {**keep, "byteLength": len(out)}
+            new_data[v] = _Payload(None, gb.UNSIGNED_BYTE, False, len(out), 1,
+                                   encoded=np.frombuffer(bytes(out), np.uint8).reshape(-1, 1))
 
 
 def _align(n: int, k: int) -> int:

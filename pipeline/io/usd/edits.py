@@ -36,11 +36,22 @@ def _times_for(ch: RotationChannel, orig: RotationChannel, src: SampleSource, tc
     """(stage time codes, source-layer time codes, same_times) for a channel to write."""
     if ch.times.shape == orig.times.shape and np.array_equal(ch.times, orig.times):
         return src.stage_times, src.layer_times, True
+    kept = _subset(ch.times, orig.times)
+    if kept is not None:   # a reduced channel: the authored time codes, exactly
+        return src.stage_times[kept], src.layer_times[kept], False
     if ch.times.size and not np.all(np.diff(ch.times) > 0):
         raise ChannelDataError("times must be strictly increasing to be written",
                                target=ch.target)
     stage_tc = snap_time_codes(ch.times * tcps)
     return stage_tc, to_layer_time(stage_tc, src.where.offset), False
+
+
+def _subset(times: np.ndarray, ref: np.ndarray):
+    """Indices of ``times`` in ``ref`` when every time is one of ``ref``'s, else None."""
+    if ref.size == 0 or times.size == 0:
+        return None
+    idx = np.clip(np.searchsorted(ref, times), 0, ref.size - 1)
+    return idx if np.array_equal(ref[idx], times) else None
 
 
 def _native_values(ch: RotationChannel, orig: RotationChannel, src_raw: np.ndarray,
@@ -55,6 +66,9 @@ def _native_values(ch: RotationChannel, orig: RotationChannel, src_raw: np.ndarr
     if same_times:
         same = np.all(ch.values == orig.values, axis=1)
         raw[same] = src_raw[same]
+    elif (kept := _subset(ch.times, orig.times)) is not None:   # reduced: kept keys verbatim
+        same = np.all(ch.values == orig.values[kept], axis=1)
+        raw[same] = src_raw[kept][same]
     return raw
 
 

@@ -232,6 +232,7 @@ def _channels_of(attr: Usd.Attribute, op: str, tcps: float, interpolation: str,
                                    path=path, target=target)
         src = SampleSource(where, attr.GetPath(), vtype, op, None, layer_times, stage_times,
                            raw, joints)
+        meta = {**meta, "shared_times": str(attr.GetPath())}   # one time axis for all joints
         return [RotationChannel(target=f'<{attr.GetPath()}[joint "{joint}"]>',
                                 values=raw[:, j, :], representation=QUAT,
                                 key=UsdKey(str(attr.GetPath()), j, src), meta=meta, **common)

@@ -1,0 +1,130 @@
+"""Error-bounded key reduction of cleaned channels (``CleanOptions.reduce``).
+
+Runs after the fixes (so the kept keys are already sign-fixed / unrolled): each channel keeps
+the fewest of its keys whose playback stays within the tolerance of its own playback
+(:func:`pipeline.core.reduce.reduce_keys`); with ``cubic`` (glTF) quaternion channels are
+written as CUBICSPLINE with the tangents of the C1 spherical Bezier of the kept keys where
+that form meets the bound with fewer keys, else they keep their own interpolation
+(``ChannelReport.reduced`` says which was written).
+
+Channels that must share one time axis (USD SkelAnimation joints: one rotations array per
+time sample; readers mark them with ``meta["shared_times"]``) keep the union of the times
+each needs, re-measured and repaired until every joint meets the bound; the report gives
+each joint's own need (``keys_needed``) next to ``keys_out``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .core.reduce import Reduction, reduce_keys, repair_keys
+from .model import CUBICSPLINE, LINEAR, STEP, RotationChannel
+from .options import CleanOptions
+from .report import ChannelReport
+
+__all__ = ["reduce_channel", "reduce_channels"]
+
+
+def _model(ch: RotationChannel) -> dict:
+    return dict(interpolation=ch.interpolation, representation=ch.representation,
+                order=ch.order, in_tangents=ch.in_tangents, out_tangents=ch.out_tangents)
+
+
+def _ro(a):
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    a.setflags(write=False)
+    return a
+
+
+def _reduction(ch: RotationChannel, tol: float, cubic: bool) -> tuple[Reduction, bool]:
+    """(reduction, cubic used) of one channel. With ``cubic`` the CUBICSPLINE form is taken
+    when it meets the bound with fewer keys than the reduction in the channel's own
+    interpolation. (A CUBICSPLINE key stores three quaternions, so the file only shrinks
+    when it needs fewer than about 40% of the LINEAR keys; the report gives the bytes.)"""
+    own = reduce_keys(ch.times, ch.values, tol, **_model(ch))
+    if cubic and ch.is_quat and ch.interpolation != STEP and own.num_keys > 2:
+        r = reduce_keys(ch.times, ch.values, tol, cubic=True, **_model(ch))
+        if r.ok and r.num_keys < own.num_keys:
+            return r, True
+    return own, False
+
+
+def _apply(ch: RotationChannel, r: Reduction, cubic: bool) -> RotationChannel:
+    k = r.indices
+    if k.shape[0] == 1 and (cubic or ch.interpolation == CUBICSPLINE):
+        # one key plays a constant whatever the interpolation; glTF wants >= 2 keys for
+        # CUBICSPLINE, so a constant is written LINEAR
+        v = r.quats if cubic else ch.values[k]
+        if ch.is_quat:
+            v = v / np.linalg.norm(v, axis=1, keepdims=True)
+        return ch.replace(times=_ro(ch.times[k]), values=_ro(v), interpolation=LINEAR,
+                          in_tangents=None, out_tangents=None)
+    if cubic:
+        return ch.replace(times=_ro(ch.times[k]), values=_ro(r.quats), interpolation=CUBICSPLINE,
+                          in_tangents=_ro(r.tangents[0]), out_tangents=_ro(r.tangents[1]))
+    if k.shape[0] == ch.num_keys:
+        return ch
+    tin = _ro(ch.in_tangents[k]) if ch.in_tangents is not None else None
+    tout = _ro(ch.out_tangents[k]) if ch.out_tangents is not None else None
+    return ch.replace(times=_ro(ch.times[k]), values=_ro(ch.values[k]), in_tangents=tin,
+                      out_tangents=tout)
+
+
+def _record(report: ChannelReport, new: RotationChannel, r: Reduction) -> None:
+    report.keys_out = new.num_keys
+    report.reduced = new.interpolation
+    report.reduce_error_deg = float(math.degrees(r.max_error))
+
+
+def reduce_channel(ch: RotationChannel, report: ChannelReport,
+                   options: CleanOptions) -> RotationChannel:
+    """``ch`` (cleaned) with the fewest keys meeting ``options.reduce``; updates ``report``
+    (``keys_out``, ``reduced``, ``reduce_error_deg``). Returns ``ch`` itself when every key
+    is needed and the interpolation stays."""
+    tol = options.reduce_tol
+    if tol is None or ch.num_keys == 0:
+        return ch
+    if ch.num_keys == 1:
+        report.reduced, report.reduce_error_deg = ch.interpolation, 0.0
+        return ch
+    r, cubic = _reduction(ch, tol, options.cubic)
+    new = _apply(ch, r, cubic)
+    _record(report, new, r)
+    return new
+
+
+def reduce_channels(channels: list[RotationChannel], reports: list[ChannelReport],
+                    options: CleanOptions) -> list[RotationChannel]:
+    """:func:`reduce_channel` for each channel; channels with the same
+    ``meta["shared_times"]`` keep one common set of key times (see the module docstring)."""
+    out = list(channels)
+    groups: dict[str, list[int]] = {}
+    for i, ch in enumerate(channels):
+        g = ch.meta.get("shared_times")
+        if g is not None and ch.num_keys > 1:
+            groups.setdefault(g, []).append(i)
+        else:
+            out[i] = reduce_channel(ch, reports[i], options)
+    tol = options.reduce_tol
+    for members in groups.values():
+        chs = [channels[i] for i in members]
+        if any(c.times.shape != chs[0].times.shape or not np.array_equal(c.times, chs[0].times)
+               for c in chs):
+            for i in members:          # not one axis after all: the writer will say so
+                out[i] = reduce_channel(channels[i], reports[i], options)
+            continue
+        own = [reduce_keys(c.times, c.values, tol, **_model(c)) for c in chs]
+        union = np.unique(np.concatenate([r.indices for r in own]))
+        while True:
+            rs = [repair_keys(c.times, c.values, union, tol, **_model(c)) for c in chs]
+            grown = np.unique(np.concatenate([r.indices for r in rs]))
+            if grown.shape[0] == union.shape[0]:
+                break
+            union = grown
+        for i, c, r, mine in zip(members, chs, rs, own):
+            new = _apply(c, r, False)
+            _record(reports[i], new, r)
+            reports[i].keys_needed = mine.num_keys
+            out[i] = new
+    return out
