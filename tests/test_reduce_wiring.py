@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import shutil
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from pxr import Usd
 import pipeline
 from pipeline import api
 from pipeline.clean import fix_channel
+from pipeline.core import angle_between
 from pipeline.core.reduce import playback_error, reduce_keys
 from pipeline.errors import OptionError
 from pipeline.model import RotationChannel
@@ -177,6 +179,58 @@ def test_clean_line_shows_keys_error_and_bytes(tmp_path):
     res = run("clean", FOX, "-o", tmp_path / "x.glb", "--reduce", "0.05deg")
     assert res.exit_code == 0
     assert "keys 2520 -> " in res.stdout and "max error" in res.stdout and "bytes" in res.stdout
+
+
+def _three_playback(path, times: dict) -> dict:
+    """Quaternions three.js shows (GLTFLoader + AnimationMixer), see tests/three_playback.mjs."""
+    import json
+    import subprocess
+    from conftest import ROOT
+    assert (ROOT / "node_modules" / "three").is_dir(), "npm package three missing: run `npm ci`"
+    tf = Path(path).with_suffix(".times.json")
+    tf.write_text(json.dumps(times))
+    proc = subprocess.run(["node", str(ROOT / "tests" / "three_playback.mjs"), str(path),
+                           str(tf)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(proc.stdout)
+
+
+@pytest.mark.parametrize("cubic", [False, True], ids=["linear", "cubic"])
+def test_three_js_playback_within_the_bound(tmp_path, cubic):
+    """An independent player: three.js plays the written file within the tolerance of
+    rotclean's playback of the input (at every input key and 4 points per interval)."""
+    from pipeline.core.reduce import playback, probe_times
+    tol = 0.05 * DEG
+    out = tmp_path / "fox.glb"
+    api.clean_file(FOX, out, reduce="0.05deg", cubic=cubic)
+    src = pipeline.read(FOX)
+    doc = load_doc(FOX)
+    want, times = {}, {}
+    for ch in src.channels:
+        a = doc["animations"][ch.key[0]]["name"]
+        node = ch.target.split('(node "')[1].rstrip('")')
+        t = probe_times(ch.times)
+        times.setdefault(a, []).extend(t.tolist())
+    times = {a: sorted(set(t)) for a, t in times.items()}
+    for ch in src.channels:
+        a = doc["animations"][ch.key[0]]["name"]
+        node = ch.target.split('(node "')[1].rstrip('")')
+        fixed, _ = fix_channel(ch)
+        t = np.array(times[a])
+        inside = (t >= ch.times[0]) & (t <= ch.times[-1])
+        want[(a, node)] = (inside, playback(fixed.times, fixed.values, t))
+    got = _three_playback(out, times)
+    if cubic:
+        assert any(s.get("interpolation") == "CUBICSPLINE"
+                   for an in load_doc(out)["animations"] for s in an["samplers"])
+    worst = 0.0
+    for (a, node), (inside, q) in want.items():
+        g = np.array(got[a][node])
+        e = np.degrees(angle_between(q[inside], g[inside]))
+        worst = max(worst, float(e.max()))
+    # float32 keys/times in the file and three's float32 tracks: ~1e-5 deg on top
+    assert worst <= 0.05 + 2e-4, worst
+    assert worst > 0.01            # it is the reduced file that plays, not the input
 
 
 # ----------------------------------------------------------------------------- USD
