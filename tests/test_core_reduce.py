@@ -19,7 +19,7 @@ from pipeline.core.quat import normalize, quat_conjugate, quat_log, quat_multipl
 from pipeline.core.reduce import (_Track, _repair, cubic_tangents, playback, playback_error,
                                   probe_times, reduce_keys)
 
-from conftest import SHARED_ASSETS
+from helpers import SHARED_ASSETS
 
 DEG = np.pi / 180
 
@@ -392,3 +392,17 @@ def test_local_cubic_tangents_equal_the_full_construction(rng):
         a, b = tr.local_tangents(prev, k[m], k[m + 1], nxt)
         np.testing.assert_allclose(a, sg[m] * tout[m], atol=1e-12)
         np.testing.assert_allclose(b, sg[m + 1] * tin[m + 1], atol=1e-12)
+
+
+def test_fast_slerp_reach_table_equals_the_generic_one(rng, monkeypatch):
+    from pipeline.core import reduce as red
+    from pipeline.core.reduce import _reach_table, _reach_table_slerp
+    monkeypatch.setattr(red, "_TABLE_CHUNK", 700)        # several chunks of start keys
+    for noise, tol in ((1e-4, 0.05 * DEG), (1e-3, 0.5 * DEG), (1e-5, 0.01 * DEG)):
+        t, q, _ = _smooth_quats(rng, 3000, noise, 0.5)
+        q = q * np.where(rng.random(len(q)) < 0.1, -1.0, 1.0)[:, None]
+        tr = _Track(t, q, "LINEAR", "quat", None, None, None, False, 4)
+        fast = _reach_table_slerp(tr, tol, 8)
+        slow = _reach_table(tr, tol, 8)
+        assert np.array_equal(fast, slow)
+        assert fast.max() > 1 and fast[:-1].min() >= 1

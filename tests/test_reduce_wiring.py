@@ -25,9 +25,9 @@ from pipeline.reduce import reduce_channels
 from pipeline.report import ChannelReport
 from pipeline.units import parse_angle
 
-from cli_helpers import json_lines, run
-from conftest import SAMPLES, SHARED_ASSETS
-from gltf_helpers import assert_valid, load_doc
+from helpers import ROOT, SAMPLES, SHARED_ASSETS
+from helpers.cli import json_lines, run
+from helpers.gltf import assert_valid, load_doc
 from test_core_reduce import _assert_c1
 
 sys.path.insert(0, str(SAMPLES))
@@ -185,7 +185,6 @@ def _three_playback(path, times: dict) -> dict:
     """Quaternions three.js shows (GLTFLoader + AnimationMixer), see tests/three_playback.mjs."""
     import json
     import subprocess
-    from conftest import ROOT
     assert (ROOT / "node_modules" / "three").is_dir(), "npm package three missing: run `npm ci`"
     tf = Path(path).with_suffix(".times.json")
     tf.write_text(json.dumps(times))

@@ -27,11 +27,13 @@ never an estimate.
 Algorithm (why this one)
 ------------------------
 Greedy farthest reach: from the last kept key ``i``, the farthest ``j`` whose segment
-``i -> j`` meets the bound at all probes in ``[t_i, t_j]`` is searched by galloping from the
-previous segment's end (steps 1, 2, 4, ...) then bisection, plus a look at the few ends past
-the first failure (where the motion turns, ``i -> j`` can fail while ``i -> j + 2`` passes);
-each candidate is checked exactly with one vectorized evaluation over all probes of the
-segment. For the local models (LINEAR, STEP, Hermite with kept tangents) a segment's playback
+``i -> j`` meets the bound at all probes in ``[t_i, t_j]``. Ends up to 8 intervals away are
+tabulated for every key at once (:func:`_reach_table`: one vectorized evaluation per length,
+exact farthest end, no monotonicity assumed; for slerp an algebraic shortcut makes it a few
+passes over tabulated dot products). Farther ends are searched by galloping (steps 1, 2,
+4, ...) then bisection, plus a look at the few ends past the first failure (where the motion
+turns, ``i -> j`` can fail while ``i -> j + 2`` passes); each candidate is checked exactly
+with one vectorized evaluation over all probes of the segment. For the local models (LINEAR, STEP, Hermite with kept tangents) a segment's playback
 depends only on its two end keys, so the check is exact, and greedy farthest reach is
 optimal when feasibility is monotone (``i -> j`` feasible implies ``k -> j`` feasible for
 ``i < k < j``), which holds for most real motion. Where it does not, the true minimum
@@ -378,7 +380,10 @@ def reduce_keys(times, values, tol, *, interpolation=LINEAR, representation="qua
                                          and tr.seg_error(i, j) <= lim)
             return r
 
-        kept = _select(ok, n, max(1, int(lookahead)))
+        if int(lookahead) > 1:
+            kept = _select(ok, n, int(lookahead))
+        else:
+            kept = _walk(tr, ok, lim)
     kept, err, tang = _repair(tr, np.asarray(kept), lim)
     quats = tr.Q[kept].copy() if cubic else None
     return Reduction(kept, float(err.max()), bool(err.max() <= lim), tang, quats)
@@ -399,6 +404,106 @@ def repair_keys(times, values, kept, tol, *, interpolation=LINEAR, representatio
         return Reduction(np.array([0]), 0.0)
     k, err, _ = _repair(tr, k, lim)
     return Reduction(k, float(err.max()), bool(err.max() <= lim))
+
+
+#: segment lengths (in input intervals) checked for every start key at once
+_TABLE = 8
+#: start keys per chunk of the table (bounds the temporaries: starts x probes x 4 floats)
+_TABLE_CHUNK = 1 << 13
+
+
+def _reach_table(tr, lim, d_max):
+    """For every key ``i``: the largest ``d <= d_max`` whose segment ``i -> i + d`` meets the
+    bound (1 at least), vectorized over the keys: one evaluation per length and chunk of
+    starts, whatever the number of keys. Exact farthest reach within ``d_max`` (no
+    monotonicity assumed)."""
+    n, p1 = tr.n, tr.p1
+    best = np.ones(n, dtype=np.intp)
+    best[-1] = 0
+    for d in range(2, min(d_max, n - 1) + 1):
+        m = d * p1 + 1
+        off = np.arange(m)
+        for s in range(0, n - d, _TABLE_CHUNK):
+            i = np.arange(s, min(s + _TABLE_CHUNK, n - d))
+            j = i + d
+            P = (i * p1)[:, None] + off
+            I = np.repeat(i, m)
+            J = I + d
+            err = _angle_unit(tr.R[P.ravel()], tr.output(I, J, P.ravel())).reshape(-1, m)
+            good = err.max(axis=1) <= lim
+            good &= _dot(tr.Q[i], tr.Q[j]) >= 0
+            best[i[good]] = d
+    return best
+
+
+def _reach_table_slerp(tr, lim, d_max):
+    """:func:`_reach_table` for quaternion LINEAR, about 20x faster: the error only needs
+    ``c = R . out`` (``err <= lim`` iff ``|c| >= cos(lim / 2)``), and with
+    ``out = p cos(uw) + r sin(uw)``, ``r = (q - (p.q) p) / s``, that is
+    ``cos(uw) R.p + sin(uw) (R.q - (p.q) R.p) / s``: the dots of every probe with the key
+    before it (``R.p``) and after it (``R.q``) are tabulated once per start key, so each
+    length costs a few ufunc passes over (starts, probes) arrays. The comparison is accurate
+    to ~1e-6 relative at bounds >= 1e-5 rad (smaller ones use :func:`_reach_table`); the
+    final measurement (:func:`_repair`) is the exact one either way."""
+    n, p1, t, Q, R, T = tr.n, tr.p1, tr.t, tr.Q, tr.R, tr.T
+    L = min(d_max, n - 1) * p1 + 1
+    M = T.shape[0]
+    best = np.ones(n, dtype=np.intp)
+    best[-1] = 0
+    cos_lim = np.cos(0.5 * min(lim, np.pi))
+    off = np.arange(L)
+    for s0 in range(0, n - 1, _TABLE_CHUNK):
+        i = np.arange(s0, min(s0 + _TABLE_CHUNK, n - 1))
+        # probes after start i (A: dot with Q[i], U: time since t_i), before key k (C)
+        g = np.minimum(i[:, None] * p1 + off, M - 1)
+        A = np.einsum("imk,ik->im", R[g], Q[i])
+        U = T[g] - t[i][:, None]
+        k_hi = min(s0 + _TABLE_CHUNK + d_max, n)
+        k = np.arange(s0, k_hi)
+        gk = np.maximum(k[:, None] * p1 - off, 0)
+        C = np.einsum("imk,ik->im", R[gk], Q[k])           # C[k - s0, m'] = R[k p1 - m'].Q[k]
+        for d in range(2, min(d_max, n - 1) + 1):
+            ok_i = i[i + d <= n - 1]
+            if ok_i.size == 0:
+                break
+            r0 = ok_i - s0
+            m = d * p1 + 1
+            p, q = Q[ok_i], Q[ok_i + d]
+            c = _dot(p, q)
+            sg = np.where(c < 0, -1.0, 1.0)
+            c = c * sg
+            sq = np.sqrt(np.maximum(1.0 - c * c, 0.0))
+            w = np.arctan2(sq, c)[:, None]
+            rp = A[r0, :m]
+            rq = C[r0 + d][:, d * p1 - np.arange(m)] * sg[:, None]
+            u = U[r0, :m] / (t[ok_i + d] - t[ok_i])[:, None]
+            uw = u * w
+            rr = (rq - c[:, None] * rp) / np.maximum(sq, _TINY)[:, None]
+            co = np.cos(uw) * rp + np.sin(uw) * rr
+            good = np.abs(co).min(axis=1) >= cos_lim
+            good &= sg > 0
+            best[ok_i[good]] = d
+    return best
+
+
+def _walk(tr, ok, lim):
+    """Greedy farthest reach: ends within ``_TABLE`` intervals from :func:`_reach_table`
+    (exact), longer ones by :func:`_reach` (galloping + bisection from ``i + _TABLE``)."""
+    n = tr.n
+    d_max = _TABLE
+    # the fast slerp table compares cosines: accurate for bounds from 1e-5 rad (2e-3 deg) up
+    local_slerp = not (tr.euler or tr.cubic or tr.interp in (STEP, CUBICSPLINE)) and lim >= 1e-5
+    r = (_reach_table_slerp if local_slerp else _reach_table)(tr, lim, d_max)
+    kept = [0]
+    i = 0
+    while i < n - 1:
+        if r[i] == d_max and i + d_max < n - 1:
+            j = _reach(ok, i, n, i + d_max)
+        else:
+            j = i + int(r[i])
+        kept.append(j)
+        i = j
+    return kept
 
 
 def _select(ok, n, lookahead):
