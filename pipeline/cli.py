@@ -149,8 +149,10 @@ def _clean_line(rep: FileReport) -> str:
     if red:
         err = max(c.reduce_error_deg or 0.0 for c in red)
         cub = sum(1 for c in red if c.reduced == "CUBICSPLINE")
+        shared = s["keys_shared_cost"]
         extra += (f", keys {s['keys_in']} -> {s['keys_out']} (max error {err:.3g} deg"
-                  f"{f', {cub} CUBICSPLINE' if cub else ''})")
+                  f"{f', {cub} CUBICSPLINE' if cub else ''}"
+                  f"{f', {shared} kept for shared joint times' if shared else ''})")
     if rep.bytes_in is not None and rep.bytes_out is not None:
         extra += f", {rep.bytes_in} -> {rep.bytes_out} bytes"
     warn = len(rep.warnings) + sum(len(c.unfixable_warnings()) for c in rep.channels)

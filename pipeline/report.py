@@ -159,6 +159,9 @@ class FileReport:
             "channels_changed": sum(1 for c in self.channels if c.changed),
             "keys_in": sum(c.keys_in for c in self.channels),
             "keys_out": sum(c.keys_out for c in self.channels),
+            # keys kept only because channels share one time axis (USD SkelAnimation joints)
+            "keys_shared_cost": sum(c.keys_out - c.keys_needed for c in self.channels
+                                    if c.keys_needed is not None),
         }
 
     def to_dict(self) -> dict[str, Any]:

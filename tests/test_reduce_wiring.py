@@ -268,6 +268,9 @@ def test_usd_skel_joints_share_the_union_of_needed_times(tmp_path):
     needed = [r.keys_needed for r in rep.channels]
     assert all(n is not None and n <= union for n in needed)
     assert union < 120 and max(needed) < union               # the sharing costs samples
+    assert rep.summary["keys_shared_cost"] == sum(union - n for n in needed) > 0
+    res = run("clean", src, "-o", tmp_path / "cli.usda", "--reduce", "1deg")
+    assert f"{rep.summary['keys_shared_cost']} kept for shared joint times" in res.stdout
     before = _time_codes(src, "/Rig/Skel/Anim.rotations")
     after = _time_codes(out, "/Rig/Skel/Anim.rotations")
     assert set(after) <= set(before) and len(after) == union
