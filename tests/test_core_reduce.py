@@ -16,8 +16,8 @@ from pipeline.clean import clean_channel
 from pipeline.core import (angle_between, fix_sign_flips, quat_from_euler, sample_bezier,
                            sample_cubicspline, sample_slerp, slerp)
 from pipeline.core.quat import normalize, quat_conjugate, quat_log, quat_multiply
-from pipeline.core.reduce import (_Track, _repair, cubic_tangents, playback, playback_error,
-                                  probe_times, reduce_keys)
+from pipeline.core.reduce import (_Track, _repair, cubic_tangents, playback_error, probe_times,
+                                  reduce_keys)
 
 from helpers import SHARED_ASSETS
 

@@ -199,9 +199,9 @@ def test_three_js_playback_within_the_bound(tmp_path, cubic):
     """An independent player: three.js plays the written file within the tolerance of
     rotclean's playback of the input (at every input key and 4 points per interval)."""
     from pipeline.core.reduce import playback, probe_times
-    tol = 0.05 * DEG
+    tol_deg = 0.05
     out = tmp_path / "fox.glb"
-    api.clean_file(FOX, out, reduce="0.05deg", cubic=cubic)
+    api.clean_file(FOX, out, reduce=f"{tol_deg}deg", cubic=cubic)
     src = pipeline.read(FOX)
     doc = load_doc(FOX)
     want, times = {}, {}
@@ -228,7 +228,7 @@ def test_three_js_playback_within_the_bound(tmp_path, cubic):
         e = np.degrees(angle_between(q[inside], g[inside]))
         worst = max(worst, float(e.max()))
     # float32 keys/times in the file and three's float32 tracks: ~1e-5 deg on top
-    assert worst <= 0.05 + 2e-4, worst
+    assert worst <= tol_deg + 2e-4, worst
     assert worst > 0.01            # it is the reduced file that plays, not the input
 
 

@@ -33,8 +33,9 @@ exact farthest end, no monotonicity assumed; for slerp an algebraic shortcut mak
 passes over tabulated dot products). Farther ends are searched by galloping (steps 1, 2,
 4, ...) then bisection, plus a look at the few ends past the first failure (where the motion
 turns, ``i -> j`` can fail while ``i -> j + 2`` passes); each candidate is checked exactly
-with one vectorized evaluation over all probes of the segment. For the local models (LINEAR, STEP, Hermite with kept tangents) a segment's playback
-depends only on its two end keys, so the check is exact, and greedy farthest reach is
+with one vectorized evaluation over all probes of the segment. For the local models
+(LINEAR, STEP, Hermite with kept tangents) a segment's playback depends only on its two
+end keys, so the check is exact, and greedy farthest reach is
 optimal when feasibility is monotone (``i -> j`` feasible implies ``k -> j`` feasible for
 ``i < k < j``), which holds for most real motion. Where it does not, the true minimum
 (dynamic program over all key pairs, in tests/test_core_reduce.py) measures the gap: 0 keys on
@@ -62,8 +63,8 @@ from .quat import TINY as _TINY, as_quats, fix_sign_flips, normalize, quat_log, 
 from .sampling import _check_times, bezier_control_points, sample_cubicspline, sample_slerp, \
     sample_step
 
-__all__ = ["Reduction", "reduce_keys", "repair_keys", "cubic_tangents", "playback", "playback_error",
-           "probe_times"]
+__all__ = ["Reduction", "reduce_keys", "repair_keys", "cubic_tangents", "playback",
+           "playback_error", "probe_times"]
 
 STEP, LINEAR, CUBICSPLINE = "STEP", "LINEAR", "CUBICSPLINE"
 #: relative slack on ``tol`` for rounding (1e-12 rad at 1 rad is far below any storage)
