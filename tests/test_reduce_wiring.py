@@ -28,6 +28,7 @@ from pipeline.units import parse_angle
 from helpers import ROOT, SAMPLES, SHARED_ASSETS
 from helpers.cli import json_lines, run
 from helpers.gltf import assert_valid, load_doc
+from helpers.usd import validation_errors, validation_failures
 from test_core_reduce import _assert_c1
 
 sys.path.insert(0, str(SAMPLES))
@@ -246,6 +247,7 @@ def test_usd_rotate_ops_reduce_per_attribute_on_authored_time_codes(tmp_path):
     rep = api.clean_file(src, out, reduce="0.05deg")
     kin, kout, _ = _measure(src, out, 0.05 * DEG)
     assert kout < kin
+    assert validation_failures(out) <= validation_failures(src), validation_errors(out)
     a, b = pipeline.read(src), pipeline.read(out)
     for ca, cb, r in zip(a.channels, b.channels, rep.channels):
         assert ca.representation == "euler" and r.keys_needed is None
@@ -262,6 +264,7 @@ def test_usd_skel_joints_share_the_union_of_needed_times(tmp_path):
     tol = 1.0 * DEG
     rep = api.clean_file(src, out, reduce="1deg")
     _measure(src, out, tol)
+    assert validation_failures(out) <= validation_failures(src), validation_errors(out)
     outs = {r.keys_out for r in rep.channels}
     assert len(outs) == 1                                   # one time axis
     union = outs.pop()
