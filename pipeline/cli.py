@@ -148,6 +148,16 @@ def _clean_line(rep: FileReport) -> str:
     extra = f", {resampled} resampled" if resampled else ""
     if s.get("matrix_shrink_fixed"):
         extra += f", {s['matrix_shrink_fixed']} matrix shrink step(s) refined"
+    red = [c for c in rep.channels if c.reduced]
+    if red:
+        err = max(c.reduce_error_deg or 0.0 for c in red)
+        cub = sum(1 for c in red if c.reduced == "CUBICSPLINE")
+        shared = s["keys_shared_cost"]
+        extra += (f", keys {s['keys_in']} -> {s['keys_out']} (max error {err:.3g} deg"
+                  f"{f', {cub} CUBICSPLINE' if cub else ''}"
+                  f"{f', {shared} kept for shared joint times' if shared else ''})")
+    if rep.bytes_in is not None and rep.bytes_out is not None:
+        extra += f", {rep.bytes_in} -> {rep.bytes_out} bytes"
     warn = len(rep.warnings) + sum(len(c.unfixable_warnings()) for c in rep.channels)
     wtxt = f", {_plural(warn, 'warning')}" if warn else ""
     return (f"{rep.input} -> {dest}: {_plural(s['channels'], 'channel')}, "
@@ -236,6 +246,14 @@ def _clean_option_decls() -> dict:
             default=DEFAULTS.spline_to_samples,
             help="USD splines under --resample: write time samples and remove the spline "
                  "(default: a spline stays a spline, its knots cleaned)."),
+        "reduce": click.option(
+            "--reduce", "reduce", default=DEFAULTS.reduce, metavar="ANGLE",
+            help="Keep the fewest keys whose playback stays within ANGLE of the input's "
+                 "(e.g. 0.05deg, 1e-3rad; a bare number is degrees)."),
+        "cubic": click.option(
+            "--cubic", "cubic", is_flag=True, default=DEFAULTS.cubic,
+            help="glTF with --reduce: write CUBICSPLINE (C1 spherical Bezier tangents), keys "
+                 "chosen for that playback."),
     }
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import problems as P
-from .euler import unroll_euler, validate_order
+from .euler import validate_order
 from .euler_auto import filter_euler
 
 __all__ = ["find_sign_flips", "count_sign_flips", "find_ambiguous_180", "check_quats",

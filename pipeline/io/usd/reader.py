@@ -304,6 +304,7 @@ def _channels_of(attr: Usd.Attribute, op: str, tcps: float, interpolation: str,
         if raw.size and len(joints) != n_joints:
             raise ChannelDataError(f"{n_joints} rotations per sample but {len(joints)} joints",
                                    path=path, target=target)
+        meta = {**meta, "shared_times": str(attr.GetPath())}   # one time axis for all joints
         return [RotationChannel(target=f'<{attr.GetPath()}[joint "{joint}"]>',
                                 values=raw[:, j, :], representation=QUAT,
                                 key=UsdKey(str(attr.GetPath()), j, src), meta=meta, **common)
