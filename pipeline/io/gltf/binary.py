@@ -261,11 +261,18 @@ def component_name(ctype) -> str:
 def view_range(views: list, buffers: list, i: int, path) -> tuple[int, int, int]:
     """``(buffer, byteOffset, byteLength)`` of ``bufferViews[i]`` (``i`` a valid index),
     checked: an object whose fields are integers and whose bytes lie inside its buffer."""
+    from . import meshopt
     vptr = f"bufferViews[{i}]"
     view = want_object(views[i], vptr, path)
     b = want_index(view, "buffer", vptr, len(buffers), "buffer", path)
     voff = want_int(view, "byteOffset", vptr, path, default=0)
     vlen = want_int(view, "byteLength", vptr, path, minimum=1)
+    packed = meshopt.compressed_range(view, vptr, len(buffers), path)
+    if packed is not None:    # EXT_meshopt_compression: the encoded bytes must be there
+        pb, poff, plen = packed
+        if poff + plen > len(buffers[pb]) or isinstance(buffers[pb], meshopt.NoData):
+            raise FormatError(f"{vptr}: compressed bytes {poff}..{poff + plen} exceed buffer "
+                              f"{pb} ({len(buffers[pb])} bytes)", path=path)
     if voff + vlen > len(buffers[b]):
         raise FormatError(f"{vptr}: bytes {voff}..{voff + vlen} exceed buffer {b} "
                           f"({len(buffers[b])} bytes)", path=path)
@@ -275,9 +282,18 @@ def view_range(views: list, buffers: list, i: int, path) -> tuple[int, int, int]
 def _view_array(doc, buffers, view_index, byte_offset, count, ncomp, dtype, path, what):
     """``count`` elements of ``ncomp`` components read from ``bufferViews[view_index]``
     (a valid index) at ``byte_offset``: a zero-copy view when tightly packed."""
+    from . import meshopt
     views = doc["bufferViews"]
     b, voff, vlen = view_range(views, buffers, view_index, path)
     vptr = f"bufferViews[{view_index}]"
+    source = buffers[b]
+    decoded = meshopt.decoded_view(doc, buffers, view_index, path)
+    if decoded is not None:   # compressed: read the decoded bytes as the view's bytes
+        source, voff = decoded[0], 0
+        vlen = min(vlen, source.nbytes)
+    elif isinstance(source, meshopt.NoData):
+        raise FormatError(f"{vptr}: buffer {b} holds no data (a meshopt fallback buffer) "
+                          f"and the view is not compressed", path=path)
     elem = ncomp * dtype.itemsize
     stride = views[view_index].get("byteStride", MISSING)
     if stride is MISSING:
@@ -297,7 +313,7 @@ def _view_array(doc, buffers, view_index, byte_offset, count, ncomp, dtype, path
     if need > vlen:
         raise FormatError(f"{what}: {count} elements need {need} bytes, {vptr} has {vlen}",
                           path=path)
-    mv = memoryview(buffers[b]).cast("B")[voff + byte_offset: voff + byte_offset + need]
+    mv = memoryview(source).cast("B")[voff + byte_offset: voff + byte_offset + need]
     if stride == elem:
         return np.frombuffer(mv, dtype=dtype, count=count * ncomp).reshape(count, ncomp)
     flat = np.frombuffer(mv, dtype=np.uint8)

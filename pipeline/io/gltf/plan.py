@@ -12,6 +12,7 @@ from ...errors import ChannelDataError
 from ...model import CUBICSPLINE, RotationChannel
 from ...options import DEFAULTS, CleanOptions
 from . import binary as gb
+from . import meshopt
 from .reader import GltfAsset
 
 
@@ -222,7 +223,10 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
     live_before = set(_view_refs(src_doc))
     live_after = set(_view_refs(doc))
     dead = {v for v in live_before - live_after if 0 <= v < len(src_views)}
-    touched = {views[v]["buffer"] for v in dead} | {views[v]["buffer"] for v in new_data}
+    touched = set()
+    for v in dead | set(new_data):
+        touched.update(b for b, _ in _stored_ranges(views[v]))
+    touched = {b for b in touched if not isinstance(src_buffers[b], meshopt.NoData)}
     keep = [v for v in range(len(views)) if v not in dead]
     remap = {old: new for new, old in enumerate(keep)}
     _remap_view_refs(doc, remap)
@@ -243,12 +247,15 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
             out.append(chunk)
             cursor = start + (chunk.nbytes if isinstance(chunk, _Payload) else len(chunk))
 
-        old_views = [(v, views[v]) for v in keep if views[v]["buffer"] == b and v not in new_data]
-        for lo, hi, members in _merge_ranges(old_views):
+        # ranges kept in this buffer: plain views, and the encoded bytes of compressed
+        # views (EXT_meshopt_compression) whose fallback view lives in another buffer
+        holders = [holder for v in keep if v not in new_data
+                   for rb, holder in _stored_ranges(views[v]) if rb == b]
+        for lo, hi, members in _merge_ranges(list(enumerate(holders))):
             start = _align(cursor, 16) + lo % 16
             put(data[lo:hi], start)
-            for v in members:
-                views[v]["byteOffset"] = views[v].get("byteOffset", 0) - lo + start
+            for k in members:
+                holders[k]["byteOffset"] = holders[k].get("byteOffset", 0) - lo + start
         for v in keep:
             if v in new_data and views[v]["buffer"] == b:
                 start = _align(cursor, 4)
@@ -281,10 +288,27 @@ def _merge_ranges(views):
     return out
 
 
+def _stored_ranges(view: dict) -> list:
+    """``(buffer, holder)`` for each byte range a view keeps in a buffer: the view itself,
+    and for a meshopt-compressed view its extension object (``byteOffset``/``byteLength``
+    of the encoded bytes)."""
+    out = [(view.get("buffer", 0), view)]
+    found = meshopt.extension(view)
+    if found is not None and type(found[1].get("buffer")) is int:
+        out.append((found[1]["buffer"], found[1]))
+    return out
+
+
 def _buffer_of(doc, acc) -> int:
+    """The buffer new data for ``acc`` goes to: its view's, or for a compressed view the
+    buffer of its encoded bytes (the fallback buffer may hold no data); new data is written
+    uncompressed, in a plain view."""
     views = doc.get("bufferViews") or []
     for v in (acc.get("bufferView"), (acc.get("sparse") or {}).get("values", {}).get("bufferView")):
         if isinstance(v, int) and 0 <= v < len(views):
+            found = meshopt.extension(views[v])
+            if found is not None and type(found[1].get("buffer")) is int:
+                return found[1]["buffer"]
             return views[v].get("buffer", 0)
     if not doc.get("buffers"):
         doc["buffers"] = [{"byteLength": 1}]

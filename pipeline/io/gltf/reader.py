@@ -15,6 +15,7 @@ from ...model import CUBICSPLINE, INTERPOLATIONS, LINEAR, QUAT, RotationChannel
 from .. import by_name
 from ..paths import check_input
 from . import binary as gb
+from . import meshopt
 
 SUFFIXES = by_name("gltf").suffixes
 FORMAT = "gltf"
@@ -160,12 +161,15 @@ def _native(text: str, path):
 
 
 def _load_buffers(doc, base_dir, bin_chunk, path, *, load=gb.read_file_bytes) -> list:
-    out = []
+    out = meshopt.Buffers()
     for i, buf in enumerate(doc.get("buffers") or []):
         what = f"buffers[{i}]"
         gb.want_object(buf, what, path)
         length = gb.want_int(buf, "byteLength", what, path, minimum=1)
         uri = buf.get("uri", gb.MISSING)
+        if uri is gb.MISSING and meshopt.is_fallback_buffer(buf) and (i != 0 or bin_chunk is None):
+            out.append(meshopt.NoData(length))   # EXT_meshopt_compression fallback: no bytes
+            continue
         if uri is gb.MISSING:
             if i != 0 or bin_chunk is None:
                 raise FormatError(f"{what} has no uri and there is no GLB BIN chunk", path=path)

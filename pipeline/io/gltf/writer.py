@@ -14,6 +14,7 @@ from .. import by_name
 from ..atomic import atomic_outputs, oserror
 from ..paths import check_destination
 from . import binary as gb
+from . import meshopt
 from .plan import Plan, chunk, join_pieces, plan_asset
 from .reader import GltfAsset
 
@@ -53,12 +54,16 @@ def _layout(asset: GltfAsset, plan: Plan, dst: Path):
     in_place = asset.path is not None and Path(asset.path).resolve() == dst.resolve()
 
     def as_file(i, uri):
+        if isinstance(asset.buffers[i], meshopt.NoData):
+            return False
         return (uri is None and not (glb and i == 0)) or (uri is not None and not gb.is_data_uri(uri))
     files = [i for i, b in enumerate(doc.get("buffers") or []) if as_file(i, b.get("uri"))]
     layout = []
     for i, buf in enumerate(doc.get("buffers") or []):
         uri = buf.get("uri")
-        if uri is None and glb and i == 0:
+        if isinstance(asset.buffers[i], meshopt.NoData):
+            layout.append(("none",))     # meshopt fallback buffer without data: JSON only
+        elif uri is None and glb and i == 0:
             layout.append(("glb",))
         elif uri is not None and gb.is_data_uri(uri):
             layout.append(("data", gb.data_uri_prefix(uri)))
@@ -84,6 +89,8 @@ def _file_pieces(asset, plan, dst: Path, *, embed=False):
     side = []  # (file name, pieces)
     bin_pieces, bin_len = None, 0
     for i, kind in enumerate(layout):
+        if kind[0] == "none":
+            continue
         if kind[0] == "glb":
             bin_pieces, bin_len = plan.buffers[i], plan.lengths[i]
         elif kind[0] == "data" or embed:
