@@ -80,15 +80,17 @@ def change_for(ch: RotationChannel, orig: RotationChannel, options: CleanOptions
     ctype, norm = orig.meta["component_type"], orig.meta["normalized"]
     if options.output_float or ctype == gb.FLOAT:
         ctype, norm = gb.FLOAT, False
+    ncomp = ch.values.shape[1]      # 4 (quaternion), 1 (texture-transform angle)
     if ch.interpolation == CUBICSPLINE:
         def build(ch=ch):
-            return np.stack([ch.in_tangents, ch.values, ch.out_tangents], axis=1).reshape(-1, 4)
+            return np.stack([ch.in_tangents, ch.values, ch.out_tangents],
+                            axis=1).reshape(-1, ncomp)
         count = 3 * ch.num_keys
     else:
         def build(ch=ch):
             return ch.values
         count = ch.num_keys
-    output = _Payload(build, ctype, norm, count, 4)
+    output = _Payload(build, ctype, norm, count, ncomp)
     inp = None
     if not (ch.times is orig.times or (ch.times.shape == orig.times.shape
                                        and np.array_equal(ch.times, orig.times))):

@@ -3,6 +3,7 @@ rotclean uses and decode each rotation channel. See the package docstring."""
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -11,7 +12,8 @@ import numpy as np
 from ...asset import Asset
 from ...core.problems import UNSUPPORTED, Problem
 from ...errors import ChannelDataError, FormatError, UnsupportedError, context
-from ...model import CUBICSPLINE, INTERPOLATIONS, LINEAR, QUAT, RotationChannel
+from ...model import CUBICSPLINE, EULER, INTERPOLATIONS, LINEAR, RotationChannel
+from ...model import QUAT as QUAT_REPR
 from .. import by_name
 from ..paths import check_input
 from . import binary as gb
@@ -30,6 +32,9 @@ class GltfAsset(Asset):
     buffers: list = field(default_factory=list)      # bytes/memoryview per buffer index
     container: str = "gltf"                          # "glb" or "gltf" (the source's layout)
     native_json: str | None = field(default=None, repr=False)  # text ``native`` is built from
+    #: the JSON (chunk) bytes as read: written back unchanged when the document is, and the
+    #: source of the indentation style when it is not
+    source_json: bytes | None = field(default=None, repr=False)
 
     # ``native`` (a field of Asset) is a property here: the ``pygltflib.GLTF2`` of the
     # document, parsed on first use (pygltflib is slow to import and to parse: the CLI never
@@ -52,7 +57,8 @@ def read(path) -> GltfAsset:
     path = Path(path)
     doc, buffers, container, json_chunk = open_gltf(path)
     asset = _build(doc, buffers, path, None, container=container)
-    asset.native_json = bytes(json_chunk).decode("utf-8-sig")
+    asset.source_json = bytes(json_chunk)
+    asset.native_json = asset.source_json.decode("utf-8-sig")
     return asset
 
 
@@ -293,6 +299,24 @@ def iter_channels(doc, buffers, where, warnings: list, *, cache_size: int | None
             if type(path) is not str:
                 raise gb.bad(f"{cptr}.target.path", f"expected a string, got {gb.show(path)}",
                              where)
+            if path == POINTER:
+                found = _pointer_target(doc, tgt, cptr, where)
+                if found is None:
+                    continue      # not a rotation: left alone, not reported
+                kind, node, pointer = found
+                target = (channel_target(doc, a, c, node) if kind == QUAT
+                          else f'animations[{a}].channels[{c}] (pointer "{pointer}")')
+                with context(target=target):
+                    s = gb.want_index(ch, "sampler", cptr, len(samplers), "sampler", where,
+                                      where=aptr)
+                    channel = _read_channel(doc, samplers[s], a, c, s, node, target, cache,
+                                            where, kind=kind, pointer=pointer)
+                if channel is None:
+                    warnings.append(Problem(UNSUPPORTED, target, 1, message=(
+                        "CUBICSPLINE texture-transform rotation; left unchanged")))
+                    continue
+                yield channel
+                continue
             if path != "rotation":
                 continue
             if "node" not in tgt:
@@ -310,20 +334,64 @@ def iter_channels(doc, buffers, where, warnings: list, *, cache_size: int | None
             yield channel
 
 
-def _read_channel(doc, sampler, a, c, s, node, target, cache, where) -> RotationChannel:
+#: ``target.path`` of KHR_animation_pointer channels; the kinds of pointer rotclean reads
+POINTER = "pointer"
+QUAT, ANGLE = "quat", "angle"
+_NODE_ROTATION = re.compile(r"^/nodes/(0|[1-9][0-9]*)/rotation$")
+_TEXTURE_ROTATION = "/extensions/KHR_texture_transform/rotation"
+
+
+def _pointer_target(doc, tgt, cptr, where):
+    """``(kind, node, pointer)`` of a KHR_animation_pointer channel that animates a rotation:
+    ``/nodes/N/rotation`` (a quaternion, ``kind`` QUAT) or ``.../KHR_texture_transform/
+    rotation`` (an angle in radians, ``kind`` ANGLE, ``node`` None); ``None`` for any other
+    pointer (left alone)."""
+    exts = tgt.get("extensions")
+    ext = exts.get("KHR_animation_pointer") if type(exts) is dict else None
+    pointer = ext.get("pointer") if type(ext) is dict else None
+    if type(pointer) is not str:
+        return None
+    m = _NODE_ROTATION.match(pointer)
+    if m:
+        nodes = doc.get("nodes") or []
+        node = int(m[1])
+        if node >= len(nodes):
+            raise gb.bad(f"{cptr}.target.extensions.KHR_animation_pointer.pointer",
+                         f"{gb.show(pointer)}: node {node} out of range (the file has "
+                         f"{len(nodes)} nodes)", where)
+        gb.want_object(nodes[node], f"nodes[{node}]", where)
+        return QUAT, node, pointer
+    if pointer.endswith(_TEXTURE_ROTATION):
+        return ANGLE, None, pointer
+    return None
+
+
+def _check_angle_accessor(acc: dict, i: int, where) -> None:
+    """A texture-transform rotation output is FLOAT SCALAR (radians)."""
+    for key, want in (("componentType", gb.FLOAT), ("type", "SCALAR")):
+        if acc[key] != want:
+            shown = gb.component_name(acc[key]) if key == "componentType" else gb.show(acc[key])
+            raise gb.bad(f"accessors[{i}].{key}", f"{shown} is not allowed for a texture "
+                         f"rotation output (FLOAT SCALAR, radians)", where)
+
+
+def _read_channel(doc, sampler, a, c, s, node, target, cache, where, *, kind=QUAT,
+                  pointer=None) -> RotationChannel | None:
     sptr = f"animations[{a}].samplers[{s}]"
     interp = sampler.get("interpolation", LINEAR)
     if type(interp) is not str or interp not in INTERPOLATIONS:
         raise gb.bad(f"{sptr}.interpolation", f'expected "LINEAR", "STEP" or "CUBICSPLINE", '
                      f"got {gb.show(interp)}", where)
+    if kind == ANGLE and interp == CUBICSPLINE:
+        return None
     n_acc = len(doc.get("accessors") or [])
     ia = gb.want_index(sampler, "input", sptr, n_acc, "accessor", where, label="accessor index")
     oa = gb.want_index(sampler, "output", sptr, n_acc, "accessor", where,
                        label="accessor index")
     tentry = cache.get(ia, f"{sptr}.input", lambda acc: _check_times_accessor(acc, ia, where))
     traw = tentry[0]
-    vraw, vacc = cache.get(oa, f"{sptr}.output",
-                           lambda acc: _check_rotation_accessor(acc, oa, where))[:2]
+    check = _check_rotation_accessor if kind == QUAT else _check_angle_accessor
+    vraw, vacc = cache.get(oa, f"{sptr}.output", lambda acc: check(acc, oa, where))[:2]
     ctype, norm = vacc["componentType"], vacc.get("normalized", False)
     n = traw.shape[0]
     per_key = 3 if interp == CUBICSPLINE else 1
@@ -338,7 +406,7 @@ def _read_channel(doc, sampler, a, c, s, node, target, cache, where) -> Rotation
     vals = gb.decode(vraw, ctype, norm)
     tin = tout = None
     if interp == CUBICSPLINE:
-        v3 = vals.reshape(n, 3, 4)
+        v3 = vals.reshape(n, 3, vals.shape[1])
         tin, vals, tout = (np.ascontiguousarray(v3[:, k]) for k in range(3))
     for arr in (vals, tin, tout):  # fresh arrays: the channel shares them instead of copying
         if arr is not None:
@@ -346,6 +414,11 @@ def _read_channel(doc, sampler, a, c, s, node, target, cache, where) -> Rotation
     meta = {"component_type": ctype, "normalized": norm, "input_accessor": ia,
             "output_accessor": oa, "animation": a, "channel": c, "sampler": s, "node": node,
             "precision": gb.storage_precision(ctype, norm), "default_fps": 30.0}
-    return RotationChannel(target=target, times=times, values=vals, representation=QUAT,
+    if pointer is not None:
+        meta["pointer"] = pointer
+    if kind == ANGLE:   # a single-axis Euler channel (the texture's rotation angle)
+        return RotationChannel(target=target, times=times, values=vals, representation=EULER,
+                               order="z", interpolation=interp, key=(a, c), meta=meta)
+    return RotationChannel(target=target, times=times, values=vals, representation=QUAT_REPR,
                            interpolation=interp, in_tangents=tin, out_tangents=tout,
                            key=(a, c), meta=meta)

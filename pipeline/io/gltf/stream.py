@@ -33,7 +33,7 @@ def stream_file(src, dst, fn, *, overwrite: bool = False,
     if dst is not None:
         dst = Path(dst)
         check_destination(by_name("gltf"), dst)
-    doc, buffers, container, _ = open_gltf(src, mapped=True)
+    doc, buffers, container, json_chunk = open_gltf(src, mapped=True)
     warnings: list[Problem] = []
     members, changes = [], {}
     mapped = 0  # bytes of mapped input decoded since its pages were last released
@@ -53,6 +53,6 @@ def stream_file(src, dst, fn, *, overwrite: bool = False,
     plan = plan_changes(doc, buffers, members, changes, src)
     if dst is not None:
         asset = GltfAsset(path=src, format=FORMAT, channels=[], doc=doc, buffers=buffers,
-                          container=container)
+                          container=container, source_json=bytes(json_chunk))
         write_plan(asset, plan, dst, overwrite=overwrite)
     return warnings

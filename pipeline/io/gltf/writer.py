@@ -14,7 +14,7 @@ from .. import by_name
 from ..atomic import atomic_outputs, oserror
 from ..paths import check_destination
 from . import binary as gb
-from . import meshopt
+from . import jsonstyle, meshopt
 from .plan import Plan, chunk, join_pieces, plan_asset
 from .reader import GltfAsset
 
@@ -40,15 +40,29 @@ def apply(asset: GltfAsset, *, options: CleanOptions = DEFAULTS) -> None:
             native.buffers[b].uri = gb.data_uri_prefix(uri) + base64.b64encode(data).decode("ascii")
 
 
-def _json_bytes(doc, *, pretty: bool) -> bytes:
-    if pretty:
-        return (json.dumps(doc, indent=2, ensure_ascii=False) + "\n").encode("utf-8")
-    return json.dumps(doc, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
+def _json_bytes(asset: GltfAsset, doc, *, glb: bool) -> bytes:
+    """The JSON text of ``doc``: the bytes as read when the document did not change,
+    otherwise in the source's layout (indentation, newlines, minified or not); an asset
+    without source text gets minified JSON in a GLB, two-space indentation in a .gltf."""
+    src = asset.source_json
+    if src is not None and doc == asset.doc:
+        if glb:
+            return src.rstrip(b" ")     # glb_pieces pads the chunk again
+        return src
+    style = jsonstyle.detect(src) if src is not None else (
+        jsonstyle.COMPACT if glb else jsonstyle.PRETTY)
+    return jsonstyle.dumps(doc, style).encode("utf-8")
 
 
 def _layout(asset: GltfAsset, plan: Plan, dst: Path):
-    """Decide where each buffer goes: ``("glb",)``, ``("data", prefix)`` or ``("file", uri)``;
-    returns (layout list, new doc with buffer URIs set)."""
+    """Decide where each buffer goes: ``("glb",)``, ``("data", prefix)``, ``("file", uri)``
+    or ``("none",)`` (a meshopt fallback buffer without data); returns (layout list, new doc
+    with buffer URIs set).
+
+    External buffers keep their ``uri`` as authored, unless that file would collide: with
+    the input's own buffer file (output in the input's folder, not in place), with another
+    buffer of the output or with the output file itself; such a buffer is named after the
+    output (``OUT.bin``, or ``OUT_<i>.bin`` when several are renamed)."""
     doc = plan.doc if plan.doc is not asset.doc else copy.deepcopy(asset.doc)
     glb = dst.suffix.lower() == ".glb"
     in_place = asset.path is not None and Path(asset.path).resolve() == dst.resolve()
@@ -57,9 +71,23 @@ def _layout(asset: GltfAsset, plan: Plan, dst: Path):
         if isinstance(asset.buffers[i], meshopt.NoData):
             return False
         return (uri is None and not (glb and i == 0)) or (uri is not None and not gb.is_data_uri(uri))
-    files = [i for i, b in enumerate(doc.get("buffers") or []) if as_file(i, b.get("uri"))]
+    buffers = doc.get("buffers") or []
+    files = [i for i, b in enumerate(buffers) if as_file(i, b.get("uri"))]
+    src_dir = Path(asset.path).resolve().parent if asset.path is not None else None
+    same_dir = src_dir is not None and dst.resolve().parent == src_dir
+    taken = {_norm_name(dst.name)}
+    keep = {}
+    for i in files:
+        uri = buffers[i].get("uri")
+        if uri is None:
+            continue
+        name = _norm_name(unquote(uri))
+        if in_place or (not same_dir and name not in taken):
+            keep[i] = uri
+            taken.add(name)
+    renamed = [i for i in files if i not in keep]
     layout = []
-    for i, buf in enumerate(doc.get("buffers") or []):
+    for i, buf in enumerate(buffers):
         uri = buf.get("uri")
         if isinstance(asset.buffers[i], meshopt.NoData):
             layout.append(("none",))     # meshopt fallback buffer without data: JSON only
@@ -68,13 +96,26 @@ def _layout(asset: GltfAsset, plan: Plan, dst: Path):
         elif uri is not None and gb.is_data_uri(uri):
             layout.append(("data", gb.data_uri_prefix(uri)))
         else:
-            if in_place and uri is not None:
-                name = uri
+            if i in keep:
+                name = keep[i]
             else:
-                name = quote(f"{dst.stem}.bin" if len(files) == 1 else f"{dst.stem}_{i}.bin")
+                stem = dst.stem
+                name = f"{stem}.bin" if len(renamed) == 1 else f"{stem}_{i}.bin"
+                k = 1
+                while _norm_name(name) in taken:    # an authored name already has it
+                    name = f"{stem}_{i}_{k}.bin"
+                    k += 1
+                taken.add(_norm_name(name))
+                name = quote(name)
             buf["uri"] = name
             layout.append(("file", name))
     return layout, doc
+
+
+def _norm_name(name: str) -> str:
+    """A relative file name as a comparable key (case-folded: a collision on a
+    case-insensitive file system is a collision)."""
+    return PurePosixPath(name.replace("\\", "/")).as_posix().casefold()
 
 
 def to_bytes(asset: GltfAsset, dst_suffix: str = ".glb", *, options: CleanOptions = DEFAULTS):
@@ -93,6 +134,8 @@ def _file_pieces(asset, plan, dst: Path, *, embed=False):
             continue
         if kind[0] == "glb":
             bin_pieces, bin_len = plan.buffers[i], plan.lengths[i]
+        elif kind[0] == "data" and i not in plan.changed_buffers:
+            continue                     # an unchanged data URI stays as it was
         elif kind[0] == "data" or embed:
             prefix = kind[1] if kind[0] == "data" else "data:application/octet-stream;base64,"
             data = join_pieces(plan.buffers[i])
@@ -100,9 +143,9 @@ def _file_pieces(asset, plan, dst: Path, *, embed=False):
         else:
             side.append((kind[1], plan.buffers[i]))
     if dst.suffix.lower() == ".glb":
-        main = gb.glb_pieces(_json_bytes(doc, pretty=False), bin_pieces, bin_len)
+        main = gb.glb_pieces(_json_bytes(asset, doc, glb=True), bin_pieces, bin_len)
     else:
-        main = [_json_bytes(doc, pretty=True)]
+        main = [_json_bytes(asset, doc, glb=False)]
     return main, side
 
 
