@@ -27,9 +27,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import core
+from . import core, playback
 from .core.problems import (REGISTRY, ERROR, SIGN_FLIPS, EULER_JUMPS, NON_UNIT, AMBIGUOUS_180,
-                            PRECISION_LOSS, NOT_RESAMPLED, Problem)
+                            PRECISION_LOSS, NOT_RESAMPLED, RESAMPLE_ERROR, UNDERSAMPLED,
+                            Problem)
 from .errors import ChannelDataError
 from .model import RotationChannel, EULER, MATRIX, STEP, LINEAR, CUBICSPLINE
 from .options import CleanOptions, DEFAULTS
@@ -193,15 +194,12 @@ def _resample(ch: RotationChannel, q: np.ndarray, in_t, out_t, opts: CleanOption
     t = ch.times if times is None else times
     # overflow on degenerate input (keys 5e-324 s apart) is caught by the finiteness check
     # below and reported as one error line, not as numpy RuntimeWarnings on stderr
+    # duplicate key pairs (a step written as two keys at one time) are sampled piecewise:
+    # the grid sample at the pair's time takes the later value
+    interp = STEP if ch.interpolation == STEP and opts.step == "hold" else LINEAR
     with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
-        if ch.interpolation == STEP and opts.step == "hold":
-            values, interp = core.sample_step(t, q, grid), STEP
-        elif ch.interpolation == CUBICSPLINE:
-            values, interp = core.sample_cubicspline(t, in_t, q, out_t, grid), LINEAR
-        elif opts.resample == "bezier":
-            values, interp = core.sample_bezier(t, q, grid), LINEAR
-        else:
-            values, interp = core.sample_slerp(t, q, grid), LINEAR
+        values = playback.sample_quats(t, q, grid, ch.interpolation, in_t=in_t, out_t=out_t,
+                                       method=opts.resample, step=opts.step)
     if not np.isfinite(values).all():   # e.g. keys 5e-324 s apart: 1/dt overflows
         raise ChannelDataError(f"resampling gives non-finite values (smallest key step "
                                f"{np.diff(t).min():g} s); refused", target=ch.target)
@@ -264,6 +262,36 @@ def _samples_of_curve(ch: RotationChannel, options: CleanOptions, default_fps):
                       meta=meta), report
 
 
+def _report_resample(ch: RotationChannel, in_play, out_play, times, out_q,
+                     opts: CleanOptions, report: ChannelReport) -> None:
+    """``resample_error_deg`` (input vs output playback at every input key time and output
+    interval midpoint), a ``resample_error`` warning above ``opts.max_resample_error`` and
+    ``undersampled`` for grid steps turning by more than 90 degrees."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        t, ang, under, steps = playback.resample_cost(in_play, out_play, ch.times, times, out_q)
+    err = float(ang.max()) if ang.size else 0.0
+    report.resample_error_deg = err
+    if err > opts.max_resample_error:
+        over = np.flatnonzero(ang > opts.max_resample_error)
+        worst = int(np.argmax(ang))
+        shown = over[:5]
+        report.problems.append(Problem(
+            code=RESAMPLE_ERROR, target=ch.target, count=int(over.size),
+            message=(f"resampling moves the playback by up to {err:.3g} deg (at "
+                     f"{t[worst]:g}s; limit {opts.max_resample_error:g} deg): raise --fps or "
+                     f"resample less"),
+            first_times=tuple(float(x) for x in t[shown])))
+    if under.size:
+        shown = under[:5]
+        report.problems.append(Problem(
+            code=UNDERSAMPLED, target=ch.target, count=int(under.size),
+            message=(f"grid steps turn by up to {float(steps.max()):.0f} deg (over 90 deg, "
+                     f"first at {times[shown[0]]:g}s): the grid is too coarse for this "
+                     f"motion; raise --fps"),
+            first_times=tuple(float(x) for x in times[shown]),
+            first_indices=tuple(int(i) for i in shown)))
+
+
 def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
                   default_fps: float | None = None) -> tuple[RotationChannel, ChannelReport]:
     """Clean one channel. Returns ``(channel, report)``; ``channel is ch`` when nothing changed."""
@@ -291,6 +319,11 @@ def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
             times, values, interp = _resample(ch, q, in_t, out_t, options, default_fps)
             if options.fix_flips:  # a grid step can span > 180 deg (fast spin, low fps)
                 values = core.fix_sign_flips(values)
+            _report_resample(
+                ch, lambda t: playback.sample_quats(ch.times, q, t, ch.interpolation,
+                                                    in_t=in_t, out_t=out_t),
+                lambda t: playback.sample_quats(times, values, t, interp),
+                times, values, options, report)
             report.resampled = options.resample
             report.keys_out = int(times.shape[0])
             report.samples_changed = report.keys_out
@@ -322,6 +355,13 @@ def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
         row_changed = np.zeros(ch.num_keys, dtype=bool)
     if options.resample and ch.num_keys > 1:
         times, e, interp = _resample_euler(ch, a, options, default_fps)
+        # the cost: USD (and glTF texture rotations) play angles linearly, both ways
+        _report_resample(
+            ch, lambda t: core.quat_from_euler(
+                playback.sample_angles(ch.times, a, t, ch.interpolation), ch.order),
+            lambda t: core.quat_from_euler(playback.sample_angles(times, e, t, interp),
+                                           ch.order),
+            times, core.quat_from_euler(e, ch.order), options, report)
         report.resampled = options.resample
         report.keys_out = int(times.shape[0])
         report.samples_changed = report.keys_out
@@ -359,11 +399,7 @@ def _resample_euler(ch: RotationChannel, a: np.ndarray, options: CleanOptions,
     times, values, interp = _resample(ch, q, None, None, options, default_fps, grid=grid,
                                       times=kt)
     # each resampled triple is the equivalent closest to the (continuous) played curve
-    if interp == STEP:
-        ref = core.sample_step(ch.times, a, times)
-    else:
-        ref = np.stack([np.interp(times, ch.times, a[:, k]) for k in range(a.shape[1])],
-                       axis=1)
+    ref = playback.sample_angles(ch.times, a, times, STEP if interp == STEP else LINEAR)
     e = core.euler_from_quat(values, ch.order, reference=ref)
     # a decode near gimbal lock may pick the other solution: unroll the grid like the keys,
     # except across grid steps whose playback is itself a turn (always: everywhere; off: no)

@@ -106,20 +106,24 @@ def _summary(reports: list[FileReport], started: float, *, fixes: bool) -> str:
                 + r.summary["non_unit_fixed"] + r.summary.get("matrix_shrink_fixed", 0)
                 for r in reports)
         what = _plural(n, "fix")
-    else:
-        n = sum(p.count for r in reports for p in r.all_problems() if p.code in COLUMNS)
+    else:   # every problem listed (each channel's, and the file-level warnings)
+        n = sum(p.count for r in reports for p in r.all_problems())
         what = _plural(n, "problem")
     return (f"{_plural(len(reports), 'file')}, {_plural(chans, 'channel')}, {what}, "
             f"{_plural(failed, 'failure')}, {time.perf_counter() - started:.2f}s")
 
 
 def _problem_summary(ch: dict) -> str:
+    """Every problem of a channel row (columns first, then errors and other warnings)."""
+    counts: dict[str, int] = {}
+    for p in ch.get("problems") or []:
+        counts[p["code"]] = counts.get(p["code"], 0) + p["count"]
+    codes = [c for c in COLUMNS if counts.get(c)] + [c for c in counts if c not in COLUMNS]
     parts = []
-    for code in COLUMNS:
-        if ch.get(code):
-            first = ch["first_times"].get(code) or []
-            at = f" @ {_fmt_times(first, 2)}" if first else ""
-            parts.append(f"{code} {ch[code]}{at}")
+    for code in codes:
+        first = ch["first_times"].get(code) or []
+        at = f" @ {_fmt_times(first, 2)}" if first else ""
+        parts.append(f"{code} {counts[code]}{at}")
     return "; ".join(parts) or "ok"
 
 
@@ -146,6 +150,11 @@ def _clean_line(rep: FileReport) -> str:
     dest = rep.output or "(dry run, nothing written)"
     resampled = sum(1 for c in rep.channels if c.resampled)
     extra = f", {resampled} resampled" if resampled else ""
+    errs = [c for c in rep.channels if c.resample_error_deg is not None]
+    if errs:
+        worst = max(errs, key=lambda c: c.resample_error_deg)
+        extra += (f" (playback moved by up to {worst.resample_error_deg:.3g} deg, "
+                  f"{worst.target})")
     if s.get("matrix_shrink_fixed"):
         extra += f", {s['matrix_shrink_fixed']} matrix shrink step(s) refined"
     warn = len(rep.warnings) + sum(len(c.unfixable_warnings()) for c in rep.channels)
@@ -196,6 +205,25 @@ def _write_report(report_html, reps, started, *, command, options=DEFAULTS, jobs
     _note(f"report: {report_html}")
 
 
+class _Angle(click.ParamType):
+    """An angle with its unit: ``1deg``, ``0.5°``, ``0.01rad`` or a bare number (degrees);
+    the value is in degrees."""
+    name = "angle"
+    _UNITS = {"": 1.0, "deg": 1.0, "°": 1.0, "rad": 180.0 / 3.141592653589793}
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, (int, float)):
+            return float(value)
+        m = re.fullmatch(r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(deg|°|rad)?\s*",
+                         str(value))
+        if not m:
+            self.fail(f"{value!r} is not an angle (e.g. 1deg, 0.5deg, 0.01rad)", param, ctx)
+        return float(m[1]) * self._UNITS[m[2] or ""]
+
+
+ANGLE = _Angle()
+
+
 def _clean_option_decls() -> dict:
     """One click option per :class:`CleanOptions` field, defaults from ``DEFAULTS``."""
     return {
@@ -223,6 +251,11 @@ def _clean_option_decls() -> dict:
         "step": click.option(
             "--step", type=click.Choice(STEP_MODES), default=DEFAULTS.step, show_default=True,
             help="STEP channels under --resample: hold the keys or interpolate."),
+        "max_resample_error": click.option(
+            "--max-resample-error", "max_resample_error", type=ANGLE,
+            default=DEFAULTS.max_resample_error, metavar="ANGLE", show_default="1deg",
+            help="Warn (resample_error) when resampling moves a channel's playback by more "
+                 "than ANGLE (e.g. 0.5deg, 0.01rad; a bare number is degrees)."),
         "output_float": click.option(
             "--output-float", "output_float", is_flag=True, default=DEFAULTS.output_float,
             help="glTF: write quantized (normalized integer) rotations as float."),

@@ -36,6 +36,9 @@ class CleanOptions:
     #: USD splines under ``resample``: write time samples and remove the spline (default:
     #: a spline stays a spline, cleaned knot by knot).
     spline_to_samples: bool = False
+    #: degrees: a resampled channel whose playback moves by more than this gets a
+    #: ``resample_error`` warning (``resample_error_deg`` is reported either way).
+    max_resample_error: float = 1.0
 
     def __post_init__(self):
         if self.resample not in (None, *RESAMPLE_METHODS):
@@ -55,6 +58,15 @@ class CleanOptions:
         elif not (isinstance(ef, str) and ef in EULER_FILTER_MODES):
             raise OptionError(f"Expected `euler_filter` to be one of {EULER_FILTER_MODES} "
                               f"(or True/False for always/off), got {ef!r}")
+        try:
+            mre = float(self.max_resample_error)
+        except (TypeError, ValueError):
+            raise OptionError(f"Expected `max_resample_error` to be an angle in degrees, got "
+                              f"{self.max_resample_error!r}")
+        if not mre >= 0:
+            raise OptionError(f"Expected `max_resample_error` to be >= 0 degrees, got "
+                              f"{self.max_resample_error!r}")
+        object.__setattr__(self, "max_resample_error", mre)
         if self.step not in STEP_MODES:
             raise OptionError(f"Expected `step` to be one of {STEP_MODES}, got {self.step!r}")
         if self.resample is None:

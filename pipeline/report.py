@@ -61,6 +61,8 @@ class ChannelReport:
     matrix_shrink_fixed: int = 0
     resampled: str | None = None
     problems: list[Problem] = field(default_factory=list)
+    #: resampled channels: largest angle (degrees) between input and output playback
+    resample_error_deg: float | None = None
 
     @property
     def keys(self) -> int:
@@ -104,6 +106,7 @@ class ChannelReport:
             "matrix_shrink_fixed": self.matrix_shrink_fixed,
             "samples_changed": self.samples_changed,
             "resampled": self.resampled,
+            "resample_error_deg": self.resample_error_deg,
             "problems": [p.to_dict() for p in self.problems],
             "warnings": [str(p) for p in self.unfixable_warnings()],
         }

@@ -159,7 +159,7 @@ def test_diagnose_quats_errors_and_ambiguous():
     q = np.array([ident, ident, [np.nan] * 4, ident, ident, [0.0] * 4, ident, x180, x180,
                   ident, ident, np.negative(ident)])
     times = np.arange(12.0)
-    times[8] = times[7]                        # non-increasing at 8
+    times[8] = times[7] - 0.5                  # decreasing at 8 (an equal pair warns)
     times[10] = np.nan                         # nan time at 10 (not also non_increasing)
     probs = diagnose_quats(times, q, "t")
     assert [(p.code, p.first_indices) for p in probs] == [
@@ -200,7 +200,7 @@ def test_diagnose_euler(rng):
     bad = np.deg2rad(deg)
     bad[4, 1] = np.nan
     t2 = times.copy()
-    t2[3] = t2[2]
+    t2[3] = t2[2] - 0.01   # decreasing (an equal pair is only a warning)
     codes = [(p.code, p.first_indices) for p in diagnose_euler(t2, bad, "xyz", "t")]
     assert codes == [(P.NAN_VALUES, (4,)), (P.NON_INCREASING_TIMES, (3,))]
     single = np.deg2rad([[179.0], [-179.0]])

@@ -18,7 +18,7 @@ from .euler import (  # noqa: F401
 )
 from .diagnostics import (  # noqa: F401
     find_sign_flips, count_sign_flips, find_ambiguous_180, check_quats,
-    find_non_increasing_times, find_euler_jumps, diagnose_quats, diagnose_euler,
+    find_non_increasing_times, find_duplicate_times, find_euler_jumps, diagnose_quats, diagnose_euler,
 )
 from .problems import Problem  # noqa: F401
 from .euler_auto import (  # noqa: F401

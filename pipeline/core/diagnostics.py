@@ -17,7 +17,7 @@ from .euler import unroll_euler, validate_order
 from .euler_auto import filter_euler
 
 __all__ = ["find_sign_flips", "count_sign_flips", "find_ambiguous_180", "check_quats",
-           "find_non_increasing_times", "find_euler_jumps", "diagnose_quats", "diagnose_euler",
+           "find_non_increasing_times", "find_duplicate_times", "find_euler_jumps", "diagnose_quats", "diagnose_euler",
            "AMBIGUOUS_TOL", "NON_UNIT_TOL", "ZERO_NORM", "MAX_SHOWN"]
 
 #: |dot| of consecutive normalized keys below which the shortest path is ambiguous.
@@ -99,15 +99,36 @@ def _key_classes(finite, norm, tol):
             "non_unit": np.flatnonzero(non_unit)}
 
 
-def find_non_increasing_times(times) -> np.ndarray:
+def find_duplicate_times(times) -> np.ndarray:
+    """Key indices i of *duplicate pairs*: ``t[i] == t[i-1]`` (finite) with neither
+    neighbour at that time too. Exporters write a step as two keys at one time; three or
+    more keys at one time are not a step (the middle ones are never seen) and stay
+    :func:`find_non_increasing_times`."""
+    t = np.asarray(times, dtype=np.float64)
+    if t.ndim != 1:
+        raise ValueError(f"Expected `times` to have shape (N,), got {t.shape}")
+    if t.size < 2:
+        return np.empty(0, dtype=np.intp)
+    with np.errstate(invalid="ignore"):
+        eq = np.isfinite(t[1:]) & (t[1:] == t[:-1])      # eq[j]: step j+1 has zero length
+    alone = eq.copy()
+    alone[1:] &= ~eq[:-1]
+    alone[:-1] &= ~eq[1:]
+    return np.flatnonzero(alone) + 1
+
+
+def find_non_increasing_times(times, *, allow_pairs: bool = False) -> np.ndarray:
     """Key indices of bad times: every non-finite time, and every i >= 1 with finite
-    ``t[i] <= t[i-1]`` (a step next to a non-finite time is not compared)."""
+    ``t[i] <= t[i-1]`` (a step next to a non-finite time is not compared). With
+    ``allow_pairs``, duplicate pairs (:func:`find_duplicate_times`) are not bad."""
     t = np.asarray(times, dtype=np.float64)
     if t.ndim != 1:
         raise ValueError(f"Expected `times` to have shape (N,), got {t.shape}")
     finite = np.isfinite(t)
     bad = ~finite
     bad[1:] |= finite[1:] & finite[:-1] & (t[1:] <= t[:-1])
+    if allow_pairs:
+        bad[find_duplicate_times(t)] = False
     return np.flatnonzero(bad)
 
 
@@ -156,9 +177,9 @@ def _time_problems(times, target, n_values):
     if t.ndim != 1 or t.shape[0] != n_values:
         raise ValueError(f"{target}: {t.shape} times for {n_values} values")
     nan_t = ~np.isfinite(t)
-    bad = find_non_increasing_times(t)
+    bad = find_non_increasing_times(t, allow_pairs=True)
     bad = bad[~nan_t[bad]]
-    return nan_t, bad
+    return nan_t, bad, find_duplicate_times(t)
 
 
 def diagnose_quats(times, quats, target: str, *, non_unit_tol: float = NON_UNIT_TOL,
@@ -171,7 +192,7 @@ def diagnose_quats(times, quats, target: str, *, non_unit_tol: float = NON_UNIT_
     (WARNING, fixable). Step problems name the arriving key.
     """
     q = _as_quats(quats)
-    nan_t, non_inc = _time_problems(times, target, q.shape[0])
+    nan_t, non_inc, dup = _time_problems(times, target, q.shape[0])
     finite, norm, d = _analyze(q)
     bad = _key_classes(finite, norm, non_unit_tol)
     nan_keys = np.flatnonzero(nan_t | ~finite)
@@ -182,6 +203,8 @@ def diagnose_quats(times, quats, target: str, *, non_unit_tol: float = NON_UNIT_
         out.append(_problem(P.ZERO_QUAT, target, bad["zero"], times))
     if non_inc.size:
         out.append(_problem(P.NON_INCREASING_TIMES, target, non_inc, times))
+    if dup.size:
+        out.append(_problem(P.DUPLICATE_TIMES, target, dup, times))
     if bad["non_unit"].size:
         out.append(_problem(P.NON_UNIT, target, bad["non_unit"], times,
                             f"keys with |norm - 1| > {non_unit_tol:g}"))
@@ -208,7 +231,7 @@ def diagnose_euler(times, angles, order: str, target: str, *,
     if a.ndim != 2 or a.shape[1] != len(order):
         raise ValueError(f"{target}: Euler values of order {order!r} must have shape "
                          f"(N, {len(order)}), got {a.shape}")
-    nan_t, non_inc = _time_problems(times, target, a.shape[0])
+    nan_t, non_inc, dup = _time_problems(times, target, a.shape[0])
     finite_v = np.isfinite(a).all(axis=1)
     nan_keys = np.flatnonzero(nan_t | ~finite_v)
     out = []
@@ -216,6 +239,8 @@ def diagnose_euler(times, angles, order: str, target: str, *,
         out.append(_problem(P.NAN_VALUES, target, nan_keys, times))
     if non_inc.size:
         out.append(_problem(P.NON_INCREASING_TIMES, target, non_inc, times))
+    if dup.size:
+        out.append(_problem(P.DUPLICATE_TIMES, target, dup, times))
     if finite_v.all():
         good_t = not nan_t.any() and not non_inc.size
         jumps, kept = find_euler_jumps(a, order, degrees=degrees, mode=mode,

@@ -57,6 +57,12 @@ NAN_VALUES = _check("nan", ERROR, False, description="keys with NaN/inf values o
                     stops_clean="non-finite value (NaN or inf)")
 NON_INCREASING_TIMES = _check("non_increasing_times", ERROR, False, description=(
     "key times not strictly increasing"), stops_clean="key times are not strictly increasing")
+DUPLICATE_TIMES = _check("duplicate_times", WARNING, False, column=True, description=(
+    "two consecutive keys at the same time (a step: the later key holds from that time)"))
+RESAMPLE_ERROR = _check("resample_error", WARNING, False, description=(
+    "resampling moves the playback by more than --max-resample-error"))
+UNDERSAMPLED = _check("undersampled", WARNING, False, description=(
+    "a resampled grid step turns by more than 90 deg: the grid is too coarse for the motion"))
 PRECISION_LOSS = _check("precision_loss", WARNING, False, description=(
     "cleaned values the storage type cannot hold accurately"))
 
