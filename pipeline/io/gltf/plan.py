@@ -74,6 +74,12 @@ def _same_change(x: _Change | None, y: _Change | None) -> bool:
                       and _same_payload(x.input, y.input))
 
 
+def requantize(orig: RotationChannel, options: CleanOptions) -> bool:
+    """Whether an unchanged channel is written anyway: ``output_float`` rewrites every
+    quantized (normalized integer) rotation output as float."""
+    return bool(options.output_float) and orig.meta.get("component_type") != gb.FLOAT
+
+
 def change_for(ch: RotationChannel, orig: RotationChannel, options: CleanOptions,
             where) -> _Change:
     """The accessor data ``ch`` (a cleaned ``orig``) needs, encoded lazily."""
@@ -126,6 +132,10 @@ def plan_asset(asset: GltfAsset, options: CleanOptions = DEFAULTS) -> Plan:
     where = asset.path if asset.path is not None else "<GLTF2>"
     changes = {c.key: change_for(c, asset.original[c.key], options, where)
                for c in asset.changed_channels() if c.key in asset.original}
+    if options.output_float:   # every quantized rotation output, changed or not
+        for c in asset.channels:
+            if c.key not in changes and c.key in asset.original and requantize(c, options):
+                changes[c.key] = change_for(c, asset.original[c.key], options, where)
     members = [(ch.key, ch.meta) for ch in asset.original.values()]
     return plan_changes(asset.doc, asset.buffers, members, changes, where)
 

@@ -9,7 +9,7 @@ from ...options import DEFAULTS, CleanOptions
 from .. import by_name
 from ..paths import check_destination
 from . import binary as gb
-from .plan import change_for, plan_changes
+from .plan import change_for, plan_changes, requantize
 from .reader import FORMAT, GltfAsset, iter_channels, open_gltf
 from .writer import write_plan
 
@@ -40,7 +40,7 @@ def stream_file(src, dst, fn, *, overwrite: bool = False,
     for ch in iter_channels(doc, buffers, src, warnings, cache_size=4):
         new = fn(ch)
         members.append((ch.key, ch.meta))
-        if new is not ch:
+        if new is not ch or requantize(ch, options):
             change = change_for(new, ch, options, src)
             change.output = change.output.encode_now()
             changes[ch.key] = change
