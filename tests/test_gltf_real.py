@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cli_helpers import json_lines, run
-from conftest import assert_same_rotation
-from gltf_helpers import play_slerp
-from gltf_real_helpers import (REFUSED, SHARED_GLTF, angle_deg, compressed_blobs, copy_asset,
+from helpers import assert_same_rotation
+from helpers.cli import json_lines, run
+from helpers.gltf import play_slerp
+from helpers.gltf_real import (REFUSED, SHARED_GLTF, angle_deg, compressed_blobs, copy_asset,
                                glb_json, gltfpack, playback_change, three_tracks,
                                validator_codes)
 

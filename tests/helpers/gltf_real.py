@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from conftest import ROOT, SHARED_ASSETS
-from gltf_helpers import validate
+from . import ROOT, SHARED_ASSETS
+from .gltf import validate
 
-THREE_SCRIPT = Path(__file__).with_name("three_tracks.mjs")
+THREE_SCRIPT = ROOT / "tests" / "three_tracks.mjs"
 THREE_MODULE = ROOT / "node_modules" / "three"
 GLTFPACK = ROOT / "node_modules" / "gltfpack" / "cli.js"
 
