@@ -93,7 +93,7 @@ def _zero(t, q):
 
 
 def _repeat_time(t, q):
-    t[4] = t[3]
+    t[4] = t[5] = t[3]      # three keys at one time (an equal *pair* is only a warning)
 
 
 def _backwards(t, q):
@@ -215,7 +215,7 @@ CASES = [
      [TARGET, "key 3"]),
     ("zero quaternion", _gltf(times=_track(_zero)[0], values=_track(_zero)[1]),
      [TARGET, "key 5"]),
-    ("repeated key time", _gltf(times=_track(_repeat_time)[0], values=smooth_track()[1]),
+    ("three keys at one time", _gltf(times=_track(_repeat_time)[0], values=smooth_track()[1]),
      [TARGET, "key 4"]),
     ("decreasing key times", _gltf(times=_track(_backwards)[0], values=smooth_track()[1]),
      [TARGET, "key 6"]),

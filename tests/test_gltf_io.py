@@ -295,9 +295,12 @@ def test_output_float_option(tmp_path):
     out = tmp_path / "out.gltf"
     gltf.write(a, out, options=CleanOptions(output_float=True))
     b = gltf.read(out)
-    assert b.channels[0].meta["component_type"] == gb.FLOAT
-    assert b.channels[1].meta["component_type"] == gb.BYTE
-    np.testing.assert_allclose(b.channels[0].values, a.channels[0].values, atol=1e-7)
+    # every quantized rotation output becomes float, the unchanged channels too (issue 10)
+    assert [c.meta["component_type"] for c in b.channels] == [gb.FLOAT] * len(b.channels)
+    for x, y in zip(a.channels, b.channels):
+        np.testing.assert_allclose(y.values, x.values, atol=1e-7)
+    assert gltf.read(src).channels[1].meta[
+        "component_type"] == gb.BYTE
     assert_valid(out)
 
 
