@@ -432,3 +432,37 @@ def test_undersampled_grid_is_named(tmp_path):
     under = [(c["target"], p["first_times"]) for c in chans for p in c["problems"]
              if p["code"] == "undersampled"]
     assert under == [('animations[0].channels[1] (node "n1")', [pytest.approx(2 / 3)])]
+
+
+# ----------------------------------------------------------------------------- as authored
+def test_buffer_uri_renamed_only_on_collision(tmp_path):
+    """Output next to the input: the authored buffer names are the input's own files, so
+    the output's buffers are named after it (the input is left as it was)."""
+    src = copy_asset(POINTER, tmp_path)
+    _negate_key(src, 2, 10)
+    before = {p.name: p.read_bytes() for p in src.parent.iterdir()}
+    out = src.parent / "cleaned.gltf"
+    assert run("clean", src, "-o", out).exit_code == 0
+    assert [b["uri"] for b in glb_json(out)["buffers"]] == ["cleaned_0.bin", "cleaned_1.bin"]
+    assert {p.name: p.read_bytes() for p in src.parent.iterdir() if p.name in before} == before
+    assert new_messages(src, out) == {}
+    assert sum(c.counts()["sign_flips"] for c in pipeline.inspect(out).channels) == 0
+
+
+def test_batch_outputs_share_an_unchanged_buffer_file(tmp_path):
+    """Two .gltf files of one folder referencing one .bin: both outputs keep the name and
+    share the file (same bytes); a second output whose buffer would differ fails."""
+    cube = next(p for p in SHARED_GLTF if p.name == "03_all_animations.gltf")
+    src = copy_asset(cube, tmp_path / "in")
+    twin = src.with_name("twin.gltf")
+    twin.write_bytes(src.read_bytes())
+    r = run("clean", src.parent, "-o", tmp_path / "out", "--no-fix-flips", "-j", "1")
+    assert r.exit_code == 0, r.stderr
+    out_dir = tmp_path / "out"
+    assert sorted(p.name for p in out_dir.iterdir()) == sorted(
+        ["03_all_animations.gltf", "twin.gltf", "03_all_animations.bin"])
+    assert (out_dir / "twin.gltf").read_bytes() == src.read_bytes()
+    # with the defaults both outputs are cleaned alike, so they still share one buffer
+    r = run("clean", src.parent, "-o", tmp_path / "out2", "-j", "1")
+    assert r.exit_code == 0, r.stderr
+    assert len(list((tmp_path / "out2").glob("*.bin"))) == 1

@@ -189,6 +189,17 @@ def _external_images(asset: GltfAsset, dst: Path) -> list[tuple[str, Path]]:
     return out
 
 
+def _same_file(target: Path, pieces) -> bool:
+    """``target`` exists and holds exactly the bytes of ``pieces``."""
+    try:
+        if not target.is_file() or target.stat().st_size != sum(
+                len(memoryview(chunk(p)).cast("B")) for p in pieces):
+            return False
+        return target.read_bytes() == join_pieces(pieces)
+    except OSError:
+        return False
+
+
 def write_plan(asset: GltfAsset, plan: Plan, dst: Path, *, overwrite: bool) -> None:
     main, side = _file_pieces(asset, plan, dst)
     # textures referenced by relative URI are copied next to an output in another folder, so
@@ -200,6 +211,10 @@ def write_plan(asset: GltfAsset, plan: Plan, dst: Path, *, overwrite: bool) -> N
             continue
         target.parent.mkdir(parents=True, exist_ok=True)
         side.append((uri, [data]))
+    # a buffer file another output of the batch already wrote with the same bytes is kept
+    # (files sharing one .bin); different bytes are refused as an existing output below
+    side = [(name, pieces) for name, pieces in side
+            if not _same_file(dst.parent / Path(*PurePosixPath(unquote(name)).parts), pieces)]
     targets = [dst.parent / Path(*PurePosixPath(unquote(name)).parts) for name, _ in side] + [dst]
     with atomic_outputs(targets, overwrite=overwrite) as tmps:
         for tmp, pieces in zip(tmps, [p for _, p in side] + [main]):
