@@ -184,6 +184,29 @@ def test_meshopt_write_copies_unchanged_views(packed, tmp_path):
     assert 1e-4 < change < QUAT_FILTER_ULP_DEG + 1e-4     # the two decoders' ULP, no more
 
 
+def test_meshopt_unfiltered_channels_are_reencoded(packed, tmp_path):
+    """A -c file (filter NONE): changed channels are re-encoded into compressed views (the
+    file stays all-compressed), three.js decodes them to what rotclean wrote."""
+    src = packed["robot-c"]
+    for args, name in (((), "fix.glb"), (("--resample", "slerp", "--fps", "60"), "rs.glb")):
+        out = tmp_path / name
+        r = run("clean", src, "-o", out, *args)
+        assert r.exit_code == 0, r.stderr
+        doc = glb_json(out)
+        assert all("EXT_meshopt_compression" in (v.get("extensions") or {})
+                   for v in doc["bufferViews"])
+        assert new_messages(src, out) == {}
+        ours = [c for c in pipeline.read(out).channels]
+        theirs = _three_at_keys(out)
+        assert len(ours) == len(theirs)
+        for ch, (t, v) in zip(ours, theirs):
+            at = np.isin(np.float32(t), np.float32(ch.times))
+            assert angle_deg(play_slerp(ch.times, ch.values, np.array(t))[at], v[at]).max(
+                initial=0) < 1e-4, ch.target
+    assert playback_change(three_tracks(src), three_tracks(tmp_path / "fix.glb")) < 1e-4
+    assert (tmp_path / "fix.glb").stat().st_size < 1.1 * src.stat().st_size
+
+
 def test_output_float_rewrites_every_quantized_output(packed, tmp_path):
     """--output-float: every normalized-integer rotation output becomes FLOAT, changed or
     not (greenman has no flips: nothing changes but the storage)."""

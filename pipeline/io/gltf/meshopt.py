@@ -14,9 +14,12 @@ Reading: the compressed bytes are decoded once per view (cached on the :class:`B
 list); without ``meshoptimizer``, a view whose fallback holds data is read from the
 fallback, otherwise a one-line :class:`MissingDependencyError` names the extension and the
 extra. Writing (``plan.py``): views that did not change are copied byte for byte (their
-compressed bytes and, when present, their fallback bytes); new animation data is written
-uncompressed in new plain views (see ``plan.py``; the Python ``meshoptimizer`` package has
-no filter encoders, so a QUATERNION-filtered channel cannot be re-encoded as authored).
+compressed bytes and, when present, their fallback bytes). New data of an accessor that sat
+in an unfiltered (filter NONE) ATTRIBUTES view whose fallback buffer has no data is
+re-encoded (:func:`encode_attributes`, vertex codec version 0 as EXT_meshopt_compression
+requires) into a new compressed view; any other new data is written uncompressed in a new
+plain view: the Python ``meshoptimizer`` package has no filter encoders, and a QUATERNION
+filter could not hold a fixed sign anyway (it always makes the largest component positive).
 """
 from __future__ import annotations
 
@@ -160,3 +163,36 @@ def decoded_view(doc, buffers, index: int, path) -> tuple[np.ndarray, int] | Non
     if hasattr(buffers, "decoded"):
         buffers.decoded[index] = data
     return data, stride
+
+
+def reencodable(doc, buffers, view_index) -> tuple[int, int, str] | None:
+    """``(fallback buffer, data buffer, extension name)`` when new data for an accessor of
+    ``bufferViews[view_index]`` can be written compressed like it: an ATTRIBUTES view with
+    filter NONE, a fallback buffer without data, and ``meshoptimizer`` installed."""
+    views = doc.get("bufferViews") or []
+    if type(view_index) is not int or not 0 <= view_index < len(views):
+        return None
+    view = views[view_index]
+    found = extension(view)
+    if found is None:
+        return None
+    name, ext = found
+    fb, eb = view.get("buffer"), ext.get("buffer")
+    if (ext.get("mode") != "ATTRIBUTES" or ext.get("filter", "NONE") != "NONE"
+            or type(fb) is not int or type(eb) is not int
+            or not 0 <= fb < len(buffers) or not 0 <= eb < len(buffers)
+            or not isinstance(buffers[fb], NoData) or isinstance(buffers[eb], NoData)
+            or not available()):
+        return None
+    return fb, eb, name
+
+
+def encode_attributes(arr: np.ndarray) -> tuple[bytes, int]:
+    """``(encoded bytes, byteStride)`` of ``arr`` (count, ncomp) with the vertex codec
+    (version 0); the element size must be a multiple of 4."""
+    import meshoptimizer as mo
+    arr = np.ascontiguousarray(arr)
+    stride = arr.dtype.itemsize * (arr.shape[1] if arr.ndim > 1 else 1)
+    mo.encode_vertex_version(0)
+    rows = arr.view(np.uint8).reshape(arr.shape[0], stride)
+    return mo.encode_vertex_buffer(rows, arr.shape[0], stride), stride

@@ -201,16 +201,34 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
     for acc_i, ref, payload, is_input in requests:
         by_acc.setdefault(acc_i, []).append((ref, (payload, is_input)))
     new_data: dict[int, _Payload] = {}   # new view index -> data
+    packed: dict[int, bytes] = {}        # new compressed view index -> encoded bytes
+    fallback_end: dict[int, int] = {}    # fallback buffer -> its byteLength so far
     for acc_i, reqs in by_acc.items():
         classes = _partition(reqs, lambda p, q: _same_payload(p[0], q[0]))
         in_place = len(reqs) == users.get(acc_i, 0)
         old = accessors[acc_i]
         for k, ((payload, is_input), refs) in enumerate(classes):
             ctype, norm = payload.ctype, payload.norm
-            buf = _buffer_of(doc, old)
             vidx = len(views)
-            views.append({"buffer": buf, "byteLength": payload.nbytes})
-            new_data[vidx] = payload
+            reenc = meshopt.reencodable(src_doc, src_buffers, old.get("bufferView"))
+            if reenc is not None and "sparse" not in old:
+                # compressed like the view it came from: the fallback range (no data) at
+                # the end of the fallback buffer, the encoded bytes in the data buffer
+                fb, eb, name = reenc
+                enc, stride = meshopt.encode_attributes(payload.array())
+                end = fallback_end.get(fb, doc["buffers"][fb]["byteLength"])
+                start = _align(end, 4)
+                fallback_end[fb] = start + payload.nbytes
+                doc["buffers"][fb]["byteLength"] = fallback_end[fb]
+                views.append({"buffer": fb, "byteOffset": start, "byteLength": payload.nbytes,
+                              "extensions": {name: {
+                                  "buffer": eb, "byteOffset": 0, "byteLength": len(enc),
+                                  "byteStride": stride, "mode": "ATTRIBUTES",
+                                  "count": payload.count}}})
+                packed[vidx] = enc
+            else:
+                views.append({"buffer": _buffer_of(doc, old), "byteLength": payload.nbytes})
+                new_data[vidx] = payload
             new = {key: v for key, v in old.items() if key not in (
                 "bufferView", "byteOffset", "sparse", "min", "max", "count", "componentType",
                 "normalized")}
@@ -236,7 +254,7 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
     live_after = set(_view_refs(doc))
     dead = {v for v in live_before - live_after if 0 <= v < len(src_views)}
     touched = set()
-    for v in dead | set(new_data):
+    for v in dead | set(new_data) | set(packed):
         touched.update(b for b, _ in _stored_ranges(views[v]))
     touched = {b for b in touched if not isinstance(src_buffers[b], meshopt.NoData)}
     keep = [v for v in range(len(views)) if v not in dead]
@@ -261,7 +279,7 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
 
         # ranges kept in this buffer: plain views, and the encoded bytes of compressed
         # views (EXT_meshopt_compression) whose fallback view lives in another buffer
-        holders = [holder for v in keep if v not in new_data
+        holders = [holder for v in keep if v not in new_data and v not in packed
                    for rb, holder in _stored_ranges(views[v]) if rb == b]
         for lo, hi, members in _merge_ranges(list(enumerate(holders))):
             start = _align(cursor, 16) + lo % 16
@@ -273,6 +291,13 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
                 start = _align(cursor, 4)
                 put(new_data[v], start)
                 views[v]["byteOffset"] = start
+        for v in keep:
+            if v in packed:
+                ext = meshopt.extension(views[v])[1]
+                if ext["buffer"] == b:
+                    start = _align(cursor, 4)
+                    put(packed[v], start)
+                    ext["byteOffset"] = start
         for v in keep:
             if views[v].get("byteOffset") == 0:
                 del views[v]["byteOffset"]
