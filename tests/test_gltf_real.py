@@ -489,3 +489,24 @@ def test_batch_outputs_share_an_unchanged_buffer_file(tmp_path):
     r = run("clean", src.parent, "-o", tmp_path / "out2", "-j", "1")
     assert r.exit_code == 0, r.stderr
     assert len(list((tmp_path / "out2").glob("*.bin"))) == 1
+
+
+@pytest.mark.parametrize("case", ["robot-c", "robot-cc", "greenman-cf", "pointer"])
+def test_streaming_clean_equals_read_clean_write(case, packed, tmp_path):
+    """``rotclean clean`` (the streaming path) writes what read + clean + write writes, for
+    meshopt files and pointer channels too."""
+    if case == "pointer":
+        src = copy_asset(POINTER, tmp_path / "in")
+        _negate_key(src, 2, 10)
+    else:
+        src = packed[case]
+    a_out = tmp_path / "stream" / src.name
+    b_out = tmp_path / "api" / src.name
+    b_out.parent.mkdir()
+    for opts in ((), ("--resample", "bezier", "--fps", "24")):
+        assert run("clean", src, "-o", a_out, "--overwrite", *opts).exit_code == 0
+        asset = pipeline.read(src)
+        kw = {"resample": "bezier", "fps": 24} if opts else {}
+        pipeline.clean(asset, **kw)
+        pipeline.write(asset, b_out, overwrite=True)
+        assert _side_files(a_out) == _side_files(b_out)
