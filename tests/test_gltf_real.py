@@ -510,3 +510,39 @@ def test_streaming_clean_equals_read_clean_write(case, packed, tmp_path):
         pipeline.clean(asset, **kw)
         pipeline.write(asset, b_out, overwrite=True)
         assert _side_files(a_out) == _side_files(b_out)
+
+
+def _broken_meshopt(src: Path, dst: Path, how: str) -> tuple[Path, int]:
+    """A copy of a meshopt GLB whose first rotation output view is broken: ``garbage``
+    (encoded bytes overwritten), ``short`` (encoded range beyond the buffer) or ``mode``."""
+    from helpers.faults import glb_join, glb_split
+    doc, blob = glb_split(src.read_bytes())
+    anim = doc["animations"][0]
+    rot = next(c for c in anim["channels"] if c["target"]["path"] == "rotation")
+    v = doc["accessors"][anim["samplers"][rot["sampler"]]["output"]]["bufferView"]
+    ext = doc["bufferViews"][v]["extensions"]["EXT_meshopt_compression"]
+    blob = bytearray(blob)
+    if how == "garbage":
+        off = ext.get("byteOffset", 0)
+        blob[off:off + ext["byteLength"]] = b"\xff" * ext["byteLength"]
+    elif how == "short":
+        ext["byteLength"] = len(blob) + 64
+    else:
+        ext["mode"] = "TRIANGLES"
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    dst.write_bytes(glb_join(doc, bytes(blob)))
+    return dst, v
+
+
+@pytest.mark.parametrize("how, words", [
+    ("garbage", ["cannot decode"]), ("short", ["exceed buffer"]),
+    ("mode", ["TRIANGLES", "ATTRIBUTES views only"])])
+def test_broken_meshopt_data_is_a_one_line_error(how, words, packed, tmp_path):
+    src, v = _broken_meshopt(packed["robot-c"], tmp_path / f"{how}.glb", how)
+    for cmd in (("inspect", src), ("clean", src, "-o", tmp_path / "o.glb")):
+        r = run(*cmd)
+        assert r.exit_code == 1
+        (line,) = [ln for ln in r.stderr.splitlines() if ln.startswith("rotclean: error:")]
+        assert f"bufferViews[{v}]" in line and all(w in line for w in words), line
+        assert "Traceback" not in r.stderr
+    assert not (tmp_path / "o.glb").exists()
