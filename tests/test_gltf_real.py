@@ -546,3 +546,29 @@ def test_broken_meshopt_data_is_a_one_line_error(how, words, packed, tmp_path):
         assert f"bufferViews[{v}]" in line and all(w in line for w in words), line
         assert "Traceback" not in r.stderr
     assert not (tmp_path / "o.glb").exists()
+
+
+@pytest.mark.parametrize("indent, seps, newline", [
+    (None, (",", ":"), "\n"), (None, (",", ": "), "\n"), (2, (",", ": "), "\n"),
+    (4, (",", " : "), "\n"), ("\t", (",", ": "), "\n"), (2, (",", ": "), "\r\n")])
+def test_json_layout_is_detected_and_reproduced(indent, seps, newline):
+    from pipeline.io.gltf import jsonstyle
+    doc = json.loads(POINTER.read_text())
+    text = json.dumps(doc, indent=indent, separators=seps, ensure_ascii=False)
+    if indent is not None:
+        text = text.replace("\n", newline) + newline
+    assert jsonstyle.dumps(doc, jsonstyle.detect(text.encode())) == text
+
+
+def test_changed_json_keeps_the_authors_layout(tmp_path):
+    """The Blender exporter's 4-space `" : "` layout and the UnityGLTF tab layout survive a
+    clean that changes the JSON (resampling rewrites accessors)."""
+    for name in ("03_animated_cube.gltf", "24_animation_pointer.gltf"):
+        src = next(p for p in SHARED_GLTF if p.name == name)
+        out = tmp_path / name
+        assert run("clean", src, "-o", out, "--resample", "slerp").exit_code == 0
+        a, b = src.read_text().splitlines(), out.read_text().splitlines()
+        assert a[:3] == b[:3]
+        lead = lambda lines: {ln[:len(ln) - len(ln.lstrip())] for ln in lines}  # noqa: E731
+        assert lead(b) <= lead(a)           # no indentation the author did not use
+        assert list(glb_json(out)) == list(glb_json(src))
