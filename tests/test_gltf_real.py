@@ -572,3 +572,19 @@ def test_changed_json_keeps_the_authors_layout(tmp_path):
         lead = lambda lines: {ln[:len(ln) - len(ln.lstrip())] for ln in lines}  # noqa: E731
         assert lead(b) <= lead(a)           # no indentation the author did not use
         assert list(glb_json(out)) == list(glb_json(src))
+
+
+def test_buffer_in_a_subfolder_keeps_its_path(tmp_path):
+    cube = next(p for p in SHARED_GLTF if p.name == "03_animated_cube.gltf")
+    src = copy_asset(cube, tmp_path / "in")
+    doc = json.loads(src.read_text())
+    (src.parent / "data").mkdir()
+    (src.parent / "03_animated_cube.bin").rename(src.parent / "data" / "cube data.bin")
+    doc["buffers"][0]["uri"] = "data/cube%20data.bin"
+    src.write_text(json.dumps(doc, indent=4))
+    out = tmp_path / "out" / "cube.gltf"
+    r = run("clean", src, "-o", out, "--resample", "slerp")
+    assert r.exit_code == 0, r.stderr
+    assert glb_json(out)["buffers"][0]["uri"] == "data/cube%20data.bin"
+    assert (out.parent / "data" / "cube data.bin").is_file()
+    assert new_messages(src, out) == {}

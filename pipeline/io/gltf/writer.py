@@ -216,6 +216,9 @@ def write_plan(asset: GltfAsset, plan: Plan, dst: Path, *, overwrite: bool) -> N
     side = [(name, pieces) for name, pieces in side
             if not _same_file(dst.parent / Path(*PurePosixPath(unquote(name)).parts), pieces)]
     targets = [dst.parent / Path(*PurePosixPath(unquote(name)).parts) for name, _ in side] + [dst]
+    if dst.parent.is_dir():   # a buffer authored in a subfolder ("bin/scene.bin") keeps it
+        for t in targets[:-1]:
+            t.parent.mkdir(parents=True, exist_ok=True)
     with atomic_outputs(targets, overwrite=overwrite) as tmps:
         for tmp, pieces in zip(tmps, [p for _, p in side] + [main]):
             try:
