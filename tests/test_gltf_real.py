@@ -394,6 +394,11 @@ def test_duplicate_times_are_a_warning(tmp_path):
     for i in (3, 6):   # the later key of each pair
         k = int(np.flatnonzero(np.isclose(ch.times, times[i]))[0])
         assert_same_rotation(ch.values[k], q[i], atol=1e-6)
+    # nothing refuses the file any more: dry runs, --no-fix-flips and plot work
+    assert run("clean", src, "--dry-run", "--no-fix-flips").exit_code == 0
+    png = tmp_path / "dup.png"
+    assert run("plot", src, "-o", png, "--resample", "slerp", "--fps", "10").exit_code == 0
+    assert png.read_bytes()[:4] == b"\x89PNG"
     # decreasing times stay an error
     bad = times.copy()
     bad[3] = 0.9
