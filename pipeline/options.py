@@ -42,6 +42,9 @@ class CleanOptions:
     #: glTF: write the reduced channels as CUBICSPLINE (tangents of the C1 spherical Bezier of
     #: the kept keys), keys chosen for that playback; needs ``reduce``.
     cubic: bool = False
+    #: degrees: a resampled channel whose playback moves by more than this gets a
+    #: ``resample_error`` warning (``resample_error_deg`` is reported either way).
+    max_resample_error: float = 1.0
 
     def __post_init__(self):
         if self.resample not in (None, *RESAMPLE_METHODS):
@@ -61,6 +64,15 @@ class CleanOptions:
         elif not (isinstance(ef, str) and ef in EULER_FILTER_MODES):
             raise OptionError(f"Expected `euler_filter` to be one of {EULER_FILTER_MODES} "
                               f"(or True/False for always/off), got {ef!r}")
+        try:
+            mre = float(self.max_resample_error)
+        except (TypeError, ValueError):
+            raise OptionError(f"Expected `max_resample_error` to be an angle in degrees, got "
+                              f"{self.max_resample_error!r}")
+        if not mre >= 0:
+            raise OptionError(f"Expected `max_resample_error` to be >= 0 degrees, got "
+                              f"{self.max_resample_error!r}")
+        object.__setattr__(self, "max_resample_error", mre)
         if self.step not in STEP_MODES:
             raise OptionError(f"Expected `step` to be one of {STEP_MODES}, got {self.step!r}")
         if self.reduce is not None:

@@ -67,6 +67,8 @@ class ChannelReport:
     reduced: str | None = None
     reduce_error_deg: float | None = None
     keys_needed: int | None = None
+    #: resampled channels: largest angle (degrees) between input and output playback
+    resample_error_deg: float | None = None
 
     @property
     def keys(self) -> int:
@@ -115,6 +117,7 @@ class ChannelReport:
             "reduced": self.reduced,
             "reduce_error_deg": self.reduce_error_deg,
             "keys_needed": self.keys_needed,
+            "resample_error_deg": self.resample_error_deg,
             "problems": [p.to_dict() for p in self.problems],
             "warnings": [str(p) for p in self.unfixable_warnings()],
         }

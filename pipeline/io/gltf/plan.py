@@ -12,6 +12,7 @@ from ...errors import ChannelDataError
 from ...model import CUBICSPLINE, RotationChannel
 from ...options import DEFAULTS, CleanOptions
 from . import binary as gb
+from . import meshopt
 from .reader import GltfAsset
 
 
@@ -73,21 +74,29 @@ def _same_change(x: _Change | None, y: _Change | None) -> bool:
                       and _same_payload(x.input, y.input))
 
 
+def requantize(orig: RotationChannel, options: CleanOptions) -> bool:
+    """Whether an unchanged channel is written anyway: ``output_float`` rewrites every
+    quantized (normalized integer) rotation output as float."""
+    return bool(options.output_float) and orig.meta.get("component_type") != gb.FLOAT
+
+
 def change_for(ch: RotationChannel, orig: RotationChannel, options: CleanOptions,
             where) -> _Change:
     """The accessor data ``ch`` (a cleaned ``orig``) needs, encoded lazily."""
     ctype, norm = orig.meta["component_type"], orig.meta["normalized"]
     if options.output_float or ctype == gb.FLOAT:
         ctype, norm = gb.FLOAT, False
+    ncomp = ch.values.shape[1]      # 4 (quaternion), 1 (texture-transform angle)
     if ch.interpolation == CUBICSPLINE:
         def build(ch=ch):
-            return np.stack([ch.in_tangents, ch.values, ch.out_tangents], axis=1).reshape(-1, 4)
+            return np.stack([ch.in_tangents, ch.values, ch.out_tangents],
+                            axis=1).reshape(-1, ncomp)
         count = 3 * ch.num_keys
     else:
         def build(ch=ch):
             return ch.values
         count = ch.num_keys
-    output = _Payload(build, ctype, norm, count, 4)
+    output = _Payload(build, ctype, norm, count, ncomp)
     inp = None
     if not (ch.times is orig.times or (ch.times.shape == orig.times.shape
                                        and np.array_equal(ch.times, orig.times))):
@@ -123,6 +132,10 @@ def plan_asset(asset: GltfAsset, options: CleanOptions = DEFAULTS) -> Plan:
     where = asset.path if asset.path is not None else "<GLTF2>"
     changes = {c.key: change_for(c, asset.original[c.key], options, where)
                for c in asset.changed_channels() if c.key in asset.original}
+    if options.output_float:   # every quantized rotation output, changed or not
+        for c in asset.channels:
+            if c.key not in changes and c.key in asset.original and requantize(c, options):
+                changes[c.key] = change_for(c, asset.original[c.key], options, where)
     members = [(ch.key, ch.meta) for ch in asset.original.values()]
     return plan_changes(asset.doc, asset.buffers, members, changes, where)
 
@@ -188,16 +201,34 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
     for acc_i, ref, payload, is_input in requests:
         by_acc.setdefault(acc_i, []).append((ref, (payload, is_input)))
     new_data: dict[int, _Payload] = {}   # new view index -> data
+    packed: dict[int, bytes] = {}        # new compressed view index -> encoded bytes
+    fallback_end: dict[int, int] = {}    # fallback buffer -> its byteLength so far
     for acc_i, reqs in by_acc.items():
         classes = _partition(reqs, lambda p, q: _same_payload(p[0], q[0]))
         in_place = len(reqs) == users.get(acc_i, 0)
         old = accessors[acc_i]
         for k, ((payload, is_input), refs) in enumerate(classes):
             ctype, norm = payload.ctype, payload.norm
-            buf = _buffer_of(doc, old)
             vidx = len(views)
-            views.append({"buffer": buf, "byteLength": payload.nbytes})
-            new_data[vidx] = payload
+            reenc = meshopt.reencodable(src_doc, src_buffers, old.get("bufferView"))
+            if reenc is not None and "sparse" not in old:
+                # compressed like the view it came from: the fallback range (no data) at
+                # the end of the fallback buffer, the encoded bytes in the data buffer
+                fb, eb, name = reenc
+                enc, stride = meshopt.encode_attributes(payload.array())
+                end = fallback_end.get(fb, doc["buffers"][fb]["byteLength"])
+                start = _align(end, 4)
+                fallback_end[fb] = start + payload.nbytes
+                doc["buffers"][fb]["byteLength"] = fallback_end[fb]
+                views.append({"buffer": fb, "byteOffset": start, "byteLength": payload.nbytes,
+                              "extensions": {name: {
+                                  "buffer": eb, "byteOffset": 0, "byteLength": len(enc),
+                                  "byteStride": stride, "mode": "ATTRIBUTES",
+                                  "count": payload.count}}})
+                packed[vidx] = enc
+            else:
+                views.append({"buffer": _buffer_of(doc, old), "byteLength": payload.nbytes})
+                new_data[vidx] = payload
             new = {key: v for key, v in old.items() if key not in (
                 "bufferView", "byteOffset", "sparse", "min", "max", "count", "componentType",
                 "normalized")}
@@ -226,7 +257,10 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
     live_before = set(_view_refs(src_doc))
     live_after = set(_view_refs(doc))
     dead = {v for v in live_before - live_after if 0 <= v < len(src_views)}
-    touched = {views[v]["buffer"] for v in dead} | {views[v]["buffer"] for v in new_data}
+    touched = set()
+    for v in dead | set(new_data) | set(packed):
+        touched.update(b for b, _ in _stored_ranges(views[v]))
+    touched = {b for b in touched if not isinstance(src_buffers[b], meshopt.NoData)}
     keep = [v for v in range(len(views)) if v not in dead]
     remap = {old: new for new, old in enumerate(keep)}
     _remap_view_refs(doc, remap)
@@ -247,17 +281,27 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
             out.append(chunk)
             cursor = start + (chunk.nbytes if isinstance(chunk, _Payload) else len(chunk))
 
-        old_views = [(v, views[v]) for v in keep if views[v]["buffer"] == b and v not in new_data]
-        for lo, hi, members in _merge_ranges(old_views):
+        # ranges kept in this buffer: plain views, and the encoded bytes of compressed
+        # views (EXT_meshopt_compression) whose fallback view lives in another buffer
+        holders = [holder for v in keep if v not in new_data and v not in packed
+                   for rb, holder in _stored_ranges(views[v]) if rb == b]
+        for lo, hi, members in _merge_ranges(list(enumerate(holders))):
             start = _align(cursor, 16) + lo % 16
             put(data[lo:hi], start)
-            for v in members:
-                views[v]["byteOffset"] = views[v].get("byteOffset", 0) - lo + start
+            for k in members:
+                holders[k]["byteOffset"] = holders[k].get("byteOffset", 0) - lo + start
         for v in keep:
             if v in new_data and views[v]["buffer"] == b:
                 start = _align(cursor, 4)
                 put(new_data[v], start)
                 views[v]["byteOffset"] = start
+        for v in keep:
+            if v in packed:
+                ext = meshopt.extension(views[v])[1]
+                if ext["buffer"] == b:
+                    start = _align(cursor, 4)
+                    put(packed[v], start)
+                    ext["byteOffset"] = start
         for v in keep:
             if views[v].get("byteOffset") == 0:
                 del views[v]["byteOffset"]
@@ -352,10 +396,27 @@ def _merge_ranges(views):
     return out
 
 
+def _stored_ranges(view: dict) -> list:
+    """``(buffer, holder)`` for each byte range a view keeps in a buffer: the view itself,
+    and for a meshopt-compressed view its extension object (``byteOffset``/``byteLength``
+    of the encoded bytes)."""
+    out = [(view.get("buffer", 0), view)]
+    found = meshopt.extension(view)
+    if found is not None and type(found[1].get("buffer")) is int:
+        out.append((found[1]["buffer"], found[1]))
+    return out
+
+
 def _buffer_of(doc, acc) -> int:
+    """The buffer new data for ``acc`` goes to: its view's, or for a compressed view the
+    buffer of its encoded bytes (the fallback buffer may hold no data); new data is written
+    uncompressed, in a plain view."""
     views = doc.get("bufferViews") or []
     for v in (acc.get("bufferView"), (acc.get("sparse") or {}).get("values", {}).get("bufferView")):
         if isinstance(v, int) and 0 <= v < len(views):
+            found = meshopt.extension(views[v])
+            if found is not None and type(found[1].get("buffer")) is int:
+                return found[1]["buffer"]
             return views[v].get("buffer", 0)
     if not doc.get("buffers"):
         doc["buffers"] = [{"byteLength": 1}]

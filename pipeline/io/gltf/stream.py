@@ -9,7 +9,7 @@ from ...options import DEFAULTS, CleanOptions
 from .. import by_name
 from ..paths import check_destination
 from . import binary as gb
-from .plan import change_for, plan_changes
+from .plan import change_for, plan_changes, requantize
 from .reader import FORMAT, GltfAsset, iter_channels, open_gltf
 from .writer import write_plan
 
@@ -33,14 +33,14 @@ def stream_file(src, dst, fn, *, overwrite: bool = False,
     if dst is not None:
         dst = Path(dst)
         check_destination(by_name("gltf"), dst)
-    doc, buffers, container, _ = open_gltf(src, mapped=True)
+    doc, buffers, container, json_chunk = open_gltf(src, mapped=True)
     warnings: list[Problem] = []
     members, changes = [], {}
     mapped = 0  # bytes of mapped input decoded since its pages were last released
     for ch in iter_channels(doc, buffers, src, warnings, cache_size=4):
         new = fn(ch)
         members.append((ch.key, ch.meta))
-        if new is not ch:
+        if new is not ch or requantize(ch, options):
             change = change_for(new, ch, options, src)
             change.output = change.output.encode_now()
             changes[ch.key] = change
@@ -53,6 +53,6 @@ def stream_file(src, dst, fn, *, overwrite: bool = False,
     plan = plan_changes(doc, buffers, members, changes, src)
     if dst is not None:
         asset = GltfAsset(path=src, format=FORMAT, channels=[], doc=doc, buffers=buffers,
-                          container=container)
+                          container=container, source_json=bytes(json_chunk))
         write_plan(asset, plan, dst, overwrite=overwrite)
     return warnings
