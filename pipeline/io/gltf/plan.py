@@ -318,11 +318,15 @@ def _repack_partly_dead_views(doc, src_doc, src_buffers, views, new_data) -> Non
     (alignment kept modulo 16); accessor byteOffsets are moved with them."""
     def accessor_refs(d):
         refs: dict[int, list[int]] = {}
-        for i, acc in enumerate(_objects(d.get("accessors"))):
-            v = acc.get("bufferView")
+        accs = d.get("accessors")
+        for i, acc in enumerate(accs if type(accs) is list else []):
+            v = acc.get("bufferView") if type(acc) is dict else None
             if type(v) is int:
                 refs.setdefault(v, []).append(i)
         return refs
+
+    def plain_int(x) -> bool:
+        return type(x) is int and x >= 0
     before, after = accessor_refs(src_doc), accessor_refs(doc)
     all_refs: dict[int, int] = {}
     for v in _view_refs(doc):
@@ -334,16 +338,20 @@ def _repack_partly_dead_views(doc, src_doc, src_buffers, views, new_data) -> Non
                 or all_refs.get(v, 0) != len(users) or not 0 <= v < len(views)):
             continue
         view = views[v]
-        if "byteStride" in view:
+        # only well-formed plain views (a hostile document keeps its views as they are)
+        if (type(view) is not dict or "byteStride" in view
+                or not plain_int(view.get("byteLength")) or not plain_int(view.get("byteOffset", 0))
+                or not plain_int(view.get("buffer")) or view["buffer"] >= len(src_buffers)):
             continue
         ranges = []
         for i in users:
             acc = accessors[i]
-            ncomp = gb.NUM_COMPONENTS.get(acc.get("type"))
-            dtype = gb.DTYPES.get(acc.get("componentType"))
+            t, ct = acc.get("type"), acc.get("componentType")
+            ncomp = gb.NUM_COMPONENTS.get(t) if type(t) is str else None
+            dtype = gb.DTYPES.get(ct) if type(ct) is int else None
             off, count = acc.get("byteOffset", 0), acc.get("count")
-            if (ncomp is None or dtype is None or "sparse" in acc or str(acc["type"])[:3] == "MAT"
-                    or type(off) is not int or type(count) is not int or off < 0 or count < 1):
+            if (ncomp is None or dtype is None or "sparse" in acc or t[:3] == "MAT"
+                    or not plain_int(off) or not plain_int(count) or count < 1):
                 break
             ranges.append((off, off + count * ncomp * dtype.itemsize, i))
         else:
