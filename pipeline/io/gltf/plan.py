@@ -339,10 +339,11 @@ def _repack_partly_dead_views(doc, src_doc, src_buffers, views, new_data) -> Non
             continue
         view = views[v]
         # only well-formed plain views (a hostile document keeps its views as they are)
-        if (type(view) is not dict or "byteStride" in view
+        if (type(view) is not dict or "byteStride" in view or "extensions" in view
                 or not plain_int(view.get("byteLength")) or not plain_int(view.get("byteOffset", 0))
-                or not plain_int(view.get("buffer")) or view["buffer"] >= len(src_buffers)):
-            continue
+                or not plain_int(view.get("buffer")) or view["buffer"] >= len(src_buffers)
+                or not isinstance(src_buffers[view["buffer"]], (bytes, bytearray, memoryview))):
+            continue               # compressed views (EXT_meshopt_compression) keep their bytes
         ranges = []
         for i in users:
             acc = accessors[i]
