@@ -42,9 +42,10 @@ def _prim_of(target: str) -> str:
 
 def _layers(path) -> set[str]:
     stage = _open(path)
-    root = stage.GetRootLayer().realPath
-    return {layer.realPath for layer in stage.GetUsedLayers()
-            if not layer.anonymous and layer.realPath != root}
+    root = os.path.realpath(stage.GetRootLayer().realPath)
+    # real paths on disk: shared/ may be reached through a symbolic link
+    return {os.path.realpath(layer.realPath) for layer in stage.GetUsedLayers()
+            if not layer.anonymous and os.path.realpath(layer.realPath) != root}
 
 
 def _playback(path, prims, times) -> dict[str, np.ndarray]:
