@@ -1,0 +1,778 @@
+"""World-space error: how far a vertex of the file's own geometry moves (issue 13).
+
+:func:`load_rig` reads what a player needs to pose the file: the node/joint hierarchy, each
+joint's rest transform and animated translation/scale, the rotation channels (rotclean's own
+readers) and the geometry each joint moves:
+
+* glTF: nodes (``matrix`` or TRS), ``translation``/``scale`` samplers of every animation,
+  rigid meshes under a node and skinned meshes through ``JOINTS_n``/``WEIGHTS_n`` with the
+  skin's inverse bind matrices (read with rotclean's accessor reader: trimesh's glTF loader
+  does not keep joints, weights or skins, nor which primitive a geometry came from). Each
+  animation is a clip, evaluated on its own with the other nodes at rest.
+* USD: UsdSkel skeletons (topology, rest and bind transforms), the SkelAnimation's
+  translations/rotations/scales and the skinned meshes of each binding
+  (``UsdSkel.SkinningQuery``: joint influences, joint order, geomBindTransform); points are
+  posed in the skeleton's world frame.
+
+:func:`evaluate` poses every joint at every input key time and interval midpoint of a clip
+(ancestors' rotations and translations through the hierarchy), skins the vertices (linear
+blend skinning) and :func:`displacement` gives the largest distance per vertex between two
+playbacks. :func:`compare` is ``rotclean compare A B``; :func:`reduce_world` the length
+tolerance of ``--reduce 0.5mm`` (allocation, reduction, verify, repair).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .core.euler import quat_from_euler
+from .core.quat import normalize
+from .core.sampling import sample_cubicspline, sample_slerp, sample_step
+from .core.skin import (angle_budgets, chain_depth, descendants_mask, trs_matrices,
+                        world_matrices)
+from .errors import InputError, UnsupportedError, context
+from .lengths import format_length, to_scene_units
+from .model import CUBICSPLINE, LINEAR, STEP, RotationChannel
+
+__all__ = ["Rig", "Part", "Clip", "NoGeometryError", "load_rig", "channel_quats", "probe_times",
+           "evaluate", "displacement", "compare", "reduce_world", "shell_radii"]
+
+
+class NoGeometryError(InputError):
+    """The file has no geometry to measure a length tolerance on."""
+
+
+@dataclass
+class Part:
+    """Vertices moved by ``joints`` (rig indices): ``p`` (V, 3) in bind space, ``jidx``
+    (V, K) into ``joints``, ``weights`` (V, K); skin matrix of a joint = world @ ``ibm``."""
+    name: str
+    joints: np.ndarray
+    ibm: np.ndarray
+    points: np.ndarray
+    jidx: np.ndarray
+    weights: np.ndarray
+
+
+@dataclass
+class Track:
+    times: np.ndarray
+    values: np.ndarray            # (N, 3)
+    interpolation: str = LINEAR
+    in_tangents: np.ndarray | None = None
+    out_tangents: np.ndarray | None = None
+
+    def at(self, t):
+        if self.times.shape[0] == 1:
+            return np.repeat(self.values[:1], t.shape[0], axis=0)
+        if self.interpolation == STEP:
+            return sample_step(self.times, self.values, t)
+        if self.interpolation == CUBICSPLINE:
+            return sample_cubicspline(self.times, self.in_tangents, self.values,
+                                      self.out_tangents, t, normalize_result=False)
+        tc = np.clip(t, self.times[0], self.times[-1])
+        return np.stack([np.interp(tc, self.times, self.values[:, k])
+                         for k in range(self.values.shape[1])], axis=-1)
+
+
+@dataclass
+class Clip:
+    name: str
+    rotations: dict = field(default_factory=dict)   # rig joint -> channel key
+    tracks: dict = field(default_factory=dict)      # (rig joint, "translation"/"scale") -> Track
+
+
+@dataclass
+class Rig:
+    path: Path | None
+    format: str
+    names: list                   # display name per joint/node
+    parents: np.ndarray           # (J,) parents first
+    rest_t: np.ndarray            # (J, 3)
+    rest_q: np.ndarray            # (J, 4)
+    rest_s: np.ndarray            # (J, 3)
+    static: dict                  # joint -> (4, 4) local matrix that is never animated
+    parts: list
+    clips: list
+    channels: dict                # channel key -> RotationChannel (as read)
+    meters_per_unit: float = 1.0
+    root: np.ndarray = field(default_factory=lambda: np.eye(4))  # world of the rig's space
+    #: clip -> input playback (vertices, joint origins) at clip_times, filled on first use
+    cache: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def num_joints(self) -> int:
+        return int(self.parents.shape[0])
+
+    @property
+    def num_points(self) -> int:
+        return sum(p.points.shape[0] for p in self.parts)
+
+    def joint_of(self, key) -> tuple[int, int]:
+        """(clip index, joint) of a rotation channel key."""
+        for c, clip in enumerate(self.clips):
+            for j, k in clip.rotations.items():
+                if k == key:
+                    return c, j
+        raise KeyError(key)
+
+
+# ============================================================================ playback
+
+def channel_quats(ch: RotationChannel, t) -> np.ndarray:
+    """Unit quaternions (M, 4) a player shows for ``ch`` at times ``t`` (clamped ends)."""
+    t = np.asarray(t, dtype=np.float64)
+    if ch.num_keys == 1:
+        v = ch.values[:1]
+        q = v if ch.is_quat else quat_from_euler(v, ch.order)
+        return np.repeat(normalize(q), t.shape[0], axis=0)
+    if ch.is_quat:
+        if ch.interpolation == STEP:
+            return normalize(sample_step(ch.times, ch.values, t))
+        if ch.interpolation == CUBICSPLINE:
+            return sample_cubicspline(ch.times, ch.in_tangents, ch.values, ch.out_tangents, t)
+        return sample_slerp(ch.times, ch.values, t)
+    if ch.interpolation == STEP:
+        e = sample_step(ch.times, ch.values, t)
+    else:
+        tc = np.clip(t, ch.times[0], ch.times[-1])
+        e = np.stack([np.interp(tc, ch.times, ch.values[:, k])
+                      for k in range(ch.values.shape[1])], axis=-1)
+    return quat_from_euler(e, ch.order)
+
+
+def probe_times(times) -> np.ndarray:
+    """Every key time and every interval midpoint of the sorted union ``times``."""
+    t = np.unique(np.asarray(times, dtype=np.float64))
+    if t.shape[0] < 2:
+        return t
+    return np.sort(np.concatenate([t, 0.5 * (t[:-1] + t[1:])]))
+
+
+def clip_times(rig: Rig, c: int) -> np.ndarray:
+    clip = rig.clips[c]
+    ts = [rig.channels[k].times for k in clip.rotations.values()]
+    ts += [tr.times for tr in clip.tracks.values()]
+    return probe_times(np.concatenate(ts)) if ts else np.zeros(1)
+
+
+def local_matrices(rig: Rig, c: int, t, channels: dict | None = None) -> np.ndarray:
+    """(J, T, 4, 4) local matrices of clip ``c`` at ``t``; ``channels`` (key -> channel)
+    replace the rig's own rotation channels."""
+    n = t.shape[0]
+    J = rig.num_joints
+    T = np.repeat(rig.rest_t[:, None], n, axis=1)
+    Q = np.repeat(rig.rest_q[:, None], n, axis=1)
+    S = np.repeat(rig.rest_s[:, None], n, axis=1)
+    clip = rig.clips[c]
+    for j, key in clip.rotations.items():
+        ch = (channels or {}).get(key, rig.channels[key])
+        Q[j] = channel_quats(ch, t)
+    for (j, what), tr in clip.tracks.items():
+        (T if what == "translation" else S)[j] = tr.at(t)
+    m = trs_matrices(T, Q, S)
+    for j, mat in rig.static.items():
+        m[j] = mat
+    assert m.shape == (J, n, 4, 4)
+    return m
+
+
+def evaluate(rig: Rig, c: int, t, channels: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Posed points of clip ``c`` at times ``t``: ``(vertices (T, V, 3), joint origins
+    (T, J, 3))`` in the rig's world frame (scene units)."""
+    world = world_matrices(rig.parents, local_matrices(rig, c, t, channels))
+    world = rig.root @ world
+    out = []
+    for part in rig.parts:
+        skin = world[part.joints] @ part.ibm[:, None]          # (P, T, 4, 4)
+        out.append(_skin(skin, part))
+    verts = np.concatenate(out, axis=1) if out else np.zeros((t.shape[0], 0, 3))
+    return verts, np.swapaxes(world[:, :, :3, 3], 0, 1)
+
+
+def _skin(skin, part: Part) -> np.ndarray:
+    """LBS, one pass per joint of the part (vectorized over its vertices and the times)."""
+    nt = skin.shape[1]
+    out = np.zeros((nt, part.points.shape[0], 3))
+    for j in range(part.joints.shape[0]):
+        w = np.where(part.jidx == j, part.weights, 0.0).sum(axis=1)
+        used = np.nonzero(w)[0]
+        if used.size == 0:
+            continue
+        m = skin[j]
+        q = np.matmul(m[:, :3, :3], part.points[used].T)          # (T, 3, V')
+        q += m[:, :3, 3:]
+        out[:, used] += np.swapaxes(q, 1, 2) * w[used][None, :, None]
+    return out
+
+
+def displacement(a, b) -> np.ndarray:
+    """(T, V) distances between two posed point sets (T, V, 3)."""
+    d = np.asarray(a) - np.asarray(b)
+    return np.sqrt(np.einsum("tvk,tvk->tv", d, d))
+
+
+# ============================================================================ shells
+
+def carried(rig: Rig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(direct (J, V), below (J, V), joints_below (J, J))`` bool: the vertices each joint
+    moves itself (influence > 0), the vertices it or any joint below it moves, and the
+    joints strictly below it."""
+    desc = descendants_mask(rig.parents)
+    J = rig.num_joints
+    cols = []
+    for part in rig.parts:
+        m = np.zeros((J, part.points.shape[0]), dtype=bool)
+        for k in range(part.jidx.shape[1]):
+            use = part.weights[:, k] > 0
+            np.logical_or.at(m, (part.joints[part.jidx[use, k]], np.nonzero(use)[0]), True)
+        cols.append(m)
+    direct = np.concatenate(cols, axis=1) if cols else np.zeros((J, 0), dtype=bool)
+    below = (desc.astype(np.int64) @ direct.astype(np.int64)) > 0
+    strict = desc & ~np.eye(J, dtype=bool)
+    return direct, below, strict
+
+
+def shell_radii(rig: Rig) -> dict:
+    """Per joint over every clip's input playback: ``shell`` (J,) the largest distance of the
+    vertices it moves from the joint (no vertices: of its farthest descendant joint) and
+    ``reach`` (J,) the largest distance of any point moved by it or below it (vertices and
+    descendant joints), in scene units."""
+    if rig.num_points == 0:
+        raise NoGeometryError("has no mesh geometry to measure a length on (a length "
+                              "tolerance needs the vertices each joint moves); give an "
+                              "angle such as 0.05deg", path=rig.path)
+    direct, below, strict = carried(rig)
+    J = rig.num_joints
+    shell = np.zeros(J)
+    reach = np.zeros(J)
+    far_joint = np.zeros(J)
+    for c in range(len(rig.clips) or 1):
+        t = clip_times(rig, c) if rig.clips else np.zeros(1)
+        if not rig.clips:
+            v, o = _rest(rig)
+        else:
+            if c not in rig.cache:
+                rig.cache[c] = evaluate(rig, c, t)
+            v, o = rig.cache[c]
+        for a in range(J):
+            def far(mask, pts):
+                if not mask.any():
+                    return 0.0
+                d = pts[:, mask] - o[:, a:a + 1]
+                return float(np.sqrt((d * d).sum(axis=2).max()))
+            shell[a] = max(shell[a], far(direct[a], v))
+            fj = far(strict[a], o)
+            far_joint[a] = max(far_joint[a], fj)
+            reach[a] = max(reach[a], far(below[a], v), fj)
+    shell = np.where(direct.any(axis=1), shell, far_joint)
+    return {"shell": shell, "reach": reach}
+
+
+def _rest(rig):
+    rig2 = Rig(**{**rig.__dict__, "clips": [Clip("rest")], "cache": {}})
+    return evaluate(rig2, 0, np.zeros(1))
+
+
+# ============================================================================ loading
+
+def load_rig(path, asset=None) -> Rig:
+    """The :class:`Rig` of a glTF or USD file (``asset``: the file's Asset if already read)."""
+    from . import api
+    path = Path(path)
+    if asset is None:
+        asset = api.read(path)
+    with context(path=path):
+        if asset.format == "gltf":
+            return _gltf_rig(path, asset)
+        if asset.format == "usd":
+            return _usd_rig(path, asset)
+    raise UnsupportedError(f"world-space evaluation is not available for {asset.format}",
+                           path=path)
+
+
+def _topo(parents_by_node: dict, n: int) -> list:
+    order, seen = [], set()
+    children: dict = {}
+    for c, p in parents_by_node.items():
+        children.setdefault(p, []).append(c)
+    stack = sorted(children.get(-1, []), reverse=True)
+    while stack:
+        j = stack.pop()
+        if j in seen:
+            continue
+        seen.add(j)
+        order.append(j)
+        stack.extend(sorted(children.get(j, []), reverse=True))
+    return order
+
+
+def _gltf_rig(path, asset) -> Rig:
+    from .io.gltf import binary as gb
+    doc, buffers = asset.doc, asset.buffers
+    nodes = doc.get("nodes") or []
+    parent = {i: -1 for i in range(len(nodes))}
+    for i, nd in enumerate(nodes):
+        for ch in nd.get("children") or []:
+            parent[ch] = i
+    order = _topo(parent, len(nodes))
+    if len(order) != len(nodes):
+        raise InputError("the node hierarchy has a cycle", path=path)
+    idx = {n: k for k, n in enumerate(order)}
+    J = len(order)
+    parents = np.array([idx[parent[n]] if parent[n] >= 0 else -1 for n in order], dtype=np.int64)
+    rest_t, rest_q, rest_s = np.zeros((J, 3)), np.tile([0, 0, 0, 1.0], (J, 1)), np.ones((J, 3))
+    static = {}
+    for n in order:
+        nd, k = nodes[n], idx[n]
+        if "matrix" in nd:
+            static[k] = np.array(nd["matrix"], dtype=np.float64).reshape(4, 4).T
+        rest_t[k] = nd.get("translation", [0, 0, 0])
+        rest_q[k] = nd.get("rotation", [0, 0, 0, 1])
+        rest_s[k] = nd.get("scale", [1, 1, 1])
+    names = [nodes[n].get("name") or f"node {n}" for n in order]
+
+    def acc(i, what):
+        raw, a = gb.read_accessor(doc, buffers, i, path, what)
+        return gb.decode(raw, a["componentType"], a.get("normalized", False)), a
+
+    parts = []
+    skins = doc.get("skins") or []
+    for n in order:
+        nd = nodes[n]
+        if "mesh" not in nd:
+            continue
+        mesh = (doc.get("meshes") or [])[nd["mesh"]]
+        skin = skins[nd["skin"]] if "skin" in nd else None
+        if skin is not None:
+            joints = np.array([idx[j] for j in skin["joints"]], dtype=np.int64)
+            if "inverseBindMatrices" in skin:
+                m, _ = acc(skin["inverseBindMatrices"], f"skins[{nd['skin']}].inverseBindMatrices")
+                ibm = m.reshape(-1, 4, 4).transpose(0, 2, 1)
+            else:
+                ibm = np.tile(np.eye(4), (joints.shape[0], 1, 1))
+        for p, prim in enumerate(mesh.get("primitives") or []):
+            attrs = prim.get("attributes") or {}
+            if "POSITION" not in attrs:
+                continue
+            a = (doc.get("accessors") or [])[attrs["POSITION"]]
+            if "bufferView" not in a and "sparse" not in a:
+                continue                    # compressed (Draco/meshopt): no plain positions
+            pts, _ = acc(attrs["POSITION"], f"meshes[{nd['mesh']}].primitives[{p}].POSITION")
+            name = f'meshes[{nd["mesh"]}].primitives[{p}] (node "{names[idx[n]]}")'
+            if skin is None:
+                parts.append(Part(name, np.array([idx[n]]), np.eye(4)[None], pts,
+                                  np.zeros((pts.shape[0], 1), dtype=np.int64),
+                                  np.ones((pts.shape[0], 1))))
+                continue
+            js, ws = [], []
+            s = 0
+            while f"JOINTS_{s}" in attrs and f"WEIGHTS_{s}" in attrs:
+                jr, _ = gb.read_accessor(doc, buffers, attrs[f"JOINTS_{s}"], path, "JOINTS")
+                w, _ = acc(attrs[f"WEIGHTS_{s}"], "WEIGHTS")
+                js.append(jr.astype(np.int64))
+                ws.append(w)
+                s += 1
+            if not js:
+                continue
+            jj, ww = np.concatenate(js, axis=1), np.concatenate(ws, axis=1)
+            tot = ww.sum(axis=1, keepdims=True)
+            ww = np.where(tot > 0, ww / np.where(tot > 0, tot, 1), 0.0)
+            parts.append(Part(name, joints, ibm, pts, jj, ww))
+
+    channels = {ch.key: ch for ch in asset.channels}
+    clips = []
+    for a, anim in enumerate(doc.get("animations") or []):
+        clip = Clip(anim.get("name") or f"animations[{a}]")
+        samplers = anim.get("samplers") or []
+        for c, chd in enumerate(anim.get("channels") or []):
+            tgt = chd.get("target") or {}
+            if "node" not in tgt:
+                continue
+            j = idx[tgt["node"]]
+            what = tgt.get("path")
+            if what == "rotation" and (a, c) in channels:
+                clip.rotations[j] = (a, c)
+            elif what in ("translation", "scale"):
+                smp = samplers[chd["sampler"]]
+                t, _ = acc(smp["input"], "input")
+                v, _ = acc(smp["output"], "output")
+                interp = smp.get("interpolation", LINEAR)
+                t = t[:, 0]
+                tin = tout = None
+                if interp == CUBICSPLINE:
+                    v3 = v.reshape(t.shape[0], 3, 3)
+                    tin, v, tout = v3[:, 0], v3[:, 1], v3[:, 2]
+                clip.tracks[(j, what)] = Track(t, v, interp, tin, tout)
+        clips.append(clip)
+    return Rig(path, "gltf", names, parents, rest_t, rest_q, rest_s, static, parts, clips,
+               channels, 1.0)
+
+
+def _usd_rig(path, asset) -> Rig:
+    from pxr import Gf, Usd, UsdGeom, UsdSkel  # noqa: F401
+    stage = asset.native
+    mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
+    tcps = float(stage.GetTimeCodesPerSecond())
+    cache = UsdSkel.Cache()
+    roots = [p for p in stage.Traverse() if p.IsA(UsdSkel.Root)]
+    channels = {ch.key: ch for ch in asset.channels}
+    by_attr: dict = {}
+    for ch in asset.channels:
+        by_attr.setdefault(ch.key.attr_path, {})[ch.key.joint] = ch.key
+    skel_rot_attrs = set()
+    names, parents, static, parts = [], [], {}, []
+    rest_t, rest_q, rest_s = [], [], []
+    clip = Clip("stage")
+    root = None
+    for r in roots:
+        sr = UsdSkel.Root(r)
+        cache.Populate(sr, Usd.PrimDefaultPredicate)
+        for binding in cache.ComputeSkelBindings(sr, Usd.PrimDefaultPredicate):
+            skel = binding.GetSkeleton()
+            q = cache.GetSkelQuery(skel)
+            topo = q.GetTopology()
+            joints = [str(j) for j in q.GetJointOrder()]
+            base = len(names)
+            par = [int(topo.GetParent(i)) for i in range(len(joints))]
+            if any(p >= i for i, p in enumerate(par)):
+                raise UnsupportedError("skeleton joints are not ordered parents first",
+                                       path=path)
+            rest = q.GetJointLocalRestTransforms() if hasattr(q, "GetJointLocalRestTransforms") \
+                else skel.GetRestTransformsAttr().Get()
+            rest = list(skel.GetRestTransformsAttr().Get() or rest)
+            bind = list(skel.GetBindTransformsAttr().Get() or [])
+            for i, jn in enumerate(joints):
+                names.append(f"{skel.GetPrim().GetPath()}:{jn}")
+                parents.append(base + par[i] if par[i] >= 0 else -1)
+                static[base + i] = np.array(rest[i]).T if i < len(rest) else np.eye(4)
+                rest_t.append([0, 0, 0]), rest_q.append([0, 0, 0, 1]), rest_s.append([1, 1, 1])
+            xf = UsdGeom.Xformable(skel.GetPrim())
+            w = np.array(xf.ComputeLocalToWorldTransform(Usd.TimeCode.EarliestTime())).T
+            if root is None:
+                root = w
+            elif not np.allclose(root, w):
+                raise UnsupportedError("skeletons with different world transforms", path=path)
+            ibm = np.stack([np.linalg.inv(np.array(b).T) for b in bind]) if bind else \
+                np.tile(np.eye(4), (len(joints), 1, 1))
+            anim_q = q.GetAnimQuery()
+            if anim_q:
+                aprim = anim_q.GetPrim()
+                anim = UsdSkel.Animation(aprim)
+                ajoints = [str(j) for j in (anim.GetJointsAttr().Get() or [])]
+                pos = {jn: i for i, jn in enumerate(joints)}
+                rattr = str(anim.GetRotationsAttr().GetPath())
+                skel_rot_attrs.add(rattr)
+                keys = by_attr.get(rattr, {})
+                for what, attr in (("translation", anim.GetTranslationsAttr()),
+                                   ("scale", anim.GetScalesAttr())):
+                    ts = attr.GetTimeSamples()
+                    vals = [np.array(attr.Get(tc), dtype=np.float64) for tc in ts] if ts else \
+                        [np.array(attr.Get() or [], dtype=np.float64)]
+                    tsec = np.array(ts, dtype=np.float64) / tcps if ts else np.zeros(1)
+                    for ai, jn in enumerate(ajoints):
+                        if jn not in pos or not vals[0].size:
+                            continue
+                        clip.tracks[(base + pos[jn], what)] = Track(
+                            tsec, np.stack([v[ai] for v in vals]), asset_interp(asset))
+                for ai, jn in enumerate(ajoints):
+                    if jn not in pos:
+                        continue
+                    k = base + pos[jn]
+                    static.pop(k, None)
+                    if ai in keys:
+                        clip.rotations[k] = keys[ai]
+                    else:                              # static rotations: rest from the anim
+                        rv = anim.GetRotationsAttr().Get(Usd.TimeCode.EarliestTime())
+                        if rv is not None and len(rv) > ai:
+                            g = rv[ai]
+                            rest_q[k] = [*g.GetImaginary(), g.GetReal()]
+                    if (k, "translation") not in clip.tracks or (k, "scale") not in clip.tracks:
+                        m = np.array(rest[pos[jn]]).T
+                        if (k, "translation") not in clip.tracks:
+                            rest_t[k] = m[:3, 3]
+                        if (k, "scale") not in clip.tracks:
+                            rest_s[k] = np.linalg.norm(m[:3, :3], axis=0)
+            for sq in binding.GetSkinningTargets():
+                prim = sq.GetPrim()
+                mesh = UsdGeom.PointBased(prim)
+                pts = np.array(mesh.GetPointsAttr().Get(Usd.TimeCode.EarliestTime()) or [],
+                               dtype=np.float64).reshape(-1, 3)
+                if not pts.size:
+                    continue
+                ji, jw = sq.ComputeVaryingJointInfluences(pts.shape[0])
+                K = sq.GetNumInfluencesPerComponent()
+                ji = np.array(ji, dtype=np.int64).reshape(-1, K)
+                jw = np.array(jw, dtype=np.float64).reshape(-1, K)
+                order = sq.GetJointOrder()
+                if order:
+                    pos = {jn: i for i, jn in enumerate(joints)}
+                    remap = np.array([pos[str(jn)] for jn in order], dtype=np.int64)
+                    ji = remap[ji]
+                gb = np.array(sq.GetGeomBindTransform(Usd.TimeCode.EarliestTime())).T
+                pts = pts @ gb[:3, :3].T + gb[:3, 3]
+                tot = jw.sum(axis=1, keepdims=True)
+                jw = np.where(tot > 0, jw / np.where(tot > 0, tot, 1), 0.0)
+                parts.append(Part(str(prim.GetPath()), base + np.arange(len(joints)), ibm, pts,
+                                  ji, jw))
+    other = [ch for ch in asset.channels if ch.key.attr_path not in skel_rot_attrs]
+    if other:
+        raise UnsupportedError(f"world-space evaluation of USD xform-op rotations "
+                               f"({other[0].target}) is not supported yet, only UsdSkel "
+                               f"animation", path=path)
+    J = len(names)
+    return Rig(path, "usd", names, np.array(parents, dtype=np.int64),
+               np.array(rest_t, dtype=np.float64).reshape(J, 3),
+               np.array(rest_q, dtype=np.float64).reshape(J, 4),
+               np.array(rest_s, dtype=np.float64).reshape(J, 3), static, parts,
+               [clip] if J else [], channels, mpu, root if root is not None else np.eye(4))
+
+
+def asset_interp(asset) -> str:
+    ch = asset.channels[0] if asset.channels else None
+    return ch.interpolation if ch is not None else LINEAR
+
+
+# ============================================================================ measuring
+
+def world_errors(rig: Rig, channels: dict, *, base: dict | None = None,
+                 other: Rig | None = None) -> dict:
+    """Largest vertex displacement between the rig's playback (with ``base`` channels, or as
+    read) and the playback with ``channels`` (or of the rig ``other``), per clip:
+    ``{"max": float, "per_joint": (J,), "per_point": [(V + J,) per clip], "times": [...]}``."""
+    direct, below, strict = carried(rig)
+    J = rig.num_joints
+    per_joint = np.zeros(J)
+    overall = 0.0
+    per_point, tlist, series = [], [], []
+    for c in range(len(rig.clips)):
+        t = clip_times(rig, c)
+        if base is None:
+            if c not in rig.cache:
+                rig.cache[c] = evaluate(rig, c, t)
+            va, oa = rig.cache[c]
+        else:
+            va, oa = evaluate(rig, c, t, base)
+        vb, ob = evaluate(other if other is not None else rig, c, t,
+                          None if other is not None else channels)
+        if other is not None and (vb.shape != va.shape or ob.shape != oa.shape):
+            raise InputError("the two files do not have the same geometry and joints "
+                             f"({va.shape[1]} vs {vb.shape[1]} vertices, {oa.shape[1]} vs "
+                             f"{ob.shape[1]} joints)", path=other.path)
+        dv, do = displacement(va, vb), displacement(oa, ob)
+        mv = dv.max(axis=0) if dv.size else np.zeros(dv.shape[1])
+        mo = do.max(axis=0) if do.size else np.zeros(do.shape[1])
+        for a in range(J):
+            e = max(float(mv[below[a]].max()) if below[a].any() else 0.0,
+                    float(mo[strict[a]].max()) if strict[a].any() else 0.0)
+            per_joint[a] = max(per_joint[a], e)
+        overall = max(overall, float(mv.max()) if mv.size else 0.0,
+                      float(mo.max()) if mo.size else 0.0)
+        per_point.append(np.concatenate([mv, mo]))
+        tlist.append(t)
+        series.append(np.maximum(dv.max(axis=1) if dv.size else 0, do.max(axis=1)))
+    return {"max": overall, "per_joint": per_joint, "per_point": per_point, "times": tlist,
+            "series": series}
+
+
+def compare(a, b, *, max_length=None) -> dict:
+    """Largest vertex displacement between two versions ``a`` and ``b`` of the same asset
+    (rotclean compare): per channel of ``a`` (the vertices that channel's joint and the
+    joints below it move) and overall, in scene units and metres. ``max_length`` (``"1mm"``)
+    adds ``ok``."""
+    ra, rb = load_rig(a), load_rig(b)
+    shells = shell_radii(ra)
+    if not ra.parts:
+        raise NoGeometryError("has no mesh geometry to compare", path=ra.path)
+    err = world_errors(ra, {}, other=rb)
+    mpu = ra.meters_per_unit
+    rows = []
+    for c, clip in enumerate(ra.clips):
+        for j, key in clip.rotations.items():
+            ch = ra.channels[key]
+            rows.append({"target": ch.target, "clip": clip.name,
+                         "shell_radius": float(shells["shell"][j]),
+                         "world_error": float(err["per_joint"][j]),
+                         "world_error_m": float(err["per_joint"][j] * mpu)})
+    out = {"a": str(a), "b": str(b), "meters_per_unit": mpu, "world_error": err["max"],
+           "world_error_m": err["max"] * mpu, "shown": format_length(err["max"], mpu),
+           "vertices": ra.num_points, "joints": ra.num_joints, "channels": rows}
+    if max_length is not None:
+        lim = to_scene_units(max_length, mpu, "max")
+        out["max"] = lim
+        out["ok"] = bool(err["max"] <= lim)
+    return out
+
+
+# ============================================================================ reduction
+
+Reducer = Callable[[RotationChannel, float], RotationChannel]
+
+
+def default_reducer() -> Reducer:
+    """Issue 12's angle-bounded reducer (``pipeline.core.reduce.reduce_keys``) when present,
+    else :func:`greedy_reduce` (quaternion LINEAR/STEP and Euler LINEAR; other channels keep
+    their keys)."""
+    try:
+        from .core.reduce import reduce_keys  # type: ignore
+    except ImportError:
+        return greedy_reduce
+
+    def run(ch: RotationChannel, tol: float) -> RotationChannel:
+        if ch.num_keys < 3:
+            return ch
+        r = reduce_keys(ch.times, ch.values, tol, interpolation=ch.interpolation,
+                        representation=ch.representation, order=ch.order,
+                        in_tangents=ch.in_tangents, out_tangents=ch.out_tangents)
+        return subset(ch, np.asarray(r.indices))
+    return run
+
+
+def subset(ch: RotationChannel, k) -> RotationChannel:
+    """``ch`` keeping the keys ``k`` (their own values and tangents)."""
+    k = np.asarray(k, dtype=np.int64)
+    if k.shape[0] == ch.num_keys:
+        return ch
+    tin = ch.in_tangents[k] if ch.in_tangents is not None else None
+    tout = ch.out_tangents[k] if ch.out_tangents is not None else None
+    return ch.replace(times=ch.times[k], values=ch.values[k], in_tangents=tin, out_tangents=tout)
+
+
+def _angle(p, q):
+    c = np.abs(np.einsum("...k,...k->...", p, q))
+    return 2.0 * np.arccos(np.minimum(c, 1.0))
+
+
+def greedy_reduce(ch: RotationChannel, tol: float) -> RotationChannel:
+    """Fewest-keys greedy (farthest reach by galloping + bisection) keeping the playback
+    within ``tol`` radians of ``ch``'s at every key time and midpoint; CUBICSPLINE keeps all
+    keys. Stand-in for issue 12's reducer (``pipeline.core.reduce``) until it is merged."""
+    n = ch.num_keys
+    if n < 3 or ch.interpolation == CUBICSPLINE:
+        return ch
+    pt = probe_times(ch.times)
+    ref = channel_quats(ch, pt)
+    pos = np.searchsorted(pt, ch.times)
+
+    def ok(i, j):
+        s = ch.times[[i, j]]
+        sub = ch.replace(times=s, values=ch.values[[i, j]], in_tangents=None, out_tangents=None)
+        if ch.interpolation == STEP:
+            sub = ch.replace(times=ch.times[i:j + 1][:1], values=ch.values[i:i + 1],
+                             in_tangents=None, out_tangents=None)
+            seg = slice(pos[i], pos[j])       # the key at j holds its own value
+        else:
+            seg = slice(pos[i], pos[j] + 1)
+        return float(_angle(channel_quats(sub, pt[seg]), ref[seg]).max()) <= tol
+
+    kept = [0]
+    i = 0
+    while i < n - 1:
+        step, good = 1, i + 1
+        while good + step < n and ok(i, good + step):
+            good += step
+            step *= 2
+        lo, hi = good, min(good + step, n)          # ok(lo), not ok(hi) (or hi == n)
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if ok(i, mid):
+                lo = mid
+            else:
+                hi = mid
+        kept.append(lo)
+        i = lo
+    return subset(ch, kept)
+
+
+def reduce_world(asset, length, *, reducer: Reducer | None = None, rig: Rig | None = None,
+                 max_rounds: int = 12) -> tuple[list, dict]:
+    """Reduce every rotation channel of ``asset`` so that no vertex of its geometry (nor any
+    joint) moves by more than ``length`` (``"0.5mm"``, ``"1cm"``, ``"2u"``) in world space at
+    any input key time or interval midpoint.
+
+    1. shells: per joint, the vertices it moves (:func:`shell_radii`);
+    2. allocation: angle budget ``L / (depth reach)`` per joint (:func:`core.skin.angle_budgets`);
+    3. reduction of each channel with its budget (``reducer(channel, radians)``, issue 12's
+       by default);
+    4. verify: the actual poses of input and output, skinned; repair: joints whose points
+       exceed ``L`` get their budget scaled by ``0.9 L / error`` and are reduced again;
+       after ``max_rounds`` a failing channel keeps all its keys.
+
+    Returns ``(channels, report)``: the new channels in ``asset.channels`` order and a plain
+    dict with the bound, the measured largest displacement and per channel ``shell_radius``,
+    ``angle_budget_deg``, ``world_error``, ``keys_in``, ``keys_out``."""
+    rig = rig or load_rig(asset.path, asset)
+    L = to_scene_units(length, rig.meters_per_unit)
+    reducer = reducer or default_reducer()
+    shells = shell_radii(rig)
+    animated = np.zeros(rig.num_joints, dtype=bool)
+    owner = {}
+    for c, clip in enumerate(rig.clips):
+        for j, key in clip.rotations.items():
+            animated[j] = True
+            owner[key] = j
+    depth = chain_depth(rig.parents, animated)
+    budget = angle_budgets(L, shells["reach"], depth)
+    below = carried(rig)[1]
+    strict = carried(rig)[2]
+    tol = {k: float(budget[j]) for k, j in owner.items()}
+    out = {k: reducer(rig.channels[k], tol[k]) for k in owner}
+    rounds = 0
+    while True:
+        out = _share_times(rig, out)
+        err = world_errors(rig, out)
+        if err["max"] <= L * (1 + 1e-9) or rounds > max_rounds:
+            break
+        rounds += 1
+        bad = set()
+        for c, clip in enumerate(rig.clips):
+            pp = err["per_point"][c]
+            nv = below.shape[1]
+            for j, key in clip.rotations.items():
+                e = max(float(pp[:nv][below[j]].max()) if below[j].any() else 0.0,
+                        float(pp[nv:][strict[j]].max()) if strict[j].any() else 0.0)
+                if e > L:
+                    bad.add(key)
+                    tol[key] *= max(0.1, 0.9 * L / e)
+        for k in bad:
+            out[k] = rig.channels[k] if rounds > max_rounds - 1 else reducer(rig.channels[k],
+                                                                            tol[k])
+    if err["max"] > L * (1 + 1e-9):            # give up reducing: every key back
+        out = dict(rig.channels)
+        err = world_errors(rig, out)
+    rows = []
+    for k, ch in rig.channels.items():
+        j = owner.get(k)
+        rows.append({"target": ch.target,
+                     "shell_radius": float(shells["shell"][j]) if j is not None else None,
+                     "angle_budget_deg": math.degrees(tol[k]) if k in tol else None,
+                     "world_error": float(err["per_joint"][j]) if j is not None else 0.0,
+                     "keys_in": ch.num_keys, "keys_out": out.get(k, ch).num_keys})
+    report = {"tolerance": L, "tolerance_m": L * rig.meters_per_unit,
+              "meters_per_unit": rig.meters_per_unit, "world_error": err["max"],
+              "world_error_m": err["max"] * rig.meters_per_unit, "repair_rounds": rounds,
+              "keys_in": sum(r["keys_in"] for r in rows),
+              "keys_out": sum(r["keys_out"] for r in rows), "channels": rows}
+    return [out.get(ch.key, ch) for ch in asset.channels], report
+
+
+def _share_times(rig: Rig, out: dict) -> dict:
+    """USD SkelAnimation joints share one time axis: every joint of one rotations attribute
+    keeps the union of the kept times (a superset of each joint's own keys)."""
+    if rig.format != "usd":
+        return out
+    groups: dict = {}
+    for k in out:
+        groups.setdefault(k.attr_path, []).append(k)
+    res = dict(out)
+    for keys in groups.values():
+        union = np.unique(np.concatenate([out[k].times for k in keys]))
+        for k in keys:
+            src = rig.channels[k]
+            idx = np.searchsorted(src.times, union)
+            res[k] = subset(src, idx)
+    return res
