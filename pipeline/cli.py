@@ -520,5 +520,36 @@ def report(jsonl, out, plots, title, jobs, **params):
                f"{_plural(failed, 'failure')}")
 
 
+@main.command(context_settings=CONTEXT,
+              short_help="Largest vertex displacement between two versions of an asset.")
+@click.argument("a", type=click.Path(path_type=str))
+@click.argument("b", type=click.Path(path_type=str))
+@click.option("--max", "max_length", default=None, metavar="LENGTH",
+              help="Exit 1 when the largest displacement is above LENGTH (0.5mm, 1cm, "
+                   "0.001m, 2u: scene units).")
+@json_opt
+@_user_errors
+def compare(a, b, max_length, as_json):
+    """Pose A and B at every key time and midpoint of A's animation, skin their vertices and
+    print the largest vertex displacement, per channel and overall (a gate after any tool)."""
+    from .world import compare as world_compare
+    rep = world_compare(a, b, max_length=max_length)
+    if as_json:
+        click.echo(json.dumps(rep))
+    else:
+        from .lengths import format_length
+        mpu = rep["meters_per_unit"]
+        worst = sorted(rep["channels"], key=lambda r: -r["world_error"])[:10]
+        for r in worst:
+            click.echo(f"  {short_target(r['target'])}  shell {format_length(r['shell_radius'], mpu)}"
+                       f"  moved {format_length(r['world_error'], mpu)}")
+        limit = f" (max {max_length})" if max_length is not None else ""
+        click.echo(f"{a} -> {b}: largest vertex displacement {rep['shown']}{limit} over "
+                   f"{rep['vertices']} vertices, {_plural(len(rep['channels']), 'channel')}")
+    if rep.get("ok") is False:
+        _err(f"{b}: moves a vertex by {rep['shown']}, more than --max {max_length}")
+        sys.exit(1)
+
+
 if __name__ == "__main__":
     main()

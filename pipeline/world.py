@@ -689,7 +689,7 @@ def greedy_reduce(ch: RotationChannel, tol: float) -> RotationChannel:
 
 
 def reduce_world(asset, length, *, reducer: Reducer | None = None, rig: Rig | None = None,
-                 max_rounds: int = 12) -> tuple[list, dict]:
+                 max_rounds: int = 12, scale_steps: int = 10) -> tuple[list, dict]:
     """Reduce every rotation channel of ``asset`` so that no vertex of its geometry (nor any
     joint) moves by more than ``length`` (``"0.5mm"``, ``"1cm"``, ``"2u"``) in world space at
     any input key time or interval midpoint.
@@ -700,7 +700,9 @@ def reduce_world(asset, length, *, reducer: Reducer | None = None, rig: Rig | No
        by default);
     4. verify: the actual poses of input and output, skinned; repair: joints whose points
        exceed ``L`` get their budget scaled by ``0.9 L / error`` and are reduced again;
-       after ``max_rounds`` a failing channel keeps all its keys.
+       after ``max_rounds`` every channel keeps all its keys;
+    5. loosen: the first-order bound leaves room on most poses, so all budgets are scaled by
+       the largest factor (doubling, then bisection) whose actual poses still meet ``L``.
 
     Returns ``(channels, report)``: the new channels in ``asset.channels`` order and a plain
     dict with the bound, the measured largest displacement and per channel ``shell_radius``,
@@ -720,30 +722,53 @@ def reduce_world(asset, length, *, reducer: Reducer | None = None, rig: Rig | No
     below = carried(rig)[1]
     strict = carried(rig)[2]
     tol = {k: float(budget[j]) for k, j in owner.items()}
-    out = {k: reducer(rig.channels[k], tol[k]) for k in owner}
+    lim = L * (1 + 1e-9)
+
+    def attempt(tols):
+        res = _share_times(rig, {k: reducer(rig.channels[k], tols[k]) for k in owner})
+        return res, world_errors(rig, res)
+
+    out, err = attempt(tol)
     rounds = 0
-    while True:
-        out = _share_times(rig, out)
-        err = world_errors(rig, out)
-        if err["max"] <= L * (1 + 1e-9) or rounds > max_rounds:
-            break
+    while err["max"] > lim and rounds < max_rounds:     # repair: tighten the failing joints
         rounds += 1
-        bad = set()
+        nv = below.shape[1]
         for c, clip in enumerate(rig.clips):
             pp = err["per_point"][c]
-            nv = below.shape[1]
             for j, key in clip.rotations.items():
                 e = max(float(pp[:nv][below[j]].max()) if below[j].any() else 0.0,
                         float(pp[nv:][strict[j]].max()) if strict[j].any() else 0.0)
                 if e > L:
-                    bad.add(key)
                     tol[key] *= max(0.1, 0.9 * L / e)
-        for k in bad:
-            out[k] = rig.channels[k] if rounds > max_rounds - 1 else reducer(rig.channels[k],
-                                                                            tol[k])
-    if err["max"] > L * (1 + 1e-9):            # give up reducing: every key back
+        out, err = attempt(tol)
+    if err["max"] > lim:                        # give up reducing: every key back
         out = dict(rig.channels)
         err = world_errors(rig, out)
+        scale = 0.0
+    else:
+        # the bound is first order and per chain worst case: most poses leave room. Scale
+        # every budget by the largest factor the verified poses allow (doubling, then
+        # bisection); each candidate is checked on the actual poses, the best kept.
+        def keys(o):
+            return sum(ch.num_keys for ch in o.values())
+        best = (keys(out), 1.0, out, err)
+        lo, hi = 1.0, None
+        f = 2.0
+        for _ in range(scale_steps):
+            s_try = f if hi is None else math.sqrt(lo * hi)
+            o2, e2 = attempt({k: min(math.pi, v * s_try) for k, v in tol.items()})
+            if e2["max"] <= lim:
+                lo = s_try
+                if keys(o2) < best[0]:
+                    best = (keys(o2), s_try, o2, e2)
+            else:
+                hi = s_try
+            if hi is None:
+                f *= 2.0
+            if hi is not None and hi / lo < 1.05:
+                break
+        _, scale, out, err = best
+        tol = {k: min(math.pi, v * scale) for k, v in tol.items()}
     rows = []
     for k, ch in rig.channels.items():
         j = owner.get(k)
@@ -755,6 +780,7 @@ def reduce_world(asset, length, *, reducer: Reducer | None = None, rig: Rig | No
     report = {"tolerance": L, "tolerance_m": L * rig.meters_per_unit,
               "meters_per_unit": rig.meters_per_unit, "world_error": err["max"],
               "world_error_m": err["max"] * rig.meters_per_unit, "repair_rounds": rounds,
+              "budget_scale": scale,
               "keys_in": sum(r["keys_in"] for r in rows),
               "keys_out": sum(r["keys_out"] for r in rows), "channels": rows}
     return [out.get(ch.key, ch) for ch in asset.channels], report
