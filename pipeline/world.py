@@ -218,18 +218,30 @@ def displacement(a, b) -> np.ndarray:
 
 # ============================================================================ shells
 
-def carried(rig: Rig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def carried(rig: Rig, owners: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(direct (J, V), below (J, V), joints_below (J, J))`` bool: the vertices each joint
     moves itself (influence > 0), the vertices it or any joint below it moves, and the
-    joints strictly below it."""
+    joints strictly below it. With ``owners`` a vertex influenced by a node without a
+    rotation channel counts as moved directly by its nearest animated ancestor (a rigid mesh
+    on a child node of an animated joint is that joint's geometry)."""
     desc = descendants_mask(rig.parents)
     J = rig.num_joints
+    owner = np.arange(J)
+    if owners:
+        animated = np.zeros(J, dtype=bool)
+        for clip in rig.clips:
+            animated[list(clip.rotations)] = True
+        for j in range(J):
+            p = rig.parents[j]
+            if not animated[j] and p >= 0:
+                owner[j] = owner[p]
     cols = []
     for part in rig.parts:
         m = np.zeros((J, part.points.shape[0]), dtype=bool)
         for k in range(part.jidx.shape[1]):
             use = part.weights[:, k] > 0
-            np.logical_or.at(m, (part.joints[part.jidx[use, k]], np.nonzero(use)[0]), True)
+            np.logical_or.at(m, (owner[part.joints[part.jidx[use, k]]], np.nonzero(use)[0]),
+                             True)
         cols.append(m)
     direct = np.concatenate(cols, axis=1) if cols else np.zeros((J, 0), dtype=bool)
     below = (desc.astype(np.int64) @ direct.astype(np.int64)) > 0
@@ -246,7 +258,7 @@ def shell_radii(rig: Rig) -> dict:
         raise NoGeometryError("has no mesh geometry to measure a length on (a length "
                               "tolerance needs the vertices each joint moves); give an "
                               "angle such as 0.05deg", path=rig.path)
-    direct, below, strict = carried(rig)
+    direct, below, strict = carried(rig, owners=True)
     J = rig.num_joints
     shell = np.zeros(J)
     reach = np.zeros(J)
@@ -689,6 +701,7 @@ def greedy_reduce(ch: RotationChannel, tol: float) -> RotationChannel:
 
 
 def reduce_world(asset, length, *, reducer: Reducer | None = None, rig: Rig | None = None,
+                 start: dict | None = None,
                  max_rounds: int = 12, scale_steps: int = 10) -> tuple[list, dict]:
     """Reduce every rotation channel of ``asset`` so that no vertex of its geometry (nor any
     joint) moves by more than ``length`` (``"0.5mm"``, ``"1cm"``, ``"2u"``) in world space at
@@ -704,11 +717,17 @@ def reduce_world(asset, length, *, reducer: Reducer | None = None, rig: Rig | No
     5. loosen: the first-order bound leaves room on most poses, so all budgets are scaled by
        the largest factor (doubling, then bisection) whose actual poses still meet ``L``.
 
+    ``asset`` is the file as read (its playback is the reference); ``start`` (channel key ->
+    channel) are the channels to reduce when they differ from the ones read (cleaned: sign
+    fixed, normalized), so ``world_error`` is what clean and reduce introduced together.
+
     Returns ``(channels, report)``: the new channels in ``asset.channels`` order and a plain
     dict with the bound, the measured largest displacement and per channel ``shell_radius``,
     ``angle_budget_deg``, ``world_error``, ``keys_in``, ``keys_out``."""
     rig = rig or load_rig(asset.path, asset)
     L = to_scene_units(length, rig.meters_per_unit)
+    if rig.format == "usd":
+        return _reduce_shared(asset, rig, L, start)
     reducer = reducer or default_reducer()
     shells = shell_radii(rig)
     animated = np.zeros(rig.num_joints, dtype=bool)
@@ -722,10 +741,11 @@ def reduce_world(asset, length, *, reducer: Reducer | None = None, rig: Rig | No
     below = carried(rig)[1]
     strict = carried(rig)[2]
     tol = {k: float(budget[j]) for k, j in owner.items()}
+    src = {k: (start or {}).get(k, rig.channels[k]) for k in owner}
     lim = L * (1 + 1e-9)
 
     def attempt(tols):
-        res = _share_times(rig, {k: reducer(rig.channels[k], tols[k]) for k in owner})
+        res = _share_times(rig, {k: reducer(src[k], tols[k]) for k in owner}, src)
         return res, world_errors(rig, res)
 
     out, err = attempt(tol)
@@ -742,7 +762,7 @@ def reduce_world(asset, length, *, reducer: Reducer | None = None, rig: Rig | No
                     tol[key] *= max(0.1, 0.9 * L / e)
         out, err = attempt(tol)
     if err["max"] > lim:                        # give up reducing: every key back
-        out = dict(rig.channels)
+        out = dict(src)
         err = world_errors(rig, out)
         scale = 0.0
     else:
@@ -786,7 +806,72 @@ def reduce_world(asset, length, *, reducer: Reducer | None = None, rig: Rig | No
     return [out.get(ch.key, ch) for ch in asset.channels], report
 
 
-def _share_times(rig: Rig, out: dict) -> dict:
+def _reduce_shared(asset, rig: Rig, L: float, start: dict | None) -> tuple[list, dict]:
+    """USD SkelAnimation: all joints of one rotations attribute share one time axis, so the
+    kept times are chosen for the whole skeleton at once, in world space directly: greedy
+    farthest reach (galloping, then bisection) over the shared key times, a segment being
+    feasible when the skinned poses with every joint's kept keys stay within ``L`` of the
+    input's at every probe (key time and midpoint) inside it. Several rotation attributes
+    (skeletons) share ``L`` equally; the whole result is verified at the end."""
+    shells = shell_radii(rig)
+    groups: dict = {}
+    for k in rig.channels:
+        groups.setdefault(k.attr_path, []).append(k)
+    src = {k: (start or {}).get(k, rig.channels[k]) for k in rig.channels}
+    t_all = clip_times(rig, 0)
+    base = rig.cache.get(0) or evaluate(rig, 0, t_all)
+    rig.cache[0] = base
+    share = L / max(1, len(groups))
+    out = dict(src)
+    for keys in groups.values():
+        times = src[keys[0]].times
+        n = times.shape[0]
+
+        def ok(i, j, keys=keys, times=times):
+            sel = (t_all >= times[i]) & (t_all <= times[j])
+            trial = {k: subset(src[k], [i, j]) for k in keys}
+            v, o = evaluate(rig, 0, t_all[sel], {**out, **trial})
+            e = max(float(displacement(v, base[0][sel]).max(initial=0.0)),
+                    float(displacement(o, base[1][sel]).max(initial=0.0)))
+            return e <= share
+
+        kept, i = [0], 0
+        while i < n - 1:
+            step, good = 1, i + 1
+            while good + step < n and ok(i, good + step):
+                good += step
+                step *= 2
+            lo, hi = good, min(good + step, n)
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                if ok(i, mid):
+                    lo = mid
+                else:
+                    hi = mid
+            kept.append(lo)
+            i = lo
+        for k in keys:
+            out[k] = subset(src[k], kept)
+    err = world_errors(rig, out)
+    if err["max"] > L * (1 + 1e-9):
+        out = dict(src)
+        err = world_errors(rig, out)
+    rows = []
+    for c, clip in enumerate(rig.clips):
+        for j, k in clip.rotations.items():
+            ch = rig.channels[k]
+            rows.append({"target": ch.target, "shell_radius": float(shells["shell"][j]),
+                         "angle_budget_deg": None, "world_error": float(err["per_joint"][j]),
+                         "keys_in": ch.num_keys, "keys_out": out[k].num_keys})
+    report = {"tolerance": L, "tolerance_m": L * rig.meters_per_unit,
+              "meters_per_unit": rig.meters_per_unit, "world_error": err["max"],
+              "world_error_m": err["max"] * rig.meters_per_unit, "repair_rounds": 0,
+              "budget_scale": None, "keys_in": sum(r["keys_in"] for r in rows),
+              "keys_out": sum(r["keys_out"] for r in rows), "channels": rows}
+    return [out.get(ch.key, ch) for ch in asset.channels], report
+
+
+def _share_times(rig: Rig, out: dict, src: dict | None = None) -> dict:
     """USD SkelAnimation joints share one time axis: every joint of one rotations attribute
     keeps the union of the kept times (a superset of each joint's own keys)."""
     if rig.format != "usd":
@@ -798,7 +883,6 @@ def _share_times(rig: Rig, out: dict) -> dict:
     for keys in groups.values():
         union = np.unique(np.concatenate([out[k].times for k in keys]))
         for k in keys:
-            src = rig.channels[k]
-            idx = np.searchsorted(src.times, union)
-            res[k] = subset(src, idx)
+            full = (src or rig.channels)[k]
+            res[k] = subset(full, np.searchsorted(full.times, union))
     return res
