@@ -539,10 +539,12 @@ def compare(a, b, max_length, as_json):
     else:
         from .lengths import format_length
         mpu = rep["meters_per_unit"]
-        worst = sorted(rep["channels"], key=lambda r: -r["world_error"])[:10]
+        worst = sorted(rep["channels"], key=lambda r: (-r["caused"], -r["world_error"]))[:10]
         for r in worst:
-            click.echo(f"  {short_target(r['target'])}  shell {format_length(r['shell_radius'], mpu)}"
-                       f"  moved {format_length(r['world_error'], mpu)}")
+            click.echo(f"  {short_target(r['target'])}  shell "
+                       f"{format_length(r['shell_radius'], mpu)}  its vertices moved "
+                       f"{format_length(r['world_error'], mpu)}  by this channel alone "
+                       f"{format_length(r['caused'], mpu)}")
         limit = f" (max {max_length})" if max_length is not None else ""
         click.echo(f"{a} -> {b}: largest vertex displacement {rep['shown']}{limit} over "
                    f"{rep['vertices']} vertices, {_plural(len(rep['channels']), 'channel')}")

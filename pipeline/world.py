@@ -375,7 +375,7 @@ def _gltf_rig(path, asset) -> Rig:
             if "bufferView" not in a and "sparse" not in a:
                 continue                    # compressed (Draco/meshopt): no plain positions
             pts, _ = acc(attrs["POSITION"], f"meshes[{nd['mesh']}].primitives[{p}].POSITION")
-            name = f'meshes[{nd["mesh"]}].primitives[{p}] (node "{names[idx[n]]}")'
+            name = f'meshes[{nd["mesh"]}].primitives[{p}] (nodes[{n}] "{names[idx[n]]}")'
             if skin is None:
                 parts.append(Part(name, np.array([idx[n]]), np.eye(4)[None], pts,
                                   np.zeros((pts.shape[0], 1), dtype=np.int64),
@@ -593,23 +593,36 @@ def world_errors(rig: Rig, channels: dict, *, base: dict | None = None,
 
 def compare(a, b, *, max_length=None) -> dict:
     """Largest vertex displacement between two versions ``a`` and ``b`` of the same asset
-    (rotclean compare): per channel of ``a`` (the vertices that channel's joint and the
-    joints below it move) and overall, in scene units and metres. ``max_length`` (``"1mm"``)
-    adds ``ok``."""
+    (rotclean compare), posed at every key time and midpoint of ``a``'s clips, overall and
+    per rotation channel of ``a``: ``world_error`` is the largest displacement of the
+    vertices that channel's joint moves (itself and the joints below it: an ancestor sees its
+    descendants' errors), ``caused`` the largest displacement when only that channel is
+    taken from ``b`` (0 for a channel that plays the same). Lengths in scene units, ``_m``
+    in metres. ``max_length`` (``"1mm"``) adds ``max`` and ``ok``."""
     ra, rb = load_rig(a), load_rig(b)
     shells = shell_radii(ra)
-    if not ra.parts:
-        raise NoGeometryError("has no mesh geometry to compare", path=ra.path)
     err = world_errors(ra, {}, other=rb)
     mpu = ra.meters_per_unit
     rows = []
     for c, clip in enumerate(ra.clips):
+        t = clip_times(ra, c)
         for j, key in clip.rotations.items():
             ch = ra.channels[key]
+            other = rb.channels.get(key)
+            caused = 0.0
+            if other is None:
+                caused = float("nan")
+            elif not np.array_equal(_angle(channel_quats(ch, t), channel_quats(other, t)) > 0,
+                                    np.zeros(t.shape[0], dtype=bool)):
+                va, oa = ra.cache[c]
+                vb, ob = evaluate(ra, c, t, {key: other})
+                caused = max(float(displacement(va, vb).max(initial=0.0)),
+                             float(displacement(oa, ob).max(initial=0.0)))
             rows.append({"target": ch.target, "clip": clip.name,
                          "shell_radius": float(shells["shell"][j]),
                          "world_error": float(err["per_joint"][j]),
-                         "world_error_m": float(err["per_joint"][j] * mpu)})
+                         "world_error_m": float(err["per_joint"][j] * mpu),
+                         "caused": caused, "caused_m": caused * mpu})
     out = {"a": str(a), "b": str(b), "meters_per_unit": mpu, "world_error": err["max"],
            "world_error_m": err["max"] * mpu, "shown": format_length(err["max"], mpu),
            "vertices": ra.num_points, "joints": ra.num_joints, "channels": rows}

@@ -4,7 +4,7 @@
 // Usage: node tests/three_skin.mjs A.glb B.glb TIMES.json
 //   TIMES.json: {"probe": {"<animation index>": [t, ...]}, "sample": {"<index>": [t, ...]}}
 // Prints {"<animation index>": {"max": largest |pA - pB| over all vertices and probe times,
-//                    "sample": {"<mesh>:<primitive>": [[x, y, z] per vertex, per sample time]}}}
+//                    "sample": {"<node>:<mesh>:<primitive>": [[x, y, z] per vertex, per time]}}}
 // (sample positions are those of A). Images are dropped before parsing (no DOM in Node).
 import fs from 'node:fs';
 import * as THREE from 'three';
@@ -55,7 +55,9 @@ function meshesOf(gltf) {
   gltf.scene.traverse((o) => {
     if (!o.isMesh) return;
     const a = gltf.parser.associations.get(o);
-    out.push({ key: `${a.meshes}:${a.primitives}`, mesh: o });
+    // a one-primitive mesh is its node's object; primitives of a larger one are its children
+    const node = a.nodes !== undefined ? a.nodes : gltf.parser.associations.get(o.parent).nodes;
+    out.push({ key: `${node}:${a.meshes}:${a.primitives}`, mesh: o });
   });
   return out.sort((x, y) => (x.key < y.key ? -1 : 1));
 }
