@@ -172,7 +172,22 @@ def _clean_line(rep: FileReport) -> str:
     return (f"{rep.input} -> {dest}: {_plural(s['channels'], 'channel')}, "
             f"{s['channels_changed']} changed, {s['sign_flips_fixed']} sign flip(s) fixed, "
             f"{s['euler_jumps_fixed']} Euler jump(s) fixed, {s['non_unit_fixed']} key(s) "
-            f"normalized{extra}{wtxt}")
+            f"normalized{extra}{wtxt}{_world_text(rep)}")
+
+
+def _world_text(rep: FileReport) -> str:
+    """``, keys 912 -> 727, vertices moved <= 0.92mm of 1mm (worst: <target>)`` after a
+    length-bounded reduction (pipeline.world), else empty."""
+    w = rep.world
+    if not w:
+        return ""
+    from .lengths import format_length
+    mpu = w["meters_per_unit"]
+    worst = max((c for c in rep.channels if c.world_error is not None),
+                key=lambda c: c.world_error, default=None)
+    at = f" (worst: {short_target(worst.target)})" if worst is not None else ""
+    return (f", keys {w['keys_in']} -> {w['keys_out']}, vertices moved <= "
+            f"{format_length(w['world_error'], mpu)} of {format_length(w['tolerance'], mpu)}{at}")
 
 
 def _no_files(paths) -> None:

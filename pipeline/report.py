@@ -69,6 +69,11 @@ class ChannelReport:
     keys_needed: int | None = None
     #: resampled channels: largest angle (degrees) between input and output playback
     resample_error_deg: float | None = None
+    #: with a length tolerance (pipeline.world): largest distance of the vertices the
+    #: channel's joint moves from it, and their largest displacement vs the input (scene
+    #: units); None otherwise (and then absent from to_dict)
+    shell_radius: float | None = None
+    world_error: float | None = None
 
     @property
     def keys(self) -> int:
@@ -120,6 +125,8 @@ class ChannelReport:
             "resample_error_deg": self.resample_error_deg,
             "problems": [p.to_dict() for p in self.problems],
             "warnings": [str(p) for p in self.unfixable_warnings()],
+            **({"shell_radius": self.shell_radius, "world_error": self.world_error}
+               if self.world_error is not None else {}),
         }
 
 
@@ -137,6 +144,9 @@ class FileReport:
     #: file sizes (the main file plus its external buffers), input and written output
     bytes_in: int | None = None
     bytes_out: int | None = None
+    #: with a length tolerance: pipeline.world's bound and measured largest displacement
+    #: (tolerance, world_error, their _m forms, meters_per_unit, keys_in/out); else None
+    world: dict | None = None
 
     @property
     def ok(self) -> bool:
@@ -185,6 +195,7 @@ class FileReport:
             "summary": self.summary,
             "warnings": [p.to_dict() for p in self.warnings],
             "channels": [c.to_dict() for c in self.channels],
+            **({"world": self.world} if self.world is not None else {}),
         }
 
     def to_json(self, **kw) -> str:

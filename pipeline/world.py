@@ -396,7 +396,7 @@ def _gltf_rig(path, asset) -> Rig:
             ww = np.where(tot > 0, ww / np.where(tot > 0, tot, 1), 0.0)
             parts.append(Part(name, joints, ibm, pts, jj, ww))
 
-    channels = {ch.key: ch for ch in asset.channels}
+    channels = _as_read(asset)
     clips = []
     for a, anim in enumerate(doc.get("animations") or []):
         clip = Clip(anim.get("name") or f"animations[{a}]")
@@ -432,9 +432,9 @@ def _usd_rig(path, asset) -> Rig:
     tcps = float(stage.GetTimeCodesPerSecond())
     cache = UsdSkel.Cache()
     roots = [p for p in stage.Traverse() if p.IsA(UsdSkel.Root)]
-    channels = {ch.key: ch for ch in asset.channels}
+    channels = _as_read(asset)
     by_attr: dict = {}
-    for ch in asset.channels:
+    for ch in channels.values():
         by_attr.setdefault(ch.key.attr_path, {})[ch.key.joint] = ch.key
     skel_rot_attrs = set()
     names, parents, static, parts = [], [], {}, []
@@ -531,7 +531,7 @@ def _usd_rig(path, asset) -> Rig:
                 jw = np.where(tot > 0, jw / np.where(tot > 0, tot, 1), 0.0)
                 parts.append(Part(str(prim.GetPath()), base + np.arange(len(joints)), ibm, pts,
                                   ji, jw))
-    other = [ch for ch in asset.channels if ch.key.attr_path not in skel_rot_attrs]
+    other = [ch for ch in channels.values() if ch.key.attr_path not in skel_rot_attrs]
     if other:
         raise UnsupportedError(f"world-space evaluation of USD xform-op rotations "
                                f"({other[0].target}) is not supported yet, only UsdSkel "
@@ -542,6 +542,12 @@ def _usd_rig(path, asset) -> Rig:
                np.array(rest_q, dtype=np.float64).reshape(J, 4),
                np.array(rest_s, dtype=np.float64).reshape(J, 3), static, parts,
                [clip] if J else [], channels, mpu, root if root is not None else np.eye(4))
+
+
+def _as_read(asset) -> dict:
+    """key -> channel as read from the file (the reference playback, whatever cleaning has
+    put in ``asset.channels`` since)."""
+    return {ch.key: asset.original.get(ch.key, ch) for ch in asset.channels}
 
 
 def asset_interp(asset) -> str:
@@ -899,3 +905,29 @@ def _share_times(rig: Rig, out: dict, src: dict | None = None) -> dict:
             full = (src or rig.channels)[k]
             res[k] = subset(full, np.searchsorted(full.times, union))
     return res
+
+
+# ============================================================================ plug-in
+
+def reduce_cleaned(asset, report, length, *, reducer: Reducer | None = None) -> dict:
+    """``--reduce 0.5mm`` after the fixes: the plug-in for the ``reduce`` option of
+    issue 12 when its value is a length (:func:`pipeline.lengths.is_length`).
+
+    ``asset`` holds the cleaned channels (``asset.original`` the ones read: the reference),
+    ``report`` the FileReport ``api.clean`` made for them. Reduces ``asset.channels`` in
+    place (a subset of each cleaned channel's keys), sets each ChannelReport's ``keys_out``,
+    ``shell_radius`` and ``world_error`` (scene units: the largest displacement of the
+    vertices the channel's joint moves, clean and reduce together) and returns the world
+    report of :func:`reduce_world`."""
+    start = {ch.key: ch for ch in asset.channels}
+    chans, rep = reduce_world(asset, length, reducer=reducer, start=start)
+    asset.channels[:] = chans
+    rows = {r["target"]: r for r in rep["channels"]}
+    for ch, cr in zip(asset.channels, report.channels):
+        r = rows.get(ch.target)
+        cr.keys_out = ch.num_keys
+        if r is not None:
+            cr.shell_radius = r["shell_radius"]
+            cr.world_error = r["world_error"]
+    report.world = {k: v for k, v in rep.items() if k != "channels"}
+    return rep

@@ -29,7 +29,7 @@ def test_help_lists_every_command_with_one_line():
     assert res.exit_code == 0
     lines = res.stdout.split("Commands:")[1].strip().splitlines()
     names = [ln.split()[0] for ln in lines]
-    assert names == ["check", "clean", "inspect", "plot", "report"]
+    assert names == ["check", "clean", "compare", "inspect", "plot", "report"]
     for ln in lines:
         assert len(ln.split(None, 1)[1]) > 10 and not ln.rstrip().endswith("...")
 

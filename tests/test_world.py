@@ -324,3 +324,28 @@ def test_usd_units_change_the_key_count(tmp_path):
         a, b = baked_points(p, codes), baked_points(out, codes)
         assert max(np.linalg.norm(a[k] - b[k], axis=2).max() for k in a) * mpu <= 0.001
     assert keys[0.01] < keys[1.0] and keys[0.01] < 5 * 120
+
+
+def test_plug_in_after_clean_reports_shells_and_world_error(tmp_path):
+    """What the ``reduce`` option does with a length: api.clean's fixes, then
+    world.reduce_cleaned on the cleaned channels against the file as read."""
+    from pipeline.cli import _clean_line
+    p = chain_glb(tmp_path / "c.glb", mesh="skinned", keys=120)
+    asset = pipeline.read(p)
+    flipped = asset.channels[3]
+    asset.channels[3] = flipped.replace(values=flipped.values * np.where(
+        np.arange(120) % 7 == 3, -1.0, 1.0)[:, None])          # sign flips: clean fixes them
+    asset.original[flipped.key] = asset.channels[3]
+    report = pipeline.clean(asset)
+    assert report.channels[3].sign_flips_fixed > 0
+    rep = world.reduce_cleaned(asset, report, "1mm")
+    assert rep["world_error"] <= 0.001 and rep["keys_out"] < rep["keys_in"]
+    d = report.to_dict()
+    assert d["world"]["world_error"] == rep["world_error"]
+    assert all(c["keys_out"] < c["keys_in"] and 0 < c["shell_radius"] and
+               0 <= c["world_error"] <= 0.001 for c in d["channels"])
+    out = tmp_path / "out.glb"
+    pipeline.write(asset, out)
+    assert world.compare(p, out)["world_error"] <= 0.001
+    report.output = str(out)
+    assert re.search(r"keys 960 -> \d+, vertices moved <= 0\.\d+mm of 1mm \(worst: ", _clean_line(report))
