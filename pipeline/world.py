@@ -721,7 +721,8 @@ def greedy_reduce(ch: RotationChannel, tol: float) -> RotationChannel:
 
 def reduce_world(asset, length, *, reducer: Reducer | None = None, rig: Rig | None = None,
                  start: dict | None = None,
-                 max_rounds: int = 12, scale_steps: int = 10) -> tuple[list, dict]:
+                 max_rounds: int = 12, scale_steps: int = 10,
+                 balance_rounds: int = 6) -> tuple[list, dict]:
     """Reduce every rotation channel of ``asset`` so that no vertex of its geometry (nor any
     joint) moves by more than ``length`` (``"0.5mm"``, ``"1cm"``, ``"2u"``) in world space at
     any input key time or interval midpoint.
@@ -734,7 +735,9 @@ def reduce_world(asset, length, *, reducer: Reducer | None = None, rig: Rig | No
        exceed ``L`` get their budget scaled by ``0.9 L / error`` and are reduced again;
        after ``max_rounds`` every channel keeps all its keys;
     5. loosen: the first-order bound leaves room on most poses, so all budgets are scaled by
-       the largest factor (doubling, then bisection) whose actual poses still meet ``L``.
+       the largest factor (doubling, then bisection) whose actual poses still meet ``L``;
+    6. balance: ``balance_rounds`` rounds move budget from joints whose vertices are near
+       ``L`` to those far below it, each verified; the fewest keys within ``L`` are kept.
 
     ``asset`` is the file as read (its playback is the reference); ``start`` (channel key ->
     channel) are the channels to reduce when they differ from the ones read (cleaned: sign
@@ -808,6 +811,35 @@ def reduce_world(asset, length, *, reducer: Reducer | None = None, rig: Rig | No
                 break
         _, scale, out, err = best
         tol = {k: min(math.pi, v * scale) for k, v in tol.items()}
+        # balance: joints whose vertices moved well below L get a larger budget, those above
+        # a smaller one (factor sqrt(0.95 L / error), within [0.7, 2]); every round is
+        # verified on the actual poses and the fewest keys within L are kept
+        best_tol = dict(tol)
+        cur = dict(tol)
+        e_cur = err
+        for _ in range(balance_rounds):
+            f_j = {}
+            for c, clip in enumerate(rig.clips):
+                for j, key in clip.rotations.items():
+                    e = _subtree_error(e_cur, c, j, below, strict)
+                    f_j[key] = 2.0 if e <= 0 else min(2.0, max(0.7, math.sqrt(0.95 * L / e)))
+            cur = {k: min(math.pi, v * f_j.get(k, 1.0)) for k, v in cur.items()}
+            o2, e_cur = attempt(cur)
+            for _ in range(4):                      # back within L: tighten failing joints
+                if e_cur["max"] <= lim:
+                    break
+                for c, clip in enumerate(rig.clips):
+                    for j, key in clip.rotations.items():
+                        e = _subtree_error(e_cur, c, j, below, strict)
+                        if e > L:
+                            cur[key] *= max(0.5, 0.95 * L / e)
+                o2, e_cur = attempt(cur)
+            _log(keys(o2), e_cur["max"], L)
+            if e_cur["max"] <= lim and keys(o2) < best[0]:
+                best = (keys(o2), scale, o2, e_cur)
+                best_tol = dict(cur)
+        _, _, out, err = best
+        tol = best_tol
     rows = []
     for k, ch in rig.channels.items():
         j = owner.get(k)
@@ -890,6 +922,15 @@ def _reduce_shared(asset, rig: Rig, L: float, start: dict | None) -> tuple[list,
     return [out.get(ch.key, ch) for ch in asset.channels], report
 
 
+def _subtree_error(err: dict, c: int, j: int, below, strict) -> float:
+    """Largest displacement in clip ``c`` of the points joint ``j`` or a joint below it
+    moves (vertices and descendant joints)."""
+    pp = err["per_point"][c]
+    nv = below.shape[1]
+    return max(float(pp[:nv][below[j]].max()) if below[j].any() else 0.0,
+               float(pp[nv:][strict[j]].max()) if strict[j].any() else 0.0)
+
+
 def _share_times(rig: Rig, out: dict, src: dict | None = None) -> dict:
     """USD SkelAnimation joints share one time axis: every joint of one rotations attribute
     keeps the union of the kept times (a superset of each joint's own keys)."""
@@ -931,3 +972,9 @@ def reduce_cleaned(asset, report, length, *, reducer: Reducer | None = None) -> 
             cr.world_error = r["world_error"]
     report.world = {k: v for k, v in rep.items() if k != "channels"}
     return rep
+
+
+def _log(*a):
+    import os, sys
+    if os.environ.get("ROTCLEAN_WORLD_DEBUG"):
+        print("balance", *a, file=sys.stderr)

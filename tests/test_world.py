@@ -13,7 +13,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 import pipeline
-from helpers import SHARED_ASSETS
+from helpers import ROOT, SHARED_ASSETS
 from helpers.cli import run
 from helpers.world import baked_points, chain_glb, three_skin, usd_chain
 from pipeline import world
@@ -208,22 +208,16 @@ def test_compare_cli_gate(tmp_path):
 
 # ----------------------------------------------------------------------------- reduction
 
-def _single_angle(rig, L, steps=14):
-    """The largest single angle (every channel) whose reduction keeps the largest
-    displacement within L, and its key count (bisection)."""
-    red = world.default_reducer()
-
-    def trial(th):
-        o = world._share_times(rig, {k: red(ch, th) for k, ch in rig.channels.items()})
-        return world.world_errors(rig, o)["max"], sum(c.num_keys for c in o.values())
-    lo, hi = 0.0, 0.2
-    for _ in range(steps):
-        mid = 0.5 * (lo + hi)
-        if trial(mid)[0] <= L:
-            lo = mid
-        else:
-            hi = mid
-    return lo, trial(lo)[1]
+def _single_angle(rig, L):
+    """The fewest keys of one angle for every channel within L (bench/world.py: bisection,
+    then a scan around it, each verified on the skinned poses)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("bench_world", ROOT / "bench" / "world.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    th, o, e = bench.single_angle(rig, L, steps=12, scan=8)
+    assert e["max"] <= L
+    return th, sum(c.num_keys for c in o.values())
 
 
 def test_deep_chain_only_the_hierarchy_bound_holds(tmp_path):
