@@ -198,16 +198,28 @@ def _skin(skin, part: Part) -> np.ndarray:
     """LBS, one pass per joint of the part (vectorized over its vertices and the times)."""
     nt = skin.shape[1]
     out = np.zeros((nt, part.points.shape[0], 3))
-    for j in range(part.joints.shape[0]):
-        w = np.where(part.jidx == j, part.weights, 0.0).sum(axis=1)
-        used = np.nonzero(w)[0]
-        if used.size == 0:
-            continue
+    for j, used, w, pts in _influences(part):
         m = skin[j]
-        q = np.matmul(m[:, :3, :3], part.points[used].T)          # (T, 3, V')
+        q = np.matmul(m[:, :3, :3], pts)                          # (T, 3, V')
         q += m[:, :3, 3:]
-        out[:, used] += np.swapaxes(q, 1, 2) * w[used][None, :, None]
+        out[:, used] += np.swapaxes(q, 1, 2) * w[None, :, None]
     return out
+
+
+def _influences(part: Part) -> list:
+    """Per joint of ``part``: (joint, vertex indices, their total weight, points (3, V'))
+    of the vertices it influences, computed once per part."""
+    cached = part.__dict__.get("_influences")
+    if cached is None:
+        cached = []
+        for j in np.unique(part.jidx[part.weights != 0]):
+            w = np.where(part.jidx == j, part.weights, 0.0).sum(axis=1)
+            used = np.nonzero(w)[0]
+            if used.size:
+                cached.append((int(j), used, w[used],
+                               np.ascontiguousarray(part.points[used].T)))
+        part.__dict__["_influences"] = cached
+    return cached
 
 
 def displacement(a, b) -> np.ndarray:
@@ -219,6 +231,13 @@ def displacement(a, b) -> np.ndarray:
 # ============================================================================ shells
 
 def carried(rig: Rig, owners: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    key = ("carried", owners)
+    if key not in rig.cache:
+        rig.cache[key] = _carried(rig, owners)
+    return rig.cache[key]
+
+
+def _carried(rig: Rig, owners: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(direct (J, V), below (J, V), joints_below (J, J))`` bool: the vertices each joint
     moves itself (influence > 0), the vertices it or any joint below it moves, and the
     joints strictly below it. With ``owners`` a vertex influenced by a node without a
@@ -678,6 +697,19 @@ def _angle(p, q):
     return 2.0 * np.arccos(np.minimum(c, 1.0))
 
 
+def _slerp_short(p, q, u):
+    """Shortest-path slerp of unit ``p``, ``q`` (4,) at ``u`` (M,) -> (M, 4)."""
+    c = float(p @ q)
+    if c < 0:
+        q, c = -q, -c
+    r = q - c * p
+    s = float(np.sqrt(r @ r))
+    if s < 1e-15:
+        return np.repeat(p[None], u.shape[0], axis=0)
+    w = np.arctan2(s, c) * u
+    return p * np.cos(w)[:, None] + (r / s) * np.sin(w)[:, None]
+
+
 def greedy_reduce(ch: RotationChannel, tol: float) -> RotationChannel:
     """Fewest-keys greedy (farthest reach by galloping + bisection) keeping the playback
     within ``tol`` radians of ``ch``'s at every key time and midpoint; CUBICSPLINE keeps all
@@ -689,16 +721,20 @@ def greedy_reduce(ch: RotationChannel, tol: float) -> RotationChannel:
     ref = channel_quats(ch, pt)
     pos = np.searchsorted(pt, ch.times)
 
+    keyq = channel_quats(ch, ch.times)                   # unit quaternions of the keys
+
     def ok(i, j):
-        s = ch.times[[i, j]]
-        sub = ch.replace(times=s, values=ch.values[[i, j]], in_tangents=None, out_tangents=None)
         if ch.interpolation == STEP:
-            sub = ch.replace(times=ch.times[i:j + 1][:1], values=ch.values[i:i + 1],
-                             in_tangents=None, out_tangents=None)
             seg = slice(pos[i], pos[j])       # the key at j holds its own value
-        else:
-            seg = slice(pos[i], pos[j] + 1)
-        return float(_angle(channel_quats(sub, pt[seg]), ref[seg]).max()) <= tol
+            return float(_angle(keyq[i][None], ref[seg]).max()) <= tol
+        seg = slice(pos[i], pos[j] + 1)
+        u = (pt[seg] - ch.times[i]) / (ch.times[j] - ch.times[i])
+        if ch.is_quat:
+            play = _slerp_short(keyq[i], keyq[j], u)
+        else:                                 # Euler: angles interpolate, then compose
+            e = ch.values[i] + (ch.values[j] - ch.values[i]) * u[:, None]
+            play = quat_from_euler(e, ch.order)
+        return float(_angle(play, ref[seg]).max()) <= tol
 
     kept = [0]
     i = 0
@@ -834,7 +870,6 @@ def reduce_world(asset, length, *, reducer: Reducer | None = None, rig: Rig | No
                         if e > L:
                             cur[key] *= max(0.5, 0.95 * L / e)
                 o2, e_cur = attempt(cur)
-            _log(keys(o2), e_cur["max"], L)
             if e_cur["max"] <= lim and keys(o2) < best[0]:
                 best = (keys(o2), scale, o2, e_cur)
                 best_tol = dict(cur)
@@ -973,8 +1008,3 @@ def reduce_cleaned(asset, report, length, *, reducer: Reducer | None = None) -> 
     report.world = {k: v for k, v in rep.items() if k != "channels"}
     return rep
 
-
-def _log(*a):
-    import os, sys
-    if os.environ.get("ROTCLEAN_WORLD_DEBUG"):
-        print("balance", *a, file=sys.stderr)

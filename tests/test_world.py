@@ -234,7 +234,8 @@ def test_deep_chain_only_the_hierarchy_bound_holds(tmp_path):
         naive = {k: red(ch, L / sh["shell"][rig.joint_of(k)[1]])
                  for k, ch in rig.channels.items()}
         assert world.world_errors(rig, naive)["max"] > 2 * L
-        _, plain = world.reduce_world(asset, "1mm", rig=rig, max_rounds=0, scale_steps=0)
+        _, plain = world.reduce_world(asset, "1mm", rig=rig, max_rounds=0, scale_steps=0,
+                                      balance_rounds=0)
         assert plain["world_error"] <= L and plain["keys_out"] < plain["keys_in"]
         chans, rep = world.reduce_world(asset, "1mm", rig=rig)
         assert rep["world_error"] <= L and rep["keys_out"] < plain["keys_out"]
