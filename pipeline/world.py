@@ -473,9 +473,7 @@ def _usd_rig(path, asset) -> Rig:
             if any(p >= i for i, p in enumerate(par)):
                 raise UnsupportedError("skeleton joints are not ordered parents first",
                                        path=path)
-            rest = q.GetJointLocalRestTransforms() if hasattr(q, "GetJointLocalRestTransforms") \
-                else skel.GetRestTransformsAttr().Get()
-            rest = list(skel.GetRestTransformsAttr().Get() or rest)
+            rest = list(skel.GetRestTransformsAttr().Get() or [])   # local, parent space
             bind = list(skel.GetBindTransformsAttr().Get() or [])
             for i, jn in enumerate(joints):
                 names.append(f"{skel.GetPrim().GetPath()}:{jn}")

@@ -344,3 +344,15 @@ def test_plug_in_after_clean_reports_shells_and_world_error(tmp_path):
     assert world.compare(p, out)["world_error"] <= 0.001
     report.output = str(out)
     assert re.search(r"keys 960 -> \d+, vertices moved <= 0\.\d+mm of 1mm \(worst: ", _clean_line(report))
+
+
+def test_usd_xform_op_rotations_are_refused_in_one_line(tmp_path):
+    """Rigid USD prims under rotate/orient ops are not evaluated yet: a one-line error that
+    names the file and the channel, exit 1 from compare."""
+    from helpers import SAMPLES
+    box = SAMPLES / "usd" / "BoxAnimated" / "BoxAnimated.usdz"
+    with pytest.raises(pipeline.UnsupportedError) as e:
+        world.load_rig(box)
+    assert str(e.value).startswith(str(box)) and "xform-op rotations" in str(e.value)
+    r = run("compare", str(box), str(box))
+    assert r.exit_code == 1 and len(r.stderr.strip().splitlines()) == 1
