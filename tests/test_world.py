@@ -343,7 +343,8 @@ def test_plug_in_after_clean_reports_shells_and_world_error(tmp_path):
     pipeline.write(asset, out)
     assert world.compare(p, out)["world_error"] <= 0.001
     report.output = str(out)
-    assert re.search(r"keys 960 -> \d+, vertices moved <= 0\.\d+mm of 1mm \(worst: ", _clean_line(report))
+    line = _clean_line(report)
+    assert re.search(r"keys 960 -> \d+, vertices moved <= 0\.\d+mm of 1mm \(worst: ", line)
 
 
 def test_usd_xform_op_rotations_are_refused_in_one_line(tmp_path):
