@@ -32,8 +32,8 @@ import numpy as np
 from .core.euler import quat_from_euler
 from .core.quat import normalize
 from .core.sampling import sample_cubicspline, sample_slerp, sample_step
-from .core.skin import (angle_budgets, chain_depth, descendants_mask, trs_matrices,
-                        world_matrices)
+from .core.skin import (angle_budgets, chain_depth, descendants_mask, quat_to_matrix,
+                        trs_matrices, world_matrices)
 from .errors import InputError, UnsupportedError, context
 from .lengths import format_length, to_scene_units
 from .model import CUBICSPLINE, LINEAR, STEP, RotationChannel
@@ -84,6 +84,7 @@ class Clip:
     name: str
     rotations: dict = field(default_factory=dict)   # rig joint -> channel key
     tracks: dict = field(default_factory=dict)      # (rig joint, "translation"/"scale") -> Track
+    times: list = field(default_factory=list)       # more key times (USD xform op samples)
 
 
 @dataclass
@@ -103,6 +104,10 @@ class Rig:
     root: np.ndarray = field(default_factory=lambda: np.eye(4))  # world of the rig's space
     #: clip -> input playback (vertices, joint origins) at clip_times, filled on first use
     cache: dict = field(default_factory=dict, repr=False)
+    #: joint -> fn(times, channels) -> (T, 4, 4) local matrices (USD xform op stacks)
+    dynamic: dict = field(default_factory=dict, repr=False)
+    #: the open document the ``dynamic`` functions read (kept alive with the rig)
+    native: object = field(default=None, repr=False)
 
     @property
     def num_joints(self) -> int:
@@ -145,6 +150,18 @@ def channel_quats(ch: RotationChannel, t) -> np.ndarray:
     return quat_from_euler(e, ch.order)
 
 
+def channel_matrices(ch: RotationChannel, t) -> np.ndarray:
+    """(M, 4, 4) column-vector matrices a USD player shows for a ``matrix`` channel (values
+    (N, 16) row-major, row-vector convention): component-wise linear (or held) values."""
+    t = np.asarray(t, dtype=np.float64)
+    if ch.num_keys == 1 or ch.interpolation == STEP:
+        v = sample_step(ch.times, ch.values, t)
+    else:
+        tc = np.clip(t, ch.times[0], ch.times[-1])
+        v = np.stack([np.interp(tc, ch.times, ch.values[:, k]) for k in range(16)], axis=-1)
+    return np.swapaxes(v.reshape(-1, 4, 4), 1, 2)
+
+
 def probe_times(times) -> np.ndarray:
     """Every key time and every interval midpoint of the sorted union ``times``."""
     t = np.unique(np.asarray(times, dtype=np.float64))
@@ -157,6 +174,7 @@ def clip_times(rig: Rig, c: int) -> np.ndarray:
     clip = rig.clips[c]
     ts = [rig.channels[k].times for k in clip.rotations.values()]
     ts += [tr.times for tr in clip.tracks.values()]
+    ts += list(clip.times)
     return probe_times(np.concatenate(ts)) if ts else np.zeros(1)
 
 
@@ -170,6 +188,8 @@ def local_matrices(rig: Rig, c: int, t, channels: dict | None = None) -> np.ndar
     S = np.repeat(rig.rest_s[:, None], n, axis=1)
     clip = rig.clips[c]
     for j, key in clip.rotations.items():
+        if j in rig.dynamic:                    # USD op stacks play their channel themselves
+            continue
         ch = (channels or {}).get(key, rig.channels[key])
         Q[j] = channel_quats(ch, t)
     for (j, what), tr in clip.tracks.items():
@@ -177,6 +197,8 @@ def local_matrices(rig: Rig, c: int, t, channels: dict | None = None) -> np.ndar
     m = trs_matrices(T, Q, S)
     for j, mat in rig.static.items():
         m[j] = mat
+    for j, fn in rig.dynamic.items():
+        m[j] = fn(t, channels or {})
     assert m.shape == (J, n, 4, 4)
     return m
 
@@ -459,7 +481,8 @@ def _usd_rig(path, asset) -> Rig:
     names, parents, static, parts = [], [], {}, []
     rest_t, rest_q, rest_s = [], [], []
     clip = Clip("stage")
-    root = None
+    dynamic: dict = {}
+    skinned: set = set()
     for r in roots:
         sr = UsdSkel.Root(r)
         cache.Populate(sr, Usd.PrimDefaultPredicate)
@@ -468,6 +491,13 @@ def _usd_rig(path, asset) -> Rig:
             q = cache.GetSkelQuery(skel)
             topo = q.GetTopology()
             joints = [str(j) for j in q.GetJointOrder()]
+            xf = UsdGeom.Xformable(skel.GetPrim())
+            w = np.array(xf.ComputeLocalToWorldTransform(Usd.TimeCode.EarliestTime())).T
+            sk = len(names)                      # the skeleton's own frame (static world)
+            names.append(str(skel.GetPrim().GetPath()))
+            parents.append(-1)
+            static[sk] = w
+            rest_t.append([0, 0, 0]), rest_q.append([0, 0, 0, 1]), rest_s.append([1, 1, 1])
             base = len(names)
             par = [int(topo.GetParent(i)) for i in range(len(joints))]
             if any(p >= i for i, p in enumerate(par)):
@@ -477,15 +507,9 @@ def _usd_rig(path, asset) -> Rig:
             bind = list(skel.GetBindTransformsAttr().Get() or [])
             for i, jn in enumerate(joints):
                 names.append(f"{skel.GetPrim().GetPath()}:{jn}")
-                parents.append(base + par[i] if par[i] >= 0 else -1)
+                parents.append(base + par[i] if par[i] >= 0 else sk)
                 static[base + i] = np.array(rest[i]).T if i < len(rest) else np.eye(4)
                 rest_t.append([0, 0, 0]), rest_q.append([0, 0, 0, 1]), rest_s.append([1, 1, 1])
-            xf = UsdGeom.Xformable(skel.GetPrim())
-            w = np.array(xf.ComputeLocalToWorldTransform(Usd.TimeCode.EarliestTime())).T
-            if root is None:
-                root = w
-            elif not np.allclose(root, w):
-                raise UnsupportedError("skeletons with different world transforms", path=path)
             ibm = np.stack([np.linalg.inv(np.array(b).T) for b in bind]) if bind else \
                 np.tile(np.eye(4), (len(joints), 1, 1))
             anim_q = q.GetAnimQuery()
@@ -528,6 +552,7 @@ def _usd_rig(path, asset) -> Rig:
                             rest_s[k] = np.linalg.norm(m[:3, :3], axis=0)
             for sq in binding.GetSkinningTargets():
                 prim = sq.GetPrim()
+                skinned.add(prim.GetPath())
                 mesh = UsdGeom.PointBased(prim)
                 pts = np.array(mesh.GetPointsAttr().Get(Usd.TimeCode.EarliestTime()) or [],
                                dtype=np.float64).reshape(-1, 3)
@@ -548,17 +573,127 @@ def _usd_rig(path, asset) -> Rig:
                 jw = np.where(tot > 0, jw / np.where(tot > 0, tot, 1), 0.0)
                 parts.append(Part(str(prim.GetPath()), base + np.arange(len(joints)), ibm, pts,
                                   ji, jw))
-    other = [ch for ch in channels.values() if ch.key.attr_path not in skel_rot_attrs]
-    if other:
-        raise UnsupportedError(f"world-space evaluation of USD xform-op rotations "
-                               f"({other[0].target}) is not supported yet, only UsdSkel "
-                               f"animation", path=path)
+    other = {ch.key.attr_path: ch.key for ch in channels.values()
+             if ch.key.attr_path not in skel_rot_attrs}
+    _usd_xforms(stage, path, other, skinned, tcps, names, parents, static, dynamic,
+                         parts, clip)
+    for _ in range(len(names) - len(rest_t)):
+        rest_t.append([0, 0, 0]), rest_q.append([0, 0, 0, 1]), rest_s.append([1, 1, 1])
     J = len(names)
-    return Rig(path, "usd", names, np.array(parents, dtype=np.int64),
-               np.array(rest_t, dtype=np.float64).reshape(J, 3),
-               np.array(rest_q, dtype=np.float64).reshape(J, 4),
-               np.array(rest_s, dtype=np.float64).reshape(J, 3), static, parts,
-               [clip] if J else [], channels, mpu, root if root is not None else np.eye(4))
+    rig = Rig(path, "usd", names, np.array(parents, dtype=np.int64),
+              np.array(rest_t, dtype=np.float64).reshape(J, 3),
+              np.array(rest_q, dtype=np.float64).reshape(J, 4),
+              np.array(rest_s, dtype=np.float64).reshape(J, 3), static, parts,
+              [clip] if J else [], channels, mpu)
+    rig.dynamic = dynamic
+    rig.native = stage
+    for fn in dynamic.values():
+        fn.channels = channels
+    return rig
+
+
+def _usd_xforms(stage, path, rot_keys: dict, skinned: set, tcps: float, names, parents, static,
+                dynamic, parts, clip) -> None:
+    """Rigid USD geometry: every Xformable prim above a point-based prim that no skeleton
+    skins, or holding a rotation channel, becomes a node whose local matrix is the product of
+    its xform ops in order (column vectors: ``op0 @ op1 @ ...``); the op a rotation channel
+    drives is played from the channel, the others are evaluated by pxr at each time."""
+    from pxr import Sdf, Usd, UsdGeom
+    want: set = set()
+    meshes = []
+    for prim in stage.Traverse(Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
+        if prim.IsA(UsdGeom.PointBased) and prim.GetPath() not in skinned:
+            pts = UsdGeom.PointBased(prim).GetPointsAttr().Get(Usd.TimeCode.EarliestTime())
+            if pts is not None and len(pts):
+                meshes.append((prim, np.array(pts, dtype=np.float64).reshape(-1, 3)))
+                want.add(prim.GetPath())
+    for ap in rot_keys:
+        want.add(Sdf.Path(ap).GetPrimPath())
+    chain = set()
+    for pth in want:
+        p = stage.GetPrimAtPath(pth)
+        while p and p.GetPath() != Sdf.Path.absoluteRootPath:
+            if p.IsA(UsdGeom.Xformable):
+                chain.add(p.GetPath())
+            p = p.GetParent()
+    index = {}
+    for pth in sorted(chain, key=lambda x: (x.pathElementCount, str(x))):
+        prim = stage.GetPrimAtPath(pth)
+        xf = UsdGeom.Xformable(prim)
+        names.append(str(pth))          # placeholder, replaced by the prim's op nodes below
+        par = prim.GetParent()
+        while par and par.GetPath() not in index and par.GetPath() != Sdf.Path.absoluteRootPath:
+            par = par.GetParent()
+        reset = xf.GetResetXformStack()
+        parent = index[par.GetPath()] if par and par.GetPath() in index and not reset else -1
+        ops = xf.GetOrderedXformOps()
+        for op in ops:
+            if op.GetNumTimeSamples() > 1:
+                clip.times.append(np.array(op.GetTimeSamples(), dtype=np.float64) / tcps)
+        # one rig node per rotation channel: ops up to and including each driven op, then
+        # the rest (a rotation error pivots about the frame of the ops before it)
+        cuts = [i for i, op in enumerate(ops) if str(op.GetAttr().GetPath()) in rot_keys]
+        bounds = [-1] + cuts + ([len(ops) - 1] if not cuts or cuts[-1] < len(ops) - 1 else [])
+        names.pop()
+        for s0, s1 in zip(bounds[:-1], bounds[1:]):
+            seg = ops[s0 + 1:s1 + 1]
+            j = len(names)
+            names.append(str(pth) if s1 == bounds[-1] else f"{pth}:{seg[-1].GetOpName()}")
+            parents.append(parent)
+            parent = j
+            ap = str(seg[-1].GetAttr().GetPath()) if seg and s1 in cuts else None
+            if ap is not None:
+                clip.rotations[j] = rot_keys[ap]
+            if ap is None and all(op.GetNumTimeSamples() <= 1 for op in seg):
+                m = np.eye(4)
+                for op in seg:
+                    m = m @ np.array(op.GetOpTransform(Usd.TimeCode.EarliestTime())).T
+                static[j] = m
+            else:
+                dynamic[j] = _op_stack(seg, (ap, rot_keys[ap]) if ap else None, tcps, path)
+        index[pth] = len(names) - 1
+    for prim, pts in meshes:
+        j = index[prim.GetPath()]
+        parts.append(Part(str(prim.GetPath()), np.array([j]), np.eye(4)[None], pts,
+                          np.zeros((pts.shape[0], 1), dtype=np.int64),
+                          np.ones((pts.shape[0], 1))))
+
+
+def _op_stack(ops, driven, tcps: float, path):
+    """fn(times, channels) -> (T, 4, 4): the product of ``ops`` with the driven one played
+    from its channel."""
+    from pxr import Usd
+    ap = driven[0] if driven else None
+    key = driven[1] if driven else None
+    static_ops = {}
+    for i, op in enumerate(ops):
+        if str(op.GetAttr().GetPath()) == ap:
+            if op.IsInverseOp():
+                raise UnsupportedError(f"{ap} is an inverse op; not evaluated", path=path)
+        elif op.GetNumTimeSamples() <= 1:
+            static_ops[i] = np.array(op.GetOpTransform(Usd.TimeCode.EarliestTime())).T
+
+    def fn(t, channels):
+        n = t.shape[0]
+        m = np.tile(np.eye(4), (n, 1, 1))
+        for i, op in enumerate(ops):
+            if str(op.GetAttr().GetPath()) == ap:
+                ch = channels.get(key) or fn.channels[key]
+                if ch.representation == "matrix":        # xformOp:transform, 16 values
+                    r = channel_matrices(ch, t)
+                else:
+                    r = np.zeros((n, 4, 4))
+                    r[:, :3, :3] = quat_to_matrix(channel_quats(ch, t))
+                    r[:, 3, 3] = 1.0
+            elif i in static_ops:
+                r = static_ops[i]
+            else:                                 # animated op other than the rotation
+                r = np.stack([np.array(op.GetOpTransform(Usd.TimeCode(x * tcps))).T
+                              for x in t])
+            m = m @ r
+        return m
+    fn.channels = {}
+    return fn
 
 
 def _as_read(asset) -> dict:
@@ -671,7 +806,7 @@ def default_reducer() -> Reducer:
         return greedy_reduce
 
     def run(ch: RotationChannel, tol: float) -> RotationChannel:
-        if ch.num_keys < 3:
+        if ch.num_keys < 3 or ch.representation == "matrix":
             return ch
         r = reduce_keys(ch.times, ch.values, tol, interpolation=ch.interpolation,
                         representation=ch.representation, order=ch.order,
@@ -713,7 +848,7 @@ def greedy_reduce(ch: RotationChannel, tol: float) -> RotationChannel:
     within ``tol`` radians of ``ch``'s at every key time and midpoint; CUBICSPLINE keeps all
     keys. Stand-in for issue 12's reducer (``pipeline.core.reduce``) until it is merged."""
     n = ch.num_keys
-    if n < 3 or ch.interpolation == CUBICSPLINE:
+    if n < 3 or ch.interpolation == CUBICSPLINE or ch.representation == "matrix":
         return ch
     pt = probe_times(ch.times)
     ref = channel_quats(ch, pt)
@@ -782,8 +917,8 @@ def reduce_world(asset, length, *, reducer: Reducer | None = None, rig: Rig | No
     ``angle_budget_deg``, ``world_error``, ``keys_in``, ``keys_out``."""
     rig = rig or load_rig(asset.path, asset)
     L = to_scene_units(length, rig.meters_per_unit)
-    if rig.format == "usd":
-        return _reduce_shared(asset, rig, L, start)
+    if rig.format == "usd" and any(k.joint is not None for k in rig.channels):
+        return _reduce_shared(asset, rig, L, start)      # SkelAnimation: one time axis
     reducer = reducer or default_reducer()
     shells = shell_radii(rig)
     animated = np.zeros(rig.num_joints, dtype=bool)

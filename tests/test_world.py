@@ -347,13 +347,51 @@ def test_plug_in_after_clean_reports_shells_and_world_error(tmp_path):
     assert re.search(r"keys 960 -> \d+, vertices moved <= 0\.\d+mm of 1mm \(worst: ", line)
 
 
-def test_usd_xform_op_rotations_are_refused_in_one_line(tmp_path):
-    """Rigid USD prims under rotate/orient ops are not evaluated yet: a one-line error that
-    names the file and the channel, exit 1 from compare."""
-    from helpers import SAMPLES
-    box = SAMPLES / "usd" / "BoxAnimated" / "BoxAnimated.usdz"
-    with pytest.raises(pipeline.UnsupportedError) as e:
-        world.load_rig(box)
-    assert str(e.value).startswith(str(box)) and "xform-op rotations" in str(e.value)
-    r = run("compare", str(box), str(box))
-    assert r.exit_code == 1 and len(r.stderr.strip().splitlines()) == 1
+def _pxr_world_points(path, rig, t):
+    """Rigid mesh points at times ``t`` placed by pxr itself (ComputeLocalToWorldTransform)."""
+    from pxr import Usd, UsdGeom
+    stage = Usd.Stage.Open(str(path))
+    tcps = stage.GetTimeCodesPerSecond()
+    rows = []
+    for part in rig.parts:
+        prim = stage.GetPrimAtPath(part.name)
+        pts = np.array(UsdGeom.PointBased(prim).GetPointsAttr().Get(Usd.TimeCode.EarliestTime()),
+                       dtype=np.float64)
+        ms = [np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(
+            Usd.TimeCode(x * tcps))).T for x in t]
+        rows.append(np.stack([pts @ m[:3, :3].T + m[:3, 3] for m in ms]))
+    return np.concatenate(rows, axis=1)
+
+
+@pytest.mark.parametrize("path", [
+    SHARED_ASSETS / "usdz_usdwg_BoxAnimated" / "BoxAnimated.usdz",             # orient
+    SHARED_ASSETS / "usd_openusd_animatedTop" / "Step6.usda",                  # 2 rotateZ per prim
+    SHARED_ASSETS / "usd_usdwg_SpinningPyramids" / "Creases_SpinningPyramids.usda",  # matrix, instanced
+    SHARED_ASSETS / "usd_mayausd_MovingCube" / "MovingCube.usda",               # rotateXYZ, cm
+], ids=lambda p: p.stem)
+def test_usd_rigid_playback_equals_pxr(path):
+    """Rigid prims under xform op stacks (orient, several rotateZ ops on one prim, animated
+    xformOp:transform matrices, instance proxies) are placed where pxr places them."""
+    rig = world.load_rig(path)
+    t = world.clip_times(rig, 0)
+    v, _ = world.evaluate(rig, 0, t)
+    np.testing.assert_allclose(v, _pxr_world_points(path, rig, t), atol=1e-6 * np.abs(v).max())
+
+
+def test_usd_rigid_reduce_1mm_checked_by_pxr(tmp_path):
+    """MovingCube (maya-usd, metersPerUnit 0.01, a rotateXYZ curve of 30 keys): 1 mm keeps
+    the keys the motion needs and pxr's own evaluation of the written file stays within 1 mm
+    at every key time and midpoint."""
+    src = SHARED_ASSETS / "usd_mayausd_MovingCube" / "MovingCube.usda"
+    asset = pipeline.read(src)
+    rig = world.load_rig(src, asset)
+    assert rig.meters_per_unit == 0.01
+    chans, rep = world.reduce_world(asset, "1mm", rig=rig)
+    assert rep["keys_out"] < rep["keys_in"] and rep["world_error_m"] <= 0.001
+    asset.channels = chans
+    out = tmp_path / "MovingCube.usda"
+    pipeline.write(asset, out)
+    t = world.clip_times(rig, 0)
+    moved = np.linalg.norm(_pxr_world_points(src, rig, t) - _pxr_world_points(out, rig, t),
+                           axis=2).max()
+    assert moved * rig.meters_per_unit <= 0.001
