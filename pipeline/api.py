@@ -84,7 +84,10 @@ def clean(asset: Asset, options: CleanOptions | None = None, **kwargs) -> FileRe
             new, rep = fix_channel(ch, opts, default_fps=ch.meta.get("default_fps"))
             asset.channels[i] = new
             report.channels.append(rep)
-        if opts.reduce is not None:   # after every fix: joints sharing times reduce together
+        if opts.reduce_length is not None:   # a length: vertices in world space (issue 13)
+            from .world import reduce_cleaned
+            reduce_cleaned(asset, report, opts.reduce_length)
+        elif opts.reduce is not None:   # after every fix: joints sharing times reduce together
             from .reduce import reduce_channels
             asset.channels[:] = reduce_channels(asset.channels, report.channels, opts)
     report.elapsed = time.perf_counter() - t0
@@ -156,7 +159,8 @@ def clean_file(src, dst=None, *, in_place: bool = False, override=None, overwrit
         dst, override = _check_destinations(fmt, src, dst, in_place, override, overwrite,
                                             dry_run)
     bytes_in = _file_bytes(src)
-    if override is None and fmt.stream:
+    if override is None and fmt.stream and opts.reduce_length is None:
+        # (a length tolerance poses every joint together: the Asset path)
         report = _clean_streamed(fmt, src, None if dry_run else (src if in_place else dst),
                                  opts, overwrite=overwrite or in_place)
         report.dry_run = dry_run

@@ -295,9 +295,10 @@ def _clean_option_decls() -> dict:
             help="USD splines under --resample: write time samples and remove the spline "
                  "(default: a spline stays a spline, its knots cleaned)."),
         "reduce": click.option(
-            "--reduce", "reduce", default=DEFAULTS.reduce, metavar="ANGLE",
+            "--reduce", "reduce", default=DEFAULTS.reduce, metavar="ANGLE|LENGTH",
             help="Keep the fewest keys whose playback stays within ANGLE of the input's "
-                 "(e.g. 0.05deg, 1e-3rad; a bare number is degrees)."),
+                 "(e.g. 0.05deg, 1e-3rad; a bare number is degrees), or within LENGTH for "
+                 "every vertex in world space (0.5mm, 1cm, 0.001m, 2u: scene units)."),
         "cubic": click.option(
             "--cubic", "cubic", is_flag=True, default=DEFAULTS.cubic,
             help="glTF with --reduce: write CUBICSPLINE (C1 spherical Bezier tangents), keys "

@@ -76,8 +76,15 @@ class CleanOptions:
         if self.step not in STEP_MODES:
             raise OptionError(f"Expected `step` to be one of {STEP_MODES}, got {self.step!r}")
         if self.reduce is not None:
-            from .units import parse_angle
-            parse_angle(self.reduce)          # one-line OptionError for a bad value
+            from .lengths import is_length, parse_length
+            if is_length(self.reduce):        # 0.5mm: vertices in world space (pipeline.world)
+                parse_length(self.reduce)
+                if self.cubic:
+                    raise OptionError("`cubic` is for an angle `reduce`; a length tolerance "
+                                      "keeps each channel's own interpolation")
+            else:
+                from .units import parse_angle
+                parse_angle(self.reduce)      # one-line OptionError for a bad value
             if self.resample is not None:
                 raise OptionError("`reduce` keeps a subset of the keys and `resample` makes new "
                                   "ones: give one of them")
@@ -105,9 +112,15 @@ class CleanOptions:
                               f"play linear, use `reduce` alone")
 
     @property
+    def reduce_length(self) -> str | None:
+        """The ``reduce`` tolerance when it is a length (``"0.5mm"``, ``"2u"``), else None."""
+        from .lengths import is_length
+        return self.reduce if is_length(self.reduce) else None
+
+    @property
     def reduce_tol(self) -> float | None:
-        """The ``reduce`` tolerance in radians (None when off)."""
-        if self.reduce is None:
+        """The ``reduce`` tolerance in radians (None when off or a length)."""
+        if self.reduce is None or self.reduce_length is not None:
             return None
         from .units import parse_angle
         return parse_angle(self.reduce)

@@ -770,8 +770,7 @@ def compare(a, b, *, max_length=None) -> dict:
             caused = 0.0
             if other is None:
                 caused = float("nan")
-            elif not np.array_equal(_angle(channel_quats(ch, t), channel_quats(other, t)) > 0,
-                                    np.zeros(t.shape[0], dtype=bool)):
+            elif not _plays_same(ch, other, t):
                 va, oa = ra.cache[c]
                 vb, ob = evaluate(ra, c, t, {key: other})
                 caused = max(float(displacement(va, vb).max(initial=0.0)),
@@ -797,20 +796,20 @@ Reducer = Callable[[RotationChannel, float], RotationChannel]
 
 
 def default_reducer() -> Reducer:
-    """Issue 12's angle-bounded reducer (``pipeline.core.reduce.reduce_keys``) when present,
-    else :func:`greedy_reduce` (quaternion LINEAR/STEP and Euler LINEAR; other channels keep
-    their keys)."""
-    try:
-        from .core.reduce import reduce_keys  # type: ignore
-    except ImportError:
-        return greedy_reduce
+    """Issue 12's angle-bounded reducer (:func:`pipeline.core.reduce.reduce_keys`) as
+    ``reducer(channel, radians) -> channel`` keeping a subset of the keys; channels it does
+    not reduce (:func:`pipeline.reduce._not_reducible`: matrices, fixed or equal key times)
+    keep theirs."""
+    from .core.reduce import reduce_keys
+    from .reduce import _not_reducible
 
     def run(ch: RotationChannel, tol: float) -> RotationChannel:
-        if ch.num_keys < 3 or ch.representation == "matrix":
+        if ch.num_keys < 3 or _not_reducible(ch):
             return ch
-        r = reduce_keys(ch.times, ch.values, tol, interpolation=ch.interpolation,
-                        representation=ch.representation, order=ch.order,
-                        in_tangents=ch.in_tangents, out_tangents=ch.out_tangents)
+        r = reduce_keys(ch.times, ch.values, min(float(tol), math.pi),
+                        interpolation=ch.interpolation, representation=ch.representation,
+                        order=ch.order, in_tangents=ch.in_tangents,
+                        out_tangents=ch.out_tangents)
         return subset(ch, np.asarray(r.indices))
     return run
 
@@ -825,67 +824,16 @@ def subset(ch: RotationChannel, k) -> RotationChannel:
     return ch.replace(times=ch.times[k], values=ch.values[k], in_tangents=tin, out_tangents=tout)
 
 
+def _plays_same(a: RotationChannel, b: RotationChannel, t) -> bool:
+    if a.representation == "matrix" or b.representation == "matrix":
+        return a.representation == b.representation and np.array_equal(
+            channel_matrices(a, t), channel_matrices(b, t))
+    return not (_angle(channel_quats(a, t), channel_quats(b, t)) > 0).any()
+
+
 def _angle(p, q):
     c = np.abs(np.einsum("...k,...k->...", p, q))
     return 2.0 * np.arccos(np.minimum(c, 1.0))
-
-
-def _slerp_short(p, q, u):
-    """Shortest-path slerp of unit ``p``, ``q`` (4,) at ``u`` (M,) -> (M, 4)."""
-    c = float(p @ q)
-    if c < 0:
-        q, c = -q, -c
-    r = q - c * p
-    s = float(np.sqrt(r @ r))
-    if s < 1e-15:
-        return np.repeat(p[None], u.shape[0], axis=0)
-    w = np.arctan2(s, c) * u
-    return p * np.cos(w)[:, None] + (r / s) * np.sin(w)[:, None]
-
-
-def greedy_reduce(ch: RotationChannel, tol: float) -> RotationChannel:
-    """Fewest-keys greedy (farthest reach by galloping + bisection) keeping the playback
-    within ``tol`` radians of ``ch``'s at every key time and midpoint; CUBICSPLINE keeps all
-    keys. Stand-in for issue 12's reducer (``pipeline.core.reduce``) until it is merged."""
-    n = ch.num_keys
-    if n < 3 or ch.interpolation == CUBICSPLINE or ch.representation == "matrix":
-        return ch
-    pt = probe_times(ch.times)
-    ref = channel_quats(ch, pt)
-    pos = np.searchsorted(pt, ch.times)
-
-    keyq = channel_quats(ch, ch.times)                   # unit quaternions of the keys
-
-    def ok(i, j):
-        if ch.interpolation == STEP:
-            seg = slice(pos[i], pos[j])       # the key at j holds its own value
-            return float(_angle(keyq[i][None], ref[seg]).max()) <= tol
-        seg = slice(pos[i], pos[j] + 1)
-        u = (pt[seg] - ch.times[i]) / (ch.times[j] - ch.times[i])
-        if ch.is_quat:
-            play = _slerp_short(keyq[i], keyq[j], u)
-        else:                                 # Euler: angles interpolate, then compose
-            e = ch.values[i] + (ch.values[j] - ch.values[i]) * u[:, None]
-            play = quat_from_euler(e, ch.order)
-        return float(_angle(play, ref[seg]).max()) <= tol
-
-    kept = [0]
-    i = 0
-    while i < n - 1:
-        step, good = 1, i + 1
-        while good + step < n and ok(i, good + step):
-            good += step
-            step *= 2
-        lo, hi = good, min(good + step, n)          # ok(lo), not ok(hi) (or hi == n)
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            if ok(i, mid):
-                lo = mid
-            else:
-                hi = mid
-        kept.append(lo)
-        i = lo
-    return subset(ch, kept)
 
 
 def reduce_world(asset, length, *, reducer: Reducer | None = None, rig: Rig | None = None,
@@ -899,7 +847,7 @@ def reduce_world(asset, length, *, reducer: Reducer | None = None, rig: Rig | No
     1. shells: per joint, the vertices it moves (:func:`shell_radii`);
     2. allocation: angle budget ``L / (depth reach)`` per joint (:func:`core.skin.angle_budgets`);
     3. reduction of each channel with its budget (``reducer(channel, radians)``, issue 12's
-       by default);
+       :func:`pipeline.core.reduce.reduce_keys` by default);
     4. verify: the actual poses of input and output, skinned; repair: joints whose points
        exceed ``L`` get their budget scaled by ``0.9 L / error`` and are reduced again;
        after ``max_rounds`` every channel keeps all its keys;

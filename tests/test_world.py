@@ -395,3 +395,27 @@ def test_usd_rigid_reduce_1mm_checked_by_pxr(tmp_path):
     moved = np.linalg.norm(_pxr_world_points(src, rig, t) - _pxr_world_points(out, rig, t),
                            axis=2).max()
     assert moved * rig.meters_per_unit <= 0.001
+
+
+def test_cli_reduce_length(tmp_path):
+    """``rotclean clean --reduce 1mm``: the Asset path (not the glTF stream), per channel
+    shell_radius and world_error in --json, the bound in the per-file line; an angle still
+    goes to issue 12's reducer; --cubic with a length is a usage error."""
+    src = chain_glb(tmp_path / "c.glb", mesh="skinned", keys=120)
+    out = tmp_path / "out.glb"
+    r = run("clean", src, "-o", out, "--reduce", "1mm", "--json")
+    assert r.exit_code == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["world"]["world_error"] <= 0.001 and d["world"]["keys_out"] < 960
+    assert all(0 < c["shell_radius"] and c["world_error"] <= 0.001 for c in d["channels"])
+    assert world.compare(src, out)["world_error"] <= 0.001
+    line = run("clean", src, "-o", tmp_path / "o2.glb", "--reduce", "0.1cm").stdout
+    assert re.search(r"vertices moved <= 0\.\d+mm of 1mm", line)
+    angle = json.loads(run("clean", src, "-o", tmp_path / "o3.glb", "--reduce", "0.05deg",
+                           "--json").stdout)
+    assert "world" not in angle and angle["channels"][0]["reduced"] == "LINEAR"
+    assert run("clean", src, "-o", tmp_path / "o4.glb", "--reduce", "1mm",
+               "--cubic").exit_code == 2
+    bones = chain_glb(tmp_path / "bones.glb", mesh=None)
+    bad = run("clean", bones, "-o", tmp_path / "o5.glb", "--reduce", "1mm")
+    assert bad.exit_code == 1 and "no mesh geometry" in bad.stderr
