@@ -1,7 +1,8 @@
 """Tolerances with units: ``"0.05deg"``, ``"1e-3rad"``, or a bare number of degrees.
 
-Lengths (``"0.5mm"``: an error measured on a shell around each joint) are a later issue;
-they are refused with a one-line error for now.
+Lengths (``"0.5mm"``: the largest vertex displacement in world space) are parsed by
+:mod:`pipeline.lengths` and measured by :mod:`pipeline.world`; :func:`parse_angle` refuses
+them with a one-line error.
 """
 from __future__ import annotations
 
@@ -33,9 +34,8 @@ def parse_angle(value, name: str = "reduce") -> float:
                               f"got {value!r}")
         num, unit = float(m.group(1)), (m.group(2) or "deg").lower()
         if unit in _LENGTH:
-            raise OptionError(f"`{name}` {value!r} is a length: length tolerances (an error on "
-                              f"a shell around each joint) are not supported yet; give an "
-                              f"angle such as 0.05deg")
+            raise OptionError(f"`{name}` {value!r} is a length, not an angle; lengths take m, "
+                              f"cm, mm, um or u (scene units), e.g. 0.5mm")
         if unit not in _ANGLE:
             raise OptionError(f"`{name}` {value!r}: unknown unit {m.group(2)!r}; use "
                               f"deg or rad (e.g. 0.05deg, 1e-3rad)")

@@ -68,8 +68,14 @@ def test_option_rules():
         CleanOptions(cubic=True)
     with pytest.raises(OptionError, match="give one of them"):
         CleanOptions(reduce=0.1, resample="slerp")
+    # a length goes to pipeline.world (issue 13), not to the angle
+    assert CleanOptions(reduce="0.5mm").reduce_length == "0.5mm"
+    assert CleanOptions(reduce="0.5mm").reduce_tol is None
+    assert CleanOptions(reduce="0.05deg").reduce_length is None
+    with pytest.raises(OptionError, match="length tolerance"):
+        CleanOptions(reduce="0.5mm", cubic=True)
     with pytest.raises(OptionError, match="length"):
-        CleanOptions(reduce="0.5mm")
+        CleanOptions(reduce="-1mm")
     with pytest.raises(OptionError, match="CUBICSPLINE"):
         CleanOptions(reduce=0.1, cubic=True).check_format("usd")
     CleanOptions(reduce=0.1, cubic=True).check_format("gltf")
@@ -162,7 +168,7 @@ def test_reduce_off_is_lossless_and_reports_nothing(tmp_path):
     assert rep.summary["keys_out"] == rep.summary["keys_in"]
 
 
-@pytest.mark.parametrize("args, words", [(["--reduce", "0.5mm"], "length"),
+@pytest.mark.parametrize("args, words", [(["--reduce", "0.5mm", "--cubic"], "length tolerance"),
                                          (["--cubic"], "--reduce"),
                                          (["--reduce", "0.1", "--resample", "slerp"], "one of")])
 def test_cli_usage_errors(tmp_path, args, words):

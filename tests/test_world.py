@@ -379,9 +379,10 @@ def test_usd_rigid_playback_equals_pxr(path):
 
 
 def test_usd_rigid_reduce_1mm_checked_by_pxr(tmp_path):
-    """MovingCube (maya-usd, metersPerUnit 0.01, a rotateXYZ curve of 30 keys): 1 mm keeps
-    the keys the motion needs and pxr's own evaluation of the written file stays within 1 mm
-    at every key time and midpoint."""
+    """MovingCube (maya-usd, metersPerUnit 0.01, a rotateXYZ curve of 30 keys that holds
+    one rotation while the cube translates): 1 mm drops the keys that change nothing and
+    pxr's own evaluation of the written file stays within 1 mm at every key time and
+    midpoint."""
     src = SHARED_ASSETS / "usd_mayausd_MovingCube" / "MovingCube.usda"
     asset = pipeline.read(src)
     rig = world.load_rig(src, asset)
