@@ -22,8 +22,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import pipeline  # noqa: E402
-from pipeline import world  # noqa: E402
+import pipeline
+from pipeline import world
 
 ASSETS = ROOT.parent / "shared" / "assets"
 DEFAULT = [ASSETS / "gltf_cesiumman" / "CesiumMan.glb", ASSETS / "gltf_fox" / "Fox.glb",

@@ -313,17 +313,21 @@ def shell_radii(rig: Rig) -> dict:
                 rig.cache[c] = evaluate(rig, c, t)
             v, o = rig.cache[c]
         for a in range(J):
-            def far(mask, pts):
-                if not mask.any():
-                    return 0.0
-                d = pts[:, mask] - o[:, a:a + 1]
-                return float(np.sqrt((d * d).sum(axis=2).max()))
-            shell[a] = max(shell[a], far(direct[a], v))
-            fj = far(strict[a], o)
+            shell[a] = max(shell[a], _farthest(v, direct[a], o[:, a]))
+            fj = _farthest(o, strict[a], o[:, a])
             far_joint[a] = max(far_joint[a], fj)
-            reach[a] = max(reach[a], far(below[a], v), fj)
+            reach[a] = max(reach[a], _farthest(v, below[a], o[:, a]), fj)
     shell = np.where(direct.any(axis=1), shell, far_joint)
     return {"shell": shell, "reach": reach}
+
+
+def _farthest(pts, mask, origin) -> float:
+    """Largest distance over times of the points ``pts[:, mask]`` (T, V', 3) from
+    ``origin`` (T, 3); 0 for no points."""
+    if not mask.any():
+        return 0.0
+    d = pts[:, mask] - origin[:, None]
+    return float(np.sqrt((d * d).sum(axis=2).max()))
 
 
 def _rest(rig):
@@ -714,7 +718,7 @@ def world_errors(rig: Rig, channels: dict, *, base: dict | None = None,
     """Largest vertex displacement between the rig's playback (with ``base`` channels, or as
     read) and the playback with ``channels`` (or of the rig ``other``), per clip:
     ``{"max": float, "per_joint": (J,), "per_point": [(V + J,) per clip], "times": [...]}``."""
-    direct, below, strict = carried(rig)
+    _, below, strict = carried(rig)
     J = rig.num_joints
     per_joint = np.zeros(J)
     overall = 0.0

@@ -131,7 +131,7 @@ def three_skin(a, b, probe: dict, sample: dict | None = None) -> dict:
                               "sample": {str(k): list(map(float, v))
                                          for k, v in (sample or {}).items()}}))
     r = subprocess.run(["node", str(THREE_SKIN), str(a), str(b), str(tf)], capture_output=True,
-                       text=True, timeout=600)
+                       text=True, timeout=600, check=False)
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout)
 
@@ -140,7 +140,7 @@ def usd_chain(path, *, meters_per_unit: float, joints=5, length=15.0, keys=40, s
               amp=0.35) -> Path:
     """A UsdSkel chain (SkelRoot, Skeleton, SkelAnimation, a skinned bar mesh), joint spacing
     ``length`` scene units, ``keys`` rotation samples at 24 tcps."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+    from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
     rng = np.random.default_rng(seed)
     q = wiggle(rng, keys, joints, amp)
     stage = Usd.Stage.CreateNew(str(path))
@@ -148,7 +148,7 @@ def usd_chain(path, *, meters_per_unit: float, joints=5, length=15.0, keys=40, s
     stage.SetTimeCodesPerSecond(24)
     stage.SetStartTimeCode(0)
     stage.SetEndTimeCode(keys - 1)
-    root = UsdSkel.Root.Define(stage, "/Rig")
+    UsdSkel.Root.Define(stage, "/Rig")
     skel = UsdSkel.Skeleton.Define(stage, "/Rig/Skel")
     names = ["/".join(f"j{i}" for i in range(j + 1)) for j in range(joints)]
     skel.CreateJointsAttr(names)
