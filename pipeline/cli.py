@@ -172,7 +172,22 @@ def _clean_line(rep: FileReport) -> str:
     return (f"{rep.input} -> {dest}: {_plural(s['channels'], 'channel')}, "
             f"{s['channels_changed']} changed, {s['sign_flips_fixed']} sign flip(s) fixed, "
             f"{s['euler_jumps_fixed']} Euler jump(s) fixed, {s['non_unit_fixed']} key(s) "
-            f"normalized{extra}{wtxt}")
+            f"normalized{extra}{wtxt}{_world_text(rep)}")
+
+
+def _world_text(rep: FileReport) -> str:
+    """``, keys 912 -> 727, vertices moved <= 0.92mm of 1mm (worst: <target>)`` after a
+    length-bounded reduction (pipeline.world), else empty."""
+    w = rep.world
+    if not w:
+        return ""
+    from .lengths import format_length
+    mpu = w["meters_per_unit"]
+    worst = max((c for c in rep.channels if c.world_error is not None),
+                key=lambda c: c.world_error, default=None)
+    at = f" (worst: {short_target(worst.target)})" if worst is not None else ""
+    return (f", keys {w['keys_in']} -> {w['keys_out']}, vertices moved <= "
+            f"{format_length(w['world_error'], mpu)} of {format_length(w['tolerance'], mpu)}{at}")
 
 
 def _no_files(paths) -> None:
@@ -280,9 +295,10 @@ def _clean_option_decls() -> dict:
             help="USD splines under --resample: write time samples and remove the spline "
                  "(default: a spline stays a spline, its knots cleaned)."),
         "reduce": click.option(
-            "--reduce", "reduce", default=DEFAULTS.reduce, metavar="ANGLE",
+            "--reduce", "reduce", default=DEFAULTS.reduce, metavar="ANGLE|LENGTH",
             help="Keep the fewest keys whose playback stays within ANGLE of the input's "
-                 "(e.g. 0.05deg, 1e-3rad; a bare number is degrees)."),
+                 "(e.g. 0.05deg, 1e-3rad; a bare number is degrees), or within LENGTH for "
+                 "every vertex in world space (0.5mm, 1cm, 0.001m, 2u: scene units)."),
         "cubic": click.option(
             "--cubic", "cubic", is_flag=True, default=DEFAULTS.cubic,
             help="glTF with --reduce: write CUBICSPLINE (C1 spherical Bezier tangents), keys "
@@ -518,6 +534,39 @@ def report(jsonl, out, plots, title, jobs, **params):
     failed = sum(1 for r in records if r.get("status") != "ok")
     click.echo(f"{jsonl} -> {out}: {_plural(len(records), 'file')}, "
                f"{_plural(failed, 'failure')}")
+
+
+@main.command(context_settings=CONTEXT,
+              short_help="Largest vertex displacement between two versions of an asset.")
+@click.argument("a", type=click.Path(path_type=str))
+@click.argument("b", type=click.Path(path_type=str))
+@click.option("--max", "max_length", default=None, metavar="LENGTH",
+              help="Exit 1 when the largest displacement is above LENGTH (0.5mm, 1cm, "
+                   "0.001m, 2u: scene units).")
+@json_opt
+@_user_errors
+def compare(a, b, max_length, as_json):
+    """Pose A and B at every key time and midpoint of A's animation, skin their vertices and
+    print the largest vertex displacement, per channel and overall (a gate after any tool)."""
+    from .world import compare as world_compare
+    rep = world_compare(a, b, max_length=max_length)
+    if as_json:
+        click.echo(json.dumps(rep))
+    else:
+        from .lengths import format_length
+        mpu = rep["meters_per_unit"]
+        worst = sorted(rep["channels"], key=lambda r: (-r["caused"], -r["world_error"]))[:10]
+        for r in worst:
+            click.echo(f"  {short_target(r['target'])}  shell "
+                       f"{format_length(r['shell_radius'], mpu)}  its vertices moved "
+                       f"{format_length(r['world_error'], mpu)}  by this channel alone "
+                       f"{format_length(r['caused'], mpu)}")
+        limit = f" (max {max_length})" if max_length is not None else ""
+        click.echo(f"{a} -> {b}: largest vertex displacement {rep['shown']}{limit} over "
+                   f"{rep['vertices']} vertices, {_plural(len(rep['channels']), 'channel')}")
+    if rep.get("ok") is False:
+        _err(f"{b}: moves a vertex by {rep['shown']}, more than --max {max_length}")
+        sys.exit(1)
 
 
 if __name__ == "__main__":
