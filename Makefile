@@ -24,7 +24,7 @@ $(VENV)/.installed: $(PY) pyproject.toml
 	touch $@
 
 $(STAMP): $(PY) pyproject.toml
-	$(PIP) install -q -e '.[test,plot,bench,meshopt]'
+	$(PIP) install -q -e '.[test,plot,bench,meshopt,dask]'
 	touch $@ $(VENV)/.installed
 
 node_modules/.installed: package.json package-lock.json

@@ -23,6 +23,9 @@ from .api import (read, clean, write, clean_file, inspect, check,  # noqa: E402,
 
 
 def __getattr__(name):
+    if name == "clean_many":  # pipeline/many.py: batches on a local pool or a Dask cluster
+        from .many import clean_many
+        return clean_many
     if name == "core":
         import importlib
         return importlib.import_module(".core", __name__)

@@ -8,6 +8,7 @@ import contextlib
 import errno
 import os
 import tempfile
+import threading
 from pathlib import Path
 from typing import Iterator
 
@@ -16,12 +17,34 @@ from .paths import check_writable
 
 TMP_MARKER = ".rotclean-tmp-"
 
+_TAG = threading.local()
+
+
+def current_temp_tag() -> str:
+    """The tag put into temporary names made by this thread (``""`` outside
+    :func:`temp_tag`). A batch on a cluster tags its temporaries so that the ones a killed
+    worker left behind can be found and removed (``pipeline.cluster``)."""
+    return getattr(_TAG, "value", "")
+
+
+@contextlib.contextmanager
+def temp_tag(tag: str) -> Iterator[None]:
+    """Temporary files and staging folders made in this thread inside the block carry
+    ``tag`` in their name (right after the marker)."""
+    old = current_temp_tag()
+    _TAG.value = tag
+    try:
+        yield
+    finally:
+        _TAG.value = old
+
 
 def temp_path_for(dst: Path) -> Path:
     """A fresh, unused path next to ``dst`` that keeps ``dst``'s suffix (USD picks the
     file format from the suffix)."""
     dst = Path(dst)
-    fd, name = tempfile.mkstemp(prefix=f".{dst.stem}{TMP_MARKER}", suffix=dst.suffix,
+    fd, name = tempfile.mkstemp(prefix=f".{dst.stem}{TMP_MARKER}{current_temp_tag()}",
+                                suffix=dst.suffix,
                                 dir=str(dst.parent) if str(dst.parent) else ".")
     os.close(fd)
     return Path(name)

@@ -24,6 +24,7 @@ from pxr import Ar, Sdf, Tf
 
 from ...errors import FormatError, RotcleanIOError, UnsafePathError
 from ..usd_version import diagnostic_trap
+from ..atomic import current_temp_tag
 
 __all__ = ["safe_extract", "rezip", "layer_arcs", "sublayer_offset_fixes",
            "restore_sublayer_offsets", "underlying_format", "LAYER_SUFFIXES"]
@@ -182,7 +183,8 @@ def restore_sublayer_offsets(package: Path, source_root_file: str, dst) -> None:
     fixes = sublayer_offset_fixes(source_root, str(package), root_name)
     if not fixes:
         return
-    work = tempfile.mkdtemp(prefix=".rotclean-usdz-fix-", dir=str(Path(package).parent))
+    work = tempfile.mkdtemp(prefix=f".rotclean-usdz-fix-{current_temp_tag()}",
+                            dir=str(Path(package).parent))
     try:
         names = safe_extract(str(package), work)
         for name, offsets in fixes.items():

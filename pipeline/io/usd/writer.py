@@ -14,7 +14,7 @@ from ...asset import Asset
 from ...errors import FormatError, OptionError, RotcleanError, RotcleanIOError, UnsupportedError
 from ...options import DEFAULTS
 from .. import by_name
-from ..atomic import atomic_outputs, oserror
+from ..atomic import atomic_outputs, current_temp_tag, oserror
 from ..paths import check_destination, check_writable
 from .diag import usd_call
 from .clips import ClipSource, author_clip_write, clip_writes, copy_name
@@ -213,7 +213,8 @@ def _write_usdz(asset: Asset, edits: list[Edit], dst: Path, *, overwrite: bool) 
         _repackage(package, edits, dst, overwrite=overwrite, root_overrides=True)
         return
     try:
-        staging = tempfile.mkdtemp(prefix=".rotclean-usdz-", dir=str(dst.parent) or ".")
+        staging = tempfile.mkdtemp(prefix=f".rotclean-usdz-{current_temp_tag()}",
+                                   dir=str(dst.parent) or ".")
     except OSError as exc:
         raise oserror(exc, dst) from None
     try:
@@ -255,7 +256,8 @@ def _repackage(package: str, edits: list[Edit], dst: Path, *, overwrite: bool,
     the package become stage-path overrides in its root layer when ``root_overrides`` (the
     package is the stage's root), else they are refused."""
     try:
-        staging = tempfile.mkdtemp(prefix=".rotclean-usdz-", dir=str(dst.parent) or ".")
+        staging = tempfile.mkdtemp(prefix=f".rotclean-usdz-{current_temp_tag()}",
+                                   dir=str(dst.parent) or ".")
     except OSError as exc:
         raise oserror(exc, dst) from None
     held: list[Sdf.Layer] = []

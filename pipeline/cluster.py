@@ -1,0 +1,492 @@
+"""Batches on Dask distributed: ``--scheduler tcp://HOST:PORT`` or ``--scheduler local[:N]``.
+
+The files of a batch are found and mapped to outputs on the client exactly as for a local
+run (:func:`pipeline.batch.plan`), then cleaned or inspected on the cluster's workers by the
+very functions the local pool runs (:func:`pipeline.batch._clean_one`,
+:func:`pipeline.batch._inspect_one`), so reports and output bytes equal ``-j 1``.
+
+* Inputs travel as absolute paths, never as bytes: the workers must see the client's files
+  (inputs and output folders) at the same paths, i.e. on shared storage. Reports name the
+  paths as the user gave them. A worker that cannot read an input the client saw reports a
+  one-line error naming the worker address and the path; the batch goes on.
+* Small files are grouped into tasks of several files (``files_per_task``, automatic by
+  default) so the scheduler's per-task cost stays small next to the work; a file above
+  :data:`BYTES_PER_TASK` is always a task of its own. Reports stream back per task
+  (``on_result`` is called as each file's report arrives) and are yielded in input order.
+* A worker killed in the middle of a task: the scheduler runs the task again on another
+  worker (Dask reschedules tasks of a lost worker up to ``distributed.scheduler.allowed-
+  failures`` times, default 3; ``retries=`` covers a task that raised). Outputs are atomic
+  (``pipeline.io.atomic``), so a destination holds the complete old file, the complete new
+  one, or nothing. The rerun may find outputs the dead attempt had already renamed into
+  place: outputs that did not exist when the batch started are then replaced (same bytes),
+  not refused. Temporary files a dead worker leaves next to the outputs carry the batch's
+  tag (``pipeline.io.atomic.temp_tag``) and are removed when the batch ends. A task whose
+  workers die every time is rerun one file per task, so only the culprit file is reported
+  as an error.
+* Scheduler unreachable at the start: :class:`SchedulerError` (the CLI exits 2), nothing
+  written. Ctrl-C (or closing the iterator): tasks not yet running are cancelled, running
+  ones finish their atomic writes, then the batch's temporary files are removed.
+
+Limits: ``--in-place`` on a rerun after a worker death cleans the file the dead attempt had
+already replaced (same output, but the report then counts no fixes); temporary files of a
+dead worker are looked for in the output folders (``-o``, ``--override``) or the input
+files' folders (``--in-place``), not in other folders an in-place USD edit may touch.
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import os
+import re
+import secrets
+import shutil
+import signal
+import threading
+from pathlib import Path
+from typing import Callable, Iterator, Sequence
+
+from . import batch
+from .batch import Job
+from .errors import MissingDependencyError, OptionError, RotcleanIOError
+from .io import atomic
+from .options import CleanOptions, DEFAULTS
+from .report import FileReport
+
+__all__ = ["SchedulerError", "parse_scheduler", "connect", "iter_clean", "iter_inspect",
+           "run_clean", "run_inspect", "BYTES_PER_TASK", "MAX_FILES_PER_TASK"]
+
+EXTRA = "pip install 'rotclean[dask]'"
+#: a file this big is a task of its own; smaller files are grouped up to this many bytes
+BYTES_PER_TASK = 4 << 20
+#: at most this many files in one task (the automatic size also leaves >= 8 tasks a thread)
+MAX_FILES_PER_TASK = 64
+#: ``retries=`` of every task (a task that raised; worker deaths are the scheduler's
+#: ``allowed-failures``)
+RETRIES = 2
+#: seconds to wait, after Ctrl-C, for running tasks to finish their atomic writes
+STOP_TIMEOUT = 120.0
+
+
+class SchedulerError(RotcleanIOError):
+    """The Dask scheduler cannot be reached (the CLI exits 2; nothing was written)."""
+
+
+def require_distributed():
+    """The ``distributed`` module, or a one-line MissingDependencyError naming the extra."""
+    try:
+        import distributed
+    except ImportError as exc:
+        raise MissingDependencyError(
+            f"--scheduler needs Dask distributed, an optional extra: {EXTRA} ({exc})") from None
+    return distributed
+
+
+def parse_scheduler(spec: str) -> tuple[str, object]:
+    """``("local", N or None)`` for ``local`` / ``local:N``, ``("address", addr)`` for a
+    scheduler address (``tcp://HOST:PORT``, any ``scheme://``, or ``HOST:PORT`` = tcp)."""
+    s = str(spec).strip()
+    if s == "local" or s.startswith("local:"):
+        if s == "local":
+            return "local", None
+        n = s[len("local:"):]
+        if not n.isdigit() or int(n) < 1:
+            raise OptionError(f"--scheduler {spec!r}: expected local or local:N with N >= 1 "
+                              f"worker processes")
+        return "local", int(n)
+    if re.fullmatch(r"[a-z][a-z0-9+]*://\S+", s):
+        return "address", s
+    if re.fullmatch(r"[^\s:/]+:\d+", s):
+        return "address", "tcp://" + s
+    raise OptionError(f"--scheduler {spec!r}: expected tcp://HOST:PORT or local[:N]")
+
+
+def dask_setup(worker=None) -> None:
+    """Worker preload (``LocalCluster`` workers get it): Ctrl-C is the client's business.
+    Worker processes of a LocalCluster share the terminal's process group; the client
+    cancels what has not started and lets running tasks finish their atomic writes."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@contextlib.contextmanager
+def connect(spec: str, *, timeout=None) -> Iterator[object]:
+    """A ``distributed.Client`` for ``spec`` (see :func:`parse_scheduler`); ``local[:N]``
+    starts a LocalCluster of N single-threaded worker processes (default: the CPUs) for
+    the block. ``timeout`` defaults to Dask's ``distributed.comm.timeouts.connect``."""
+    distributed = require_distributed()
+    kind, arg = parse_scheduler(spec)
+    if kind == "local":
+        n = arg or batch.default_jobs()
+        cluster = distributed.LocalCluster(
+            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+            silence_logs=logging.ERROR, preload=[__name__])
+        try:
+            client = distributed.Client(cluster, set_as_default=False)
+            try:
+                yield client
+            finally:
+                client.close()
+        finally:
+            cluster.close()
+        return
+    try:
+        kw = {} if timeout is None else {"timeout": timeout}
+        client = distributed.Client(arg, set_as_default=False, **kw)
+    except (OSError, TimeoutError, ValueError) as exc:
+        cause = " ".join(str(exc).split()) or type(exc).__name__
+        raise SchedulerError(f"cannot reach the Dask scheduler at {arg} ({cause}); is "
+                             f"`dask scheduler` running there?") from None
+    try:
+        yield client
+    finally:
+        client.close()
+
+
+# --------------------------------------------------------------------------- worker side
+_LOCK = threading.Lock()  # one file at a time per worker process (USD stages, temp tags)
+
+
+def _worker_address() -> str:
+    try:
+        from distributed import get_worker
+        return get_worker().address
+    except (ImportError, ValueError):
+        return "(not a Dask worker)"
+
+
+def _was_rerun() -> bool:
+    """True when a worker died while running this task before (the scheduler's count).
+    The probe is a nested function, so it travels by value: the scheduler does not need
+    rotclean installed."""
+    def suspicious(key, dask_scheduler=None):
+        ts = dask_scheduler.tasks.get(key)
+        return 0 if ts is None else ts.suspicious
+    try:
+        from distributed import get_client, get_worker
+        key = get_worker().get_current_task()
+        return get_client().run_on_scheduler(suspicious, key) > 0
+    except Exception:  # no scheduler to ask: treat as a first run (refuse existing outputs)
+        return False
+
+
+def _unreadable(src: str) -> str | None:
+    try:
+        os.stat(src)
+    except OSError as exc:
+        return exc.strerror or type(exc).__name__
+    if not os.access(src, os.R_OK):
+        return "permission denied"
+    return None
+
+
+def _cannot_read(src: str, cause: str, where: str) -> FileReport:
+    return FileReport(input=src, status="error",
+                      error=f"{src}: cannot read the input on worker {where}: {cause} "
+                            f"(workers must see the client's files at the same paths)")
+
+
+def run_task(kind: str, tag: str, items: list, common: tuple) -> list[FileReport]:
+    """One task: the files ``items`` through the local pool's per-file function, in order.
+    ``kind`` "clean": items ``(Job, fresh, seen)``, common ``(options, in_place, override,
+    overwrite, dry_run)``; "inspect": items ``(src, seen)``. ``seen``: the client could
+    stat the input; ``fresh``: the output did not exist when the batch started."""
+    where = _worker_address()
+    rerun = None
+    out = []
+    with _LOCK, atomic.temp_tag(tag):
+        for it in items:
+            if kind == "clean":
+                job, fresh, seen = it
+                src = str(job.src)
+            else:
+                src, seen = it
+            cause = _unreadable(src) if seen else None
+            if cause is not None:
+                out.append(_cannot_read(src, cause, where))
+            elif kind == "clean":
+                opts, in_place, override, overwrite, dry_run = common
+                if fresh and not overwrite and not dry_run:
+                    if rerun is None:
+                        rerun = _was_rerun()
+                    overwrite = rerun
+                out.append(batch._clean_one(job, opts, in_place, override, overwrite,
+                                            dry_run))
+            else:
+                out.append(batch._inspect_one(Path(src)))
+    return out
+
+
+# --------------------------------------------------------------------------- client side
+def _abs(p) -> Path | None:
+    return None if p is None else Path(os.path.abspath(p))
+
+
+def _size(p: Path) -> int | None:
+    try:
+        return os.stat(p).st_size
+    except OSError:
+        return None
+
+
+class _Existing:
+    """Which destinations exist at the start: one listing per folder, not a stat per file."""
+
+    def __init__(self):
+        self.names: dict[str, set[str]] = {}
+
+    def __contains__(self, p: Path) -> bool:
+        d = str(p.parent)
+        if d not in self.names:
+            try:
+                self.names[d] = set(os.listdir(d))
+            except OSError:
+                self.names[d] = set()
+        return p.name in self.names[d]
+
+
+def chunk(sizes: Sequence[int | None], threads: int,
+          files_per_task: int | None = None) -> list[list[int]]:
+    """Group file indices (input order) into tasks: at most ``files_per_task`` files
+    (automatic: ``ceil(n / (8 * threads))`` capped at :data:`MAX_FILES_PER_TASK`) and
+    :data:`BYTES_PER_TASK` bytes; a bigger file is a task of its own."""
+    n = len(sizes)
+    if files_per_task is None:
+        files_per_task = max(1, min(MAX_FILES_PER_TASK, math.ceil(n / (8 * max(1, threads)))))
+    elif files_per_task < 1:
+        raise OptionError(f"Expected `files_per_task` to be at least 1, got {files_per_task}")
+    tasks, cur, nbytes = [], [], 0
+    for i, s in enumerate(sizes):
+        s = s or 0
+        if cur and (len(cur) >= files_per_task or nbytes + s > BYTES_PER_TASK):
+            tasks.append(cur)
+            cur, nbytes = [], 0
+        cur.append(i)
+        nbytes += s
+    if cur:
+        tasks.append(cur)
+    return tasks
+
+
+def _replace_paths(text: str | None, pairs) -> str | None:
+    if text is None:
+        return None
+    for a, b in pairs:
+        if a != b:
+            text = text.replace(a, b)
+    return text
+
+
+def _as_given(rep: FileReport, pairs) -> FileReport:
+    """Report paths as the user gave them (tasks ran on absolute paths)."""
+    rep.input = _replace_paths(rep.input, pairs)
+    rep.output = _replace_paths(rep.output, pairs)
+    rep.error = _replace_paths(rep.error, pairs)
+    return rep
+
+
+def _lost(src: str, msg: str) -> FileReport:
+    return FileReport(input=src, status="error", error=f"{src}: {msg}")
+
+
+def _sweep(folders, tag: str) -> int:
+    """Remove this batch's temporary files and staging folders (a killed worker's
+    leftovers) from ``folders``; returns how many were removed."""
+    marks = (f"rotclean-tmp-{tag}", f"rotclean-usdz-{tag}", f"rotclean-usdz-fix-{tag}")
+    n = 0
+    for d in folders:
+        try:
+            entries = list(os.scandir(d))
+        except OSError:
+            continue
+        for e in entries:
+            if e.name.startswith(".") and any(m in e.name for m in marks):
+                with contextlib.suppress(OSError):
+                    if e.is_dir(follow_symlinks=False):
+                        shutil.rmtree(e.path)
+                    else:
+                        os.unlink(e.path)
+                    n += 1
+    return n
+
+
+def _stop(client, futures) -> None:
+    """Ctrl-C / iterator closed: cancel the tasks not running yet, wait for the running
+    ones (they finish their atomic writes), then cancel whatever is left."""
+    from distributed import wait
+
+    def processing(keys, dask_scheduler=None):
+        tasks = dask_scheduler.tasks
+        return [k for k in keys if k in tasks and tasks[k].state == "processing"]
+
+    pending = [f for f in futures if not f.done()]
+    if not pending:
+        return
+    try:
+        running = set(client.run_on_scheduler(processing, [f.key for f in pending]))
+    except Exception:
+        running = set()
+    client.cancel([f for f in pending if f.key not in running])
+    try:
+        wait([f for f in pending if f.key in running], timeout=STOP_TIMEOUT)
+    except BaseException:  # a second Ctrl-C, a timeout: stop waiting
+        pass
+    client.cancel(pending)
+
+
+def _stream(client, kind: str, items: list, displays: list[str], pairs: list, common,
+            sizes, folders, files_per_task, on_result) -> Iterator[FileReport]:
+    import distributed
+    from distributed.scheduler import KilledWorker
+
+    tag = f"{secrets.token_hex(6)}-"
+    threads = sum(client.nthreads().values()) or 1
+    groups = chunk(sizes, threads, files_per_task)
+    futures: dict[str, object] = {}
+    members: dict[str, list[int]] = {}
+    seq = 0
+
+    def submit(idx_lists):
+        nonlocal seq
+        keys = [f"rotclean-{kind}-{tag}{seq + i}" for i in range(len(idx_lists))]
+        seq += len(idx_lists)
+        futs = client.map(run_task, [kind] * len(keys), [tag] * len(keys),
+                          [[items[i] for i in g] for g in idx_lists], [common] * len(keys),
+                          key=keys, pure=False, retries=RETRIES)
+        for k, f, g in zip(keys, futs, idx_lists):
+            futures[k] = f
+            members[k] = g
+        return futs
+
+    results: dict[int, FileReport] = {}
+    nxt = 0
+    finished = False
+    try:
+        ac = distributed.as_completed(submit(groups), loop=client.loop)
+        for fut in ac:
+            idxs = members.pop(fut.key)
+            futures.pop(fut.key, None)
+            try:
+                reps = fut.result()
+            except KilledWorker as exc:
+                if len(idxs) > 1:  # find the culprit: rerun one file per task
+                    for f in submit([[i] for i in idxs]):
+                        ac.add(f)
+                    continue
+                last = getattr(getattr(exc, "last_worker", None), "address", "?")
+                reps = [_lost(displays[idxs[0]],
+                              f"{exc.allowed_failures + 1} workers died while processing "
+                              f"this file (the last one {last}); it may crash rotclean, "
+                              f"try it alone with -j 1")]
+            except Exception as exc:  # cancelled by someone else, scheduler lost, a bug
+                cause = " ".join(str(exc).split()) or type(exc).__name__
+                reps = [_lost(displays[i], f"task failed on the cluster "
+                                           f"({type(exc).__name__}: {cause})") for i in idxs]
+            fut.release()
+            for i, r in zip(idxs, reps):
+                r = _as_given(r, pairs[i])
+                results[i] = r
+                if on_result:
+                    on_result(r)
+            while nxt in results:
+                yield results.pop(nxt)
+                nxt += 1
+        finished = True
+    finally:
+        if not finished:
+            _stop(client, list(futures.values()))
+        if folders:
+            _sweep(folders, tag)
+
+
+def _check_client(client):
+    require_distributed()
+    from distributed import Client
+    if not isinstance(client, Client):
+        raise OptionError(f"Expected `client` to be a dask.distributed.Client, got "
+                          f"{type(client).__name__}")
+
+
+def iter_clean(client, jobs: list[Job], *, options: CleanOptions = DEFAULTS,
+               in_place: bool = False, override=None, overwrite: bool = False,
+               dry_run: bool = False, files_per_task: int | None = None,
+               on_result: Callable[[FileReport], None] | None = None) -> Iterator[FileReport]:
+    """Clean the planned ``jobs`` (see :func:`pipeline.batch.plan`) on ``client``'s
+    workers; yields one report per job in input order (``on_result`` as each arrives)."""
+    _check_client(client)
+    ov = _abs(override)
+    existing = _Existing()
+    items, displays, pairs, sizes, folders = [], [], [], [], {}
+    for j in jobs:
+        a = Job(_abs(j.src), _abs(j.dst))
+        target = a.dst if a.dst is not None else ov
+        fresh = target is not None and target not in existing
+        size = _size(a.src)
+        items.append((a, fresh, size is not None))
+        displays.append(str(j.src))
+        sizes.append(size)
+        pairs.append([(str(a.src), str(j.src))]
+                     + ([(str(a.dst), str(j.dst))] if j.dst is not None else [])
+                     + ([(str(ov), str(override))] if override is not None else []))
+        if not dry_run:
+            folder = (a.dst or ov or a.src).parent
+            folders[str(folder)] = None
+    common = (options, bool(in_place), ov, bool(overwrite), bool(dry_run))
+    return _stream(client, "clean", items, displays, pairs, common, sizes, list(folders),
+                   files_per_task, on_result)
+
+
+def iter_inspect(client, srcs: Sequence, *, files_per_task: int | None = None,
+                 on_result: Callable[[FileReport], None] | None = None
+                 ) -> Iterator[FileReport]:
+    """Inspect ``srcs`` on ``client``'s workers; one report per file, input order."""
+    _check_client(client)
+    items, displays, pairs, sizes = [], [], [], []
+    for s in srcs:
+        a = _abs(s)
+        size = _size(a)
+        items.append((str(a), size is not None))
+        displays.append(str(s))
+        sizes.append(size)
+        pairs.append([(str(a), str(s))])
+    return _stream(client, "inspect", items, displays, pairs, None, sizes, [],
+                   files_per_task, on_result)
+
+
+def check_destinations(paths, out, in_place, override, dry_run) -> None:
+    """The destination rules of :func:`pipeline.batch.run_clean` (one of -o, --in-place,
+    --override; --override for one file)."""
+    given = (out is not None) + bool(in_place) + (override is not None)
+    if given > 1:
+        raise OptionError("use only one of an output (-o), --in-place and --override")
+    if given == 0 and not dry_run:
+        raise OptionError("give -o OUT, --in-place or --override LAYER")
+    if override is not None and (len(paths) != 1 or Path(paths[0]).is_dir()):
+        raise OptionError("--override takes exactly one input file")
+
+
+def run_clean(paths: Sequence, out=None, *, scheduler: str, in_place: bool = False,
+              override=None, overwrite: bool = False, dry_run: bool = False,
+              glob: str | None = None, options: CleanOptions = DEFAULTS,
+              on_result: Callable[[FileReport], None] | None = None,
+              planned: list[Job] | None = None,
+              files_per_task: int | None = None) -> list[FileReport]:
+    """:func:`pipeline.batch.run_clean` on the Dask scheduler ``scheduler``
+    (``tcp://HOST:PORT`` or ``local[:N]``)."""
+    check_destinations(paths, out, in_place, override, dry_run)
+    jobs = planned if planned is not None else \
+        batch.plan(paths, out, in_place=in_place or override is not None, glob=glob)
+    with connect(scheduler) as client:
+        return list(iter_clean(client, jobs, options=options, in_place=in_place,
+                               override=override, overwrite=overwrite, dry_run=dry_run,
+                               files_per_task=files_per_task, on_result=on_result))
+
+
+def run_inspect(paths: Sequence, *, scheduler: str, glob: str | None = None,
+                on_result: Callable[[FileReport], None] | None = None,
+                files_per_task: int | None = None) -> list[FileReport]:
+    """:func:`pipeline.batch.run_inspect` on the Dask scheduler ``scheduler``."""
+    srcs = [src for src, _, _ in batch.discover(paths, glob=glob)]
+    with connect(scheduler) as client:
+        return list(iter_inspect(client, srcs, files_per_task=files_per_task,
+                                 on_result=on_result))
