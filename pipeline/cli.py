@@ -16,7 +16,7 @@ from dataclasses import fields
 
 import click
 
-from . import batch
+from . import batch, cluster
 from .core.problems import COLUMNS
 from .errors import RotcleanError, OptionError
 from .options import CleanOptions, DEFAULTS, EULER_FILTER_MODES, RESAMPLE_METHODS, STEP_MODES
@@ -59,6 +59,9 @@ def _user_errors(f):
             return f(*args, **kwargs)
         except OptionError as exc:
             raise click.UsageError(cli_words(str(exc)))
+        except cluster.SchedulerError as exc:  # --scheduler unreachable: nothing was done
+            _err(str(exc))
+            sys.exit(2)
         except RotcleanError as exc:
             _err(str(exc))
             sys.exit(1)
@@ -232,6 +235,20 @@ class _Angle(click.ParamType):
 
 
 ANGLE = _Angle()
+scheduler_opt = click.option(
+    "--scheduler", default=None, metavar="ADDRESS",
+    help="Run the files on Dask distributed: tcp://HOST:PORT of a running scheduler, or "
+         "local[:N] for N local worker processes. Workers must see the same paths (shared "
+         "storage). Needs the extra rotclean[dask].")
+
+
+def _check_scheduler(scheduler, jobs) -> None:
+    if scheduler is None:
+        return
+    if jobs is not None:
+        raise click.UsageError("use either -j/--jobs or --scheduler (local:N sets the "
+                               "number of local workers)")
+    cluster.parse_scheduler(scheduler)  # OptionError -> usage error
 
 
 def _clean_option_decls() -> dict:
@@ -336,14 +353,23 @@ def main():
     Euler curves, resample with slerp or C1 spherical Bezier, keep everything else."""
 
 
-def _run_inspect(paths, glob, jobs, as_json, label):
+def _run_inspect(paths, glob, jobs, as_json, label, scheduler=None):
+    _check_scheduler(scheduler, jobs)
     started = time.perf_counter()
     n = len(batch.discover(paths, glob=glob))
     if n == 0:
         _no_files(paths)
     progress = _Progress(n, _progress_wanted(as_json), label)
     try:
-        reps = batch.run_inspect(paths, glob=glob, jobs=jobs, on_result=progress.step)
+        if scheduler is None:
+            reps = batch.run_inspect(paths, glob=glob, jobs=jobs, on_result=progress.step)
+        else:
+            reps = cluster.run_inspect(paths, scheduler=scheduler, glob=glob,
+                                       on_result=progress.step)
+    except KeyboardInterrupt:
+        progress.close()
+        _err("interrupted")
+        sys.exit(130)
     finally:
         progress.close()
     return reps, started
@@ -372,10 +398,11 @@ def _finish(reps, started, as_json: bool, show, *, fixes: bool, report=None) -> 
 @json_opt
 @glob_opt
 @jobs_opt
+@scheduler_opt
 @_user_errors
-def inspect(paths, as_json, glob, jobs):
+def inspect(paths, as_json, glob, jobs, scheduler):
     """Show each rotation channel and the problems found (changes nothing)."""
-    reps, started = _run_inspect(paths, glob, jobs, as_json, "inspecting")
+    reps, started = _run_inspect(paths, glob, jobs, as_json, "inspecting", scheduler)
     _finish(reps, started, as_json, _print_inspect, fixes=False)
 
 
@@ -385,12 +412,13 @@ def inspect(paths, as_json, glob, jobs):
 @click.option("--strict", is_flag=True, help="Also fail (exit 1) on warnings.")
 @glob_opt
 @jobs_opt
+@scheduler_opt
 @report_opt
 @_user_errors
-def check(paths, as_json, strict, glob, jobs, report_html):
+def check(paths, as_json, strict, glob, jobs, scheduler, report_html):
     """Lint for pipeline gates: exit 0 when nothing needs fixing, 1 when something does."""
     _check_report(report_html)
-    reps, started = _run_inspect(paths, glob, jobs, as_json, "checking")
+    reps, started = _run_inspect(paths, glob, jobs, as_json, "checking", scheduler)
     failing = False
     records = []
     for rep in reps:
@@ -432,14 +460,16 @@ def check(paths, as_json, strict, glob, jobs, report_html):
               help="Report what would change and what would fail; write nothing.")
 @glob_opt
 @jobs_opt
+@scheduler_opt
 @json_opt
 @report_opt
 @_user_errors
-def clean(paths, out, in_place, override, overwrite, dry_run, glob, jobs, as_json, report_html,
-          **params):
+def clean(paths, out, in_place, override, overwrite, dry_run, glob, jobs, scheduler, as_json,
+          report_html, **params):
     """Fix flips and wraps, optionally resample, and write cleaned files."""
     options = _options_from_params(params)
     _check_report(report_html)
+    _check_scheduler(scheduler, jobs)
     given = (out is not None) + in_place + (override is not None)
     if given > 1:
         raise click.UsageError("use only one of -o/--output, --in-place and --override")
@@ -456,9 +486,15 @@ def clean(paths, out, in_place, override, overwrite, dry_run, glob, jobs, as_jso
         presamples = samples_for_files([str(j.src) for j in planned], options, jobs=jobs)
     progress = _Progress(len(planned), _progress_wanted(as_json), "cleaning")
     try:
-        reps = batch.run_clean(paths, out, in_place=in_place, override=override,
-                               overwrite=overwrite, dry_run=dry_run, glob=glob, jobs=jobs,
-                               options=options, on_result=progress.step, planned=planned)
+        if scheduler is None:
+            reps = batch.run_clean(paths, out, in_place=in_place, override=override,
+                                   overwrite=overwrite, dry_run=dry_run, glob=glob, jobs=jobs,
+                                   options=options, on_result=progress.step, planned=planned)
+        else:
+            reps = cluster.run_clean(paths, out, scheduler=scheduler, in_place=in_place,
+                                     override=override, overwrite=overwrite, dry_run=dry_run,
+                                     options=options, on_result=progress.step,
+                                     planned=planned)
     except KeyboardInterrupt:
         progress.close()
         _err("interrupted")

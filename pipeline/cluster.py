@@ -117,7 +117,7 @@ def connect(spec: str, *, timeout=None) -> Iterator[object]:
     distributed = require_distributed()
     kind, arg = parse_scheduler(spec)
     if kind == "local":
-        n = arg or batch.default_jobs()
+        n = arg or batch.cpus()
         cluster = distributed.LocalCluster(
             n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
             silence_logs=logging.ERROR, preload=[__name__])
@@ -458,11 +458,11 @@ def check_destinations(paths, out, in_place, override, dry_run) -> None:
     --override; --override for one file)."""
     given = (out is not None) + bool(in_place) + (override is not None)
     if given > 1:
-        raise OptionError("use only one of an output (-o), --in-place and --override")
+        raise OptionError("use only one of `out`, in_place=True and override=LAYER")
     if given == 0 and not dry_run:
-        raise OptionError("give -o OUT, --in-place or --override LAYER")
+        raise OptionError("give `out`, in_place=True or override=LAYER")
     if override is not None and (len(paths) != 1 or Path(paths[0]).is_dir()):
-        raise OptionError("--override takes exactly one input file")
+        raise OptionError("override=LAYER takes exactly one input file")
 
 
 def run_clean(paths: Sequence, out=None, *, scheduler: str, in_place: bool = False,

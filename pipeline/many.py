@@ -62,7 +62,7 @@ def clean_many(paths: Sequence, out=None, client=None, *, in_place: bool = False
 
     ``client``: a ``dask.distributed.Client``; files run on its workers (they must see the
     same paths: shared storage), see :mod:`pipeline.cluster`. Without it, a local process
-    pool of ``jobs`` processes (default: the CPUs). Destinations as
+    pool of ``jobs`` processes (default: the ``-j`` rule, :func:`pipeline.batch.default_jobs`). Destinations as
     :func:`pipeline.batch.run_clean` (``out``, ``in_place`` or ``override``); clean options
     (``resample="bezier"``, ``fps=24``, ...) as keywords or ``options=CleanOptions(...)``.
 
@@ -78,7 +78,7 @@ def clean_many(paths: Sequence, out=None, client=None, *, in_place: bool = False
         return iter_clean(client, planned, options=opts, in_place=in_place, override=override,
                           overwrite=overwrite, dry_run=dry_run, files_per_task=files_per_task,
                           on_result=on_result)
-    n = batch.default_jobs() if jobs is None else int(jobs)
+    n = batch.default_jobs([j.src for j in planned]) if jobs is None else int(jobs)
     if n < 1:
         raise OptionError(f"Expected `jobs` to be at least 1, got {jobs}")
     items = [(j, opts, in_place, override, overwrite, dry_run) for j in planned]
