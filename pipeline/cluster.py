@@ -43,6 +43,7 @@ import secrets
 import shutil
 import signal
 import threading
+import warnings
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
@@ -117,10 +118,14 @@ def connect(spec: str, *, timeout=None) -> Iterator[object]:
     distributed = require_distributed()
     kind, arg = parse_scheduler(spec)
     if kind == "local":
+        import dask
         n = arg or batch.cpus()
-        cluster = distributed.LocalCluster(
-            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-            silence_logs=logging.ERROR, preload=[__name__])
+        preload = [*(dask.config.get("distributed.worker.preload", None) or []), __name__]
+        with warnings.catch_warnings():  # its HTTP server moving off a busy port 8787
+            warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
+            cluster = distributed.LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                silence_logs=logging.ERROR, preload=preload)
         try:
             client = distributed.Client(cluster, set_as_default=False)
             try:
@@ -313,7 +318,7 @@ def _sweep(folders, tag: str) -> int:
 def _stop(client, futures) -> None:
     """Ctrl-C / iterator closed: cancel the tasks not running yet, wait for the running
     ones (they finish their atomic writes), then cancel whatever is left."""
-    from distributed import wait
+    import time
 
     def processing(keys, dask_scheduler=None):
         tasks = dask_scheduler.tasks
@@ -327,9 +332,13 @@ def _stop(client, futures) -> None:
     except Exception:
         running = set()
     client.cancel([f for f in pending if f.key not in running])
+    end = time.monotonic() + STOP_TIMEOUT
     try:
-        wait([f for f in pending if f.key in running], timeout=STOP_TIMEOUT)
-    except BaseException:  # a second Ctrl-C, a timeout: stop waiting
+        for f in pending:
+            if f.key in running:
+                with contextlib.suppress(Exception):
+                    f.result(timeout=max(0.0, end - time.monotonic()))
+    except BaseException:  # a second Ctrl-C: stop waiting
         pass
     client.cancel(pending)
 
