@@ -30,7 +30,9 @@ very functions the local pool runs (:func:`pipeline.batch._clean_one`,
 Limits: ``--in-place`` on a rerun after a worker death cleans the file the dead attempt had
 already replaced (same output, but the report then counts no fixes); temporary files of a
 dead worker are looked for in the output folders (``-o``, ``--override``) or the input
-files' folders (``--in-place``), not in other folders an in-place USD edit may touch.
+files' folders (``--in-place``), not in other folders an in-place USD edit may touch; a
+worker killed between renaming a .gltf's .bin and the .gltf itself (the renames are
+back to back) leaves the .bin, and the rerun reports "output exists" for that file.
 """
 from __future__ import annotations
 
@@ -211,7 +213,10 @@ def run_task(kind: str, tag: str, items: list, common: tuple) -> list[FileReport
                 out.append(_cannot_read(src, cause, where))
             elif kind == "clean":
                 opts, in_place, override, overwrite, dry_run = common
-                if fresh and not overwrite and not dry_run:
+                target = job.dst if job.dst is not None else override
+                if fresh and not overwrite and not dry_run and os.path.lexists(target):
+                    # absent when the batch started, there now: written by an attempt of
+                    # this task on a worker that died since? (asked only in that case)
                     if rerun is None:
                         rerun = _was_rerun()
                     overwrite = rerun
