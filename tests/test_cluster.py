@@ -26,11 +26,10 @@ from pipeline import batch, cluster
 from pipeline.errors import MissingDependencyError, OptionError
 from pipeline.io.atomic import TMP_MARKER
 
-from conftest import ROOT, SAMPLES
-from cli_helpers import run, json_lines, flipped_glb, bad_file, tree_digests, without_timing
+from helpers import ROOT, SHARED_ASSETS
+from helpers.cli import run, json_lines, flipped_glb, bad_file, tree_digests, without_timing
 
-sys.path.insert(0, str(SAMPLES))
-import synth_gltf  # noqa: E402
+import synth_gltf  # noqa: E402  (samples/, put on sys.path by helpers)
 import synth_usd  # noqa: E402
 
 from distributed import Client  # noqa: E402  (the dask extra is a test dependency)
@@ -207,7 +206,7 @@ def test_worker_killed_mid_file_is_rerun(dask_procs, generated, tmp_path):
     k = tmp_path / "k"
     direct = [flipped_glb(k / n, seed=60 + i)
               for i, n in enumerate(["a.glb", "b.glb", "c_HOLD.glb", "d.glb"])]
-    ins = [*direct, ROOT.parent / "shared" / "assets", generated]
+    ins = [*direct, SHARED_ASSETS, generated]
     o1, o2 = tmp_path / "o1", tmp_path / "o2"
     ref = list(pipeline.clean_many(ins, o1, jobs=1))
     got, failed = {}, []
