@@ -71,6 +71,19 @@ RETRIES = 2
 STOP_TIMEOUT = 120.0
 
 
+#: Dask settings for the workers of ``local[:N]`` (and recommended for ``dask worker``): the
+#: worker's periodic callbacks wake its event loop, which takes the GIL from the running
+#: file; at the defaults (profiler every 10 ms, loop health check every 20 ms, memory every
+#: 100 ms, host metrics every 500 ms) that costs a quarter of a worker's CPU time on a
+#: loaded 2-core machine (bench/cluster.py).
+QUIET_WORKERS = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "500ms",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+}
+
+
 class SchedulerError(RotcleanIOError):
     """The Dask scheduler cannot be reached (the CLI exits 2; nothing was written)."""
 
@@ -123,7 +136,8 @@ def connect(spec: str, *, timeout=None) -> Iterator[object]:
         import dask
         n = arg or batch.cpus()
         preload = [*(dask.config.get("distributed.worker.preload", None) or []), __name__]
-        with warnings.catch_warnings():  # its HTTP server moving off a busy port 8787
+        with warnings.catch_warnings(), dask.config.set(QUIET_WORKERS):
+            # (the warning: its HTTP server moving off a busy port 8787)
             warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
             cluster = distributed.LocalCluster(
                 n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
