@@ -151,6 +151,33 @@ if __name__ == "__main__":
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
+def run_api_warm(src: Path, out: Path) -> dict:
+    """The whole batch on a local:2 cluster that is already up and has run a few files
+    (start-up and first imports excluded): the per-file cost of the cluster path alone."""
+    code = f"""
+import sys, time, json, shutil
+sys.path.insert(0, {str(ROOT)!r})
+from pipeline import batch, cluster
+def main():
+    files = [s for s, _, _ in batch.discover([{str(src)!r}])]
+    with cluster.connect("local:2") as client:
+        list(cluster.iter_clean(client, batch.plan(files[:40], {str(out)!r} + "-warmup")))
+        jobs = batch.plan(files, {str(out)!r})
+        t0 = time.perf_counter()
+        n = sum(1 for _ in cluster.iter_clean(client, jobs))
+        print(json.dumps([time.perf_counter() - t0, n]))
+if __name__ == "__main__":
+    main()
+"""
+    shutil.rmtree(out, ignore_errors=True)
+    shutil.rmtree(str(out) + "-warmup", ignore_errors=True)
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    if p.returncode != 0:
+        raise SystemExit(p.stderr)
+    wall, n = json.loads(p.stdout.strip().splitlines()[-1])
+    return {"wall": wall, "n": n}
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -216,6 +243,8 @@ def main(argv=None) -> int:
     ap.add_argument("--per-file", type=int, default=2000,
                     help="files for the one-task-per-file comparison (0: skip)")
     ap.add_argument("--noop", type=int, default=20_000, help="no-op tasks (0: skip)")
+    ap.add_argument("--no-warm", action="store_true",
+                    help="skip the batch on an already started cluster")
     a = ap.parse_args(argv)
     src = make(a.small)
     n_files = a.small + 3
@@ -250,6 +279,12 @@ def main(argv=None) -> int:
           f" (-j 2 parent {max(r['main_rss'] for r in runs['-j 2']) / 1e6:.0f} MB), largest "
           f"worker {max(r['worker_rss'] for r in runs['local:2']) / 1e6:.0f} MB (-j 2 worker "
           f"{max(r['worker_rss'] for r in runs['-j 2']) / 1e6:.0f} MB)")
+    if not a.no_warm:
+        w = run_api_warm(src, DATA / "out-warm")
+        print(f"on a local:2 cluster already up (start-up and first imports excluded): "
+              f"{w['wall']:.2f} s for {w['n']} files ({w['n'] / w['wall']:.0f} files/s), "
+              f"{(w['wall'] - local) / local * 100:+.1f}% of the -j 2 median wall (which "
+              f"includes the pool's start-up)")
     if a.per_file:
         pf = run_api_per_file(src, DATA / "out-api", a.per_file)
         one, auto = pf["1"][0], pf["None"][0]
