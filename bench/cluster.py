@@ -79,18 +79,36 @@ def _group(pgid: int) -> list[int]:
     return out
 
 
+def _ticks(pid: int) -> int:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(") ", 1)[1].split()
+        return int(fields[11]) + int(fields[12])
+    except (OSError, IndexError, ValueError):
+        return 0
+
+
 class Sampler(threading.Thread):
-    """Peak RSS of the main process and of the largest other process of a group."""
+    """Peak RSS of the main process and of the largest other process of a group, and the
+    CPU seconds of all of them (the last value seen per process, sampled every 20 ms): on
+    a machine shared with other sessions, CPU seconds compare the two paths' cost better
+    than wall time, which follows the share of the cores the run gets."""
 
     def __init__(self, pgid: int):
         super().__init__(daemon=True)
         self.pgid, self.main, self.worker = pgid, 0, 0
+        self.ticks: dict[int, int] = {}
         self.stop = threading.Event()
+
+    @property
+    def cpu(self) -> float:
+        return sum(self.ticks.values()) / TICK
 
     def run(self):
         while not self.stop.is_set():
             for pid in _group(self.pgid):
                 r = _rss(pid)
+                self.ticks[pid] = max(self.ticks.get(pid, 0), _ticks(pid))
                 if pid == self.pgid:
                     self.main = max(self.main, r)
                 else:
@@ -112,6 +130,7 @@ def run_cli(src: Path, out: Path, how: list[str]) -> dict:
     s.join()
     reps = [json.loads(x) for x in stdout.splitlines() if x.strip()]
     return {"exit": p.returncode, "wall": wall, "main_rss": s.main, "worker_rss": s.worker,
+            "cpu": s.cpu,
             "reports": reps, "summary": stderr.strip().splitlines()[-1:]}
 
 
@@ -259,7 +278,7 @@ def main(argv=None) -> int:
             runs[name].append(res)
             print(f"  run {r + 1} {name:8s} {res['wall']:7.2f} s  {n_files / res['wall']:7.0f} "
                   f"files/s  client {res['main_rss'] / 1e6:5.0f} MB  largest worker "
-                  f"{res['worker_rss'] / 1e6:5.0f} MB  exit {res['exit']}  "
+                  f"{res['worker_rss'] / 1e6:5.0f} MB  CPU {res['cpu']:6.1f} s  exit {res['exit']}  "
                   f"{' '.join(res['summary'])}")
             if len(res["reports"]) != n_files or res["exit"] != 0:
                 print(f"  FAIL: {len(res['reports'])} reports, exit {res['exit']}")
@@ -275,6 +294,10 @@ def main(argv=None) -> int:
     print(f"cluster overhead: {over:+.2f} s = {over / n_files * 1e3:+.3f} ms per file = "
           f"{over / local * 100:+.1f}% of the -j 2 wall (goal <= 10%: "
           f"{'PASS' if over <= 0.10 * local else 'FAIL'})")
+    lc = statistics.median(r["cpu"] for r in runs["-j 2"])
+    cc = statistics.median(r["cpu"] for r in runs["local:2"])
+    print(f"median CPU seconds (all processes of the run): -j 2 {lc:.1f} s, local:2 {cc:.1f} s "
+          f"({(cc - lc) / lc * 100:+.1f}%, {(cc - lc) / n_files * 1e3:+.2f} ms per file)")
     print(f"peak RSS: client+scheduler {max(r['main_rss'] for r in runs['local:2']) / 1e6:.0f} MB"
           f" (-j 2 parent {max(r['main_rss'] for r in runs['-j 2']) / 1e6:.0f} MB), largest "
           f"worker {max(r['worker_rss'] for r in runs['local:2']) / 1e6:.0f} MB (-j 2 worker "
