@@ -207,11 +207,14 @@ def _cannot_read(src: str, cause: str, where: str) -> FileReport:
                             f"(workers must see the client's files at the same paths)")
 
 
-def run_task(kind: str, tag: str, items: list, common: tuple) -> list[FileReport]:
+def run_task(kind: str, tag: str, items: list, common: tuple,
+             siblings: dict | None = None) -> list[FileReport]:
     """One task: the files ``items`` through the local pool's per-file function, in order.
     ``kind`` "clean": items ``(Job, fresh, seen)``, common ``(options, in_place, override,
     overwrite, dry_run)``; "inspect": items ``(src, seen)``. ``seen``: the client could
-    stat the input; ``fresh``: the output did not exist when the batch started."""
+    stat the input; ``fresh``: the output did not exist when the batch started;
+    ``siblings``: the batch's input -> output map (outputs refer to each other where their
+    inputs did), as :func:`pipeline.batch.run_clean` passes it."""
     where = _worker_address()
     rerun = None
     out = []
@@ -235,7 +238,7 @@ def run_task(kind: str, tag: str, items: list, common: tuple) -> list[FileReport
                         rerun = _was_rerun()
                     overwrite = rerun
                 out.append(batch._clean_one(job, opts, in_place, override, overwrite,
-                                            dry_run))
+                                            dry_run, siblings))
             else:
                 out.append(batch._inspect_one(Path(src)))
     return out
@@ -363,7 +366,8 @@ def _stop(client, futures) -> None:
 
 
 def _stream(client, kind: str, items: list, displays: list[str], pairs: list, common,
-            sizes, folders, files_per_task, on_result) -> Iterator[FileReport]:
+            sizes, folders, files_per_task, on_result,
+            siblings: dict | None = None) -> Iterator[FileReport]:
     import distributed
     from distributed.scheduler import KilledWorker
 
@@ -373,6 +377,9 @@ def _stream(client, kind: str, items: list, displays: list[str], pairs: list, co
     futures: dict[str, object] = {}
     members: dict[str, list[int]] = {}
     seq = 0
+    # sent to each worker once (not with every task): it names every output of the batch
+    shared = None if siblings is None else client.scatter([siblings], broadcast=True,
+                                                          hash=False)[0]
 
     def submit(idx_lists):
         nonlocal seq
@@ -380,7 +387,7 @@ def _stream(client, kind: str, items: list, displays: list[str], pairs: list, co
         seq += len(idx_lists)
         futs = client.map(run_task, [kind] * len(keys), [tag] * len(keys),
                           [[items[i] for i in g] for g in idx_lists], [common] * len(keys),
-                          key=keys, pure=False, retries=RETRIES)
+                          [shared] * len(keys), key=keys, pure=False, retries=RETRIES)
         for k, f, g in zip(keys, futs, idx_lists):
             futures[k] = f
             members[k] = g
@@ -460,8 +467,10 @@ def iter_clean(client, jobs: list[Job], *, options: CleanOptions = DEFAULTS,
             folder = (a.dst or ov or a.src).parent
             folders[str(folder)] = None
     common = (options, bool(in_place), ov, bool(overwrite), bool(dry_run))
+    siblings = {str(it[0].src): str(it[0].dst) for it in items if it[0].dst is not None} \
+        if len(items) > 1 else None   # as batch.run_clean: absolute input -> output
     return _stream(client, "clean", items, displays, pairs, common, sizes, list(folders),
-                   files_per_task, on_result)
+                   files_per_task, on_result, siblings)
 
 
 def iter_inspect(client, srcs: Sequence, *, files_per_task: int | None = None,

@@ -10,6 +10,7 @@ Dask cluster.
 """
 from __future__ import annotations
 
+import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Callable, Iterator, Sequence
 
@@ -81,5 +82,7 @@ def clean_many(paths: Sequence, out=None, client=None, *, in_place: bool = False
     n = batch.default_jobs([j.src for j in planned]) if jobs is None else int(jobs)
     if n < 1:
         raise OptionError(f"Expected `jobs` to be at least 1, got {jobs}")
-    items = [(j, opts, in_place, override, overwrite, dry_run) for j in planned]
+    siblings = {os.path.abspath(j.src): os.path.abspath(j.dst) for j in planned
+                if j.dst is not None} if len(planned) > 1 else None   # as batch.run_clean
+    items = [(j, opts, in_place, override, overwrite, dry_run, siblings) for j in planned]
     return _iter_pool(batch._clean_one, items, n, on_result)

@@ -130,13 +130,13 @@ def generated(tmp_path_factory) -> Path:
     return root
 
 
-_USD_REF = re.compile(r"(introduced by @[^@]*@)<[^>]*>")
+_USD_REF = re.compile(r"(\.usd[acz]?@?)</[^>]*>")
 
 
 def normalized(text: str, out: Path) -> list[dict]:
-    """JSON report lines without timings, the output folder as OUT. USD's "cannot
-    compose" message names one of several failing references, not always the same one
-    even between two -j 1 runs: that prim path is blanked."""
+    """JSON report lines without timings, the output folder as OUT. USD's messages about
+    unresolvable arcs name one of several failing references, not always the same one
+    even between two -j 1 runs: the prim path after a layer name is blanked."""
     text = _USD_REF.sub(r"\1<...>", text.replace(str(out), "OUT"))
     return [without_timing(d) for d in json_lines(text)]
 
@@ -172,7 +172,7 @@ def test_clean_on_cluster_equals_jobs_1(dask_procs, generated, tmp_path, monkeyp
     assert len(summary) == 1 and f"{len(rep1)} files" in summary[0]
     errors = lambda r: sorted(_USD_REF.sub("", ln) for ln in r.stderr.splitlines()
                               if ln.startswith("rotclean: error:"))
-    assert errors(r1) == errors(r2) and len(errors(r1)) >= 3
+    assert errors(r1) == errors(r2) and len(errors(r1)) >= 2
 
 
 def test_inspect_and_check_on_cluster_equal_jobs_1(dask_procs, generated, monkeypatch):
