@@ -26,7 +26,7 @@ from .io.atomic import TMP_MARKER
 from .options import CleanOptions, DEFAULTS
 from .report import FileReport
 
-__all__ = ["Job", "discover", "plan", "run_clean", "run_inspect", "default_jobs"]
+__all__ = ["Job", "discover", "plan", "run_clean", "run_inspect", "default_jobs", "pool_map"]
 
 
 @dataclass(frozen=True)
@@ -254,7 +254,7 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _pool_map(fn, items: list[tuple], jobs: int | None,
+def pool_map(fn, items: list[tuple], jobs: int | None,
               on_result: Callable | None) -> list[FileReport]:
     """``[fn(*it) for it in items]``, in a process pool when ``jobs > 1`` and there is more
     than one item; results in input order, ``on_result`` called as each one finishes."""
@@ -310,11 +310,11 @@ def run_clean(paths: Sequence, out=None, *, in_place: bool = False, override=Non
     siblings = {os.path.abspath(j.src): os.path.abspath(j.dst) for j in jobs_
                 if j.dst is not None} if len(jobs_) > 1 else None
     items = [(j, options, in_place, override, overwrite, dry_run, siblings) for j in jobs_]
-    return _pool_map(_clean_one, items, jobs, on_result)
+    return pool_map(_clean_one, items, jobs, on_result)
 
 
 def run_inspect(paths: Sequence, *, glob: str | None = None, jobs: int | None = 1,
                 on_result: Callable[[FileReport], None] | None = None) -> list[FileReport]:
     """Inspect every file under ``paths``; one report per file, in input order."""
     items = [(src,) for src, _, _ in discover(paths, glob=glob)]
-    return _pool_map(_inspect_one, items, jobs, on_result)
+    return pool_map(_inspect_one, items, jobs, on_result)

@@ -50,7 +50,7 @@ MAX_EULER_ANGLE = 1e9
 __all__ = ["inspect_channel", "clean_channel", "fix_channel", "unit_tolerance", "FALLBACK_FPS"]
 
 
-def _ro(a):
+def read_only(a):
     """Mark a freshly computed array read-only so the channel shares it instead of copying."""
     if isinstance(a, np.ndarray) and a.dtype == np.float64:
         a.setflags(write=False)
@@ -98,7 +98,7 @@ def inspect_channel(ch: RotationChannel, euler_filter="auto") -> ChannelReport:
         time_range=_time_range(ch), problems=list(problems))
 
 
-def _raise_on_errors(report: ChannelReport) -> None:
+def raise_on_errors(report: ChannelReport) -> None:
     for p in report.problems:
         if p.severity == ERROR:
             where = ""
@@ -185,7 +185,7 @@ def _grid(ch: RotationChannel, opts: CleanOptions, default_fps: float | None) ->
     return grid
 
 
-def _resample(ch: RotationChannel, q: np.ndarray, in_t, out_t, opts: CleanOptions,
+def resample_track(ch: RotationChannel, q: np.ndarray, in_t, out_t, opts: CleanOptions,
               default_fps: float | None, *, grid=None, times=None):
     """Sample the (cleaned) quaternion curve on the uniform grid. Returns (times, quats, interp).
 
@@ -260,7 +260,7 @@ def _samples_of_curve(ch: RotationChannel, options: CleanOptions, default_fps):
     report.keys_out = int(grid.size)
     report.samples_changed = report.keys_out
     meta = {**ch.meta, "spline_to_samples": True}
-    return ch.replace(times=_ro(grid), values=_ro(values), interpolation=LINEAR,
+    return ch.replace(times=read_only(grid), values=read_only(values), interpolation=LINEAR,
                       meta=meta), report
 
 
@@ -325,14 +325,14 @@ def fix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
         from .clean_matrix import clean_matrix_channel
         return clean_matrix_channel(ch, options, default_fps=default_fps)
     report = inspect_channel(ch, options.euler_filter)
-    _raise_on_errors(report)
+    raise_on_errors(report)
     if ch.num_keys == 0:
         return ch, report
 
     if ch.is_quat:
         q, in_t, out_t, changed = _clean_quat(ch, options, report)
         if options.resample and ch.num_keys > 1:
-            times, values, interp = _resample(ch, q, in_t, out_t, options, default_fps)
+            times, values, interp = resample_track(ch, q, in_t, out_t, options, default_fps)
             if options.fix_flips:  # a grid step can span > 180 deg (fast spin, low fps)
                 values = core.fix_sign_flips(values)
             _report_resample(
@@ -343,13 +343,13 @@ def fix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
             report.resampled = options.resample
             report.keys_out = int(times.shape[0])
             report.samples_changed = report.keys_out
-            new = ch.replace(times=_ro(times), values=_ro(values), interpolation=interp,
+            new = ch.replace(times=read_only(times), values=read_only(values), interpolation=interp,
                              in_tangents=None, out_tangents=None)
             return new, report
         report.samples_changed = int(changed.sum())
         if not changed.any():
             return ch, report
-        return ch.replace(values=_ro(q), in_tangents=in_t, out_tangents=out_t), report
+        return ch.replace(values=read_only(q), in_tangents=in_t, out_tangents=out_t), report
 
     # Euler
     a = ch.values
@@ -382,12 +382,12 @@ def fix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
         report.keys_out = int(times.shape[0])
         report.samples_changed = report.keys_out
         _check_half_range(ch, times, e, report)
-        return ch.replace(times=_ro(times), values=_ro(e), interpolation=interp), report
+        return ch.replace(times=read_only(times), values=read_only(e), interpolation=interp), report
     report.samples_changed = int(row_changed.sum())
     if not row_changed.any():
         return ch, report
     _check_half_range(ch, ch.times, a, report)
-    return ch.replace(values=_ro(a)), report
+    return ch.replace(values=read_only(a)), report
 
 
 def _resample_euler(ch: RotationChannel, a: np.ndarray, options: CleanOptions,
@@ -412,7 +412,7 @@ def _resample_euler(ch: RotationChannel, a: np.ndarray, options: CleanOptions,
     if steps.any() and (ch.interpolation != STEP or options.step != "hold"):
         kt, ka = core.densify_euler(ch.times, a, grid, steps=steps)
     q = core.fix_sign_flips(core.quat_from_euler(ka, ch.order))
-    times, values, interp = _resample(ch, q, None, None, options, default_fps, grid=grid,
+    times, values, interp = resample_track(ch, q, None, None, options, default_fps, grid=grid,
                                       times=kt)
     # each resampled triple is the equivalent closest to the (continuous) played curve
     ref = playback.sample_angles(ch.times, a, times, STEP if interp == STEP else LINEAR)

@@ -55,16 +55,16 @@ def inspect_matrix_channel(ch: RotationChannel) -> ChannelReport:
 def clean_matrix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
                          default_fps: float | None = None):
     """``(channel, report)``; ``channel is ch`` when nothing changed."""
-    from .clean import _raise_on_errors, _resample, _ro
+    from .clean import raise_on_errors, read_only, resample_track
     report = inspect_matrix_channel(ch)
-    _raise_on_errors(report)
+    raise_on_errors(report)
     if ch.num_keys < 2:
         return ch, report
     if options.resample:
         m = cm.as_matrices(ch.values)
         _, r, _ = cm.polar_decompose(m)
         q = cm.quat_from_rotation(r)
-        grid, _, interp = _resample(ch, q, None, None, options, default_fps)
+        grid, _, interp = resample_track(ch, q, None, None, options, default_fps)
         if interp == STEP:
             i = np.clip(np.searchsorted(ch.times, grid, side="right") - 1, 0, ch.num_keys - 1)
             values = m[i]
@@ -73,7 +73,7 @@ def clean_matrix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, 
         report.resampled = options.resample
         report.keys_out = int(grid.size)
         report.samples_changed = report.keys_out
-        return ch.replace(times=_ro(grid), values=_ro(values.reshape(-1, 16)),
+        return ch.replace(times=read_only(grid), values=read_only(values.reshape(-1, 16)),
                           interpolation=interp), report
     shrink = next((p for p in report.problems if p.code == MATRIX_SHRINK), None)
     if (shrink is None or not options.fix_matrices or ch.interpolation == STEP
@@ -83,4 +83,4 @@ def clean_matrix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, 
     report.keys_out = int(times.size)
     report.samples_changed = inserted
     report.matrix_shrink_fixed = shrink.count
-    return ch.replace(times=_ro(times), values=_ro(values.reshape(-1, 16))), report
+    return ch.replace(times=read_only(times), values=read_only(values.reshape(-1, 16))), report

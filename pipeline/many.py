@@ -24,7 +24,7 @@ __all__ = ["clean_many"]
 
 def _iter_pool(fn, items: list[tuple], jobs: int,
                on_result: Callable | None) -> Iterator[FileReport]:
-    """``fn(*it)`` for each item on a local process pool (as :func:`batch._pool_map`),
+    """``fn(*it)`` for each item on a local process pool (as :func:`batch.pool_map`),
     yielded in input order as soon as each next report is there."""
     if jobs == 1 or len(items) <= 1:
         for it in items:

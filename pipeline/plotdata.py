@@ -199,11 +199,11 @@ def samples_for_files(paths: Sequence[str], options=None, *, jobs: int | None = 
     """``{input: {target: samples}}`` for the channels with problems of each file, read
     now. For an ``--in-place`` run, call it before the run (the inputs are rewritten), then
     :func:`attach_samples` to the run's records."""
-    from .batch import _pool_map
+    from .batch import pool_map
     from .options import DEFAULTS
     opts = options if options is not None else DEFAULTS
     items = [(str(p), opts, None, max_points) for p in paths]
-    results = _pool_map(_file_samples, items, jobs, None) if items else []
+    results = pool_map(_file_samples, items, jobs, None) if items else []
     return {str(p): r for p, r in zip(paths, results)}
 
 
@@ -228,7 +228,7 @@ def add_samples(records: Iterable[dict], options=None, *, jobs: int | None = 1,
     Call it while the inputs are as they were cleaned from: after a ``-o``/``--override``
     run, a dry run or a check; for ``--in-place`` use :func:`samples_for_files` before the
     run."""
-    from .batch import _pool_map
+    from .batch import pool_map
     from .options import DEFAULTS
     opts = options if options is not None else DEFAULTS
     records = list(records)
@@ -241,6 +241,6 @@ def add_samples(records: Iterable[dict], options=None, *, jobs: int | None = 1,
             todo.append((i, chans))
     items = [(records[i]["input"], opts, tuple(c["target"] for c in chans), max_points)
              for i, chans in todo]
-    results = _pool_map(_file_samples, items, jobs, None) if items else []
+    results = pool_map(_file_samples, items, jobs, None) if items else []
     table = {records[i]["input"]: found for (i, _), found in zip(todo, results)}
     return attach_samples(records, table)

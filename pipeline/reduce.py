@@ -27,7 +27,7 @@ from .report import ChannelReport
 __all__ = ["reduce_channel", "reduce_channels"]
 
 
-def _not_reducible(ch: RotationChannel) -> str:
+def not_reducible(ch: RotationChannel) -> str:
     """Why ``ch``'s keys cannot be reduced here ("" when they can): matrices have their own
     interpolation rule, and keys with fixed times (USD value clips live in clip time, splines
     are knots of a curve) or equal times (a step written as two keys) are kept."""
@@ -99,7 +99,7 @@ def reduce_channel(ch: RotationChannel, report: ChannelReport,
     tol = options.reduce_tol
     if tol is None or ch.num_keys == 0:
         return ch
-    why = _not_reducible(ch)
+    why = not_reducible(ch)
     if why:
         report.problems.append(Problem(code=NOT_RESAMPLED, target=ch.target, count=ch.num_keys,
                                        message=f"keys kept: --reduce does not apply to {why}"))
@@ -121,7 +121,7 @@ def reduce_channels(channels: list[RotationChannel], reports: list[ChannelReport
     groups: dict[str, list[int]] = {}
     for i, ch in enumerate(channels):
         g = ch.meta.get("shared_times")
-        if g is not None and ch.num_keys > 1 and not _not_reducible(ch):
+        if g is not None and ch.num_keys > 1 and not not_reducible(ch):
             groups.setdefault(g, []).append(i)
         else:
             out[i] = reduce_channel(ch, reports[i], options)

@@ -802,13 +802,13 @@ Reducer = Callable[[RotationChannel, float], RotationChannel]
 def default_reducer() -> Reducer:
     """Issue 12's angle-bounded reducer (:func:`pipeline.core.reduce.reduce_keys`) as
     ``reducer(channel, radians) -> channel`` keeping a subset of the keys; channels it does
-    not reduce (:func:`pipeline.reduce._not_reducible`: matrices, fixed or equal key times)
+    not reduce (:func:`pipeline.reduce.not_reducible`: matrices, fixed or equal key times)
     keep theirs."""
     from .core.reduce import reduce_keys
-    from .reduce import _not_reducible
+    from .reduce import not_reducible
 
     def run(ch: RotationChannel, tol: float) -> RotationChannel:
-        if ch.num_keys < 3 or _not_reducible(ch):
+        if ch.num_keys < 3 or not_reducible(ch):
             return ch
         r = reduce_keys(ch.times, ch.values, min(float(tol), math.pi),
                         interpolation=ch.interpolation, representation=ch.representation,

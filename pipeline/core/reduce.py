@@ -60,7 +60,7 @@ import numpy as np
 
 from .euler import quat_from_euler, validate_order
 from .quat import TINY as _TINY, as_quats, fix_sign_flips, normalize, quat_log, quat_multiply
-from .sampling import _check_times, bezier_control_points, sample_cubicspline, sample_slerp, \
+from .sampling import check_times, bezier_control_points, sample_cubicspline, sample_slerp, \
     sample_step
 
 __all__ = ["Reduction", "reduce_keys", "repair_keys", "cubic_tangents", "playback",
@@ -149,7 +149,7 @@ def cubic_tangents(times, quats):
     after normalization (the key is unit, the tangent orthogonal to it) C1 on the sphere.
     The tangent carries the key's sign. First key: in = out; last key: out = in.
     """
-    t = _check_times(times)
+    t = check_times(times)
     q = as_quats(quats)
     n = t.shape[0]
     if n < 2:
@@ -178,7 +178,7 @@ def cubic_tangents(times, quats):
 def probe_times(times, probes: int = 4) -> np.ndarray:
     """Every key time plus ``probes`` evenly spaced points inside each interval, sorted:
     shape ((N - 1) (probes + 1) + 1,); probe ``k (probes + 1)`` is key ``k`` exactly."""
-    t = _check_times(times)
+    t = check_times(times)
     u = np.arange(probes + 1) / (probes + 1)
     if t.shape[0] == 1:
         return t.copy()
@@ -189,7 +189,7 @@ def probe_times(times, probes: int = 4) -> np.ndarray:
 def playback(times, values, new_times, *, interpolation=LINEAR, representation="quat",
              order=None, in_tangents=None, out_tangents=None) -> np.ndarray:
     """Unit quaternions (M, 4) a player shows at ``new_times`` for one track (clamped ends)."""
-    t = _check_times(times)
+    t = check_times(times)
     v = np.asarray(values, dtype=np.float64)
     nt = np.asarray(new_times, dtype=np.float64)
     if representation == "quat":
@@ -230,7 +230,7 @@ class _Track:
 
     def __init__(self, times, values, interpolation, representation, order, in_t, out_t,
                  cubic, probes):
-        self.t = t = _check_times(times)
+        self.t = t = check_times(times)
         self.n = n = t.shape[0]
         self.p1 = probes + 1
         self.interp = interpolation

@@ -37,7 +37,7 @@ _KEY_CHUNK = 1 << 12
 
 # ----------------------------------------------------------------------------- validation
 
-def _check_times(times, name="times") -> np.ndarray:
+def check_times(times, name="times") -> np.ndarray:
     t = np.asarray(times, dtype=np.float64)
     if t.ndim != 1 or t.shape[0] == 0:
         raise ValueError(f"Expected `{name}` to have shape (N,) with N >= 1, got {t.shape}")
@@ -80,7 +80,7 @@ def _check_key_quats(times, quats, pad=0):
     view into a (4, N + 2 pad) array whose ``pad`` columns on each side are zero (neighbours
     beyond the track's ends). Zero or non-finite keys raise :func:`~.quat.normalize`'s error.
     """
-    t = _check_times(times)
+    t = check_times(times)
     q = as_quats(quats)
     n = t.shape[0]
     if q.shape[0] != n:
@@ -427,7 +427,7 @@ def bezier_control_points(times, quats):
     points ``quats[n], a[n], b[n+1], quats[n+1]``; ``a[-1]`` and ``b[0]`` are unused (equal to
     the key). Exposed for tests and plots.
     """
-    t = _check_times(times)
+    t = check_times(times)
     q = as_quats(quats)
     n = t.shape[0]
     if n < 2:
@@ -565,7 +565,7 @@ def sample_step(times, values, new_times) -> np.ndarray:
     Works for quaternions and any (N, k) values; returns ``new_times.shape + (k,)``.
     Values are returned as given (no normalization or sign fixing).
     """
-    t = _check_times(times)
+    t = check_times(times)
     v = _check_values(values, t.shape[0])
     nt = _check_new_times(new_times)
     idx = np.searchsorted(t, nt, side="right") - 1
@@ -587,7 +587,7 @@ def sample_cubicspline(times, in_tangents, values, out_tangents, new_times, *,
     are per second). ``normalize_result``: None (default) normalizes when the values are
     quaternions, i.e. have 4 components; pass False to keep raw (N, 4) values.
     """
-    t = _check_times(times)
+    t = check_times(times)
     n = t.shape[0]
     v = _check_values(values, n)
     a = _check_values(in_tangents, n, "in_tangents")
