@@ -5,7 +5,9 @@ Usage: .venv/bin/python bench/core.py [--quick]
 Figures and ratios are measured in one run (best of R repeats, wall time, single thread; the
 samplers and their scipy peers run interleaved, R and R/2 times, so noise hits both alike):
 
-* ``fix_sign_flips`` at 10^7 keys (M quaternions/s) vs a naive full-array numpy version and
+* ``fix_sign_flips`` at 10^7 keys against its floor, ``numpy.copy`` of the same (N, 4) array
+  (interleaved 1:1; goal: at least 0.6x the copy's speed), and (M quaternions/s) vs a naive
+  full-array numpy version and
   numpy-quaternion's ``quaternion.unflip_rotors`` (on its native quaternion array, conversion
   not timed), on a mocap-like track (few flips) and on random signs (50% flips).
 * ``sample_slerp`` 5*10^5 keys -> 2*10^6 samples and -> 10^7 samples vs scipy ``Slerp``
@@ -44,14 +46,14 @@ def best_of(fn, repeat):
     return best, out
 
 
-def interleaved(ours, peer, repeat):
+def interleaved(ours, peer, repeat, npeer=None):
     """Best times of ``ours`` (``repeat`` runs) and ``peer`` (``repeat // 2`` runs, at least 1)
     run interleaved (ours, ours, peer, ours, ours, peer, ...), so that machine noise (a shared
     or virtualized host) hits both alike instead of one side's whole block of runs.
     Returns ``(t_ours, out_ours, t_peer, out_peer)``."""
     best = [float("inf"), float("inf")]
     outs = [None, None]
-    npeer = max(1, repeat // 2)
+    npeer = npeer or max(1, repeat // 2)
 
     def run(k, fn):
         t0 = time.perf_counter()
@@ -116,7 +118,12 @@ def bench_flips(n, repeat, rng):
     random_q /= np.linalg.norm(random_q, axis=1, keepdims=True)
     for label, q in (("mocap-like, 1% flipped keys", mocap_track(rng, n)),
                      ("random signs, ~50% flips", random_q)):
-        ours, out = best_of(lambda: fix_sign_flips(q), repeat)
+        # the floor (issue 15): numpy.copy of the same (N, 4) array, interleaved 1:1
+        ours, out, tc, _ = interleaved(lambda: fix_sign_flips(q), lambda: np.copy(q),
+                                       2 * repeat, npeer=2 * repeat)
+        ok = "PASS" if tc / ours >= 0.6 else "FAIL"
+        print(f"  {label}: fix_sign_flips {ours * 1e3:.1f} ms vs numpy.copy {tc * 1e3:.1f} ms: "
+              f"speed {tc / ours:.2f}x numpy.copy's (goal >= 0.6)  {ok}")
         tn, ref = best_of(lambda: naive_fix(q), repeat)
         assert np.array_equal(out, ref)
         tq = None

@@ -11,6 +11,21 @@ and peak RSS of each (``ru_maxrss`` of a one-child wrapper process):
 * ``gltfpack -i IN -o OUT -af 0`` and ``gltf-transform resample IN OUT`` when installed
   (``npm install --prefix bench/_data/node gltfpack @gltf-transform/cli``; found on PATH too).
 
+Floors (issue 15), measured in the same interleaved rounds:
+
+* ``floor: read + write bytes``: a Python process that imports numpy, reads the input's bytes
+  and writes them back (what any Python tool that rewrites the file pays); goal: fix-only
+  wall <= 1.5x it, fix-only peak RSS <= 1.5x the input size;
+* ``gltfpack -af 60``: the linear resample at 60 fps; goal: ``--resample bezier --fps 60``
+  wall <= 1.0x it (``rotclean bezier 50`` is printed too: a 50 fps grid puts 4 of 5 samples
+  between the 120 fps keys, where the curve is evaluated, not copied);
+* small files: ``rotclean check`` of a 10 kB glTF (``--small``, a real sample) against
+  ``python -c "import numpy, click, pygltflib"``, ``--small-repeat`` interleaved rounds;
+  goal <= 1.3x.
+
+The accuracy of the written Bezier samples (float32) against the float64 evaluation of the
+same curve (``sample_bezier`` on the cleaned keys) is printed for a few channels.
+
 Neither peer fixes sign flips: gltfpack re-quantizes/keeps keys, gltf-transform drops
 redundant keys. They are the speed/memory reference for reading and writing the same file.
 The commands run interleaved for ``--repeat`` rounds (so machine noise hits all of them
@@ -43,8 +58,9 @@ import resource, subprocess, sys, time, json
 t = time.perf_counter()
 r = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
 wall = time.perf_counter() - t
-rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
-print(json.dumps({"rc": r.returncode, "wall": wall, "rss": rss,
+ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+rss = ru.ru_maxrss * 1024
+print(json.dumps({"rc": r.returncode, "wall": wall, "rss": rss, "cpu": ru.ru_utime + ru.ru_stime,
                   "err": r.stderr.decode(errors="replace")[-400:]}))
 """
 
@@ -74,8 +90,41 @@ def make_input(joints: int, keys: int, flips: float) -> Path:
 
 
 def tool(name: str) -> str | None:
-    local = DATA / "node" / "node_modules" / ".bin" / name
-    return str(local) if local.exists() else shutil.which(name)
+    """A node tool: the repository's own (``npm ci`` installs gltfpack, pinned in
+    package.json), bench/_data/node's, or one on PATH."""
+    for local in (ROOT / "node_modules" / ".bin" / name,
+                  DATA / "node" / "node_modules" / ".bin" / name):
+        if local.exists():
+            return str(local)
+    return shutil.which(name)
+
+
+#: the floor: a Python process that imports numpy, reads the input's bytes, writes them back
+FLOOR = "import sys, numpy\ndata = open(sys.argv[1], 'rb').read()\nopen(sys.argv[2], 'wb').write(data)"
+#: the floor of a small run: the imports of any Python tool with rotclean's dependencies
+IMPORT_FLOOR = "import numpy, click, pygltflib"
+SMALL = ROOT.parent / "shared" / "assets" / "gltf_blender_all_animations" / "03_all_animations.gltf"
+
+
+def bezier_accuracy(src: Path, out: Path, fps: float, channels: int = 5) -> tuple[float, int]:
+    """Largest angle (radians) between the written Bezier samples (float32) and the float64
+    evaluation of the same curve (``sample_bezier`` of the cleaned keys), over the first
+    ``channels`` channels; and the number of samples compared."""
+    sys.path.insert(0, str(ROOT))
+    import numpy as np
+    import pipeline
+    from pipeline.clean import clean_channel
+    from pipeline.core.quat import angle_between
+    from pipeline.options import CleanOptions
+    a, b = pipeline.read(src), pipeline.read(out)
+    worst, count = 0.0, 0
+    opts = CleanOptions(resample="bezier", fps=fps)
+    for ch, got in list(zip(a.channels, b.channels))[:channels]:
+        ref, _ = clean_channel(ch, opts)            # float64 throughout (the Asset path)
+        assert np.array_equal(ref.times.astype(np.float32), got.times.astype(np.float32))
+        ang = angle_between(ref.values, got.values)
+        worst, count = max(worst, float(ang.max())), count + ang.size
+    return worst, count
 
 
 def rotclean() -> list[str]:
@@ -98,6 +147,21 @@ def _ratio(a: float, b: float | None) -> str:
     return f"{a / b:5.2f}x" if b else "     -"
 
 
+def small_ratio(rc: list[str], path: Path, repeat: int) -> tuple[float, float]:
+    """Best wall of ``rotclean check PATH`` and of ``python -c IMPORT_FLOOR``, interleaved
+    (check exits 1 when it finds problems: that is not a failure here)."""
+    best = [float("inf"), float("inf")]
+    for _ in range(max(1, repeat)):
+        for k, cmd in enumerate(([*rc, "check", str(path)], [sys.executable, "-c", IMPORT_FLOOR])):
+            t = time.perf_counter()
+            r = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            wall = time.perf_counter() - t
+            if r.returncode not in (0, 1):
+                raise SystemExit(f"{' '.join(cmd)} failed: {r.stderr.decode()[-400:]}")
+            best[k] = min(best[k], wall)
+    return best[0], best[1]
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--joints", type=int, default=100)
@@ -107,6 +171,10 @@ def main(argv=None) -> None:
                     help="rounds; the commands run interleaved, each one's fastest run is kept")
     ap.add_argument("--no-check", action="store_true",
                     help="skip counting the sign flips left in each output")
+    ap.add_argument("--small", type=Path, default=SMALL,
+                    help="the small glTF for the check-vs-imports floor (default: a 10 kB "
+                         "real sample in ../shared/assets)")
+    ap.add_argument("--small-repeat", type=int, default=10)
     args = ap.parse_args(argv)
     src = make_input(args.joints, args.keys, args.flips)
     size = src.stat().st_size
@@ -120,12 +188,20 @@ def main(argv=None) -> None:
                                 "--overwrite", "--resample", "bezier", "--fps", "60"],
                                out / "bezier.glb"),
     }
+    runs["rotclean bezier 50"] = ([*rc, "clean", str(src), "-o", str(out / "bezier50.glb"),
+                                   "--overwrite", "--resample", "bezier", "--fps", "50"],
+                                  out / "bezier50.glb")
+    runs["floor: read + write bytes"] = ([sys.executable, "-c", FLOOR, str(src),
+                                          str(out / "floor.glb")], out / "floor.glb")
     if tool("gltfpack"):
         runs["gltfpack -af 0"] = ([tool("gltfpack"), "-i", str(src), "-o", str(out / "pack.glb"),
                                    "-af", "0"], out / "pack.glb")
+        runs["gltfpack -af 60"] = ([tool("gltfpack"), "-i", str(src), "-o",
+                                    str(out / "pack60.glb"), "-af", "60"], out / "pack60.glb")
     if tool("gltf-transform"):
         runs["gltf-transform resample"] = ([tool("gltf-transform"), "resample", str(src),
                                             str(out / "resample.glb")], out / "resample.glb")
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     print(f"input: {src.name}, {size / 1e6:.1f} MB, {args.joints} joints x {args.keys:,} keys, "
           f"~{args.flips:.0%} flipped keys; best of {args.repeat} interleaved run(s)")
     res: dict[str, dict] = {}
@@ -136,24 +212,51 @@ def main(argv=None) -> None:
                 res[name] = r
     pack = res.get("gltfpack -af 0", {}).get("wall")
     gtr = res.get("gltf-transform resample", {}).get("wall")
-    print(f"\n  {'command':26s} {'wall':>8s} {'peak RSS':>10s} {'RSS/input':>10s} "
+    print(f"\n  {'command':26s} {'wall':>8s} {'CPU':>8s} {'peak RSS':>10s} {'RSS/input':>10s} "
           f"{'wall/gltfpack':>14s} {'wall/gltf-transform':>20s}")
     for name, r in res.items():
-        print(f"  {name:26s} {r['wall']:6.2f} s {r['rss'] / 1e6:7.0f} MB {r['rss'] / size:9.2f}x "
-              f"{_ratio(r['wall'], pack):>14s} {_ratio(r['wall'], gtr):>20s}")
+        print(f"  {name:26s} {r['wall']:6.2f} s {r['cpu']:6.2f} s {r['rss'] / 1e6:7.0f} MB "
+              f"{r['rss'] / size:9.2f}x {_ratio(r['wall'], pack):>14s} "
+              f"{_ratio(r['wall'], gtr):>20s}")
     missing = [t for t in ("gltfpack", "gltf-transform") if not tool(t)]
     if missing:
         print(f"  not installed (skipped): {', '.join(missing)}")
 
     fix, bez = res["rotclean fix"], res["rotclean bezier 60"]
-    print("\ngoals (issue 3):")
+    floor = res["floor: read + write bytes"]
+    small = small_ratio(rc, args.small, args.small_repeat) if args.small.exists() else None
+    print("\ngoals (issue 15), each against its floor measured above:")
+
+    def goal(label, ours, theirs, limit, unit="s"):
+        ok = "PASS" if ours <= limit * theirs else "FAIL"
+        print(f"  {label:44s} {ours:7.2f} {unit} vs {theirs:7.2f} {unit}: "
+              f"ratio {ours / theirs:5.2f} (<= {limit:g})  {ok}")
+    goal("fix-only wall / floor (read + write bytes)", fix["wall"], floor["wall"], 1.5)
+    print(f"  (CPU time, less sensitive to a loaded machine: {fix['cpu']:.2f} s vs "
+          f"{floor['cpu']:.2f} s, ratio {fix['cpu'] / floor['cpu']:.2f})")
+    goal("fix-only peak RSS / input size", fix["rss"] / 1e6, size / 1e6, 1.5, "MB")
+    pack60 = res.get("gltfpack -af 60", {}).get("wall")
+    if pack60:
+        goal("bezier 60 fps wall / gltfpack -af 60 wall", bez["wall"], pack60, 1.0)
+        p60 = res["gltfpack -af 60"]
+        print(f"  (CPU time: {bez['cpu']:.2f} s vs {p60['cpu']:.2f} s, ratio "
+              f"{bez['cpu'] / p60['cpu']:.2f})")
+        print(f"  (bezier 50 fps, samples between keys: {res['rotclean bezier 50']['wall']:.2f} s, "
+              f"ratio {res['rotclean bezier 50']['wall'] / pack60:.2f} to gltfpack -af 60)")
+    else:
+        print("  bezier 60 fps vs gltfpack -af 60: gltfpack not installed (npm ci)")
+    if small:
+        goal(f"check {args.small.name} ({args.small.stat().st_size / 1e3:.0f} kB) / "
+             f"imports", small[0], small[1], 1.3)
+    else:
+        print(f"  small-file check: {args.small} not found (pass --small)")
+    err, count = bezier_accuracy(src, out / "bezier.glb", 60.0)
+    err50, count50 = bezier_accuracy(src, out / "bezier50.glb", 50.0)
+    print(f"  bezier accuracy, written float32 vs float64 curve: max {err:.2e} rad over "
+          f"{count:,} samples at 60 fps, {err50:.2e} rad over {count50:,} at 50 fps")
+    print("issue 3 ratios:")
     if pack:
-        ok = "PASS" if fix["wall"] <= pack else "FAIL"
-        print(f"  fix-only wall <= gltfpack -af 0 wall: {fix['wall']:.2f} s vs {pack:.2f} s, "
-              f"ratio {fix['wall'] / pack:.2f}  {ok}")
-    ok = "PASS" if fix["rss"] <= 3 * size else "FAIL"
-    print(f"  fix-only peak RSS <= 3x input:        {fix['rss'] / 1e6:.0f} MB vs "
-          f"{3 * size / 1e6:.0f} MB, ratio {fix['rss'] / size:.2f}  {ok}")
+        print(f"  fix-only wall / gltfpack -af 0 wall: {fix['wall'] / pack:.2f}")
     print("other ratios:")
     if pack:
         print(f"  fix-only peak RSS / gltfpack peak RSS: "

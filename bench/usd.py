@@ -7,6 +7,12 @@ the same as one SkelAnimation of PRIMS joints. For each, rotclean's end-to-end c
 (read -> clean -> write .usdc) is timed against a naive peer measured in the same run:
 ``Usd.Attribute.Get`` per sample, the same cleaning (``clean_channel``), ``Usd.Attribute.Set``
 per sample, export. Only the I/O differs.
+
+Then the floor (issue 15): rotclean's fix-only ``clean_file`` of the rotateXYZ asset against
+an Sdf-level read of every sample plus the write-back of the same values (``spec.GetInfo
+('timeSamples')`` per attribute, ``Sdf.Layer.SetTimeSample`` per sample under one
+``Sdf.ChangeBlock``, ``Export``), the least any tool that rewrites the samples does; the two
+run interleaved ``--repeat`` times, each one's fastest run is kept. Goal: <= 1.5x.
 """
 from __future__ import annotations
 
@@ -93,9 +99,39 @@ def naive_skel(src: Path, dst: Path) -> None:
     stage.GetRootLayer().Export(str(dst))
 
 
-def timed(fn, *a) -> float:
+def floor_xform(src: Path, dst: Path) -> None:
+    """The floor: every sample read at the Sdf level and written back unchanged, exported."""
+    layer = Sdf.Layer.FindOrOpen(str(src))
+    layer.Reload()                       # read from the file each run, as clean_file does
+    paths = []
+    layer.Traverse(Sdf.Path.absoluteRootPath,
+                   lambda p: paths.append(p) if p.IsPropertyPath() else None)
+    out = Sdf.Layer.CreateAnonymous(".usdc")
+    out.TransferContent(layer)
+    with Sdf.ChangeBlock():
+        for p in paths:
+            spec = layer.GetAttributeAtPath(p)
+            if spec is None or not spec.HasInfo("timeSamples"):
+                continue
+            samples = spec.GetInfo("timeSamples")
+            set_sample = out.SetTimeSample
+            for t, v in samples.items():
+                set_sample(p, t, v)
+    out.Export(str(dst))
+
+
+def floor_ratio(src: Path, d: Path, repeat: int) -> tuple[float, float]:
+    """Best wall of rotclean's fix-only clean_file and of the floor, run interleaved."""
+    best = [float("inf"), float("inf")]
+    for _ in range(repeat):
+        best[0] = min(best[0], timed(api.clean_file, src, d / "fix.usdc", overwrite=True))
+        best[1] = min(best[1], timed(floor_xform, src, d / "floor.usdc"))
+    return best[0], best[1]
+
+
+def timed(fn, *a, **kw) -> float:
     t0 = time.perf_counter()
-    fn(*a)
+    fn(*a, **kw)
     return time.perf_counter() - t0
 
 
@@ -114,6 +150,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--prims", type=int, default=100)
     ap.add_argument("--samples", type=int, default=5000)
+    ap.add_argument("--repeat", type=int, default=5,
+                    help="interleaved rounds of rotclean and the floor (fastest kept)")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(7)
     n_total = args.prims * args.samples
@@ -133,6 +171,8 @@ def main(argv=None) -> int:
             same = all(np.allclose(a.values, b.values, atol=1e-5)
                        for a, b in zip(check.channels, peer_check.channels))
             rows.append((label, ph, ours, peer, same))
+            if label == "rotateXYZ":
+                fix, floor = floor_ratio(src, d, args.repeat)
         print(f"USD clean, {args.prims} x {args.samples} samples = {n_total:,} rotation samples")
         for label, ph, ours, peer, same in rows:
             print(f"\n{label}:")
@@ -144,6 +184,10 @@ def main(argv=None) -> int:
             print(f"  naive Usd.Attribute.Get/Set loop: {peer:.3f} s")
             print(f"  speed-up: {peer / ours:.1f}x (target >= 3x: "
                   f"{'ok' if peer / ours >= 3 else 'MISSED'}); same result: {same}")
+        ok = "PASS" if fix <= 1.5 * floor else "FAIL"
+        print(f"\nfloor (issue 15), best of {args.repeat} interleaved:")
+        print(f"  USD fix-only clean_file {fix:.3f} s vs Sdf read + write-back of every "
+              f"sample {floor:.3f} s: ratio {fix / floor:.2f} (goal <= 1.5)  {ok}")
     return 0
 
 

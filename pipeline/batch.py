@@ -11,11 +11,9 @@ from __future__ import annotations
 
 import contextlib
 import fnmatch
-import multiprocessing
 import os
 import signal
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -242,6 +240,7 @@ def _inspect_one(src: Path) -> FileReport:
 def _mp_context():
     """Workers start from a clean interpreter (forkserver, else spawn), never by forking a
     parent that may hold USD/TBB threads or open stages."""
+    import multiprocessing   # here: a one-file run (the usual small one) never needs it
     methods = multiprocessing.get_all_start_methods()
     return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
 
@@ -271,6 +270,7 @@ def _pool_map(fn, items: list[tuple], jobs: int | None,
             if on_result:
                 on_result(r)
         return results
+    from concurrent.futures import ProcessPoolExecutor, as_completed   # only for a pool
     results: list[FileReport | None] = [None] * n
     with ProcessPoolExecutor(max_workers=min(jobs, n), mp_context=_mp_context(),
                              initializer=_ignore_sigint) as ex:

@@ -52,7 +52,7 @@ __all__ = ["inspect_channel", "clean_channel", "fix_channel", "unit_tolerance", 
 
 def _ro(a):
     """Mark a freshly computed array read-only so the channel shares it instead of copying."""
-    if isinstance(a, np.ndarray) and a.dtype == np.float64:
+    if isinstance(a, np.ndarray) and a.dtype in (np.float64, np.float32):
         a.setflags(write=False)
     return a
 
@@ -86,16 +86,28 @@ def inspect_channel(ch: RotationChannel, euler_filter="auto") -> ChannelReport:
     if ch.representation == MATRIX:
         from .clean_matrix import inspect_matrix_channel
         return inspect_matrix_channel(ch)
+    return _inspect(ch, euler_filter)[0]
+
+
+def _inspect(ch: RotationChannel, euler_filter="auto"):
+    """``(report, scan)``: the report and what it was built from, which the fix reuses: for
+    quaternions the one-pass scan (:func:`core.scan_quats`), for Euler the filtered track
+    (``None`` when it was not computed)."""
+    scan = None
     if ch.is_quat:
-        problems = core.diagnose_quats(ch.times, ch.values, ch.target,
-                                       non_unit_tol=unit_tolerance(ch))
+        scan = core.scan_quats(ch.values, non_unit_tol=unit_tolerance(ch))
+        problems = core.quat_problems(ch.times, scan, ch.target)
     else:
+        # the filtered track finds the jumps and is the fix: computed once
+        filtered = {}
         problems = core.diagnose_euler(ch.times, ch.values, ch.order, ch.target,
-                                       mode=euler_filter)
-    return ChannelReport(
+                                       mode=euler_filter, filtered=filtered)
+        scan = filtered.get("values")
+    report = ChannelReport(
         target=ch.target, representation=ch.representation, order=ch.order,
         interpolation=ch.interpolation, keys_in=ch.num_keys, keys_out=ch.num_keys,
         time_range=_time_range(ch), problems=list(problems))
+    return report, scan
 
 
 def _raise_on_errors(report: ChannelReport) -> None:
@@ -128,8 +140,10 @@ def _fix_flips_keep_ambiguous(q: np.ndarray, ambiguous: np.ndarray) -> np.ndarra
     return out
 
 
-def _clean_quat(ch: RotationChannel, opts: CleanOptions, report: ChannelReport):
-    q = ch.values
+def _clean_quat_separate(ch: RotationChannel, opts: CleanOptions, report: ChannelReport):
+    """The quaternion fixes as separate passes (check_quats, find_ambiguous_180,
+    fix_sign_flips per run): the reference :func:`_clean_quat` must equal (tests pin it)."""
+    q = np.asarray(ch.values, dtype=np.float64)
     changed = np.zeros(ch.num_keys, dtype=bool)
     nu = _problem(report, NON_UNIT)
     if opts.normalize and nu is not None:
@@ -158,10 +172,50 @@ def _clean_quat(ch: RotationChannel, opts: CleanOptions, report: ChannelReport):
     return q, in_t, out_t, changed
 
 
+def _clean_quat(ch: RotationChannel, opts: CleanOptions, report: ChannelReport, scan,
+                *, float64: bool = False):
+    """Normalize and fix signs from the channel's one scan (:func:`core.fix_from_scan`): the
+    dots that found the flips are not computed again, and a float32 track stays float32
+    (``float64=True`` gives float64 values, for the resampler)."""
+    q = ch.values
+    if float64 and q.dtype != np.float64:
+        q = q.astype(np.float64)
+    q, neg, norm_idx = core.fix_from_scan(q, scan, normalize=opts.normalize,
+                                          fix_flips=opts.fix_flips)
+    changed = neg.copy() if norm_idx.size else neg
+    if norm_idx.size:
+        changed[norm_idx] = True
+        report.non_unit_fixed = int(norm_idx.size)
+    in_t, out_t = ch.in_tangents, ch.out_tangents
+    if opts.fix_flips and scan.flips.size:
+        if ch.interpolation == CUBICSPLINE:
+            sign = np.where(neg, -1.0, 1.0)[:, None]
+            in_t, out_t = in_t * sign, out_t * sign
+        report.sign_flips_fixed = int(scan.flips.size)
+    return q, in_t, out_t, changed
+
+
+def _sampler_fixes_it(ch: RotationChannel, opts: CleanOptions, scan, report) -> bool:
+    """Whether the resampler gets the same keys from the stored values as from the clean's
+    fix: slerp and Bezier normalize every key and make each one continuous with the previous
+    from the first key on (the shortest-path rule), which is what the clean's fix gives them
+    when no key is normalized by it and no ambiguous step is kept as authored. Then the
+    clean's own pass (a float64 copy and a sign multiply per key) is skipped."""
+    if ch.interpolation == CUBICSPLINE or (ch.interpolation == STEP and opts.step == "hold"):
+        return False
+    if any(p.code == "duplicate_times" for p in report.problems):
+        return False       # sampled piece by piece: each piece would start from its own sign
+    if opts.normalize and scan.non_unit.size:
+        return False
+    return not (opts.fix_flips and scan.ambiguous.size)
+
+
 def snap_to_keys(grid: np.ndarray, times: np.ndarray, fps: float) -> np.ndarray:
     """Grid points within rounding of a key time become that key time exactly, so a key
     stored as float32 (e.g. 1/3 s) is not missed by a STEP hold one frame late."""
-    j = np.clip(np.searchsorted(times, grid), 1, len(times) - 1)
+    # searchsorted(times, grid) by core's line-guess placement (exact; fast on a uniform grid)
+    j = np.clip(core.sampling._place(times, grid) if grid.size > 1 and np.all(grid[1:] >= grid[:-1])
+                else np.searchsorted(times, grid), 1, len(times) - 1)
     lo, hi = times[j - 1], times[j]
     near = np.where(np.abs(grid - lo) <= np.abs(hi - grid), lo, hi)
     tol = np.minimum(1e-6 * np.maximum(1.0, np.abs(grid)), 0.25 / fps)
@@ -324,13 +378,19 @@ def fix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
     if ch.representation == MATRIX:
         from .clean_matrix import clean_matrix_channel
         return clean_matrix_channel(ch, options, default_fps=default_fps)
-    report = inspect_channel(ch, options.euler_filter)
+    report, scan = _inspect(ch, options.euler_filter)
     _raise_on_errors(report)
     if ch.num_keys == 0:
         return ch, report
 
     if ch.is_quat:
-        q, in_t, out_t, changed = _clean_quat(ch, options, report)
+        if options.resample and ch.num_keys > 1 and _sampler_fixes_it(ch, options, scan, report):
+            q, in_t, out_t = ch.values, None, None
+            if options.fix_flips and scan.flips.size:
+                report.sign_flips_fixed = int(scan.flips.size)
+        else:
+            q, in_t, out_t, changed = _clean_quat(ch, options, report, scan,
+                                                  float64=bool(options.resample))
         if options.resample and ch.num_keys > 1:
             times, values, interp = _resample(ch, q, in_t, out_t, options, default_fps)
             if options.fix_flips:  # a grid step can span > 180 deg (fast spin, low fps)
@@ -361,7 +421,8 @@ def fix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
                                f"for unrolling there); refused", target=ch.target)
     mode = options.euler_filter
     if mode != "off" and ch.num_keys > 1:
-        un, _ = core.filter_euler(a, ch.order, mode, times=ch.times)
+        un = scan if scan is not None else core.filter_euler(a, ch.order, mode,
+                                                              times=ch.times)[0]
         row_changed = np.any(np.abs(un - a) > 1e-12, axis=1)
         if row_changed.any():
             jumps = _problem(report, EULER_JUMPS)

@@ -6,7 +6,10 @@ channels (``channel.replace(values=...)``).
 Conventions
 -----------
 * ``times``: float64 seconds, shape (N,).
-* ``values``: quaternions (N, 4) in **x, y, z, w** order, or Euler angles (N, k) in **radians**
+* ``values``: quaternions (N, 4) in **x, y, z, w** order (float64; a reader may hand over its
+  stored float32 array instead, read-only, as the glTF stream path does: the core and the clean
+  accept both and keep float32 where no precision is needed, a writable float32 array is
+  converted to float64 as any other input), or Euler angles (N, k) in **radians**
   where k == len(order) (k == 1 for single-axis ops such as USD ``rotateZ``).
 * Euler ``order``: scipy-style, lowercase = extrinsic (fixed axes), uppercase = intrinsic.
   Values are packed in the order of the letters (for USD ``rotateXYZ``: X, Y, Z with order ``"xyz"``).
@@ -53,11 +56,14 @@ def _owns_readonly(a: np.ndarray) -> bool:
     return True
 
 
-def _frozen(a, ndim, name):
+def _frozen(a, ndim, name, stored=False):
     if a is None:
         return None
-    if isinstance(a, np.ndarray) and a.dtype == np.float64 and _owns_readonly(a):
-        arr = a  # already an immutable float64 array: share it (no copy of big tracks)
+    if (isinstance(a, np.ndarray) and (a.dtype == np.float64 or (stored and a.dtype == np.float32))
+            and _owns_readonly(a)):
+        # already an immutable float64 array: share it (no copy of big tracks); values may
+        # also be an immutable float32 array, a reader's stored precision (see RotationChannel)
+        arr = a
     else:
         arr = np.array(a, dtype=np.float64, copy=True)
     if arr.ndim != ndim:
@@ -82,7 +88,7 @@ class RotationChannel:
     def __post_init__(self):
         set_ = object.__setattr__
         set_(self, "times", _frozen(self.times, 1, "times"))
-        set_(self, "values", _frozen(self.values, 2, "values"))
+        set_(self, "values", _frozen(self.values, 2, "values", stored=True))
         set_(self, "in_tangents", _frozen(self.in_tangents, 2, "in_tangents"))
         set_(self, "out_tangents", _frozen(self.out_tangents, 2, "out_tangents"))
         set_(self, "meta", MappingProxyType(dict(self.meta)))

@@ -107,7 +107,8 @@ def test_stream_dry_run_writes_nothing_and_reports_the_same(tmp_path):
 
 
 def test_stream_decodes_one_channel_at_a_time(tmp_path):
-    """Each channel ``fn`` saw (and its cleaned result) is freed before the next is decoded."""
+    """Each channel ``fn`` saw (and its cleaned result) is freed before the next is decoded;
+    no float64 copy of a float32 track is made."""
     src = synth_gltf.mocap_chain(tmp_path / "m.glb", joints=6, keys=500, rate=0.05, seed=7)
     seen: list[weakref.ref] = []
     alive_at_call = []
@@ -116,7 +117,10 @@ def test_stream_decodes_one_channel_at_a_time(tmp_path):
         gc.collect()
         alive_at_call.append(sum(r() is not None for r in seen))
         new, _ = clean_channel(ch)
-        seen.extend([weakref.ref(ch), weakref.ref(new), weakref.ref(new.values)])
+        seen.extend([weakref.ref(ch), weakref.ref(new)])
+        # a FLOAT output is cleaned in its stored float32: the fixed array is the encoded
+        # payload the writer keeps; a float64 one would be a decoded copy and must go
+        assert new.values.dtype == np.float32
         return new
     gltf.stream_file(src, tmp_path / "o.glb", fn)
     assert len(alive_at_call) == 6

@@ -15,9 +15,11 @@ import numpy as np
 from . import problems as P
 from .euler import validate_order
 from .euler_auto import filter_euler
+from .scan import QuatScan, scan_quats, sorted_union
 
 __all__ = ["find_sign_flips", "count_sign_flips", "find_ambiguous_180", "check_quats",
            "find_non_increasing_times", "find_duplicate_times", "find_euler_jumps", "diagnose_quats", "diagnose_euler",
+           "quat_problems",
            "AMBIGUOUS_TOL", "NON_UNIT_TOL", "ZERO_NORM", "MAX_SHOWN"]
 
 #: |dot| of consecutive normalized keys below which the shortest path is ambiguous.
@@ -134,11 +136,13 @@ def find_non_increasing_times(times, *, allow_pairs: bool = False) -> np.ndarray
 
 def find_euler_jumps(angles, order: str, *, degrees: bool = False,
                      atol: float = 1e-9, mode="always", times=None,
-                     return_kept: bool = False):
+                     return_kept: bool = False, filtered: dict | None = None):
     """Step indices i that the Euler filter in ``mode`` would change (default ``"always"``:
     :func:`~pipeline.core.euler.unroll_euler`; ``"auto"``: :func:`~pipeline.core.euler_auto.
     unroll_euler_auto`, which needs ``times`` for its neighbour evidence; ``"off"``: none).
     With ``return_kept`` also the jumps ``auto`` keeps as authored (empty for other modes).
+    ``filtered``: a dict that receives the filtered track as ``filtered["values"]`` (the
+    clean's fix: so a channel is filtered once for its report and its fix).
 
     A step is a jump when the unrolled track's step differs from the input's by more than
     ``atol`` (radians, or degrees with ``degrees=True``) in some component: typically a step
@@ -154,6 +158,8 @@ def find_euler_jumps(angles, order: str, *, degrees: bool = False,
     if a.shape[0] < 2:
         return (none, none) if return_kept else none
     out, kept = filter_euler(a, order, mode, times=times, degrees=degrees)
+    if filtered is not None:
+        filtered["values"] = out
     diff = np.abs(np.diff(out, axis=0) - np.diff(a, axis=0)).max(axis=1)
     jumps = np.flatnonzero(diff > atol) + 1
     return (jumps, kept) if return_kept else jumps
@@ -171,15 +177,37 @@ def _problem(code, target, idx, times, message=""):
                      first_indices=tuple(int(i) for i in shown))
 
 
+#: the last read-only times array checked and its result: channels of a glTF animation share
+#: one input accessor (one array), so its checks run once, not once per channel
+_LAST_TIMES: list = [None, None]
+
+
 def _time_problems(times, target, n_values):
     """NaN-time keys and non-increasing steps, shared by both diagnose functions."""
     t = np.asarray(times, dtype=np.float64)
     if t.ndim != 1 or t.shape[0] != n_values:
         raise ValueError(f"{target}: {t.shape} times for {n_values} values")
+    if t is _LAST_TIMES[0]:
+        return _LAST_TIMES[1]
     nan_t = ~np.isfinite(t)
     bad = find_non_increasing_times(t, allow_pairs=True)
     bad = bad[~nan_t[bad]]
-    return nan_t, bad, find_duplicate_times(t)
+    dup = find_duplicate_times(t)
+    if not t.flags.writeable and not _writeable_base(t):
+        for a in (nan_t, bad, dup):
+            a.setflags(write=False)
+        _LAST_TIMES[:] = [t, (nan_t, bad, dup)]
+    return nan_t, bad, dup
+
+
+def _writeable_base(a) -> bool:
+    """Whether some array ``a`` views is writeable (its values could change under it)."""
+    b = a.base
+    while isinstance(b, np.ndarray):
+        if b.flags.writeable:
+            return True
+        b = b.base
+    return False
 
 
 def diagnose_quats(times, quats, target: str, *, non_unit_tol: float = NON_UNIT_TOL,
@@ -191,41 +219,45 @@ def diagnose_quats(times, quats, target: str, *, non_unit_tol: float = NON_UNIT_
     ``ambiguous_180`` (WARNING, not fixable: no shortest path exists) and ``sign_flips``
     (WARNING, fixable). Step problems name the arriving key.
     """
-    q = _as_quats(quats)
-    nan_t, non_inc, dup = _time_problems(times, target, q.shape[0])
-    finite, norm, d = _analyze(q)
-    bad = _key_classes(finite, norm, non_unit_tol)
-    nan_keys = np.flatnonzero(nan_t | ~finite)
+    return quat_problems(times, scan_quats(quats, non_unit_tol=non_unit_tol,
+                                           ambiguous_tol=ambiguous_tol), target)
+
+
+def quat_problems(times, scan: QuatScan, target: str) -> list[P.Problem]:
+    """The Problem records of :func:`diagnose_quats` from a :class:`~.scan.QuatScan` (the
+    clean scans a channel once and builds its report and its fix from the same scan)."""
+    nan_t, non_inc, dup = _time_problems(times, target, scan.n)
+    nan_keys = np.flatnonzero(nan_t) if not scan.nan.size else sorted_union(
+        np.flatnonzero(nan_t), scan.nan)
     out = []
     if nan_keys.size:
         out.append(_problem(P.NAN_VALUES, target, nan_keys, times))
-    if bad["zero"].size:
-        out.append(_problem(P.ZERO_QUAT, target, bad["zero"], times))
+    if scan.zero.size:
+        out.append(_problem(P.ZERO_QUAT, target, scan.zero, times))
     if non_inc.size:
         out.append(_problem(P.NON_INCREASING_TIMES, target, non_inc, times))
     if dup.size:
         out.append(_problem(P.DUPLICATE_TIMES, target, dup, times))
-    if bad["non_unit"].size:
-        out.append(_problem(P.NON_UNIT, target, bad["non_unit"], times,
-                            f"keys with |norm - 1| > {non_unit_tol:g}"))
-    with np.errstate(invalid="ignore"):
-        amb = np.flatnonzero(np.abs(d) < ambiguous_tol) + 1
-        flips = np.flatnonzero(d <= -ambiguous_tol) + 1
-    if amb.size:
-        out.append(_problem(P.AMBIGUOUS_180, target, amb, times))
-    if flips.size:
-        out.append(_problem(P.SIGN_FLIPS, target, flips, times))
+    if scan.non_unit.size:
+        out.append(_problem(P.NON_UNIT, target, scan.non_unit, times,
+                            f"keys with |norm - 1| > {scan.non_unit_tol:g}"))
+    if scan.ambiguous.size:
+        out.append(_problem(P.AMBIGUOUS_180, target, scan.ambiguous, times))
+    if scan.flips.size:
+        out.append(_problem(P.SIGN_FLIPS, target, scan.flips, times))
     return out
 
 
 def diagnose_euler(times, angles, order: str, target: str, *,
-                   degrees: bool = False, mode="auto") -> list[P.Problem]:
+                   degrees: bool = False, mode="auto",
+                   filtered: dict | None = None) -> list[P.Problem]:
     """Problems of an Euler track (N, k): ``nan`` (ERROR), ``non_increasing_times`` (ERROR),
     both not fixable, then (only checked when all values and times are finite and increasing)
     ``euler_jumps`` (WARNING, fixable: the steps the Euler filter in ``mode`` changes) and,
     in mode ``auto``, ``ambiguous_euler_step`` (WARNING, not fixable: steps a shorter
     equivalent exists for but that are kept as authored, e.g. a deliberate 0 -> 1440 deg
-    turn between two keys)."""
+    turn between two keys). ``filtered``: a dict that receives the filtered track when it was
+    computed with the times (``filtered["values"]``, see :func:`find_euler_jumps`)."""
     order = validate_order(order)
     a = np.asarray(angles, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != len(order):
@@ -244,7 +276,8 @@ def diagnose_euler(times, angles, order: str, target: str, *,
     if finite_v.all():
         good_t = not nan_t.any() and not non_inc.size
         jumps, kept = find_euler_jumps(a, order, degrees=degrees, mode=mode,
-                                       times=times if good_t else None, return_kept=True)
+                                       times=times if good_t else None, return_kept=True,
+                                       filtered=filtered if good_t else None)
         if jumps.size:
             out.append(_problem(P.EULER_JUMPS, target, jumps, times))
         if kept.size:

@@ -81,7 +81,9 @@ def _check_key_quats(times, quats, pad=0):
     beyond the track's ends). Zero or non-finite keys raise :func:`~.quat.normalize`'s error.
     """
     t = _check_times(times)
-    q = as_quats(quats)
+    # a stored float32 track is converted by the transposing copy below (no float64 copy)
+    q = quats if (isinstance(quats, np.ndarray) and quats.dtype == np.float32
+                  and quats.ndim == 2 and quats.shape[1] == 4) else as_quats(quats)
     n = t.shape[0]
     if q.shape[0] != n:
         raise ValueError(f"Expected `times` and `quats` to have the same length, "
@@ -492,6 +494,21 @@ def _bezier_table(tp, qp, s, e, cols=None):
     return tab
 
 
+def _samples_on_keys(t, nt):
+    """``(key index, hit)`` of a sorted ``nt``: ``hit`` marks the samples that fall exactly
+    on a key time (not the last key: u = 1 there is evaluated), ``key index`` is that key;
+    ``None`` when ``nt`` is not sorted or no sample does."""
+    flat = nt.reshape(-1)
+    if flat.shape[0] == 0 or (flat.shape[0] > 1 and not (flat[1:] >= flat[:-1]).all()):
+        return None
+    k = _place(t[:-1], flat) if t.shape[0] > 2 else np.zeros(flat.shape[0], np.intp)
+    np.minimum(k, t.shape[0] - 2, out=k)
+    hit = t[k] == flat
+    if not hit.any():
+        return None
+    return k, hit
+
+
 def sample_bezier(times, quats, new_times) -> np.ndarray:
     """C1 spherical cubic Bezier through every key (Shoemake 1985), C1 in *time*.
 
@@ -530,6 +547,25 @@ def sample_bezier(times, quats, new_times) -> np.ndarray:
     n = t.shape[0]
     if n == 1:
         return _constant(qt[:, 0].copy(), nt)
+    on_key = _samples_on_keys(t, nt)
+    if on_key is not None:
+        # samples at a key time are that key (u = 0: every De Casteljau level returns its
+        # first point), so only the others need the curve: a 120 fps track resampled at
+        # 60 or 30 fps evaluates nothing, a 50 fps grid one sample in five fewer
+        flat = nt.reshape(-1)
+        out = np.empty((flat.shape[0], 4))
+        at, hit = on_key
+        np.take(qt, at, axis=1, out=out.T)      # every sample's key; the others overwritten
+        if not hit.all():
+            rest = ~hit
+            out[rest] = _bezier_eval(t, qt, flat[rest])
+        return out.reshape(nt.shape + (4,))
+    return _bezier_eval(t, qt, nt)
+
+
+def _bezier_eval(t, qt, nt):
+    """The curve of :func:`sample_bezier` at ``nt`` from its checked keys (``qt``: the padded
+    component-major rows of :func:`_check_key_quats`)."""
     qp = qt.base
     tp = _padded_times(t)
 

@@ -272,13 +272,16 @@ def _check_rotation_accessor(acc: dict, i: int, where) -> None:
                      f"rotation output, got {gb.show(acc.get('normalized', gb.MISSING))}", where)
 
 
-def iter_channels(doc, buffers, where, warnings: list, *, cache_size: int | None = None):
+def iter_channels(doc, buffers, where, warnings: list, *, cache_size: int | None = None,
+                  stored_float: bool = False):
     """Yield a :class:`RotationChannel` per rotation channel of ``doc``, in document order,
     each decoded when reached (file-level problems are appended to ``warnings``).
 
     Key times of an input accessor shared by several channels are decoded once and shared.
     Every animation, channel and sampler must be an object (the writer walks them all);
-    rotation channels' fields, samplers and accessors are checked as they are read."""
+    rotation channels' fields, samplers and accessors are checked as they are read.
+    ``stored_float``: FLOAT outputs of LINEAR/STEP samplers are handed over as their stored
+    float32 array (read-only, no float64 copy; the stream path's clean keeps them float32)."""
     cache = _AccessorCache(doc, buffers, where, cache_size)
     nodes = doc.get("nodes") or []
     for a, anim in enumerate(doc.get("animations") or []):
@@ -310,7 +313,8 @@ def iter_channels(doc, buffers, where, warnings: list, *, cache_size: int | None
                     s = gb.want_index(ch, "sampler", cptr, len(samplers), "sampler", where,
                                       where=aptr)
                     channel = _read_channel(doc, samplers[s], a, c, s, node, target, cache,
-                                            where, kind=kind, pointer=pointer)
+                                            where, kind=kind, pointer=pointer,
+                                            stored_float=stored_float)
                 if channel is None:
                     warnings.append(Problem(UNSUPPORTED, target, 1, message=(
                         "CUBICSPLINE texture-transform rotation; left unchanged")))
@@ -330,7 +334,8 @@ def iter_channels(doc, buffers, where, warnings: list, *, cache_size: int | None
             with context(target=target):
                 s = gb.want_index(ch, "sampler", cptr, len(samplers), "sampler", where,
                                   where=aptr)
-                channel = _read_channel(doc, samplers[s], a, c, s, node, target, cache, where)
+                channel = _read_channel(doc, samplers[s], a, c, s, node, target, cache, where,
+                                        stored_float=stored_float)
             yield channel
 
 
@@ -376,7 +381,7 @@ def _check_angle_accessor(acc: dict, i: int, where) -> None:
 
 
 def _read_channel(doc, sampler, a, c, s, node, target, cache, where, *, kind=QUAT,
-                  pointer=None) -> RotationChannel | None:
+                  pointer=None, stored_float=False) -> RotationChannel | None:
     sptr = f"animations[{a}].samplers[{s}]"
     interp = sampler.get("interpolation", LINEAR)
     if type(interp) is not str or interp not in INTERPOLATIONS:
@@ -403,7 +408,10 @@ def _read_channel(doc, sampler, a, c, s, node, target, cache, where, *, kind=QUA
         i = int(np.argmax(times < 0))
         raise ChannelDataError(f"negative key time {times[i]:g} s at key {i}; glTF key times "
                                f"must be >= 0", path=where, target=target)
-    vals = gb.decode(vraw, ctype, norm)
+    if stored_float and kind == QUAT and ctype == gb.FLOAT and interp != CUBICSPLINE:
+        vals = vraw.astype(np.float32, copy=vraw.flags.writeable)   # the stored float32
+    else:
+        vals = gb.decode(vraw, ctype, norm)
     tin = tout = None
     if interp == CUBICSPLINE:
         v3 = vals.reshape(n, 3, vals.shape[1])

@@ -37,7 +37,7 @@ def stream_file(src, dst, fn, *, overwrite: bool = False,
     warnings: list[Problem] = []
     members, changes = [], {}
     mapped = 0  # bytes of mapped input decoded since its pages were last released
-    for ch in iter_channels(doc, buffers, src, warnings, cache_size=4):
+    for ch in iter_channels(doc, buffers, src, warnings, cache_size=4, stored_float=True):
         new = fn(ch)
         members.append((ch.key, ch.meta))
         if new is not ch or requantize(ch, options):
