@@ -287,6 +287,18 @@ def pool_map(fn, items: list[tuple], jobs: int | None,
     return results  # type: ignore[return-value]
 
 
+def check_destinations(paths, out, in_place, override, dry_run) -> None:
+    """The destination rules of a batch clean (local or on a cluster): exactly one of
+    ``out``, ``in_place`` and ``override`` (none with ``dry_run``); ``override`` for one file."""
+    given = (out is not None) + bool(in_place) + (override is not None)
+    if given > 1:
+        raise OptionError("use only one of `out`, in_place=True and override=LAYER")
+    if given == 0 and not dry_run:
+        raise OptionError("give `out`, in_place=True or override=LAYER")
+    if override is not None and (len(paths) != 1 or Path(paths[0]).is_dir()):
+        raise OptionError("override=LAYER takes exactly one input file")
+
+
 def run_clean(paths: Sequence, out=None, *, in_place: bool = False, override=None,
               overwrite: bool = False, dry_run: bool = False, glob: str | None = None,
               jobs: int | None = 1, options: CleanOptions = DEFAULTS,
@@ -297,13 +309,7 @@ def run_clean(paths: Sequence, out=None, *, in_place: bool = False, override=Non
     Exactly one destination: ``out`` (file or folder, see :func:`plan`), ``in_place`` or
     ``override`` (one USD file); with ``dry_run`` none is needed. ``planned`` reuses the jobs
     of an earlier :func:`plan` call with the same arguments."""
-    given = (out is not None) + bool(in_place) + (override is not None)
-    if given > 1:
-        raise OptionError("use only one of `out`, in_place=True and override=LAYER")
-    if given == 0 and not dry_run:
-        raise OptionError("give `out`, in_place=True or override=LAYER")
-    if override is not None and (len(paths) != 1 or Path(paths[0]).is_dir()):
-        raise OptionError("override=LAYER takes exactly one input file")
+    check_destinations(paths, out, in_place, override, dry_run)
     jobs_ = planned if planned is not None else \
         plan(paths, out, in_place=in_place or override is not None, glob=glob)
     # outputs of a batch refer to each other where their inputs did

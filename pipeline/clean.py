@@ -285,7 +285,7 @@ def _check_half_range(ch: RotationChannel, times: np.ndarray, values: np.ndarray
         code=PRECISION_LOSS, target=ch.target, count=int(bad.size),
         message=(f"unrolled angles reach {peak:.0f} deg, where half floats are "
                  f"{2 * worst:g} deg apart: written samples are off by up to {worst:g} deg; "
-                 f"author the op as float, or pass --no-euler-filter"),
+                 f"author the op as float, or set `euler_filter` off"),
         first_times=tuple(float(t) for t in times[shown]),
         first_indices=tuple(int(i) for i in shown)))
 
@@ -334,7 +334,7 @@ def _report_resample(ch: RotationChannel, in_play, out_play, times, out_q,
         report.problems.append(Problem(
             code=RESAMPLE_ERROR, target=ch.target, count=int(over.size),
             message=(f"resampling moves the playback by up to {err:.3g} deg (at "
-                     f"{t[worst]:g}s; limit {opts.max_resample_error:g} deg): raise --fps or "
+                     f"{t[worst]:g}s; limit {opts.max_resample_error:g} deg): raise `fps` or "
                      f"resample less"),
             first_times=tuple(float(x) for x in t[shown])))
     if under.size:
@@ -343,7 +343,7 @@ def _report_resample(ch: RotationChannel, in_play, out_play, times, out_q,
             code=UNDERSAMPLED, target=ch.target, count=int(under.size),
             message=(f"grid steps turn by up to {float(steps.max()):.0f} deg (over 90 deg, "
                      f"first at {times[shown[0]]:g}s): the grid is too coarse for this "
-                     f"motion; raise --fps"),
+                     f"motion; raise `fps`"),
             first_times=tuple(float(x) for x in times[shown]),
             first_indices=tuple(int(i) for i in shown)))
 

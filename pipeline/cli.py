@@ -34,7 +34,8 @@ def _err(msg: str) -> None:
 #: API parameter -> command-line flag, for the messages the library writes in API terms
 FLAGS = {**{f.name: "--" + f.name.replace("_", "-") for f in fields(CleanOptions)},
          "overwrite": "--overwrite", "in_place": "--in-place", "override": "--override",
-         "dry_run": "--dry-run", "out": "-o/--output", "jobs": "-j/--jobs"}
+         "dry_run": "--dry-run", "out": "-o/--output", "jobs": "-j/--jobs",
+         "scheduler": "--scheduler"}
 
 
 def cli_words(msg: str) -> str:
@@ -145,7 +146,7 @@ def _print_inspect(rep: FileReport) -> None:
         click.echo("  " + "  ".join(c.ljust(w) for c, w in zip(r[:5], widths)) + "  " + r[5])
     for w in [*rep.warnings, *(p for c in rep.channels for p in c.problems
                                if p.code == "unsupported")]:
-        click.echo(f"  warning: {w}")
+        click.echo(cli_words(f"  warning: {w}"))
 
 
 def _clean_line(rep: FileReport) -> str:
@@ -451,7 +452,7 @@ def check(paths, as_json, strict, glob, jobs, scheduler, report_html):
             continue
         for p in rep.all_problems():
             if p.fixable or strict or p.severity == "error":
-                click.echo(f"{rep.input}: {p}")
+                click.echo(cli_words(f"{rep.input}: {p}"))
     for rep in reps:
         if rep.status != "ok":
             _err(rep.error)

@@ -94,7 +94,7 @@ def require_distributed():
         import distributed
     except ImportError as exc:
         raise MissingDependencyError(
-            f"--scheduler needs Dask distributed, an optional extra: {EXTRA} ({exc})") from None
+            f"`scheduler` needs Dask distributed, an optional extra: {EXTRA} ({exc})") from None
     return distributed
 
 
@@ -107,14 +107,14 @@ def parse_scheduler(spec: str) -> tuple[str, object]:
             return "local", None
         n = s[len("local:"):]
         if not n.isdigit() or int(n) < 1:
-            raise OptionError(f"--scheduler {spec!r}: expected local or local:N with N >= 1 "
+            raise OptionError(f"`scheduler` {spec!r}: expected local or local:N with N >= 1 "
                               f"worker processes")
         return "local", int(n)
     if re.fullmatch(r"[a-z][a-z0-9+]*://\S+", s):
         return "address", s
     if re.fullmatch(r"[^\s:/]+:\d+", s):
         return "address", "tcp://" + s
-    raise OptionError(f"--scheduler {spec!r}: expected tcp://HOST:PORT or local[:N]")
+    raise OptionError(f"`scheduler` {spec!r}: expected tcp://HOST:PORT or local[:N]")
 
 
 def dask_setup(worker=None) -> None:
@@ -490,18 +490,6 @@ def iter_inspect(client, srcs: Sequence, *, files_per_task: int | None = None,
                    files_per_task, on_result)
 
 
-def check_destinations(paths, out, in_place, override, dry_run) -> None:
-    """The destination rules of :func:`pipeline.batch.run_clean` (one of -o, --in-place,
-    --override; --override for one file)."""
-    given = (out is not None) + bool(in_place) + (override is not None)
-    if given > 1:
-        raise OptionError("use only one of `out`, in_place=True and override=LAYER")
-    if given == 0 and not dry_run:
-        raise OptionError("give `out`, in_place=True or override=LAYER")
-    if override is not None and (len(paths) != 1 or Path(paths[0]).is_dir()):
-        raise OptionError("override=LAYER takes exactly one input file")
-
-
 def run_clean(paths: Sequence, out=None, *, scheduler: str, in_place: bool = False,
               override=None, overwrite: bool = False, dry_run: bool = False,
               glob: str | None = None, options: CleanOptions = DEFAULTS,
@@ -510,7 +498,7 @@ def run_clean(paths: Sequence, out=None, *, scheduler: str, in_place: bool = Fal
               files_per_task: int | None = None) -> list[FileReport]:
     """:func:`pipeline.batch.run_clean` on the Dask scheduler ``scheduler``
     (``tcp://HOST:PORT`` or ``local[:N]``)."""
-    check_destinations(paths, out, in_place, override, dry_run)
+    batch.check_destinations(paths, out, in_place, override, dry_run)
     jobs = planned if planned is not None else \
         batch.plan(paths, out, in_place=in_place or override is not None, glob=glob)
     with connect(scheduler) as client:

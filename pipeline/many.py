@@ -70,7 +70,7 @@ def clean_many(paths: Sequence, out=None, client=None, *, in_place: bool = False
     Options and the file list are checked and planned at the call (bad options raise
     here); the work starts when the iterator is first advanced. Closing the iterator early
     cancels the files not started."""
-    from .cluster import check_destinations
+    from .batch import check_destinations
     opts = options_from(options, **kwargs)
     check_destinations(paths, out, in_place, override, dry_run)
     planned = batch.plan(paths, out, in_place=in_place or override is not None, glob=glob)

@@ -249,14 +249,13 @@ def plot_file(src, dst, *, targets: Sequence[str] | None = None,
     plot the selected channels before/after into the PNG ``dst``. Returns the
     :class:`~pipeline.report.FileReport` of the clean, its ``output`` set to ``dst``."""
     from .api import read, clean, options_from
-    from .errors import OutputExistsError
+    from .io.paths import check_output_free
     opts = options_from(options, **kwargs)
     _require_matplotlib()  # fail before reading a large file
     dst = Path(dst)
     if dst.suffix.lower() != ".png":
         raise OptionError(f"plot output must be a .png file, got {dst.name!r}", path=dst)
-    if dst.exists() and not overwrite:
-        raise OutputExistsError("output exists; pass --overwrite to replace it", path=dst)
+    check_output_free(dst, overwrite=overwrite)
     asset = read(src)
     before = list(asset.channels)
     if str(dst.parent):

@@ -102,7 +102,7 @@ def reduce_channel(ch: RotationChannel, report: ChannelReport,
     why = not_reducible(ch)
     if why:
         report.problems.append(Problem(code=NOT_RESAMPLED, target=ch.target, count=ch.num_keys,
-                                       message=f"keys kept: --reduce does not apply to {why}"))
+                                       message=f"keys kept: `reduce` does not apply to {why}"))
         return ch
     if ch.num_keys == 1:
         report.reduced, report.reduce_error_deg = ch.interpolation, 0.0

@@ -122,8 +122,8 @@ def _split_clip_edits(edits: list[Edit]) -> tuple[list[Edit], list[Edit]]:
 def _no_clip_edits(clip_edits: list[Edit], what: str, path) -> None:
     if clip_edits:
         raise UnsupportedError(f"<{clip_edits[0].src.attr_path}> is delivered by value clips, "
-                               f"which {what}; write a .usda/.usdc with -o, --override or "
-                               f"--in-place", path=path)
+                               f"which {what}; write a .usda/.usdc with `out`, override=LAYER "
+                               f"or in_place=True", path=path)
 
 
 def _clip_copies(clip_edits: list[Edit], out: Sdf.Layer, dst: Path):
