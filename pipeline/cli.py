@@ -7,6 +7,7 @@ lines); errors, progress and the summary line go to stderr. A user error is one 
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import re
@@ -87,6 +88,20 @@ class _Progress:
         if self.bar is not None:
             self.bar.__exit__(None, None, None)
             self.bar = None
+
+
+@contextlib.contextmanager
+def _progress(total: int, as_json: bool, label: str):
+    """A progress bar around a batch; Ctrl-C closes it and exits 130 with one line."""
+    progress = _Progress(total, _progress_wanted(as_json), label)
+    try:
+        yield progress
+    except KeyboardInterrupt:
+        progress.close()
+        _err("interrupted")
+        sys.exit(130)
+    finally:
+        progress.close()
 
 
 def _progress_wanted(as_json: bool) -> bool:
@@ -376,19 +391,12 @@ def _run_inspect(paths, glob, jobs, as_json, label, scheduler=None):
     n = len(batch.discover(paths, glob=glob))
     if n == 0:
         _no_files(paths)
-    progress = _Progress(n, _progress_wanted(as_json), label)
-    try:
+    with _progress(n, as_json, label) as progress:
         if scheduler is None:
             reps = batch.run_inspect(paths, glob=glob, jobs=jobs, on_result=progress.step)
         else:
             reps = cluster.run_inspect(paths, scheduler=scheduler, glob=glob,
                                        on_result=progress.step)
-    except KeyboardInterrupt:
-        progress.close()
-        _err("interrupted")
-        sys.exit(130)
-    finally:
-        progress.close()
     return reps, started
 
 
@@ -501,8 +509,7 @@ def clean(paths, out, in_place, override, overwrite, dry_run, glob, jobs, schedu
         # the inputs are about to be rewritten: take the report's curves from them first
         from .plotdata import samples_for_files
         presamples = samples_for_files([str(j.src) for j in planned], options, jobs=jobs)
-    progress = _Progress(len(planned), _progress_wanted(as_json), "cleaning")
-    try:
+    with _progress(len(planned), as_json, "cleaning") as progress:
         if scheduler is None:
             reps = batch.run_clean(paths, out, in_place=in_place, override=override,
                                    overwrite=overwrite, dry_run=dry_run, glob=glob, jobs=jobs,
@@ -512,12 +519,6 @@ def clean(paths, out, in_place, override, overwrite, dry_run, glob, jobs, schedu
                                      override=override, overwrite=overwrite, dry_run=dry_run,
                                      options=options, on_result=progress.step,
                                      planned=planned)
-    except KeyboardInterrupt:
-        progress.close()
-        _err("interrupted")
-        sys.exit(130)
-    finally:
-        progress.close()
     _finish(reps, started, as_json, lambda rep: click.echo(_clean_line(rep)), fixes=True,
             report=lambda: _write_report(report_html, reps, started, command="clean",
                                          options=options, jobs=jobs, presamples=presamples))
