@@ -279,15 +279,12 @@ def _check_half_range(ch: RotationChannel, times: np.ndarray, values: np.ndarray
         return
     spacing = 2.0 ** (np.floor(np.log2(np.maximum(deg, 1.0))) - 10)   # half ulp in degrees
     bad = np.flatnonzero((spacing > HALF_SPACING_AT_180).any(axis=1))
-    shown = bad[:5]
     worst = float(spacing.max()) / 2
-    report.problems.append(Problem(
-        code=PRECISION_LOSS, target=ch.target, count=int(bad.size),
+    report.problems.append(core.problem_at(
+        PRECISION_LOSS, ch.target, bad, times,
         message=(f"unrolled angles reach {peak:.0f} deg, where half floats are "
                  f"{2 * worst:g} deg apart: written samples are off by up to {worst:g} deg; "
-                 f"author the op as float, or set `euler_filter` off"),
-        first_times=tuple(float(t) for t in times[shown]),
-        first_indices=tuple(int(i) for i in shown)))
+                 f"author the op as float, or set `euler_filter` off")))
 
 
 def _samples_of_curve(ch: RotationChannel, options: CleanOptions, default_fps):
@@ -338,14 +335,11 @@ def _report_resample(ch: RotationChannel, in_play, out_play, times, out_q,
                      f"resample less"),
             first_times=tuple(float(x) for x in t[shown])))
     if under.size:
-        shown = under[:5]
-        report.problems.append(Problem(
-            code=UNDERSAMPLED, target=ch.target, count=int(under.size),
+        report.problems.append(core.problem_at(
+            UNDERSAMPLED, ch.target, under, times,
             message=(f"grid steps turn by up to {float(steps.max()):.0f} deg (over 90 deg, "
-                     f"first at {times[shown[0]]:g}s): the grid is too coarse for this "
-                     f"motion; raise `fps`"),
-            first_times=tuple(float(x) for x in times[shown]),
-            first_indices=tuple(int(i) for i in shown)))
+                     f"first at {times[under[0]]:g}s): the grid is too coarse for this "
+                     f"motion; raise `fps`")))
 
 
 def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import core
 from .core import matrix as cm
 from .core.diagnostics import find_non_increasing_times
 from .core.problems import MATRIX_SHRINK, NAN_VALUES, NON_INCREASING_TIMES, Problem
@@ -29,22 +30,14 @@ def _time_range(ch):
     return (float(ch.times[0]), float(ch.times[-1])) if ch.num_keys else None
 
 
-def _idx_problem(code, ch, idx) -> Problem:
-    idx = np.asarray(idx, dtype=np.intp)
-    t = ch.times[idx[:5]]
-    return Problem(code=code, target=ch.target, count=int(idx.size),
-                   first_times=tuple(float(x) for x in t),
-                   first_indices=tuple(int(i) for i in idx[:5]))
-
-
 def inspect_matrix_channel(ch: RotationChannel) -> ChannelReport:
     problems: list[Problem] = []
     bad_v = np.flatnonzero(~np.isfinite(ch.values).all(axis=1) | ~np.isfinite(ch.times))
     bad_t = find_non_increasing_times(ch.times)
     if bad_v.size:
-        problems.append(_idx_problem(NAN_VALUES, ch, bad_v))
+        problems.append(core.problem_at(NAN_VALUES, ch.target, bad_v, ch.times))
     if bad_t.size:
-        problems.append(_idx_problem(NON_INCREASING_TIMES, ch, bad_t))
+        problems.append(core.problem_at(NON_INCREASING_TIMES, ch.target, bad_t, ch.times))
     if not problems:
         problems.extend(cm.diagnose_matrices(ch.times, ch.values, ch.target))
     return ChannelReport(target=ch.target, representation=ch.representation, order=None,

@@ -19,7 +19,7 @@ from .euler import (  # noqa: F401
 from .diagnostics import (  # noqa: F401
     find_sign_flips, count_sign_flips, find_ambiguous_180, check_quats,
     find_non_increasing_times, find_duplicate_times, find_euler_jumps, diagnose_quats, diagnose_euler,
-    quat_problems,
+    quat_problems, problem_at,
 )
 from .scan import QuatScan, scan_quats, fix_from_scan, flip_parity  # noqa: F401
 from .problems import Problem  # noqa: F401

@@ -167,8 +167,10 @@ def find_euler_jumps(angles, order: str, *, degrees: bool = False,
 
 # ---------------------------------------------------------------- Problem records
 
-def _problem(code, target, idx, times, message=""):
-    """A Problem of ``code`` (severity, fixable and default message from the registry)."""
+def problem_at(code, target, idx, times, message=""):
+    """A Problem of ``code`` at key/step indices ``idx`` of ``times``: count, the first
+    MAX_SHOWN indices and their times; severity, fixable and default message from the
+    registry."""
     idx = np.asarray(idx, dtype=np.int64)
     shown = idx[:MAX_SHOWN]
     t = np.asarray(times, dtype=np.float64)
@@ -231,20 +233,20 @@ def quat_problems(times, scan: QuatScan, target: str) -> list[P.Problem]:
         np.flatnonzero(nan_t), scan.nan)
     out = []
     if nan_keys.size:
-        out.append(_problem(P.NAN_VALUES, target, nan_keys, times))
+        out.append(problem_at(P.NAN_VALUES, target, nan_keys, times))
     if scan.zero.size:
-        out.append(_problem(P.ZERO_QUAT, target, scan.zero, times))
+        out.append(problem_at(P.ZERO_QUAT, target, scan.zero, times))
     if non_inc.size:
-        out.append(_problem(P.NON_INCREASING_TIMES, target, non_inc, times))
+        out.append(problem_at(P.NON_INCREASING_TIMES, target, non_inc, times))
     if dup.size:
-        out.append(_problem(P.DUPLICATE_TIMES, target, dup, times))
+        out.append(problem_at(P.DUPLICATE_TIMES, target, dup, times))
     if scan.non_unit.size:
-        out.append(_problem(P.NON_UNIT, target, scan.non_unit, times,
+        out.append(problem_at(P.NON_UNIT, target, scan.non_unit, times,
                             f"keys with |norm - 1| > {scan.non_unit_tol:g}"))
     if scan.ambiguous.size:
-        out.append(_problem(P.AMBIGUOUS_180, target, scan.ambiguous, times))
+        out.append(problem_at(P.AMBIGUOUS_180, target, scan.ambiguous, times))
     if scan.flips.size:
-        out.append(_problem(P.SIGN_FLIPS, target, scan.flips, times))
+        out.append(problem_at(P.SIGN_FLIPS, target, scan.flips, times))
     return out
 
 
@@ -268,18 +270,18 @@ def diagnose_euler(times, angles, order: str, target: str, *,
     nan_keys = np.flatnonzero(nan_t | ~finite_v)
     out = []
     if nan_keys.size:
-        out.append(_problem(P.NAN_VALUES, target, nan_keys, times))
+        out.append(problem_at(P.NAN_VALUES, target, nan_keys, times))
     if non_inc.size:
-        out.append(_problem(P.NON_INCREASING_TIMES, target, non_inc, times))
+        out.append(problem_at(P.NON_INCREASING_TIMES, target, non_inc, times))
     if dup.size:
-        out.append(_problem(P.DUPLICATE_TIMES, target, dup, times))
+        out.append(problem_at(P.DUPLICATE_TIMES, target, dup, times))
     if finite_v.all():
         good_t = not nan_t.any() and not non_inc.size
         jumps, kept = find_euler_jumps(a, order, degrees=degrees, mode=mode,
                                        times=times if good_t else None, return_kept=True,
                                        filtered=filtered if good_t else None)
         if jumps.size:
-            out.append(_problem(P.EULER_JUMPS, target, jumps, times))
+            out.append(problem_at(P.EULER_JUMPS, target, jumps, times))
         if kept.size:
-            out.append(_problem(P.AMBIGUOUS_EULER_STEP, target, kept, times))
+            out.append(problem_at(P.AMBIGUOUS_EULER_STEP, target, kept, times))
     return out

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import problems as P
+from .diagnostics import problem_at
 from .quat import fix_sign_flips, slerp
 from .sampling import sample_bezier, sample_slerp
 
@@ -238,9 +239,9 @@ def diagnose_matrices(times, m, target: str, *, report: float = SHRINK_REPORT) -
     rigid = scaled_rotation_keys(m)
     bad = np.flatnonzero(~rigid)
     if bad.size:
-        out.append(_problem(P.MATRIX_NOT_RIGID, target, bad, t[bad],
-                            "keys are not a rotation times a scale (shear, mirroring or "
-                            "projective terms); kept as authored"))
+        out.append(problem_at(P.MATRIX_NOT_RIGID, target, bad, t,
+                              "keys are not a rotation times a scale (shear, mirroring or "
+                              "projective terms); kept as authored"))
     if m.shape[0] < 2:
         return out
     shrink = segment_shrink(m)
@@ -248,16 +249,9 @@ def diagnose_matrices(times, m, target: str, *, report: float = SHRINK_REPORT) -
     steps = np.flatnonzero(shrink > report)
     if steps.size:
         w = int(np.argmax(shrink))
-        out.append(_problem(
-            P.MATRIX_SHRINK, target, steps + 1, t[steps + 1],
+        out.append(problem_at(
+            P.MATRIX_SHRINK, target, steps + 1, t,
             f"steps where USD's matrix interpolation shrinks the object by more than "
             f"{report:.0%}; worst {shrink[w]:.1%} between {t[w]:g}s and {t[w + 1]:g}s "
             f"(keys {w}-{w + 1})"))
     return out
-
-
-def _problem(code, target, idx, times, message):
-    shown = np.asarray(idx)[:5]
-    return P.Problem(code=code, target=target, count=int(np.size(idx)), message=message,
-                     first_times=tuple(float(x) for x in np.asarray(times)[:5]),
-                     first_indices=tuple(int(i) for i in shown))
