@@ -14,6 +14,7 @@ from pipeline.errors import InputError, RotcleanIOError
 from pipeline.model import RotationChannel
 
 from helpers.htmlreport import embedded_meta, embedded_records, embedded_samples
+from helpers.tracks import spin_pair
 
 HOSTILE = "a</script><script>alert(1)</script><!--&\u2028é.gltf"
 
@@ -88,13 +89,8 @@ def test_load_jsonl_skips_blank_lines_and_names_a_bad_line(tmp_path):
 
 # ------------------------------------------------------------------ plot data
 def _spin(n, rate_deg=90.0, dt=1 / 30, flips=()):
-    t = np.arange(n) * dt
-    a = np.radians(rate_deg) * t
-    q = np.stack([np.zeros(n), np.sin(a / 2), np.zeros(n), np.cos(a / 2)], axis=1)
-    b = q.copy()
-    b[list(flips)] *= -1
-    before = RotationChannel("</Rig/Arm.xformOp:orient>", t, b)
-    return before, before.replace(values=q)
+    """A rotation about Y at ``rate_deg`` deg/s; keys in ``flips`` negated."""
+    return spin_pair(n, rate_deg, dt, flips)
 
 
 def test_delta_encoding_round_trips_within_the_scale(rng):

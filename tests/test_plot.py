@@ -11,19 +11,14 @@ from pipeline.errors import MissingDependencyError, OptionError
 from pipeline.model import RotationChannel
 
 from helpers.cli import USD_FLIP
+from helpers.tracks import spin_pair
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 def _spin(n=40, rate_deg=90.0, dt=0.1, flips=()):
     """A rotation about Y at ``rate_deg`` deg/s; keys in ``flips`` negated."""
-    t = np.arange(n) * dt
-    a = np.radians(rate_deg) * t
-    q = np.stack([np.zeros(n), np.sin(a / 2), np.zeros(n), np.cos(a / 2)], axis=1)
-    b = q.copy()
-    b[list(flips)] *= -1
-    before = RotationChannel("</Rig/Arm.xformOp:orient>", t, b)
-    return before, before.replace(values=q)
+    return spin_pair(n, rate_deg, dt, flips)
 
 
 def _euler_wrap():
