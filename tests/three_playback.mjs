@@ -8,32 +8,14 @@
 import fs from 'node:fs';
 import * as THREE from 'three';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
+import { withoutImages } from './three_images.mjs';
 
 const [file, timesFile] = process.argv.slice(2);
 if (!file || !timesFile) {
   console.error('usage: node three_playback.mjs FILE.glb TIMES.json');
   process.exit(2);
 }
-const data = fs.readFileSync(file);
-const jsonLen = data.readUInt32LE(12);
-const doc = JSON.parse(data.subarray(20, 20 + jsonLen).toString('utf8'));
-for (const m of doc.materials || []) {
-  for (const k of Object.keys(m)) if (k.endsWith('Texture')) delete m[k];
-  if (m.pbrMetallicRoughness) {
-    delete m.pbrMetallicRoughness.baseColorTexture;
-    delete m.pbrMetallicRoughness.metallicRoughnessTexture;
-  }
-}
-delete doc.textures; delete doc.images; delete doc.samplers;
-let json = Buffer.from(JSON.stringify(doc), 'utf8');
-json = Buffer.concat([json, Buffer.alloc((4 - (json.length % 4)) % 4, 0x20)]);
-const rest = data.subarray(20 + jsonLen);
-const head = Buffer.alloc(20);
-head.write('glTF', 0); head.writeUInt32LE(2, 4);
-head.writeUInt32LE(20 + json.length + rest.length, 8);
-head.writeUInt32LE(json.length, 12); head.writeUInt32LE(0x4E4F534A, 16);
-const glb = Buffer.concat([head, json, rest]);
-const ab = glb.buffer.slice(glb.byteOffset, glb.byteOffset + glb.byteLength);
+const ab = withoutImages(file);
 
 const times = JSON.parse(fs.readFileSync(timesFile, 'utf8'));
 new GLTFLoader().parse(ab, '', (gltf) => {
