@@ -345,10 +345,13 @@ def reduce_keys(times, values, tol, *, interpolation=LINEAR, representation="qua
         raise ValueError(f"Expected `tol` to be a finite angle >= 0 (radians), got {tol!r}")
     if int(probes) < 4:
         raise ValueError(f"Expected `probes` >= 4, got {probes!r}")
+    lim = tol * (1.0 + _SLACK) + 1e-15
+    if (representation == "quat" and interpolation == LINEAR and not cubic
+            and int(lookahead) <= 1 and lim >= _FAST_MIN):
+        return _reduce_slerp_fast(times, values, lim, int(probes))
     tr = _Track(times, values, interpolation, representation, order, in_tangents,
                 out_tangents, bool(cubic), int(probes))
     n = tr.n
-    lim = tol * (1.0 + _SLACK) + 1e-15
     # constant (within tol): one key
     e1 = tr.errors(np.array([0]))
     if n == 1 or float(e1.max()) <= lim:
@@ -388,6 +391,32 @@ def reduce_keys(times, values, tol, *, interpolation=LINEAR, representation="qua
     kept, err, tang = _repair(tr, np.asarray(kept), lim)
     quats = tr.Q[kept].copy() if cubic else None
     return Reduction(kept, float(err.max()), bool(err.max() <= lim), tang, quats)
+
+
+#: smallest bound the fast slerp path takes (its screening compares squared angles)
+_FAST_MIN = 1e-6
+
+
+def _reduce_slerp_fast(times, values, lim, probes) -> Reduction:
+    """quaternion LINEAR, local output: :mod:`.reduce_slerp` (same greedy, same exact final
+    measurement, segment checks on the keys)."""
+    from .reduce_slerp import reduce_slerp
+    t = check_times(times)
+    q = as_quats(np.asarray(values, dtype=np.float64), "values")
+    if q.shape[0] != t.shape[0]:
+        raise ValueError(f"Expected {t.shape[0]} values, got {q.shape[0]}")
+    Q = fix_sign_flips(normalize(q))
+    n = t.shape[0]
+    if n == 1:
+        return Reduction(np.array([0]), 0.0)
+    e1 = _angle_unit(Q[:1], Q)
+    if float(e1.max()) <= lim:            # maybe constant: measure every probe exactly
+        T = probe_times(t, probes)
+        e1 = _angle_unit(Q[0], sample_slerp(t, Q, T))
+        if float(e1.max()) <= lim:
+            return Reduction(np.array([0]), float(e1.max()))
+    kept, err = reduce_slerp(t, Q, lim, probes)
+    return Reduction(kept, float(err), bool(err <= lim))
 
 
 def repair_keys(times, values, kept, tol, *, interpolation=LINEAR, representation="quat",

@@ -1,0 +1,399 @@
+"""The fast path of :func:`~.reduce.reduce_keys` for quaternion LINEAR (slerp) tracks.
+
+Same greedy farthest reach and the same exact final measurement as the generic path, but
+the segment checks work on the *keys* and their dot products, and the probes inside the
+input intervals are only evaluated where a bound says they could matter:
+
+* error at an interior key ``k`` of a candidate segment ``i -> j`` (slerp at ``u``): with
+  ``alpha = Q_k . Q_i``, ``beta`` = ``Q_k``'s coordinate along the arc's unit tangent at
+  ``Q_i`` (``(Q_k . Q_j - c alpha) / sin w``), the half error angle ``theta`` satisfies
+  ``cos theta = cos(gamma) cos(Delta)`` (spherical Pythagoras) with ``sin^2 gamma = 1 -
+  alpha^2 - beta^2`` (distance from the arc's great circle) and ``Delta = atan2(beta, alpha) -
+  u w`` (along it): ``E = 1 - alpha^2 - beta^2 + Delta^2`` is ``theta^2`` to a relative
+  ``theta^2`` and costs one ``atan2``, no sine or cosine per probe;
+* the probes inside input interval ``k``: both the input's playback and the segment's are
+  constant-speed great-circle arcs over that interval, so (slerp weights ``W0 + W1 <=
+  1 / cos(a/2)``, ``|dW/da| <= 0.14 a`` for arcs ``a <= 0.5`` rad, ``|a - b| <= 2 theta``)
+  the error inside is at most ``(1 + kappa_k)`` times the larger error at its two keys, with
+  ``kappa_k = 0.6 (a_k + 2 L) + a_k^2 + L^2`` (``a_k`` the interval's arc, ``L`` the half
+  bound). Segments whose keys pass with that factor pass; the few within it of the bound
+  (and any near the rounding margin) are evaluated exactly at every probe, with the generic
+  kernels.
+
+The greedy: ends up to ``_TABLE`` intervals from every key at once (exact farthest within it,
+no monotonicity assumed); the starts the walk can reach whose table end is ``_TABLE`` (found
+by closure: key 0, ends of short segments, ends of resolved long ones) are resolved together
+in windows of ends (9-16, 17-32, 33-64: exact farthest in each, the next window looked at
+when the farthest is within ``_SCAN`` of its edge), beyond by galloping + bisection per
+segment. The path is then read off by pointer doubling. No Python loop per key or per kept
+segment (except segments longer than 64 intervals, which are few by construction).
+
+The final measurement: errors at every key, the interval bound, and exact evaluation of
+every probe of each interval whose bound reaches the largest key error or the limit; so the
+returned maximum is the measured maximum over all probes, and violations are repaired as in
+the generic path.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .quat import TINY as _TINY
+
+#: ends tabulated for every key at once
+_TABLE = 8
+#: ends checked past the farthest passing one (non-interval feasibility)
+_SCAN = 3
+#: windows of segment lengths for the starts whose table end is _TABLE
+_WINDOWS = ((9, 16), (17, 32), (33, 64))
+#: elements per chunk of the ragged evaluations (bounds temporaries to a few MB)
+_CHUNK = 1 << 16
+#: relative margin of the screening (rounding of E, E vs theta^2 is added per bound)
+_REL = 1e-6
+#: chords shorter than this (sine of the half angle) are checked exactly
+_SHORT = 1e-6
+#: absolute rounding of E (dot products of unit float64 quaternions)
+_ABS = 4e-15
+
+
+def _dot(a, b):
+    return np.einsum("...k,...k->...", a, b)
+
+
+def _angle_unit(r, q):
+    c = _dot(r, q)
+    d = q - c[..., None] * r
+    return 2.0 * np.arctan2(np.sqrt(_dot(d, d)), np.abs(c))
+
+
+def _slerp_short(p, q, u):
+    c = _dot(p, q)
+    sg = np.where(c < 0, -1.0, 1.0)
+    q = q * sg[..., None]
+    c = c * sg
+    r = q - c[..., None] * p
+    s = np.sqrt(_dot(r, r))
+    w = np.arctan2(s, c) * u
+    return p * np.cos(w)[..., None] + r * (np.sin(w) / np.maximum(s, _TINY))[..., None]
+
+
+def _ragged(lens):
+    """(owner, offset) of every element of consecutive runs of the given lengths."""
+    lens = np.asarray(lens, dtype=np.intp)
+    tot = int(lens.sum())
+    owner = np.repeat(np.arange(lens.shape[0]), lens)
+    starts = np.cumsum(lens) - lens
+    off = np.arange(tot) - starts[owner]
+    return owner, off
+
+
+class SlerpTrack:
+    """Sign-fixed unit keys ``Q`` (N, 4) at times ``t`` of a slerp track, bound ``lim``
+    (radians, rotation angle), ``probes`` points inside each interval."""
+
+    def __init__(self, t, Q, lim, probes=4):
+        self.t = t
+        self.Q = Q
+        self.n = n = t.shape[0]
+        self.p1 = probes + 1
+        self.lim = lim
+        L = 0.5 * lim                                    # half angle (on S3)
+        self.L2 = L * L
+        self.rel = _REL + 4.0 * self.L2                  # E vs theta^2, rounding
+        self.L2lo = self.L2 * (1.0 - self.rel) - _ABS
+        self.L2hi = self.L2 * (1.0 + self.rel) + _ABS
+        # per interval arc (half rotation angle) and the inner-probe factor (1 + kappa)^2
+        if n > 1:
+            a = 0.5 * _angle_unit(Q[:-1], Q[1:])
+            kap = 0.6 * (a + 2.0 * L) + a * a + self.L2
+            fi = np.where(a + 2.0 * L <= 0.5, (1.0 + kap) ** 2 * (1.0 + self.rel), np.inf)
+            fk = np.ones(n)
+            fk[1:] = fi
+            fk[:-1] = np.maximum(fk[:-1], fi)
+            self.Fint, self.Fkey = fi, fk
+            self.dt = np.diff(t)
+
+    # ------------------------------------------------------------------ screening
+    def screen(self, I, D):
+        """Screen segments ``I -> I + D`` (D >= 2) at their interior keys: status per segment,
+        1 pass, 0 fail, 2 ambiguous (needs the exact check). Ragged, chunked."""
+        I = np.asarray(I, dtype=np.intp)
+        D = np.asarray(D, dtype=np.intp)
+        out = np.empty(I.shape[0], dtype=np.int8)
+        lens = D - 1
+        cum = np.cumsum(lens)
+        s = 0
+        while s < I.shape[0]:
+            base = cum[s - 1] if s else 0
+            e = int(np.searchsorted(cum, base + _CHUNK, side="right"))
+            e = max(e, s + 1)
+            out[s:e] = self._screen(I[s:e], D[s:e])
+            s = e
+        return out
+
+    def _screen(self, I, D):
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            return self._screen_kernel(I, D)
+
+    def _screen_kernel(self, I, D):
+        Q, t = self.Q, self.t
+        J = I + D
+        owner, off = _ragged(D - 1)
+        K = I[owner] + off + 1
+        qi, qj = Q[I], Q[J]
+        c = _dot(qi, qj)
+        sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
+        w = np.arctan2(sn, c)
+        rate = w / (t[J] - t[I])
+        tiny = sn < _SHORT                        # (nearly) equal ends: exact check
+        inv = 1.0 / np.where(tiny, 1.0, sn)
+        qk = Q[K]
+        al = _dot(qk, qi[owner])
+        be = (_dot(qk, qj[owner]) - c[owner] * al) * inv[owner]
+        dl = np.arctan2(be, al) - (t[K] - t[I][owner]) * rate[owner]
+        E = 1.0 - al * al - be * be + dl * dl
+        E = np.maximum(E, 0.0)
+        starts = np.cumsum(D - 1) - (D - 1)
+        emax = np.maximum.reduceat(E, starts)
+        efmax = np.maximum.reduceat(E * self.Fkey[K], starts)
+        st = np.where(efmax <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0)).astype(np.int8)
+        st[(emax > 2.0) | tiny | ~np.isfinite(emax)] = 2   # near-antipodal, tiny chords
+        st[c < 0] = 0
+        return st
+
+    # ------------------------------------------------------------------ exact
+    def seg_errors(self, I, J):
+        """Exact largest error over every probe of each segment ``I -> J`` (J > I)."""
+        I = np.asarray(I, dtype=np.intp)
+        J = np.asarray(J, dtype=np.intp)
+        res = np.empty(I.shape[0])
+        cum = np.cumsum(J - I)
+        s = 0
+        per = max(1, _CHUNK // self.p1)
+        while s < I.shape[0]:
+            base = cum[s - 1] if s else 0
+            e = max(int(np.searchsorted(cum, base + per, side="right")), s + 1)
+            owner, off = _ragged(J[s:e] - I[s:e])
+            err = self._interval_errors(I[s:e][owner], J[s:e][owner], I[s:e][owner] + off)
+            starts = np.cumsum(J[s:e] - I[s:e]) - (J[s:e] - I[s:e])
+            res[s:e] = np.maximum.reduceat(err.max(axis=1), starts)
+            s = e
+        return res
+
+    def _interval_errors(self, I, J, K):
+        """Exact errors (M, p1 + 1) at the probes of input intervals ``K`` (key K, inner
+        probes, key K + 1) of the playback of segments ``I -> J`` against the input's."""
+        Q, t = self.Q, self.t
+        f = np.arange(self.p1 + 1) / self.p1                      # 0, 1/p1, ..., 1
+        T = t[K][:, None] + self.dt[K][:, None] * f
+        T[:, -1] = t[K + 1]
+        ref = _slerp_short(Q[K][:, None], Q[K + 1][:, None], f[None, :])
+        ref[:, 0] = Q[K]
+        ref[:, -1] = Q[K + 1]
+        u = (T - t[I][:, None]) / (t[J] - t[I])[:, None]
+        out = _slerp_short(Q[I][:, None], Q[J][:, None], u)
+        return _angle_unit(ref, out)
+
+    def ok(self, I, D):
+        """Exact feasibility (bool per segment) after screening."""
+        st = self.screen(I, D)
+        amb = np.flatnonzero(st == 2)
+        if amb.size:
+            I = np.asarray(I)
+            D = np.asarray(D)
+            e = self.seg_errors(I[amb], I[amb] + D[amb])
+            st[amb] = (e <= self.lim).astype(np.int8)
+        return st == 1
+
+    # ------------------------------------------------------------------ greedy
+    def reach_table(self):
+        """Farthest end within ``_TABLE`` (exact, every d checked) of every key."""
+        n = self.n
+        best = np.ones(n, dtype=np.intp)
+        best[-1] = 0
+        dmax = min(_TABLE, n - 1)
+        for d in range(2, dmax + 1):
+            i = np.arange(0, n - d)
+            good = self.ok(i, np.full(i.shape[0], d))
+            best[i[good]] = d
+        return best
+
+    def reach_long(self, starts):
+        """Farthest ends of ``starts`` (their table end is ``_TABLE``), see the module."""
+        n = self.n
+        starts = np.asarray(starts, dtype=np.intp)
+        best = np.full(starts.shape[0], _TABLE, dtype=np.intp)
+        alive = np.arange(starts.shape[0])
+        edge = _TABLE
+        for d0, d1 in _WINDOWS:
+            alive = alive[(best[alive] >= edge - _SCAN) & (starts[alive] + d0 <= n - 1)]
+            if alive.size == 0:
+                return starts + best
+            hi = np.minimum(d1, n - 1 - starts[alive])
+            cnt = hi - d0 + 1
+            owner, off = _ragged(cnt)
+            good = self.ok(starts[alive][owner], d0 + off)
+            far = np.full(alive.shape[0], -1)
+            np.maximum.at(far, owner[good], (d0 + off)[good])
+            upd = far > best[alive]
+            best[alive[upd]] = far[upd]
+            edge = d1
+        # beyond the last window: galloping + bisection, one segment at a time
+        for a in alive[(best[alive] >= edge - _SCAN)]:
+            i = int(starts[a])
+            if i + edge + 1 > n - 1:
+                continue
+            best[a] = self._gallop(i, i + int(best[a])) - i
+        return starts + best
+
+    def _ok1(self, i, j):
+        return bool(self.ok(np.array([i]), np.array([j - i]))[0])
+
+    def _gallop(self, i, lo):
+        n = self.n
+        hi, step = None, 1
+        while lo < n - 1:
+            j = min(n - 1, lo + step)
+            step *= 2
+            if self._ok1(i, j):
+                lo = j
+            else:
+                hi = j
+                break
+        if hi is None:
+            return lo
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if self._ok1(i, mid):
+                lo = mid
+            else:
+                hi = mid
+        for j in range(lo + 2, min(n, lo + 2 + _SCAN)):
+            if self._ok1(i, j):
+                return self._gallop(i, j)
+        return lo
+
+    def walk(self):
+        """Kept keys of greedy farthest reach (sorted int array)."""
+        n = self.n
+        if n <= 2:
+            return np.arange(n)
+        r = self.reach_table()
+        nxt = np.arange(n) + r
+        nxt[-1] = n - 1
+        long = (r == _TABLE) & (np.arange(n) + _TABLE < n - 1)
+        done = np.zeros(n, dtype=bool)
+        # closure: starts the walk can reach (key 0, ends of short and of resolved segments)
+        short = ~long
+        short[-1] = False
+        into = np.zeros(n, dtype=bool)
+        into[nxt[short]] = True
+        into[0] = True
+        todo = np.flatnonzero(long & into)
+        while todo.size:
+            nxt[todo] = self.reach_long(todo)
+            done[todo] = True
+            tgt = np.zeros(n, dtype=bool)
+            tgt[nxt[todo]] = True
+            todo = np.flatnonzero(long & tgt & ~done)
+        return _path(nxt)
+
+    # ------------------------------------------------------------------ final check
+    def key_errors(self, kept):
+        """Approximate squared half errors E (N,) at every key, and the segment ends."""
+        n = self.n
+        seg = np.clip(np.searchsorted(kept, np.arange(n), side="right") - 1, 0,
+                      kept.shape[0] - 2)
+        I, J = kept[seg], kept[seg + 1]
+        E = np.zeros(n)
+        ar = np.arange(n)
+        inner = np.flatnonzero((ar > I) & (ar < J))
+        if inner.size:
+            Q, t = self.Q, self.t
+            for s in range(0, inner.size, _CHUNK):
+                k = inner[s:s + _CHUNK]
+                i, j = I[k], J[k]
+                qi, qj, qk = Q[i], Q[j], Q[k]
+                c = _dot(qi, qj)
+                sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
+                w = np.arctan2(sn, c)
+                al = _dot(qk, qi)
+                tiny = sn < _SHORT
+                be = (_dot(qk, qj) - c * al) / np.where(tiny, 1.0, sn)
+                dl = np.arctan2(be, al) - (t[k] - t[i]) * (w / (t[j] - t[i]))
+                e = np.maximum(1.0 - al * al - be * be + dl * dl, 0.0)
+                if tiny.any():                    # (nearly) equal ends: exact
+                    m = np.flatnonzero(tiny)
+                    u = (t[k[m]] - t[i[m]]) / (t[j[m]] - t[i[m]])
+                    e[m] = (0.5 * _angle_unit(qk[m], _slerp_short(qi[m], qj[m], u))) ** 2
+                E[k] = e
+        return E, I, J
+
+    def measure(self, kept):
+        """(max error, worst probe error per interval of the violating segments) of the
+        kept keys: exact at every probe whose interval bound reaches the key maximum or the
+        limit. Returns (max_error, bad) with ``bad`` the (interval, probe error, probe index
+        in the interval) triples over the limit."""
+        E, I, J = self.key_errors(kept)
+        if self.n < 2:
+            return 0.0, None
+        multi = (J[:-1] - I[:-1]) > 1                       # intervals of long segments
+        bound = (np.maximum(E[:-1], E[1:]) * (1.0 + self.rel) + _ABS) * self.Fint
+        emax = float(E.max())
+        thr = max(0.0, min(self.L2lo, emax * (1.0 - self.rel) - _ABS))
+        flag = np.flatnonzero(multi & ~(bound < thr))
+        if flag.size == 0:
+            return 0.0, None
+        errs = np.empty((flag.size, self.p1 + 1))
+        for s in range(0, flag.size, _CHUNK // self.p1):
+            k = flag[s:s + _CHUNK // self.p1]
+            errs[s:s + k.size] = self._interval_errors(I[k], J[k], k)
+        worst = float(errs.max())
+        over = errs > self.lim
+        bad = None
+        if over.any():
+            rows = np.flatnonzero(over.any(axis=1))
+            bad = (flag[rows], errs[rows])
+        return worst, bad
+
+
+def _path(nxt):
+    """Keys visited from 0 following ``nxt`` (nxt[i] > i, nxt[-1] = n - 1), by doubling."""
+    n = nxt.shape[0]
+    jump = nxt.astype(np.intp)
+    path = np.array([0], dtype=np.intp)
+    while path[-1] != n - 1:
+        path = np.concatenate([path, jump[path]])
+        jump = jump[jump]
+    return np.unique(path)
+
+
+def repair(tr: SlerpTrack, kept):
+    """Insert keys until the measured error meets the bound (the generic path's rule: in each
+    violating segment the input key nearest to its worst probe). Returns (kept, max_error)."""
+    while True:
+        worst, bad = tr.measure(kept)
+        if bad is None:
+            return kept, worst
+        ks, errs = bad
+        seg = np.clip(np.searchsorted(kept, ks, side="right") - 1, 0, kept.shape[0] - 2)
+        add = []
+        for s in np.unique(seg):
+            a, b = int(kept[s]), int(kept[s + 1])
+            if b - a < 2:
+                continue
+            rows = np.flatnonzero(seg == s)
+            r = rows[np.argmax(errs[rows].max(axis=1))]
+            p = int(np.argmax(errs[r]))
+            k = int(ks[r]) + (1 if p * 2 >= tr.p1 else 0)      # nearest key (probe units)
+            add.append(min(max(k, a + 1), b - 1))
+        if not add:
+            return kept, worst
+        kept = np.union1d(kept, np.array(add, dtype=kept.dtype))
+
+
+def reduce_slerp(t, Q, lim, probes=4):
+    """Kept keys and measured max error of greedy farthest reach on a sign-fixed unit
+    slerp track (``n >= 2``; the caller handled constant tracks)."""
+    tr = SlerpTrack(t, Q, lim, probes)
+    kept = tr.walk()
+    return repair(tr, kept)
