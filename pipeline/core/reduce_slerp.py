@@ -43,8 +43,20 @@ from .quat import TINY as _TINY
 _TABLE = 8
 #: ends checked past the farthest passing one (non-interval feasibility)
 _SCAN = 3
-#: windows of segment lengths for the starts whose table end is _TABLE
-_WINDOWS = ((9, 16), (17, 32), (33, 64))
+#: longest segment found by windows (longer ones: galloping + bisection per segment)
+_WINDOW_MAX = 64
+
+
+def _windows(table):
+    """Windows of segment lengths for the starts whose table end is ``table``: (9, 16),
+    (17, 32), (33, 64) for a table of 8."""
+    out, lo = [], table
+    while lo < _WINDOW_MAX:
+        out.append((lo + 1, min(2 * lo, _WINDOW_MAX)))
+        lo = 2 * lo
+    return tuple(out)
+#: start keys per block of the table (cache-sized slices)
+_BLOCK = 1 << 14
 #: elements per chunk of the ragged evaluations (bounds temporaries to a few MB)
 _CHUNK = 1 << 16
 #: relative margin of the screening (rounding of E, E vs theta^2 is added per bound)
@@ -206,16 +218,62 @@ class SlerpTrack:
 
     # ------------------------------------------------------------------ greedy
     def reach_table(self):
-        """Farthest end within ``_TABLE`` (exact, every d checked) of every key."""
+        """Farthest end within ``_TABLE`` (exact, every d checked) of every key: the
+        screening on shifted slices of the tabulated key dot products ``Q_i . Q_{i+m}``
+        (no gathers), the ambiguous segments checked exactly afterwards."""
         n = self.n
         best = np.ones(n, dtype=np.intp)
         best[-1] = 0
         dmax = min(_TABLE, n - 1)
+        if dmax < 2:
+            return best
+        Q, t = self.Q, self.t
+        C = np.ascontiguousarray(Q.T)
+        G = [None] + [C[0, :-m] * C[0, m:] + C[1, :-m] * C[1, m:] + C[2, :-m] * C[2, m:]
+                      + C[3, :-m] * C[3, m:] for m in range(1, dmax + 1)]   # G[m][i]
+        K1 = [None] + [1.0 - g * g for g in G[1:]]
+        TM = [None] + [t[m:] - t[:-m] for m in range(1, dmax + 1)]
+        status = np.zeros((dmax + 1, n), dtype=np.int8)
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            for s0 in range(0, n - 2, _BLOCK):
+                for d in range(2, dmax + 1):
+                    s1 = min(s0 + _BLOCK, n - d)
+                    if s1 <= s0:
+                        break
+                    status[d, s0:s1] = self._table_block(G, K1, TM, s0, s1, d)
+        amb_d, amb_i = np.nonzero(status == 2)
+        if amb_i.size:
+            e = self.seg_errors(amb_i, amb_i + amb_d)
+            status[amb_d, amb_i] = (e <= self.lim).astype(np.int8)
         for d in range(2, dmax + 1):
-            i = np.arange(0, n - d)
-            good = self.ok(i, np.full(i.shape[0], d))
-            best[i[good]] = d
+            best[status[d] == 1] = d
         return best
+
+    def _table_block(self, G, K1, TM, s0, s1, d):
+        c = G[d][s0:s1]
+        sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
+        tiny = sn < _SHORT
+        rate = np.arctan2(sn, c) / TM[d][s0:s1]
+        inv = 1.0 / np.where(tiny, 1.0, sn)
+        emax = np.zeros(s1 - s0)
+        fwin = np.ones(s1 - s0)
+        for m in range(1, d):
+            al = G[m][s0:s1]
+            be = G[d - m][s0 + m:s1 + m] - c * al
+            be *= inv
+            dl = np.arctan2(be, al)
+            dl -= TM[m][s0:s1] * rate
+            dl *= dl
+            be *= be
+            dl -= be
+            dl += K1[m][s0:s1]
+            np.maximum(emax, dl, out=emax)
+            np.maximum(fwin, self.Fkey[s0 + m:s1 + m], out=fwin)
+        st = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
+        st = st.astype(np.int8)
+        st[(emax > 2.0) | tiny | ~np.isfinite(emax)] = 2
+        st[c < 0] = 0
+        return st
 
     def reach_long(self, starts):
         """Farthest ends of ``starts`` (their table end is ``_TABLE``), see the module."""
@@ -224,16 +282,11 @@ class SlerpTrack:
         best = np.full(starts.shape[0], _TABLE, dtype=np.intp)
         alive = np.arange(starts.shape[0])
         edge = _TABLE
-        for d0, d1 in _WINDOWS:
+        for d0, d1 in _windows(_TABLE):
             alive = alive[(best[alive] >= edge - _SCAN) & (starts[alive] + d0 <= n - 1)]
             if alive.size == 0:
                 return starts + best
-            hi = np.minimum(d1, n - 1 - starts[alive])
-            cnt = hi - d0 + 1
-            owner, off = _ragged(cnt)
-            good = self.ok(starts[alive][owner], d0 + off)
-            far = np.full(alive.shape[0], -1)
-            np.maximum.at(far, owner[good], (d0 + off)[good])
+            far = self._window(starts[alive], d0, d1)
             upd = far > best[alive]
             best[alive[upd]] = far[upd]
             edge = d1
@@ -244,6 +297,43 @@ class SlerpTrack:
                 continue
             best[a] = self._gallop(i, i + int(best[a])) - i
         return starts + best
+
+    def _window(self, S, d0, d1):
+        """Farthest passing end d in [d0, d1] (-1: none) of each start in ``S``, exact: the
+        keys of each start's window, their Gram matrix (one batched matmul) and the
+        screening of every (end, interior key) pair from it; ambiguous ends checked exactly."""
+        n = self.n
+        w = np.minimum(S[:, None] + np.arange(d1 + 1), n - 1)           # (L, d1 + 1)
+        Qb = self.Q[w]
+        gram = np.matmul(Qb, Qb.transpose(0, 2, 1))
+        tb = self.t[w] - self.t[S][:, None]
+        dd, mm, first = _pairs(d0, d1)
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            c = gram[:, 0, d0:d1 + 1]                                   # (L, nd)
+            sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
+            tiny = sn < _SHORT
+            rate = np.arctan2(sn, c) / tb[:, d0:d1 + 1]
+            inv = 1.0 / np.where(tiny, 1.0, sn)
+            gi = dd - d0
+            al = gram[:, 0, mm]
+            be = (gram[:, mm, dd] - c[:, gi] * al) * inv[:, gi]
+            dl = np.arctan2(be, al) - tb[:, mm] * rate[:, gi]
+            E = 1.0 - al * al - be * be + dl * dl
+            emax = np.maximum.reduceat(E, first, axis=1)
+            fwin = np.maximum.reduceat(self.Fkey[w][:, mm], first, axis=1)
+            st = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
+            st = st.astype(np.int8)
+            st[(emax > 2.0) | tiny | ~np.isfinite(emax)] = 2
+        st[c < 0] = 0
+        D = np.arange(d0, d1 + 1)
+        st[S[:, None] + D > n - 1] = 0
+        li, di = np.nonzero(st == 2)
+        if li.size:
+            e = self.seg_errors(S[li], S[li] + D[di])
+            st[li, di] = (e <= self.lim).astype(np.int8)
+        good = st == 1
+        far = np.where(good, D, -1).max(axis=1)
+        return far
 
     def _ok1(self, i, j):
         return bool(self.ok(np.array([i]), np.array([j - i]))[0])
@@ -356,6 +446,22 @@ class SlerpTrack:
         return worst, bad
 
 
+_PAIRS = {}
+
+
+def _pairs(d0, d1):
+    """(end d, interior m) of every pair with d0 <= d <= d1, 1 <= m < d, grouped by d; and
+    where each group starts."""
+    key = (d0, d1)
+    if key not in _PAIRS:
+        D = np.arange(d0, d1 + 1)
+        dd = np.repeat(D, D - 1)
+        first = np.cumsum(D - 1) - (D - 1)
+        mm = np.arange(dd.shape[0]) - np.repeat(first, D - 1) + 1
+        _PAIRS[key] = (dd, mm, first)
+    return _PAIRS[key]
+
+
 def _path(nxt):
     """Keys visited from 0 following ``nxt`` (nxt[i] > i, nxt[-1] = n - 1), by doubling."""
     n = nxt.shape[0]
@@ -364,7 +470,7 @@ def _path(nxt):
     while path[-1] != n - 1:
         path = np.concatenate([path, jump[path]])
         jump = jump[jump]
-    return np.unique(path)
+    return path[:int(np.searchsorted(path, n - 1)) + 1]
 
 
 def repair(tr: SlerpTrack, kept):

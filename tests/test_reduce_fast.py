@@ -1,0 +1,166 @@
+"""core/reduce_slerp.py, the fast path of reduce_keys for quaternion LINEAR tracks: the same
+kept keys as the generic path (or fewer, with the bound still exact), a sound screening (a
+segment it passes meets the bound at every probe, one it fails does not), and the interval
+bound it skips the inner probes with.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import pipeline
+from pipeline.clean import clean_channel
+from pipeline.core import fix_sign_flips, quat_from_euler
+from pipeline.core import reduce as red
+from pipeline.core import reduce_slerp as rs
+from pipeline.core.quat import normalize
+from pipeline.core.reduce import playback_error, reduce_keys
+
+from helpers import SHARED_ASSETS
+
+DEG = np.pi / 180
+
+
+def _reference(monkeypatch, t, q, tol):
+    with monkeypatch.context() as m:
+        m.setattr(red, "_FAST_MIN", np.inf)             # the generic path
+        return reduce_keys(t, q, tol)
+
+
+def _assert_bound(t, q, r, tol):
+    k = r.indices
+    out = dict(times=t[k], values=q[k]) if k.shape[0] > 1 else dict(times=t[:1], values=q[:1])
+    e = playback_error(dict(times=t, values=q), out)
+    assert e <= tol * (1 + 1e-9) + 1e-12, (e, tol)
+    assert r.max_error == pytest.approx(e, rel=1e-6, abs=1e-12)
+
+
+def _track(rng, n, noise, speed, flips=0.1, uniform=False):
+    t = np.arange(n) / 30.0 if uniform else np.cumsum(rng.uniform(0.01, 0.06, n))
+    f = rng.uniform(0.3, 3.0, 3) * speed
+    e = np.stack([np.sin(t * f[0]) * 1.5, np.cos(t * f[1]) * 0.9, np.sin(t * f[2] + 1) * 2.0], 1)
+    e += rng.normal(0, noise, e.shape)
+    q = quat_from_euler(e, "xyz")
+    return t, q * np.where(rng.random(n) < flips, -1.0, 1.0)[:, None]
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_same_keys_as_the_generic_path_on_random_tracks(rng, monkeypatch, seed):
+    rng = np.random.default_rng(seed)
+    for noise, speed, n, uniform in ((1e-5, 0.3, 1500, False), (1e-4, 1.0, 800, True),
+                                     (1e-3, 2.0, 600, False), (0.05, 1.0, 300, True),
+                                     (1e-7, 0.05, 2500, True)):
+        t, q = _track(rng, n, noise, speed, uniform=uniform)
+        for tol in (0.01 * DEG, 0.1 * DEG, 2.0 * DEG):
+            fast = reduce_keys(t, q, tol)
+            ref = _reference(monkeypatch, t, q, tol)
+            _assert_bound(t, q, fast, tol)
+            assert fast.num_keys <= ref.num_keys, (n, noise, tol)
+            assert fast.num_keys >= 0.97 * ref.num_keys      # not a different algorithm
+
+
+def _real_channels():
+    for rel in ("gltf_fox/Fox.glb", "gltf_cesiumman/CesiumMan.glb",
+                "gltf_robotexpressive/RobotExpressive.glb", "gltf_raylib_robot/robot.glb"):
+        for ch in pipeline.read(SHARED_ASSETS / rel).channels:
+            c, _ = clean_channel(ch)
+            if c.num_keys > 2 and c.is_quat and c.interpolation == "LINEAR":
+                yield c
+
+
+def test_same_keys_as_the_generic_path_on_real_tracks(monkeypatch):
+    kf = kr = same = total = 0
+    for c in _real_channels():
+        for tol in (0.01 * DEG, 0.05 * DEG, 0.5 * DEG):
+            fast = reduce_keys(c.times, c.values, tol)
+            ref = _reference(monkeypatch, c.times, c.values, tol)
+            _assert_bound(c.times, c.values, fast, tol)
+            assert fast.num_keys <= ref.num_keys
+            kf, kr = kf + fast.num_keys, kr + ref.num_keys
+            same += np.array_equal(fast.indices, ref.indices)
+            total += 1
+    assert total > 50 and kf <= kr
+    assert same >= 0.9 * total
+
+
+def test_long_segments_beyond_the_windows(monkeypatch):
+    # a slow uniform spin with tiny noise: segments far longer than 64 intervals (galloping)
+    rng = np.random.default_rng(5)
+    n = 3000
+    t = np.arange(n) / 60.0
+    ang = 0.2 * t + rng.normal(0, 1e-7, n)
+    q = np.stack([np.zeros(n), np.sin(ang / 2), np.zeros(n), np.cos(ang / 2)], 1)
+    q[:, 0] = 1e-5 * np.sin(0.7 * t)
+    q = normalize(q)
+    tol = 0.01 * DEG
+    fast = reduce_keys(t, q, tol)
+    ref = _reference(monkeypatch, t, q, tol)
+    _assert_bound(t, q, fast, tol)
+    assert np.diff(fast.indices).max() > rs._WINDOW_MAX
+    assert fast.num_keys <= ref.num_keys
+
+
+def test_screening_is_sound(rng):
+    """Every segment the screening passes meets the bound at every probe (exact kernels),
+    every one it fails does not; only the ambiguous ones are left to the exact check."""
+    for noise, speed, tol in ((1e-6, 0.1, 0.01 * DEG), (1e-5, 0.2, 0.1 * DEG),
+                              (1e-4, 1.0, 2.0 * DEG)):
+        t, q = _track(rng, 600, noise, speed)
+        Q = fix_sign_flips(normalize(q))
+        tr = rs.SlerpTrack(t, Q, tol)
+        i = rng.integers(0, 560, 4000)
+        d = rng.integers(2, 24, 4000)
+        st = tr.screen(i, d)
+        exact = tr.seg_errors(i, i + d)
+        c = np.einsum("ij,ij->i", Q[i], Q[i + d])
+        feasible = (exact <= tol) & (c >= 0)
+        assert np.all(feasible[st == 1]) and not np.any(feasible[st == 0])
+        assert (st == 1).sum() > 50 and (st == 0).sum() > 50        # not vacuous
+        assert (st == 2).mean() < 0.2
+        # the table's slices give the same decisions as the ragged screening
+        best = tr.reach_table()
+        for k in rng.integers(0, 590, 50):
+            ok = [d for d in range(2, rs._TABLE + 1)
+                  if k + d <= 599 and tr.ok(np.array([k]), np.array([d]))[0]]
+            assert best[k] == (max(ok) if ok else 1)
+
+
+def test_interval_bound_holds_on_random_arcs(rng):
+    """Inside an input interval the error is at most (1 + kappa) times the larger error at
+    its two keys (the bound the screening and the final measurement skip probes with)."""
+    m = 20000
+    a_all = rng.uniform(1e-4, 0.45, m)                   # reference arc (half angle)
+    L = rng.uniform(1e-5, 0.03, m)                       # half bound
+    x0 = normalize(rng.normal(size=(m, 4)))
+    tang = rng.normal(size=(m, 4))
+    tang -= np.einsum("ij,ij->i", tang, x0)[:, None] * x0
+    tang = normalize(tang)
+    x1 = x0 * np.cos(a_all)[:, None] + tang * np.sin(a_all)[:, None]
+
+    def perturb(x, th):
+        v = rng.normal(size=x.shape)
+        v -= np.einsum("ij,ij->i", v, x)[:, None] * x
+        v = normalize(v)
+        return x * np.cos(th)[:, None] + v * np.sin(th)[:, None]
+    y0 = perturb(x0, L * rng.uniform(0, 1, m))
+    y1 = perturb(x1, L * rng.uniform(0, 1, m))
+    # half of them: both ends pushed the same way off the arc's plane (the geodesic through
+    # them bulges away in the middle: the 1 / cos(a / 2) part of the factor)
+    h = m // 2
+    nrm = rng.normal(size=(h, 4))
+    for b in (x0[:h], tang[:h]):
+        nrm -= np.einsum("ij,ij->i", nrm, b)[:, None] * b
+    nrm = normalize(nrm)
+    th = L[:h][:, None]
+    y0[:h] = x0[:h] * np.cos(th) + nrm * np.sin(th)
+    y1[:h] = x1[:h] * np.cos(th) + nrm * np.sin(th)
+    f = np.linspace(0, 1, 41)[None, :]
+    xs = rs._slerp_short(x0[:, None], x1[:, None], f)
+    ys = rs._slerp_short(y0[:, None], y1[:, None], f)
+    inner = rs._angle_unit(xs, ys).max(axis=1) / 2       # half angles
+    ends = np.maximum(rs._angle_unit(x0, y0), rs._angle_unit(x1, y1)) / 2
+    kap = 0.6 * (a_all + 2 * L) + a_all ** 2 + L ** 2
+    assert np.all(inner <= ends * (1 + kap) + 1e-12)
+    excess = inner / np.maximum(ends, 1e-300) - 1
+    assert (excess > 1e-9).mean() > 0.01                 # inner probes can exceed the keys
+    assert (excess / kap).max() > 0.02                   # and the factor is not vacuous
