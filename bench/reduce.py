@@ -1,6 +1,7 @@
 """Key reduction benchmark: rotclean ``--reduce`` against gltf-transform and gltfpack, same run.
 
     .venv/bin/python bench/reduce.py [--assets fox,cesiumman,robotexpressive,raylib_robot,mocap]
+    .venv/bin/python bench/reduce.py --big [...]   (bench/reduce_big.py: wall/RSS goal, 10^7 keys)
 
 For every asset (shared glTF assets, plus ``mocap``: the synthetic 12-joint x 2000-key chain
 of samples/synth_gltf.py) the peers run as installed by ``npm ci`` (package.json pins them):
@@ -149,6 +150,10 @@ def bench(name, src, tmp: Path):
 
 
 def main():
+    if "--big" in sys.argv[1:]:           # issue 12's wall/memory goal: bench/reduce_big.py
+        sys.path.insert(0, str(HERE))
+        import reduce_big
+        return reduce_big.main(sys.argv[1:])
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--assets", default=",".join([*ASSETS, "mocap"]))
     args = ap.parse_args()

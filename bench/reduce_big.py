@@ -1,0 +1,131 @@
+"""Key reduction at scale (issue 12): rotclean ``--reduce 0.01deg`` against ``gltf-transform
+resample`` on the big synthetic glb, same run.
+
+    .venv/bin/python bench/reduce_big.py [--joints 100] [--keys 100000] [--repeat 3]
+                                         [--tol 0.01deg] [--error-channels 10]
+    .venv/bin/python bench/reduce.py --big ...        (the same)
+
+The input is ``bench/gltf.py``'s ``make_input`` (``samples/synth_gltf.py mocap_chain``: 100
+joints x 100,000 LINEAR keys at 120 fps, one shared float input, ~1% flipped keys, ~160 MB),
+generated once into bench/_data. The two commands run as subprocesses in interleaved rounds
+(machine noise hits both alike; each one's fastest run is kept), each the only child of a
+wrapper that reports wall time, CPU time (user + system) and peak RSS (``ru_maxrss``).
+
+Goals (issue 12), printed with PASS/FAIL:
+
+* rotclean ``--reduce 0.01deg`` wall <= gltf-transform resample wall (the CPU ratio is
+  printed too: the machine may be shared, CPU time is the steadier of the two);
+* rotclean's peak RSS <= 3x the input file size.
+
+Then the rotation keys each output keeps and its largest rotation playback error against the
+input (``bench/reduce.py``'s evaluator: every input key time and 4 points inside every input
+interval, plus the output's key times), over the first ``--error-channels`` channels
+(0: all; the error of 100 channels takes a while).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(ROOT))
+
+import gltf as gbench  # noqa: E402  (bench/gltf.py: make_input, measure, tool, rotclean)
+
+
+def _keys(path) -> int:
+    import pipeline
+    return sum(c.num_keys for c in pipeline.read(path).channels)
+
+
+def _error(src, out, channels: int) -> float:
+    """Largest rotation playback error (degrees) of ``out`` against ``src`` over the first
+    ``channels`` rotation channels (0: all), channels matched by animation and node name."""
+    import pipeline
+    from pipeline.clean import fix_channel
+    from pipeline.core.reduce import playback_error
+    import reduce as rbench                        # bench/reduce.py: the same matching
+    a, b = pipeline.read(src), pipeline.read(out)
+    da, db = rbench._doc(src), rbench._doc(out)
+    theirs = {rbench._rotation_key(db, c): c for c in b.channels}
+    nodes = {n.get("name"): n for n in db.get("nodes") or []}
+    worst = 0.0
+    for c in a.channels[:channels or None]:
+        ref, _ = fix_channel(c)
+        k = rbench._rotation_key(da, c)
+        if k in theirs:
+            got = rbench._track(theirs[k])
+        else:
+            rot = (nodes.get(k[1]) or {}).get("rotation", [0.0, 0.0, 0.0, 1.0])
+            got = dict(times=ref.times[:1], values=np.array([rot], float))
+        worst = max(worst, playback_error(rbench._track(ref), got))
+    return math.degrees(worst)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--big", action="store_true", help="(accepted for bench/reduce.py --big)")
+    ap.add_argument("--joints", type=int, default=100)
+    ap.add_argument("--keys", type=int, default=100_000)
+    ap.add_argument("--flips", type=float, default=0.01)
+    ap.add_argument("--tol", default="0.01deg")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--error-channels", type=int, default=10)
+    args = ap.parse_args(argv)
+    src = gbench.make_input(args.joints, args.keys, args.flips)
+    size = src.stat().st_size
+    out = gbench.DATA / "out"
+    out.mkdir(exist_ok=True)
+    gtr = gbench.tool("gltf-transform")
+    if not gtr:
+        raise SystemExit("gltf-transform is not installed: run `npm ci`")
+    ours, theirs = out / "reduce.glb", out / "resample.glb"
+    runs = {
+        "gltf-transform resample": [gtr, "resample", str(src), str(theirs)],
+        f"rotclean --reduce {args.tol}": [*gbench.rotclean(), "clean", str(src), "-o", str(ours),
+                                          "--overwrite", "--reduce", args.tol],
+    }
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    print(f"input: {src.name}, {size / 1e6:.1f} MB, {args.joints} joints x {args.keys:,} keys; "
+          f"best of {args.repeat} interleaved run(s)")
+    res: dict[str, dict] = {}
+    for _ in range(max(1, args.repeat)):
+        for name, cmd in runs.items():
+            r = gbench.measure(cmd)
+            if name not in res or r["wall"] < res[name]["wall"]:
+                res[name] = r
+    peer, me = res["gltf-transform resample"], res[f"rotclean --reduce {args.tol}"]
+    print(f"\n  {'command':26s} {'wall':>8s} {'CPU':>8s} {'peak RSS':>10s} {'RSS/input':>10s}")
+    for name, r in res.items():
+        print(f"  {name:26s} {r['wall']:6.2f} s {r['cpu']:6.2f} s {r['rss'] / 1e6:7.0f} MB "
+              f"{r['rss'] / size:9.2f}x")
+    print("\ngoals (issue 12):")
+    ok = me["wall"] <= peer["wall"]
+    print(f"  --reduce wall / gltf-transform resample wall: {me['wall']:.2f} s / "
+          f"{peer['wall']:.2f} s = {me['wall'] / peer['wall']:.2f} (<= 1)  "
+          f"{'PASS' if ok else 'FAIL'}")
+    print(f"    (CPU: {me['cpu']:.2f} s / {peer['cpu']:.2f} s = {me['cpu'] / peer['cpu']:.2f})")
+    ok = me["rss"] <= 3 * size
+    print(f"  --reduce peak RSS / input size: {me['rss'] / 1e6:.0f} MB / {size / 1e6:.0f} MB = "
+          f"{me['rss'] / size:.2f} (<= 3)  {'PASS' if ok else 'FAIL'}")
+    kin = args.joints * args.keys
+    ko, kt = _keys(ours), _keys(theirs)
+    which = f"first {args.error_channels}" if args.error_channels else "all"
+    eo = _error(src, ours, args.error_channels)
+    et = _error(src, theirs, args.error_channels)
+    print(f"\nrotation keys (input {kin:,}) and largest playback error ({which} channels):")
+    print(f"  rotclean --reduce {args.tol:9s} {ko:>12,} keys ({ko / kin:.1%})  max error "
+          f"{eo:.4g} deg")
+    print(f"  gltf-transform resample {kt:>12,} keys ({kt / kin:.1%})  max error {et:.4g} deg")
+    print(f"  rotclean keys / gltf-transform keys: {ko / kt:.2f}")
+
+
+if __name__ == "__main__":
+    main()
