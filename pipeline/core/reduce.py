@@ -409,8 +409,9 @@ def _reduce_slerp_fast(times, values, lim, probes) -> Reduction:
     n = t.shape[0]
     if n == 1:
         return Reduction(np.array([0]), 0.0)
-    e1 = _angle_unit(Q[:1], Q)
-    if float(e1.max()) <= lim:            # maybe constant: measure every probe exactly
+    # constant within the bound? the keys' dots with the first key say no for most tracks
+    if float(np.abs(Q @ Q[0]).min()) >= np.cos(min(0.5 * lim, 1.5)) - 1e-12:
+        # maybe: measure every probe exactly
         T = probe_times(t, probes)
         e1 = _angle_unit(Q[0], sample_slerp(t, Q, T))
         if float(e1.max()) <= lim:

@@ -88,6 +88,11 @@ def _slerp_short(p, q, u):
     return p * np.cos(w)[..., None] + r * (np.sin(w) / np.maximum(s, _TINY))[..., None]
 
 
+def _cdot(C, a, b):
+    """Dot products of keys ``a`` and ``b`` (index arrays) from component rows ``C`` (4, N)."""
+    return C[0, a] * C[0, b] + C[1, a] * C[1, b] + C[2, a] * C[2, b] + C[3, a] * C[3, b]
+
+
 def _ragged(lens):
     """(owner, offset) of every element of consecutive runs of the given lengths."""
     lens = np.asarray(lens, dtype=np.intp)
@@ -256,7 +261,9 @@ class SlerpTrack:
         rate = np.arctan2(sn, c) / TM[d][s0:s1]
         inv = 1.0 / np.where(tiny, 1.0, sn)
         emax = np.zeros(s1 - s0)
-        fwin = np.ones(s1 - s0)
+        fwin = self.Fkey[s0 + 1:s1 + 1]
+        for m in range(2, d):
+            fwin = np.maximum(fwin, self.Fkey[s0 + m:s1 + m])
         for m in range(1, d):
             al = G[m][s0:s1]
             be = G[d - m][s0 + m:s1 + m] - c * al
@@ -268,7 +275,6 @@ class SlerpTrack:
             dl -= be
             dl += K1[m][s0:s1]
             np.maximum(emax, dl, out=emax)
-            np.maximum(fwin, self.Fkey[s0 + m:s1 + m], out=fwin)
         st = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
         st = st.astype(np.int8)
         st[(emax > 2.0) | tiny | ~np.isfinite(emax)] = 2
@@ -388,6 +394,12 @@ class SlerpTrack:
         return _path(nxt)
 
     # ------------------------------------------------------------------ final check
+    def columns(self):
+        """The keys as 4 contiguous component rows (gathers and dots without einsum)."""
+        if getattr(self, "_cols", None) is None:
+            self._cols = np.ascontiguousarray(self.Q.T)
+        return self._cols
+
     def key_errors(self, kept):
         """Approximate squared half errors E (N,) at every key, and the segment ends."""
         n = self.n
@@ -399,22 +411,25 @@ class SlerpTrack:
         inner = np.flatnonzero((ar > I) & (ar < J))
         if inner.size:
             Q, t = self.Q, self.t
+            C = self.columns()
+            a, b = kept[:-1], kept[1:]                 # per kept segment: chord, arc rate
+            cs = _cdot(C, a, b)
+            ss = np.sqrt(np.maximum(1.0 - cs * cs, 0.0))
+            rs = np.arctan2(ss, cs) / (t[b] - t[a])
             for s in range(0, inner.size, _CHUNK):
                 k = inner[s:s + _CHUNK]
+                sg = seg[k]
                 i, j = I[k], J[k]
-                qi, qj, qk = Q[i], Q[j], Q[k]
-                c = _dot(qi, qj)
-                sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
-                w = np.arctan2(sn, c)
-                al = _dot(qk, qi)
+                c, sn = cs[sg], ss[sg]
                 tiny = sn < _SHORT
-                be = (_dot(qk, qj) - c * al) / np.where(tiny, 1.0, sn)
-                dl = np.arctan2(be, al) - (t[k] - t[i]) * (w / (t[j] - t[i]))
+                al = _cdot(C, k, i)
+                be = (_cdot(C, k, j) - c * al) / np.where(tiny, 1.0, sn)
+                dl = np.arctan2(be, al) - (t[k] - t[i]) * rs[sg]
                 e = np.maximum(1.0 - al * al - be * be + dl * dl, 0.0)
                 if tiny.any():                    # (nearly) equal ends: exact
                     m = np.flatnonzero(tiny)
                     u = (t[k[m]] - t[i[m]]) / (t[j[m]] - t[i[m]])
-                    e[m] = (0.5 * _angle_unit(qk[m], _slerp_short(qi[m], qj[m], u))) ** 2
+                    e[m] = (0.5 * _angle_unit(Q[k[m]], _slerp_short(Q[i[m]], Q[j[m]], u))) ** 2
                 E[k] = e
         return E, I, J
 
