@@ -220,12 +220,20 @@ def _clean_streamed(fmt: _io.Format, src: Path, dst, opts: CleanOptions, *,
         p = check_input(src)
     report = FileReport(input=str(src), format=fmt.name)
 
+    reps = []
+
     def one(ch):
         new, rep = clean_channel(ch, opts, default_fps=ch.meta.get("default_fps"))
-        report.channels.append(rep)
+        reps.append((ch.key, rep))
         return new
+    # key reduction is the costly part: two channels at once (numpy releases the GIL)
+    workers = min(2, os.cpu_count() or 1) if opts.reduce_tol is not None else 1
     with _file_context(src):
-        report.warnings = list(fmt.stream_file(p, dst, one, overwrite=overwrite, options=opts))
+        report.warnings = list(fmt.stream_file(p, dst, one, overwrite=overwrite, options=opts,
+                                               workers=workers))
+    if workers > 1:              # threads finish in any order; channels are in document order
+        reps.sort(key=lambda kr: kr[0])
+    report.channels.extend(rep for _, rep in reps)
     report.output = str(dst) if dst is not None else None
     return report
 

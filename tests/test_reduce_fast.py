@@ -164,3 +164,24 @@ def test_interval_bound_holds_on_random_arcs(rng):
     excess = inner / np.maximum(ends, 1e-300) - 1
     assert (excess > 1e-9).mean() > 0.01                 # inner probes can exceed the keys
     assert (excess / kap).max() > 0.02                   # and the factor is not vacuous
+
+
+def test_streamed_reduce_in_threads_writes_the_same_file(tmp_path, monkeypatch):
+    """``clean_file(..., reduce=)`` of a glb reduces two channels at once in threads: the same
+    bytes and the same per-channel reports, in document order, as one at a time."""
+    import os
+    import sys
+    from helpers import ROOT
+    sys.path.insert(0, str(ROOT / "samples"))
+    import synth_gltf
+    src = synth_gltf.mocap_chain(tmp_path / "chain.glb", joints=9, keys=600, rate=0.02, seed=4)
+    got = {}
+    for workers in (1, 2):
+        monkeypatch.setattr(os, "cpu_count", lambda w=workers: w)
+        out = tmp_path / f"out{workers}.glb"
+        rep = pipeline.clean_file(src, out, reduce="0.05deg")
+        got[workers] = (out.read_bytes(), [c.to_dict() for c in rep.channels])
+    assert got[1] == got[2]
+    targets = [c["target"] for c in got[2][1]]
+    assert targets == [c.target for c in pipeline.inspect(src).channels]
+    assert sum(c["keys_out"] for c in got[2][1]) < 9 * 600

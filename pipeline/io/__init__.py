@@ -71,10 +71,13 @@ class Format:
             raise UnsupportedError(f"{self.name} has no override layers")
         return self.load().write_override(asset, layer_path, overwrite=overwrite)
 
-    def stream_file(self, src, dst, fn, *, overwrite: bool = False, options=None):
+    def stream_file(self, src, dst, fn, *, overwrite: bool = False, options=None,
+                    workers: int = 1):
         if not self.stream:
             raise UnsupportedError(f"{self.name} has no streaming path")
-        return self.load().stream_file(src, dst, fn, overwrite=overwrite, **_opts(options))
+        more = {"workers": workers} if workers > 1 else {}
+        return self.load().stream_file(src, dst, fn, overwrite=overwrite, **_opts(options),
+                                       **more)
 
 
 def _opts(options) -> dict:

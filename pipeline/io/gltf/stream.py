@@ -17,8 +17,33 @@ from .writer import write_plan
 _RELEASE_EVERY = 32 << 20
 
 
+def _results(channels, fn, workers: int):
+    """(channel, fn(channel)) in the channels' order; with ``workers > 1`` the calls run in
+    that many threads (numpy releases the GIL in its loops), at most ``workers`` ahead."""
+    if workers <= 1:
+        for ch in channels:
+            yield ch, fn(ch)
+        return
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+    with ThreadPoolExecutor(workers, thread_name_prefix="rotclean-stream") as pool:
+        pending = deque()
+        try:
+            for ch in channels:
+                pending.append((ch, pool.submit(fn, ch)))
+                if len(pending) > workers:
+                    c, f = pending.popleft()
+                    yield c, f.result()
+            while pending:
+                c, f = pending.popleft()
+                yield c, f.result()
+        finally:
+            for _, f in pending:
+                f.cancel()
+
+
 def stream_file(src, dst, fn, *, overwrite: bool = False,
-                options: CleanOptions = DEFAULTS) -> list[Problem]:
+                options: CleanOptions = DEFAULTS, workers: int = 1) -> list[Problem]:
     """Read ``src``, pass each rotation channel through ``fn`` and write the result to ``dst``
     (``None``: everything but the write, a dry run); returns the file-level warnings.
 
@@ -28,7 +53,10 @@ def stream_file(src, dst, fn, *, overwrite: bool = False,
     (float64) at a time: the input is memory-mapped, each changed channel is encoded into
     its stored component type as soon as ``fn`` returns, and its float64 arrays dropped.
     Peak memory is about the input's animation data once (plus the mapped pages in use),
-    not three float64 copies of it."""
+    not three float64 copies of it.
+
+    ``workers > 1``: ``fn`` runs on that many channels at once in threads (it must be
+    thread-safe; its results are still taken in order), for the costly ``fn`` of ``reduce``."""
     src = Path(src)
     if dst is not None:
         dst = Path(dst)
@@ -37,8 +65,8 @@ def stream_file(src, dst, fn, *, overwrite: bool = False,
     warnings: list[Problem] = []
     members, changes = [], {}
     mapped = 0  # bytes of mapped input decoded since its pages were last released
-    for ch in iter_channels(doc, buffers, src, warnings, cache_size=4, stored_float=True):
-        new = fn(ch)
+    channels = iter_channels(doc, buffers, src, warnings, cache_size=4, stored_float=True)
+    for ch, new in _results(channels, fn, workers):
         members.append((ch.key, ch.meta))
         if new is not ch or requantize(ch, options):
             change = change_for(new, ch, options, src)
