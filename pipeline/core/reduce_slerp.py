@@ -55,8 +55,6 @@ def _windows(table):
         out.append((lo + 1, min(2 * lo, _WINDOW_MAX)))
         lo = 2 * lo
     return tuple(out)
-#: start keys per block of the table (cache-sized slices)
-_BLOCK = 1 << 14
 #: elements per chunk of the ragged evaluations (bounds temporaries to a few MB)
 _CHUNK = 1 << 16
 #: relative margin of the screening (rounding of E, E vs theta^2 is added per bound)
@@ -223,9 +221,14 @@ class SlerpTrack:
 
     # ------------------------------------------------------------------ greedy
     def reach_table(self):
-        """Farthest end within ``_TABLE`` (exact, every d checked) of every key: the
-        screening on shifted slices of the tabulated key dot products ``Q_i . Q_{i+m}``
-        (no gathers), the ambiguous segments checked exactly afterwards."""
+        """Farthest end within ``_TABLE`` (exact, every d checked) of every key.
+
+        Lengths from ``_TABLE`` down, each over the keys not decided yet (a key is decided
+        by its first passing length), so a key costs about one interior key per failing
+        length and all interior keys of its one passing length: the interior keys are
+        screened middle first and a segment is dropped at its first failing key. The dot
+        products ``Q_i . Q_{i+m}`` are tabulated once; the ambiguous segments are checked
+        exactly before the next length."""
         n = self.n
         best = np.ones(n, dtype=np.intp)
         best[-1] = 0
@@ -233,51 +236,77 @@ class SlerpTrack:
         if dmax < 2:
             return best
         Q, t = self.Q, self.t
-        C = np.ascontiguousarray(Q.T)
+        C = self.columns()
         G = [None] + [C[0, :-m] * C[0, m:] + C[1, :-m] * C[1, m:] + C[2, :-m] * C[2, m:]
                       + C[3, :-m] * C[3, m:] for m in range(1, dmax + 1)]   # G[m][i]
         K1 = [None] + [1.0 - g * g for g in G[1:]]
         TM = [None] + [t[m:] - t[:-m] for m in range(1, dmax + 1)]
-        status = np.zeros((dmax + 1, n), dtype=np.int8)
+        und = np.zeros(n, dtype=bool)           # undecided starts (ends i + 1 always pass)
+        und[:n - 2] = True
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            for s0 in range(0, n - 2, _BLOCK):
-                for d in range(2, dmax + 1):
-                    s1 = min(s0 + _BLOCK, n - d)
-                    if s1 <= s0:
-                        break
-                    status[d, s0:s1] = self._table_block(G, K1, TM, s0, s1, d)
-        amb_d, amb_i = np.nonzero(status == 2)
-        if amb_i.size:
-            e = self.seg_errors(amb_i, amb_i + amb_d)
-            status[amb_d, amb_i] = (e <= self.lim).astype(np.int8)
-        for d in range(2, dmax + 1):
-            best[status[d] == 1] = d
+            for d in range(dmax, 1, -1):
+                L = n - d
+                # every start at once on slices: chord, arc rate, the middle key's error
+                c = G[d]
+                sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
+                tiny = sn < _SHORT
+                rate = np.arctan2(sn, c) / TM[d]
+                inv = 1.0 / np.where(tiny, 1.0, sn)
+                m = d // 2
+                al = G[m][:L]
+                be = (G[d - m][m:m + L] - c * al) * inv
+                dl = np.arctan2(be, al) - TM[m][:L] * rate
+                em = K1[m][:L] - be * be + dl * dl
+                odd = tiny | (em > 2.0) | ~np.isfinite(em)
+                I = np.flatnonzero(und[:L] & (c >= 0) & ((em <= self.L2hi) | odd))
+                if I.size == 0:
+                    continue
+                st = self._table_level(G, K1, TM, I, d, c[I], inv[I], rate[I], em[I],
+                                       odd[I])
+                amb = np.flatnonzero(st == 2)
+                if amb.size:
+                    e = self.seg_errors(I[amb], I[amb] + d)
+                    st[amb] = (e <= self.lim).astype(np.int8)
+                won = I[st == 1]
+                best[won] = d
+                und[won] = False
         return best
 
-    def _table_block(self, G, K1, TM, s0, s1, d):
-        c = G[d][s0:s1]
-        sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
-        tiny = sn < _SHORT
-        rate = np.arctan2(sn, c) / TM[d][s0:s1]
-        inv = 1.0 / np.where(tiny, 1.0, sn)
-        emax = np.zeros(s1 - s0)
-        fwin = self.Fkey[s0 + 1:s1 + 1]
-        for m in range(2, d):
-            fwin = np.maximum(fwin, self.Fkey[s0 + m:s1 + m])
-        for m in range(1, d):
-            al = G[m][s0:s1]
-            be = G[d - m][s0 + m:s1 + m] - c * al
-            be *= inv
+    def _table_level(self, G, K1, TM, I, d, c, inv, rate, em, odd):
+        """Screening status (1 pass, 0 fail, 2 ambiguous) of segments ``I -> I + d`` whose
+        middle key passed (``em``: its error; ``odd``: for the exact check): the other
+        interior keys, nearest the middle first, each over the segments still passing."""
+        emax = em.copy()
+        amb = odd.copy()
+        alive = np.flatnonzero(~amb)
+        mid = d // 2
+        order = sorted(range(1, d), key=lambda m: (abs(m - mid), m))[1:]
+        for m in order:
+            if alive.size == 0:
+                break
+            idx = I[alive]
+            al = G[m][idx]
+            be = G[d - m][idx + m] - c[alive] * al
+            be *= inv[alive]
             dl = np.arctan2(be, al)
-            dl -= TM[m][s0:s1] * rate
+            dl -= TM[m][idx] * rate[alive]
             dl *= dl
             be *= be
             dl -= be
-            dl += K1[m][s0:s1]
-            np.maximum(emax, dl, out=emax)
-        st = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
-        st = st.astype(np.int8)
-        st[(emax > 2.0) | tiny | ~np.isfinite(emax)] = 2
+            dl += K1[m][idx]
+            np.maximum(emax[alive], dl, out=dl)
+            emax[alive] = dl
+            odd = (dl > 2.0) | ~np.isfinite(dl)  # near-antipodal: the exact check says
+            amb[alive[odd]] = True
+            alive = alive[(dl <= self.L2hi)]
+        st = np.zeros(I.shape[0], dtype=np.int8)
+        if alive.size:
+            idx = I[alive]
+            fwin = self.Fkey[idx + 1]
+            for m in range(2, d):
+                fwin = np.maximum(fwin, self.Fkey[idx + m])
+            st[alive] = np.where(emax[alive] * fwin <= self.L2lo, 1, 2)
+        st[amb] = 2
         st[c < 0] = 0
         return st
 
