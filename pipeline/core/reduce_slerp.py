@@ -55,6 +55,8 @@ def _windows(table):
         out.append((lo + 1, min(2 * lo, _WINDOW_MAX)))
         lo = 2 * lo
     return tuple(out)
+#: start keys per block of the table (arrays under 128 kB: cache-sized, no mmap)
+_BLOCK = 15000
 #: elements per chunk of the ragged evaluations (bounds temporaries to a few MB)
 _CHUNK = 1 << 16
 #: relative margin of the screening (rounding of E, E vs theta^2 is added per bound)
@@ -239,40 +241,58 @@ class SlerpTrack:
         C = self.columns()
         G = [None] + [C[0, :-m] * C[0, m:] + C[1, :-m] * C[1, m:] + C[2, :-m] * C[2, m:]
                       + C[3, :-m] * C[3, m:] for m in range(1, dmax + 1)]   # G[m][i]
-        K1 = [None] + [1.0 - g * g for g in G[1:]]
         TM = [None] + [t[m:] - t[:-m] for m in range(1, dmax + 1)]
-        und = np.zeros(n, dtype=bool)           # undecided starts (ends i + 1 always pass)
-        und[:n - 2] = True
+        und = np.ones(n, dtype=bool)            # undecided starts (ends i + 1 always pass)
+        und[n - 2:] = False
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             for d in range(dmax, 1, -1):
                 L = n - d
-                # every start at once on slices: chord, arc rate, the middle key's error
-                c = G[d]
-                sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
-                tiny = sn < _SHORT
-                rate = np.arctan2(sn, c) / TM[d]
-                inv = 1.0 / np.where(tiny, 1.0, sn)
-                m = d // 2
-                al = G[m][:L]
-                be = (G[d - m][m:m + L] - c * al) * inv
-                dl = np.arctan2(be, al) - TM[m][:L] * rate
-                em = K1[m][:L] - be * be + dl * dl
-                odd = tiny | (em > 2.0) | ~np.isfinite(em)
-                I = np.flatnonzero(und[:L] & (c >= 0) & ((em <= self.L2hi) | odd))
-                if I.size == 0:
-                    continue
-                st = self._table_level(G, K1, TM, I, d, c[I], inv[I], rate[I], em[I],
-                                       odd[I])
-                amb = np.flatnonzero(st == 2)
+                amb_i = []
+                for s0 in range(0, L, _BLOCK):
+                    s1 = min(s0 + _BLOCK, L)
+                    I, st = self._table_block(G, TM, und, d, s0, s1)
+                    if I is None:
+                        continue
+                    won = I[st == 1]
+                    best[won] = d
+                    und[won] = False
+                    amb_i.append(I[st == 2])
+                amb = np.concatenate(amb_i) if amb_i else np.zeros(0, dtype=np.intp)
                 if amb.size:
-                    e = self.seg_errors(I[amb], I[amb] + d)
-                    st[amb] = (e <= self.lim).astype(np.int8)
-                won = I[st == 1]
-                best[won] = d
-                und[won] = False
+                    good = self.seg_errors(amb, amb + d) <= self.lim
+                    best[amb[good]] = d
+                    und[amb[good]] = False
         return best
 
-    def _table_level(self, G, K1, TM, I, d, c, inv, rate, em, odd):
+    def _table_block(self, G, TM, und, d, s0, s1):
+        """Starts ``s0 .. s1 - 1`` of length ``d`` on slices: chord, arc rate and the middle
+        key's error for all, the other keys for the undecided ones whose middle passed.
+        Returns (candidate starts, their status) or (None, None)."""
+        c = G[d][s0:s1]
+        sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
+        tiny = sn < _SHORT
+        rate = np.arctan2(sn, c)
+        rate /= TM[d][s0:s1]
+        inv = 1.0 / np.where(tiny, 1.0, sn)
+        m = d // 2
+        al = G[m][s0:s1]
+        be = G[d - m][s0 + m:s1 + m] - c * al
+        be *= inv
+        dl = np.arctan2(be, al)
+        dl -= TM[m][s0:s1] * rate
+        dl *= dl
+        be *= be
+        dl -= be
+        dl -= al * al
+        dl += 1.0
+        odd = tiny | (dl > 2.0) | ~np.isfinite(dl)
+        k = np.flatnonzero(und[s0:s1] & (c >= 0) & ((dl <= self.L2hi) | odd))
+        if k.size == 0:
+            return None, None
+        st = self._table_level(G, TM, k + s0, d, c[k], inv[k], rate[k], dl[k], odd[k])
+        return k + s0, st
+
+    def _table_level(self, G, TM, I, d, c, inv, rate, em, odd):
         """Screening status (1 pass, 0 fail, 2 ambiguous) of segments ``I -> I + d`` whose
         middle key passed (``em``: its error; ``odd``: for the exact check): the other
         interior keys, nearest the middle first, each over the segments still passing."""
@@ -293,7 +313,8 @@ class SlerpTrack:
             dl *= dl
             be *= be
             dl -= be
-            dl += K1[m][idx]
+            dl -= al * al
+            dl += 1.0
             np.maximum(emax[alive], dl, out=dl)
             emax[alive] = dl
             odd = (dl > 2.0) | ~np.isfinite(dl)  # near-antipodal: the exact check says
