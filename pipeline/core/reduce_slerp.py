@@ -43,6 +43,8 @@ from .quat import TINY as _TINY
 _TABLE = 8
 #: ends checked past the farthest passing one (non-interval feasibility)
 _SCAN = 3
+#: windows wider than this are checked all lengths at once, narrower ones from the top down
+_DESCEND = 16
 #: longest segment found by windows (longer ones: galloping + bisection per segment)
 _WINDOW_MAX = 64
 
@@ -356,40 +358,113 @@ class SlerpTrack:
 
     def _window(self, S, d0, d1):
         """Farthest passing end d in [d0, d1] (-1: none) of each start in ``S``, exact: the
-        keys of each start's window, their Gram matrix (one batched matmul) and the
-        screening of every (end, interior key) pair from it; ambiguous ends checked exactly."""
+        keys of each start's window and their Gram matrix (one batched matmul); lengths from
+        ``d1`` down, each over the starts without a passing one yet (middle key first, the
+        other keys for the segments it passes); ambiguous ones checked exactly."""
         n = self.n
         w = np.minimum(S[:, None] + np.arange(d1 + 1), n - 1)           # (L, d1 + 1)
         Qb = self.Q[w]
         gram = np.matmul(Qb, Qb.transpose(0, 2, 1))
         tb = self.t[w] - self.t[S][:, None]
-        dd, mm, first = _pairs(d0, d1)
+        fk = self.Fkey[w]
+        if d1 - d0 >= _DESCEND:
+            return self._window_all(S, d0, d1, w, gram, tb)
+        far = np.full(S.shape[0], -1)
+        todo = np.arange(S.shape[0])
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            for d in range(d1, d0 - 1, -1):
+                ln = todo[S[todo] + d <= n - 1]
+                if ln.size == 0:
+                    continue
+                st = self._window_level(gram, tb, fk, ln, d)
+                amb = np.flatnonzero(st == 2)
+                if amb.size:
+                    e = self.seg_errors(S[ln[amb]], S[ln[amb]] + d)
+                    st[amb] = (e <= self.lim).astype(np.int8)
+                far[ln[st == 1]] = d
+                todo = todo[far[todo] < 0]
+                if todo.size == 0:
+                    break
+        return far
+
+    def _window_all(self, S, d0, d1, w, gram, tb):
+        """:meth:`_window` for wide windows: every length at once (middle keys first, then
+        the other keys of the (start, length) pairs they pass, ragged)."""
+        n = self.n
+        D = np.arange(d0, d1 + 1)
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             c = gram[:, 0, d0:d1 + 1]                                   # (L, nd)
             sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
             tiny = sn < _SHORT
             rate = np.arctan2(sn, c) / tb[:, d0:d1 + 1]
             inv = 1.0 / np.where(tiny, 1.0, sn)
-            gi = dd - d0
-            al = gram[:, 0, mm]
-            be = (gram[:, mm, dd] - c[:, gi] * al) * inv[:, gi]
-            dl = np.arctan2(be, al) - tb[:, mm] * rate[:, gi]
-            E = 1.0 - al * al - be * be + dl * dl
-            emax = np.maximum.reduceat(E, first, axis=1)
-            fwin = np.maximum.reduceat(self.Fkey[w][:, mm], first, axis=1)
-            st = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
-            st = st.astype(np.int8)
-            st[(emax > 2.0) | tiny | ~np.isfinite(emax)] = 2
+            mid = D // 2
+            al = gram[:, 0, mid]
+            be = (gram[:, mid, D] - c * al) * inv
+            dl = np.arctan2(be, al) - tb[:, mid] * rate
+            em = 1.0 - al * al - be * be + dl * dl
+            odd = tiny | (em > 2.0) | ~np.isfinite(em)
+            st = np.zeros(c.shape, dtype=np.int8)
+            st[odd] = 2
+            li, di = np.nonzero((em <= self.L2hi) & ~odd & (c >= 0))
+            if li.size:
+                lens = D[di] - 1
+                owner, off = _ragged(lens)
+                lo, do, mo = li[owner], D[di][owner], off + 1
+                cc = c[li, di][owner]
+                al = gram[lo, 0, mo]
+                be = (gram[lo, mo, do] - cc * al) * inv[li, di][owner]
+                dl = np.arctan2(be, al) - tb[lo, mo] * rate[li, di][owner]
+                E = 1.0 - al * al - be * be + dl * dl
+                first = np.cumsum(lens) - lens
+                emax = np.maximum.reduceat(E, first)
+                fwin = np.maximum.reduceat(self.Fkey[w[lo, mo]], first)
+                sub = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
+                sub[(emax > 2.0) | ~np.isfinite(emax)] = 2
+                st[li, di] = sub
         st[c < 0] = 0
-        D = np.arange(d0, d1 + 1)
         st[S[:, None] + D > n - 1] = 0
         li, di = np.nonzero(st == 2)
         if li.size:
             e = self.seg_errors(S[li], S[li] + D[di])
             st[li, di] = (e <= self.lim).astype(np.int8)
-        good = st == 1
-        far = np.where(good, D, -1).max(axis=1)
-        return far
+        return np.where(st == 1, D, -1).max(axis=1)
+
+    def _window_level(self, gram, tb, fk, ln, d):
+        """Status (1 pass, 0 fail, 2 ambiguous) of length ``d`` for the window rows ``ln``."""
+        c = gram[ln, 0, d]
+        sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
+        tiny = sn < _SHORT
+        rate = np.arctan2(sn, c) / tb[ln, d]
+        inv = 1.0 / np.where(tiny, 1.0, sn)
+        mid = d // 2
+        al = gram[ln, 0, mid]
+        be = (gram[ln, mid, d] - c * al) * inv
+        dl = np.arctan2(be, al) - tb[ln, mid] * rate
+        em = 1.0 - al * al - be * be + dl * dl
+        odd = tiny | (em > 2.0) | ~np.isfinite(em)
+        st = np.zeros(ln.shape[0], dtype=np.int8)
+        st[odd] = 2
+        k = np.flatnonzero((em <= self.L2hi) & ~odd & (c >= 0))
+        if k.size:
+            ms = np.array([m for m in range(1, d) if m != mid], dtype=np.intp)
+            r = ln[k][:, None]
+            emax = em[k]
+            if ms.size:
+                al = gram[r, 0, ms]
+                be = (gram[r, ms, d] - c[k][:, None] * al) * inv[k][:, None]
+                dl = np.arctan2(be, al) - tb[r, ms] * rate[k][:, None]
+                E = 1.0 - al * al - be * be + dl * dl
+                emax = np.maximum(emax, E.max(axis=1))
+                bad = (E > 2.0).any(axis=1) | ~np.isfinite(E).all(axis=1)
+            else:
+                bad = np.zeros(k.shape[0], dtype=bool)
+            fwin = fk[r, np.arange(1, d)].max(axis=1)
+            sub = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
+            sub[bad] = 2
+            st[k] = sub
+        st[c < 0] = 0
+        return st
 
     def _ok1(self, i, j):
         return bool(self.ok(np.array([i]), np.array([j - i]))[0])
