@@ -211,6 +211,10 @@ def _file_bytes(path) -> int | None:
         return None
 
 
+#: threads that reduce channels of one streamed glTF at once (``clean_file(reduce=...)``)
+_REDUCE_WORKERS = 1
+
+
 def _clean_streamed(fmt: _io.Format, src: Path, dst, opts: CleanOptions, *,
                     overwrite: bool) -> FileReport:
     """:func:`clean_file` through the format's streaming path (glTF): each channel is decoded,
@@ -226,8 +230,9 @@ def _clean_streamed(fmt: _io.Format, src: Path, dst, opts: CleanOptions, *,
         new, rep = clean_channel(ch, opts, default_fps=ch.meta.get("default_fps"))
         reps.append((ch.key, rep))
         return new
-    # key reduction is the costly part: two channels at once (numpy releases the GIL)
-    workers = min(2, os.cpu_count() or 1) if opts.reduce_tol is not None else 1
+    # key reduction is the costly part: _REDUCE_WORKERS channels at once in threads (numpy
+    # releases the GIL); 1 until measured on a quiet machine (on a loaded one, 2 was slower)
+    workers = min(_REDUCE_WORKERS, os.cpu_count() or 1) if opts.reduce_tol is not None else 1
     with _file_context(src):
         report.warnings = list(fmt.stream_file(p, dst, one, overwrite=overwrite, options=opts,
                                                workers=workers))
