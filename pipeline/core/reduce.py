@@ -48,6 +48,13 @@ segments and search steps only. The cubic output is not local (a key's tangent d
 its kept neighbours): its check assumes the next kept key lies one segment length further,
 and the global repair pass makes the bound exact.
 
+Quaternion LINEAR tracks (the common case, and the large mocap files) take the fast path of
+:mod:`.reduce_slerp`: the same greedy and the same exact final measurement, but each segment
+is screened on its interior keys from tabulated key dot products (no probe table, no sine per
+probe), the probes inside intervals are bounded from the keys' errors, and only segments near
+the bound are evaluated at every probe; on the tracks tested it keeps the same keys (at large
+bounds, where feasibility has long gaps, its windows can reach farther than the galloping).
+
 A segment longer than one input interval whose end keys have a negative dot product (more
 than 180 degrees of rotation apart) is never taken, so the kept keys of a sign-fixed track
 are sign-fixed too and Hermite tangents keep consistent signs.
