@@ -275,7 +275,7 @@ class SlerpTrack:
         tiny = sn < _SHORT
         rate = np.arctan2(sn, c)
         rate /= TM[d][s0:s1]
-        inv = 1.0 / np.where(tiny, 1.0, sn)
+        inv = 1.0 / np.maximum(sn, _SHORT)         # (tiny chords: odd, checked exactly)
         m = d // 2
         al = G[m][s0:s1]
         be = G[d - m][s0 + m:s1 + m] - c * al
@@ -287,8 +287,13 @@ class SlerpTrack:
         dl -= be
         dl -= al * al
         dl += 1.0
-        odd = tiny | (dl > 2.0) | ~np.isfinite(dl)
-        k = np.flatnonzero(und[s0:s1] & (c >= 0) & ((dl <= self.L2hi) | odd))
+        odd = ~(dl <= 2.0)                         # near-antipodal or not finite
+        odd |= tiny
+        keep = dl <= self.L2hi
+        keep |= odd
+        keep &= und[s0:s1]
+        keep &= c >= 0
+        k = np.flatnonzero(keep)
         if k.size == 0:
             return None, None
         st = self._table_level(G, TM, k + s0, d, c[k], inv[k], rate[k], dl[k], odd[k])
