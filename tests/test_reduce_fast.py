@@ -194,3 +194,18 @@ def test_streamed_reduce_in_threads_writes_the_same_file(tmp_path, monkeypatch):
     targets = [c["target"] for c in got[2][1]]
     assert targets == [c.target for c in pipeline.inspect(src).channels]
     assert sum(c["keys_out"] for c in got[2][1]) < 9 * 600
+
+
+def test_fast_repair_keys_equals_the_generic_one(rng, monkeypatch):
+    """repair_keys (USD joints sharing one time axis) on quaternion LINEAR tracks: the same
+    repaired keys and measured error as the generic path, from a far too coarse start."""
+    for noise, tol in ((1e-4, 0.05 * DEG), (1e-3, 0.5 * DEG)):
+        t, q = _track(rng, 500, noise, 0.5)
+        start = np.array([0, 120, 499])
+        fast = red.repair_keys(t, q, start, tol)
+        with monkeypatch.context() as m:
+            m.setattr(red, "_FAST_MIN", np.inf)
+            ref = red.repair_keys(t, q, start, tol)
+        assert fast.num_keys > 3 and fast.ok
+        assert np.array_equal(fast.indices, ref.indices)
+        assert fast.max_error == pytest.approx(ref.max_error, rel=1e-6)

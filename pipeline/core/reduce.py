@@ -434,9 +434,20 @@ def repair_keys(times, values, kept, tol, *, interpolation=LINEAR, representatio
     that must share key times (the union of what each needs is not always enough, since
     feasibility is not monotone). Local playback models only (no cubic output)."""
     tol = float(tol)
+    lim = tol * (1.0 + _SLACK) + 1e-15
+    if representation == "quat" and interpolation == LINEAR and lim >= _FAST_MIN:
+        from .reduce_slerp import SlerpTrack, repair
+        t = check_times(times)
+        q = as_quats(np.asarray(values, dtype=np.float64), "values")
+        if q.shape[0] != t.shape[0]:
+            raise ValueError(f"Expected {t.shape[0]} values, got {q.shape[0]}")
+        if t.shape[0] == 1:
+            return Reduction(np.array([0]), 0.0)
+        k = np.union1d(np.asarray(kept, dtype=np.intp), [0, t.shape[0] - 1])
+        k, err = repair(SlerpTrack(t, fix_sign_flips(normalize(q)), lim, int(probes)), k)
+        return Reduction(k, float(err), bool(err <= lim))
     tr = _Track(times, values, interpolation, representation, order, in_tangents,
                 out_tangents, False, int(probes))
-    lim = tol * (1.0 + _SLACK) + 1e-15
     k = np.union1d(np.asarray(kept, dtype=np.intp), [0, tr.n - 1])
     if tr.n == 1:
         return Reduction(np.array([0]), 0.0)
