@@ -241,9 +241,20 @@ class SlerpTrack:
             return best
         Q, t = self.Q, self.t
         C = self.columns()
-        G = [None] + [C[0, :-m] * C[0, m:] + C[1, :-m] * C[1, m:] + C[2, :-m] * C[2, m:]
-                      + C[3, :-m] * C[3, m:] for m in range(1, dmax + 1)]   # G[m][i]
-        TM = [None] + [t[m:] - t[:-m] for m in range(1, dmax + 1)]
+        # G[m][i] = Q_i . Q_{i+m}, TM[m][i] = t_{i+m} - t_i: rows of two arrays allocated
+        # once (few page faults), filled in place
+        Gb = np.empty((dmax + 1, n))
+        Tb = np.empty((dmax + 1, n))
+        tmp = np.empty(n)
+        G, TM = [None], [None]
+        for m in range(1, dmax + 1):
+            g, u = Gb[m, :n - m], tmp[:n - m]
+            np.multiply(C[0, :-m], C[0, m:], out=g)
+            for k in (1, 2, 3):
+                np.multiply(C[k, :-m], C[k, m:], out=u)
+                g += u
+            G.append(g)
+            TM.append(np.subtract(t[m:], t[:-m], out=Tb[m, :n - m]))
         und = np.ones(n, dtype=bool)            # undecided starts (ends i + 1 always pass)
         und[n - 2:] = False
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
