@@ -255,6 +255,7 @@ class SlerpTrack:
                 g += u
             G.append(g)
             TM.append(np.subtract(t[m:], t[:-m], out=Tb[m, :n - m]))
+        self._G = Gb                            # reused by key_errors
         und = np.ones(n, dtype=bool)            # undecided starts (ends i + 1 always pass)
         und[n - 2:] = False
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
@@ -563,8 +564,17 @@ class SlerpTrack:
                 i, j = I[k], J[k]
                 c, sn = cs[sg], ss[sg]
                 tiny = sn < _SHORT
-                al = _cdot(C, k, i)
-                be = (_cdot(C, k, j) - c * al) / np.where(tiny, 1.0, sn)
+                Gb = getattr(self, "_G", None)
+                if Gb is None:
+                    al, bk = _cdot(C, k, i), _cdot(C, k, j)
+                else:                                         # tabulated by reach_table
+                    far = np.flatnonzero(j - i >= Gb.shape[0])
+                    near = np.minimum(j - i, Gb.shape[0] - 1)
+                    al, bk = Gb[np.minimum(k - i, near), i], Gb[np.minimum(j - k, near), k]
+                    if far.size:
+                        al[far] = _cdot(C, k[far], i[far])
+                        bk[far] = _cdot(C, k[far], j[far])
+                be = (bk - c * al) / np.where(tiny, 1.0, sn)
                 dl = np.arctan2(be, al) - (t[k] - t[i]) * rs[sg]
                 e = np.maximum(1.0 - al * al - be * be + dl * dl, 0.0)
                 if tiny.any():                    # (nearly) equal ends: exact
