@@ -122,7 +122,12 @@ class SlerpTrack:
         self.L2hi = self.L2 * (1.0 + self.rel) + _ABS
         # per interval arc (half rotation angle) and the inner-probe factor (1 + kappa)^2
         if n > 1:
-            a = 0.5 * _angle_unit(Q[:-1], Q[1:])
+            C = self.columns()
+            c1 = C[0, :-1] * C[0, 1:]
+            for k in (1, 2, 3):
+                c1 += C[k, :-1] * C[k, 1:]
+            # the arc of each interval (half its rotation angle); only its size matters here
+            a = np.arctan2(np.sqrt(np.maximum(1.0 - c1 * c1, 0.0)), np.abs(c1))
             kap = 0.6 * (a + 2.0 * L) + a * a + self.L2
             fi = np.where(a + 2.0 * L <= 0.5, (1.0 + kap) ** 2 * (1.0 + self.rel), np.inf)
             fk = np.ones(n)
