@@ -209,3 +209,17 @@ def test_fast_repair_keys_equals_the_generic_one(rng, monkeypatch):
         assert fast.num_keys > 3 and fast.ok
         assert np.array_equal(fast.indices, ref.indices)
         assert fast.max_error == pytest.approx(ref.max_error, rel=1e-6)
+
+
+def test_windows_top_down_and_all_at_once_agree(monkeypatch):
+    """The two ways of finding a start's farthest end in a window give the same ends."""
+    t, q = _track(np.random.default_rng(0), 900, 1e-6, 0.05, uniform=True)
+    tr = rs.SlerpTrack(t, fix_sign_flips(normalize(q)), 0.02 * DEG)
+    S = np.arange(0, 850, 3)
+    for d0, d1 in rs._windows(rs._TABLE):
+        top = tr._window(S, d0, d1)
+        monkeypatch.setattr(rs, "_DESCEND", 0)
+        every = tr._window(S, d0, d1)
+        monkeypatch.setattr(rs, "_DESCEND", 64)
+        assert np.array_equal(top, every)
+        assert (top > 0).any() and (top < d1).any()       # both outcomes occur

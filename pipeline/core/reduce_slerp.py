@@ -43,8 +43,9 @@ from .quat import TINY as _TINY
 _TABLE = 8
 #: ends checked past the farthest passing one (non-interval feasibility)
 _SCAN = 3
-#: windows wider than this are checked all lengths at once, narrower ones from the top down
-_DESCEND = 16
+#: windows at least this wide are checked all lengths at once, narrower ones from the top down
+#: (from the top down was faster on the mocap chain at 0.01 and 0.28 deg)
+_DESCEND = 64
 #: longest segment found by windows (longer ones: galloping + bisection per segment)
 _WINDOW_MAX = 64
 
