@@ -3,6 +3,8 @@ changed channels, and nothing else. See the package docstring."""
 from __future__ import annotations
 
 import copy
+import hashlib
+import json
 from dataclasses import dataclass
 from typing import Any
 
@@ -56,6 +58,46 @@ def _same_payload(p: "_Payload | None", q: "_Payload | None") -> bool:
         return p is q
     return p is q or (p.ctype == q.ctype and p.norm == q.norm and p.count == q.count
                       and np.array_equal(p.array(), q.array()))
+
+
+class _Pack:
+    """Several new payloads in one bufferView (4-byte aligned each): the data of re-timed
+    channels, so the JSON does not get one view per accessor."""
+    __slots__ = ("items", "nbytes")
+
+    def __init__(self):
+        self.items: list[tuple[int, _Payload]] = []
+        self.nbytes = 0
+
+    def add(self, payload: _Payload) -> int:
+        offset = _align(self.nbytes, 4)
+        self.items.append((offset, payload))
+        self.nbytes = offset + payload.nbytes
+        return offset
+
+
+class _Share:
+    """The accessors written for re-timed channels, by content: an accessor equal in every
+    property but its place (componentType, type, count, normalized, min/max, name, extras...)
+    and in its bytes is written once and used by every sampler that needs it."""
+
+    def __init__(self):
+        self._seen: dict[tuple, list[tuple[_Payload, int]]] = {}
+
+    @staticmethod
+    def key(body: dict, payload: _Payload) -> tuple:
+        arr = np.ascontiguousarray(payload.array())
+        return (json.dumps(body, sort_keys=True), hashlib.blake2b(arr.tobytes(),
+                                                                  digest_size=16).digest())
+
+    def find(self, key: tuple, payload: _Payload) -> int | None:
+        for other, index in self._seen.get(key, ()):
+            if _same_payload(other, payload):
+                return index
+        return None
+
+    def add(self, key: tuple, payload: _Payload, index: int) -> None:
+        self._seen.setdefault(key, []).append((payload, index))
 
 
 @dataclass(eq=False)
@@ -183,9 +225,11 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
     requests = []  # (accessor index, (a, s, role), encoded array, is_input)
     for a, s, change, meta in rewrites:
         anims[a]["samplers"][s]["interpolation"] = change.interpolation
-        requests.append((meta["output_accessor"], (a, s, "output"), change.output, False))
-        if change.input is not None:
-            requests.append((meta["input_accessor"], (a, s, "input"), change.input, True))
+        retimed = change.input is not None
+        requests.append((meta["output_accessor"], (a, s, "output"), change.output, False,
+                         retimed))
+        if retimed:
+            requests.append((meta["input_accessor"], (a, s, "input"), change.input, True, True))
 
     # 3. accessor users: every sampler reference + mesh/skin/other references
     users: dict[int, int] = {}
@@ -198,56 +242,89 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
         users[i] = users.get(i, 0) + 1
 
     by_acc: dict[int, list] = {}
-    for acc_i, ref, payload, is_input in requests:
-        by_acc.setdefault(acc_i, []).append((ref, (payload, is_input)))
-    new_data: dict[int, _Payload] = {}   # new view index -> data
+    for acc_i, ref, payload, is_input, retimed in requests:
+        by_acc.setdefault(acc_i, []).append((ref, (payload, is_input, retimed)))
+    n_src = len(accessors)
+    new_data: dict[int, _Payload | _Pack] = {}   # new view index -> data
     packed: dict[int, bytes] = {}        # new compressed view index -> encoded bytes
     fallback_end: dict[int, int] = {}    # fallback buffer -> its byteLength so far
+    # data of re-timed channels (reduce, resample) is written once: equal accessors are one
+    # accessor (_Share; only where every accessor reference is known, since the accessors
+    # no sampler uses any more are dropped), and it goes to one view per buffer (_Pack)
+    share = _Share() if _can_renumber(doc) else None
+    packs: dict[int, int] = {}           # buffer -> its pack view
+    freed: list[int] = []                # source accessors no sampler uses any more
     for acc_i, reqs in by_acc.items():
         classes = _partition(reqs, lambda p, q: _same_payload(p[0], q[0]))
         in_place = len(reqs) == users.get(acc_i, 0)
         old = accessors[acc_i]
-        for k, ((payload, is_input), refs) in enumerate(classes):
+        placed = False
+        for k, ((payload, is_input, retimed), refs) in enumerate(classes):
             ctype, norm = payload.ctype, payload.norm
-            vidx = len(views)
-            reenc = meshopt.reencodable(src_doc, src_buffers, old.get("bufferView"))
-            if reenc is not None and "sparse" not in old:
-                # compressed like the view it came from: the fallback range (no data) at
-                # the end of the fallback buffer, the encoded bytes in the data buffer
-                fb, eb, name = reenc
-                enc, stride = meshopt.encode_attributes(payload.array())
-                end = fallback_end.get(fb, doc["buffers"][fb]["byteLength"])
-                start = _align(end, 4)
-                fallback_end[fb] = start + payload.nbytes
-                doc["buffers"][fb]["byteLength"] = fallback_end[fb]
-                views.append({"buffer": fb, "byteOffset": start, "byteLength": payload.nbytes,
-                              "extensions": {name: {
-                                  "buffer": eb, "byteOffset": 0, "byteLength": len(enc),
-                                  "byteStride": stride, "mode": "ATTRIBUTES",
-                                  "count": payload.count}}})
-                packed[vidx] = enc
-            else:
-                views.append({"buffer": _buffer_of(doc, old), "byteLength": payload.nbytes})
-                new_data[vidx] = payload
-            new = {key: v for key, v in old.items() if key not in (
+            kept = {key: v for key, v in old.items() if key not in (
                 "bufferView", "byteOffset", "sparse", "min", "max", "count", "componentType",
                 "normalized")}
-            new.update(bufferView=vidx, componentType=ctype, count=payload.count)
+            fields = dict(componentType=ctype, count=payload.count)
             if norm:
-                new["normalized"] = True
+                fields["normalized"] = True
             if is_input or "min" in old or "max" in old:
                 arr, conv = payload.array(), (float if ctype == gb.FLOAT else int)
-                new["min"] = [conv(x) for x in arr.min(axis=0)]
-                new["max"] = [conv(x) for x in arr.max(axis=0)]
+                fields["min"] = [conv(x) for x in arr.min(axis=0)]
+                fields["max"] = [conv(x) for x in arr.max(axis=0)]
                 del arr
-            if k == 0 and in_place:
-                accessors[acc_i] = new
-                target_i = acc_i
-            else:
-                target_i = len(accessors)
-                accessors.append(new)
+            new = {**kept, **fields}      # what the accessor says but where its bytes are
+            skey = share.key(new, payload) if share is not None and retimed else None
+            target_i = share.find(skey, payload) if skey is not None else None
+            if target_i is None:
+                vidx = len(views)
+                reenc = meshopt.reencodable(src_doc, src_buffers, old.get("bufferView"))
+                if reenc is not None and "sparse" not in old:
+                    # compressed like the view it came from: the fallback range (no data) at
+                    # the end of the fallback buffer, the encoded bytes in the data buffer
+                    fb, eb, name = reenc
+                    enc, stride = meshopt.encode_attributes(payload.array())
+                    end = fallback_end.get(fb, doc["buffers"][fb]["byteLength"])
+                    start = _align(end, 4)
+                    fallback_end[fb] = start + payload.nbytes
+                    doc["buffers"][fb]["byteLength"] = fallback_end[fb]
+                    views.append({"buffer": fb, "byteOffset": start,
+                                  "byteLength": payload.nbytes, "extensions": {name: {
+                                      "buffer": eb, "byteOffset": 0, "byteLength": len(enc),
+                                      "byteStride": stride, "mode": "ATTRIBUTES",
+                                      "count": payload.count}}})
+                    packed[vidx] = enc
+                    where_ = {"bufferView": vidx}
+                elif retimed:
+                    b = _buffer_of(doc, old)
+                    if b not in packs:
+                        packs[b] = vidx
+                        views.append({"buffer": b, "byteLength": 0})
+                        new_data[vidx] = _Pack()
+                    offset = new_data[packs[b]].add(payload)
+                    views[packs[b]]["byteLength"] = new_data[packs[b]].nbytes
+                    where_ = {"bufferView": packs[b]}
+                    if offset:
+                        where_["byteOffset"] = offset
+                else:
+                    views.append({"buffer": _buffer_of(doc, old), "byteLength": payload.nbytes})
+                    new_data[vidx] = payload
+                    where_ = {"bufferView": vidx}
+                new = {**kept, **where_, **fields}
+                if in_place and not placed:
+                    accessors[acc_i] = new
+                    target_i = acc_i
+                    placed = True
+                else:
+                    target_i = len(accessors)
+                    accessors.append(new)
+                if skey is not None:
+                    share.add(skey, payload, target_i)
             for a, s, role in refs:
                 anims[a]["samplers"][s][role] = target_i
+        if in_place and not placed:
+            freed.append(acc_i)
+    if freed:
+        _drop_accessors(doc, freed, n_src)
 
     # 3b. views still live but partly dead (old keys of a reduced channel next to the data of
     # channels that did not change, in one shared view): only the live accessors' bytes stay
@@ -293,7 +370,11 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
         for v in keep:
             if v in new_data and views[v]["buffer"] == b:
                 start = _align(cursor, 4)
-                put(new_data[v], start)
+                if isinstance(new_data[v], _Pack):
+                    for offset, payload in new_data[v].items:
+                        put(payload, start + offset)
+                else:
+                    put(new_data[v], start)
                 views[v]["byteOffset"] = start
         for v in keep:
             if v in packed:
@@ -385,6 +466,73 @@ def _repack_partly_dead_views(doc, src_doc, src_buffers, views, new_data) -> Non
             views[v] = {**keep, "byteLength": len(out)}
             new_data[v] = _Payload(None, gb.UNSIGNED_BYTE, False, len(out), 1,
                                    encoded=np.frombuffer(bytes(out), np.uint8).reshape(-1, 1))
+
+
+#: extensions that reference no accessor by index, or only where _accessor_slots looks
+_RENUMBER_SAFE = {
+    "KHR_texture_transform", "KHR_texture_basisu", "KHR_lights_punctual",
+    "KHR_mesh_quantization", "KHR_draco_mesh_compression", "KHR_animation_pointer",
+    "KHR_xmp_json_ld", "EXT_meshopt_compression", "EXT_mesh_gpu_instancing",
+    "EXT_texture_webp", "EXT_texture_avif", "EXT_lights_image_based"}
+
+
+def _can_renumber(doc) -> bool:
+    """Whether every accessor reference of ``doc`` is one :func:`_accessor_slots` knows
+    (core glTF and the extensions in ``_RENUMBER_SAFE``, all ``KHR_materials_*``)."""
+    used = doc.get("extensionsUsed") or []
+    return type(used) is list and all(
+        type(e) is str and (e in _RENUMBER_SAFE or e.startswith("KHR_materials_")) for e in used)
+
+
+def _accessor_slots(doc):
+    """``(container, key)`` of every accessor reference: samplers, mesh attributes, morph
+    targets and indices, skins, EXT_mesh_gpu_instancing attributes."""
+    for anim in _objects(doc.get("animations")):
+        for smp in _objects(anim.get("samplers")):
+            for role in ("input", "output"):
+                yield smp, role
+    for mesh in _objects(doc.get("meshes")):
+        for prim in _objects(mesh.get("primitives")):
+            for part in [prim.get("attributes"), *_objects(prim.get("targets"))]:
+                if type(part) is dict:
+                    yield from ((part, k) for k in part)
+            yield prim, "indices"
+    for skin in _objects(doc.get("skins")):
+        yield skin, "inverseBindMatrices"
+    for node in _objects(doc.get("nodes")):
+        ext = (node.get("extensions") or {}) if type(node.get("extensions")) is dict else {}
+        inst = ext.get("EXT_mesh_gpu_instancing")
+        if type(inst) is dict and type(inst.get("attributes")) is dict:
+            yield from ((inst["attributes"], k) for k in inst["attributes"])
+
+
+def _drop_accessors(doc, freed: list[int], n_src: int) -> None:
+    """Remove the source accessors in ``freed`` (no sampler uses them any more): the
+    accessors this plan appended (index >= ``n_src``) move into their slots first, so the
+    source's other accessors keep their indices; slots left over are removed and the
+    accessors after them renumbered everywhere (``_can_renumber`` holds)."""
+    accessors = doc["accessors"]
+    freed = sorted(freed)
+    appended = list(range(n_src, len(accessors)))
+    filled = {}                           # freed slot -> the appended accessor put there
+    while freed and appended:
+        filled[freed.pop(0)] = appended.pop(0)
+    gone = set(freed) | set(filled.values())
+    slot_of, final = {}, []
+    for i in range(len(accessors)):
+        if i in filled:
+            slot_of[filled[i]] = len(final)
+            final.append(accessors[filled[i]])
+        elif i not in gone:
+            slot_of[i] = len(final)
+            final.append(accessors[i])
+    accessors[:] = final
+    if all(i == j for i, j in slot_of.items()):
+        return
+    for parent, key in _accessor_slots(doc):
+        v = parent.get(key)
+        if type(v) is int and v in slot_of:
+            parent[key] = slot_of[v]
 
 
 def _align(n: int, k: int) -> int:
