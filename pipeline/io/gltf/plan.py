@@ -187,7 +187,23 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
 
     ``members``: ``(key, meta)`` of every rotation channel as read; ``changes``: key ->
     :class:`_Change` of the channels that changed; ``where`` names the file in errors (a
-    bufferView the reader did not use but the compaction must move is checked here)."""
+    bufferView the reader did not use but the compaction must move is checked here).
+
+    Accessors of re-timed channels (reduce, resample) that come out equal are written once
+    (:class:`_Share`); source accessors no sampler uses then are dropped. When that would
+    renumber an accessor a mesh or skin uses in a file with extensions rotclean does not
+    know (they might hold accessor indices too), the plan is made without sharing."""
+    try:
+        return _plan(src_doc, src_buffers, members, changes, where, share=True)
+    except _Unsafe:
+        return _plan(src_doc, src_buffers, members, changes, where, share=False)
+
+
+class _Unsafe(Exception):
+    """Sharing would renumber accessors that unknown extensions may refer to."""
+
+
+def _plan(src_doc, src_buffers, members, changes, where, *, share: bool) -> Plan:
     doc = src_doc
     if not changes:
         return Plan(doc, [[b] for b in src_buffers], [len(b) for b in src_buffers], set())
@@ -251,7 +267,7 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
     # data of re-timed channels (reduce, resample) is written once: equal accessors are one
     # accessor (_Share; only where every accessor reference is known, since the accessors
     # no sampler uses any more are dropped), and it goes to one view per buffer (_Pack)
-    share = _Share() if _can_renumber(doc) else None
+    share = _Share() if share else None
     packs: dict[int, int] = {}           # buffer -> its pack view
     freed: list[int] = []                # source accessors no sampler uses any more
     for acc_i, reqs in by_acc.items():
@@ -510,7 +526,9 @@ def _drop_accessors(doc, freed: list[int], n_src: int) -> None:
     """Remove the source accessors in ``freed`` (no sampler uses them any more): the
     accessors this plan appended (index >= ``n_src``) move into their slots first, so the
     source's other accessors keep their indices; slots left over are removed and the
-    accessors after them renumbered everywhere (``_can_renumber`` holds)."""
+    accessors after them renumbered everywhere (:func:`_accessor_slots`). Raises
+    :class:`_Unsafe` (nothing changed) when a mesh or skin accessor would be renumbered in a
+    file whose extensions might refer to it (not ``_can_renumber``)."""
     accessors = doc["accessors"]
     freed = sorted(freed)
     appended = list(range(n_src, len(accessors)))
@@ -526,9 +544,13 @@ def _drop_accessors(doc, freed: list[int], n_src: int) -> None:
         elif i not in gone:
             slot_of[i] = len(final)
             final.append(accessors[i])
-    accessors[:] = final
-    if all(i == j for i, j in slot_of.items()):
+    moved = {i for i, j in slot_of.items() if i != j}
+    if not moved:
+        accessors[:] = final
         return
+    if not _can_renumber(doc) and moved & set(_non_animation_accessor_refs(doc)):
+        raise _Unsafe
+    accessors[:] = final
     for parent, key in _accessor_slots(doc):
         v = parent.get(key)
         if type(v) is int and v in slot_of:
@@ -618,7 +640,7 @@ def _objects(value) -> list:
 
 
 def _non_animation_accessor_refs(doc):
-    """Accessor indices used by meshes and skins (anything but samplers). Only counts users
+    """Accessor indices used by meshes, skins and instancing (anything but samplers). Only counts users
     (so a shared accessor is split, not rewritten): a malformed mesh or skin part holds no
     reference and is skipped, the writer leaves it as it was."""
     refs = []
@@ -631,4 +653,9 @@ def _non_animation_accessor_refs(doc):
             refs.append(prim.get("indices"))
     for skin in _objects(doc.get("skins")):
         refs.append(skin.get("inverseBindMatrices"))
+    for node in _objects(doc.get("nodes")):
+        ext = node.get("extensions")
+        inst = ext.get("EXT_mesh_gpu_instancing") if type(ext) is dict else None
+        if type(inst) is dict and type(inst.get("attributes")) is dict:
+            refs.extend(inst["attributes"].values())
     return [r for r in refs if type(r) is int]
