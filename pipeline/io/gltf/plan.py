@@ -640,9 +640,9 @@ def _objects(value) -> list:
 
 
 def _non_animation_accessor_refs(doc):
-    """Accessor indices used by meshes, skins and instancing (anything but samplers). Only counts users
-    (so a shared accessor is split, not rewritten): a malformed mesh or skin part holds no
-    reference and is skipped, the writer leaves it as it was."""
+    """Accessor indices used by meshes, skins and instancing (anything but samplers). Only
+    counts users (so a shared accessor is split, not rewritten): a malformed mesh or skin part
+    holds no reference and is skipped, the writer leaves it as it was."""
     refs = []
     for mesh in _objects(doc.get("meshes")):
         for prim in _objects(mesh.get("primitives")):
