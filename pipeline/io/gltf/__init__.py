@@ -16,8 +16,16 @@ content, extra keys) survive byte for byte in meaning. Only channels in
   need different data is split (the ones keeping the old data keep the old accessor);
 * outputs keep their componentType (normalized integers are re-quantized) unless
   ``options.output_float``; inputs get ``min``/``max``; new views have no ``byteStride``;
+* channels whose key times changed (``reduce``, ``resample``) store each distinct accessor
+  once: equal new accessors (same properties and bytes) are one accessor that every sampler
+  needing it uses (one-key constants share one input; equal still poses across animations
+  one output), and their data goes to one view per buffer;
 * buffer views that only the old data used are dropped and their buffer compacted (kept
-  views keep their offset modulo 16, so every alignment survives); accessor indices are stable;
+  views keep their offset modulo 16, so every alignment survives); accessor indices are
+  stable, except that source accessors no sampler uses after sharing are dropped (accessors
+  the writer added take their slots first; the rest close up, every reference renumbered;
+  in a file with extensions rotclean does not know, which might hold accessor indices, a
+  mesh or skin accessor is never renumbered: such a file is written without sharing);
 * ``.glb`` stays GLB (BIN chunk written from memoryviews, never joined), external ``.bin``
   buffers are written next to the output (named after it unless writing in place), data-URI
   buffers stay embedded. The output and its ``.bin`` files are written atomically together.
