@@ -14,8 +14,11 @@ points inside every input interval, plus the output's key times; channels matche
 animation and node name; a channel a peer dropped plays its node's static rotation). ``E`` is
 the peer's largest error; rotclean then runs ``--reduce E`` and ``--reduce E --cubic`` on the
 same input and is measured the same way. Prints one table: rotation keys, rotation bytes
-(the rotation samplers' accessors, a shared input counted once), file bytes, largest error,
-and rotclean's keys as a ratio of the peer's (goal: < 1 at an error <= the peer's).
+(the rotation samplers' accessors, a shared input counted once), rotation-only bytes (those
+no translation/scale/weights sampler uses too), other animation bytes (translation, scale,
+weights: rotclean leaves them as they are, the peers resample them as well), file bytes,
+largest error, and rotclean's keys and bytes as ratios of the peer's (goal: keys < 1 at an
+error <= the peer's, bytes <= 1).
 """
 from __future__ import annotations
 
@@ -78,22 +81,25 @@ def _rotation_key(doc, ch):
 
 
 def rotation_stats(path):
-    """(rotation keys, rotation accessor bytes, file bytes) of a glTF file."""
+    """(rotation keys, rotation accessor bytes, rotation-only bytes, other animation bytes,
+    file bytes) of a glTF file: rotation bytes count every accessor a rotation sampler uses
+    (a shared one once), rotation-only bytes those no other sampler uses (what the rotations
+    cost the file on their own), other animation bytes the accessors of translation, scale
+    and weights samplers (which rotclean leaves alone and glTF-Transform resamples too)."""
     doc = _doc(path)
     asset = pipeline.read(path)
     keys = sum(c.num_keys for c in asset.channels)
-    accs = set()
+    rot, other = set(), set()
     for anim in doc.get("animations") or []:
         for ch in anim.get("channels") or []:
-            if (ch.get("target") or {}).get("path") == "rotation":
-                s = anim["samplers"][ch["sampler"]]
-                accs.update((s["input"], s["output"]))
-    nbytes = 0
-    for i in accs:
-        acc = doc["accessors"][i]
-        nbytes += (acc["count"] * gb.NUM_COMPONENTS[acc["type"]]
-                   * gb.DTYPES[acc["componentType"]].itemsize)
-    return keys, nbytes, Path(path).stat().st_size
+            s = anim["samplers"][ch["sampler"]]
+            is_rot = (ch.get("target") or {}).get("path") == "rotation"
+            (rot if is_rot else other).update((s["input"], s["output"]))
+
+    def nbytes(accs):
+        return sum(doc["accessors"][i]["count"] * gb.NUM_COMPONENTS[doc["accessors"][i]["type"]]
+                   * gb.DTYPES[doc["accessors"][i]["componentType"]].itemsize for i in accs)
+    return keys, nbytes(rot), nbytes(rot - other), nbytes(other), Path(path).stat().st_size
 
 
 def _track(ch):
@@ -123,8 +129,8 @@ def max_error(src, out) -> float:
 
 def bench(name, src, tmp: Path):
     rows = []
-    kin, bin_, fin = rotation_stats(src)
-    rows.append((name, "input", kin, bin_, fin, 0.0, ""))
+    kin, *sizes = rotation_stats(src)
+    rows.append((name, "input", kin, *sizes, 0.0, ""))
     peers = {
         "gltf-transform resample": lambda o: run([npx("gltf-transform"), "resample", src, o]),
         "gltfpack": lambda o: run([npx("gltfpack"), "-i", src, "-o", o]),
@@ -133,18 +139,18 @@ def bench(name, src, tmp: Path):
         out = tmp / f"{name}_{label.split()[0]}.glb"
         fn(out)
         e = max_error(src, out)
-        k, b, f = rotation_stats(out)
-        rows.append((name, label, k, b, f, math.degrees(e), ""))
+        k, b, *sizes = rotation_stats(out)
+        rows.append((name, label, k, b, *sizes, math.degrees(e), ""))
         tol = f"{max(e, 1e-9)!r}rad"
         for cubic in (False, True):
             ours = tmp / f"{name}_rotclean_{label.split()[0]}_{int(cubic)}.glb"
             pipeline.clean_file(src, ours, overwrite=True, reduce=tol, cubic=cubic)
             eo = max_error(src, ours)
-            ko, bo, fo = rotation_stats(ours)
+            ko, bo, *sizes_o = rotation_stats(ours)
             what = f"rotclean --reduce E{' --cubic' if cubic else ''}"
-            rows.append((name, what, ko, bo, fo, math.degrees(eo),
+            rows.append((name, what, ko, bo, *sizes_o, math.degrees(eo),
                          f"E={math.degrees(e):.3g}deg ({label.split()[0]}); keys x{ko / k:.2f}"
-                         f", rot bytes x{bo / b:.2f}"))
+                         f", rot bytes x{bo / b:.2f}, rot-only x{sizes_o[0] / sizes[0]:.2f}"))
     return rows
 
 
@@ -165,9 +171,9 @@ def main():
                     raise SystemExit(f"missing shared asset {src}")
             rows.extend(bench(name, src, tmp))
             print(f"{name}: done", file=sys.stderr)
-    head = ("asset", "tool", "rot keys", "rot bytes", "file bytes", "max err deg", "vs peer")
-    table = [head] + [(r[0], r[1], str(r[2]), str(r[3]), str(r[4]), f"{r[5]:.4g}", r[6])
-                      for r in rows]
+    head = ("asset", "tool", "rot keys", "rot bytes", "rot-only bytes", "other anim bytes",
+            "file bytes", "max err deg", "vs peer")
+    table = [head] + [(*r[:2], *map(str, r[2:7]), f"{r[7]:.4g}", r[8]) for r in rows]
     w = [max(len(r[i]) for r in table) for i in range(len(head))]
     print("| " + " | ".join(h.ljust(w[i]) for i, h in enumerate(head)) + " |")
     print("|" + "|".join("-" * (x + 2) for x in w) + "|")

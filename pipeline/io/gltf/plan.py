@@ -238,7 +238,7 @@ def _plan(src_doc, src_buffers, members, changes, where, *, share: bool) -> Plan
             rewrites.append((a, sidx, result, meta_of[keys[0]]))
 
     # 2. payloads per (sampler, role)
-    requests = []  # (accessor index, (a, s, role), encoded array, is_input)
+    requests = []  # (accessor index, (a, s, role), payload, is_input, retimed)
     for a, s, change, meta in rewrites:
         anims[a]["samplers"][s]["interpolation"] = change.interpolation
         retimed = change.input is not None
