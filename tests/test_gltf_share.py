@@ -128,17 +128,19 @@ def test_sharing_leaves_three_js_playback_unchanged(tmp_path, monkeypatch, cubic
     assert_nothing_orphaned(out)
 
 
-def _constant_joints(path, *, unknown_extension: bool) -> Path:
+def _constant_joints(path, *, unknown_extension: bool, mesh_first: bool = False) -> Path:
     """Two animations over six joints, every channel on its own input and output accessors:
     four joints hold still (equal one-key reductions: shared across joints and animations),
     two move the same way (equal reductions); the mesh's accessors come after the animation
-    data, so dropping the freed animation accessors renumbers them."""
+    data (unless ``mesh_first``), so dropping the freed animation accessors renumbers them."""
     rng = np.random.default_rng(7)
     b = synth_gltf.Builder(Path(path).stem)
     if not unknown_extension:
         b.doc.pop("extensionsUsed")
     nodes = [b.node(f"j{j}") for j in range(6)]
     b.doc["scenes"][0]["nodes"] = nodes
+    if mesh_first:
+        b.mesh(nodes[0])
     t = (np.arange(60) / 30).astype("<f4")
     moving = synth_gltf.smooth_quats(rng, 60)
     for name in ("idle", "wave"):
@@ -155,7 +157,8 @@ def _constant_joints(path, *, unknown_extension: bool) -> Path:
                          "interpolation": "LINEAR"})
         channels.append({"sampler": 6, "target": {"node": nodes[0], "path": "translation"}})
         b.animation(name, samplers, channels)
-    b.mesh(nodes[0])
+    if not mesh_first:
+        b.mesh(nodes[0])
     if not unknown_extension:
         b.doc["meshes"][0]["primitives"][0].pop("extensions")
     return synth_gltf.save(*b.finish(), path)
@@ -183,19 +186,32 @@ def test_freed_accessors_are_dropped_and_meshes_renumbered(tmp_path, unknown_ext
         assert np.allclose(np.abs(np.sum(x.values[:1] * y.values[:1], axis=1)), 1, atol=1e-6)
     doc, sd = load_doc(out), load_doc(src)
     mesh_acc = sd["meshes"][0]["primitives"][0]
+    assert_nothing_orphaned(out)
+    rot = _rotation_accessors(doc)
     if unknown_extension:
-        # the unknown extension might hold accessor indices: no renumbering, no sharing
+        # the unknown extension might hold accessor indices: the mesh's are not renumbered;
+        # the new accessors fill freed slots, the other freed slots keep their own data
         assert doc["meshes"][0]["primitives"][0] == mesh_acc
-        # (the root's rotation input, shared with its translation, gets its own, per animation)
-        assert len(doc["accessors"]) == len(sd["accessors"]) + 2
+        assert len(doc["accessors"]) == len(sd["accessors"])
+        assert len(rot) == len(sd["accessors"]) - 2 - 4
     else:
-        assert_nothing_orphaned(out)
-        rot = _rotation_accessors(doc)
         # inputs: one 1-key accessor and one for the moving pair; outputs: four still
         # values + one moving track, shared by both animations
         assert len(rot) == 2 + 4 + 1
         assert len(doc["accessors"]) == len(rot) + 4 + 2      # + translations, + mesh
         assert doc["meshes"][0]["primitives"][0] != mesh_acc  # renumbered
+
+
+def test_unknown_extension_shares_when_no_mesh_accessor_moves(tmp_path):
+    src = _constant_joints(tmp_path / "joints.glb", unknown_extension=True, mesh_first=True)
+    out = tmp_path / "out.glb"
+    pipeline.clean_file(src, out, reduce="1deg")
+    assert_valid(out)
+    assert_nothing_orphaned(out)
+    doc, sd = load_doc(out), load_doc(src)
+    assert doc["meshes"] == sd["meshes"]
+    assert len(_rotation_accessors(doc)) == 2 + 4 + 1
+    assert len(doc["accessors"]) == 2 + 7 + 4
 
 
 def test_fix_only_clean_shares_nothing(tmp_path):

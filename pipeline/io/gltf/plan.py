@@ -190,17 +190,29 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
     bufferView the reader did not use but the compaction must move is checked here).
 
     Accessors of re-timed channels (reduce, resample) that come out equal are written once
-    (:class:`_Share`); source accessors no sampler uses then are dropped. When that would
-    renumber an accessor a mesh or skin uses in a file with extensions rotclean does not
-    know (they might hold accessor indices too), the plan is made without sharing."""
-    try:
-        return _plan(src_doc, src_buffers, members, changes, where, share=True)
-    except _Unsafe:
-        return _plan(src_doc, src_buffers, members, changes, where, share=False)
+    (:class:`_Share`); source accessors no sampler uses then are dropped (see
+    :func:`_drop_accessors`)."""
+    return _plan(src_doc, src_buffers, members, changes, where, share=True)
 
 
-class _Unsafe(Exception):
-    """Sharing would renumber accessors that unknown extensions may refer to."""
+def _kept(old: dict) -> dict:
+    """The properties a rewritten accessor keeps from ``old`` (name, extras, type...)."""
+    return {key: v for key, v in old.items() if key not in (
+        "bufferView", "byteOffset", "sparse", "min", "max", "count", "componentType",
+        "normalized")}
+
+
+def _fields(payload: _Payload, old: dict, is_input: bool) -> dict:
+    """The properties a rewritten accessor gets from its data (min/max for inputs, and for
+    outputs that had them)."""
+    fields = dict(componentType=payload.ctype, count=payload.count)
+    if payload.norm:
+        fields["normalized"] = True
+    if is_input or "min" in old or "max" in old:
+        arr, conv = payload.array(), (float if payload.ctype == gb.FLOAT else int)
+        fields["min"] = [conv(x) for x in arr.min(axis=0)]
+        fields["max"] = [conv(x) for x in arr.max(axis=0)]
+    return fields
 
 
 def _plan(src_doc, src_buffers, members, changes, where, *, share: bool) -> Plan:
@@ -270,62 +282,55 @@ def _plan(src_doc, src_buffers, members, changes, where, *, share: bool) -> Plan
     share = _Share() if share else None
     packs: dict[int, int] = {}           # buffer -> its pack view
     freed: list[int] = []                # source accessors no sampler uses any more
+    def place(payload, old, fields, retimed) -> dict:
+        """A new view (or a place in the buffer's pack) for ``payload``; its accessor JSON."""
+        vidx = len(views)
+        reenc = meshopt.reencodable(src_doc, src_buffers, old.get("bufferView"))
+        if reenc is not None and "sparse" not in old:
+            # compressed like the view it came from: the fallback range (no data) at
+            # the end of the fallback buffer, the encoded bytes in the data buffer
+            fb, eb, name = reenc
+            enc, stride = meshopt.encode_attributes(payload.array())
+            end = fallback_end.get(fb, doc["buffers"][fb]["byteLength"])
+            start = _align(end, 4)
+            fallback_end[fb] = start + payload.nbytes
+            doc["buffers"][fb]["byteLength"] = fallback_end[fb]
+            views.append({"buffer": fb, "byteOffset": start, "byteLength": payload.nbytes,
+                          "extensions": {name: {
+                              "buffer": eb, "byteOffset": 0, "byteLength": len(enc),
+                              "byteStride": stride, "mode": "ATTRIBUTES",
+                              "count": payload.count}}})
+            packed[vidx] = enc
+            where_ = {"bufferView": vidx}
+        elif retimed:
+            b = _buffer_of(doc, old)
+            if b not in packs:
+                packs[b] = vidx
+                views.append({"buffer": b, "byteLength": 0})
+                new_data[vidx] = _Pack()
+            offset = new_data[packs[b]].add(payload)
+            views[packs[b]]["byteLength"] = new_data[packs[b]].nbytes
+            where_ = {"bufferView": packs[b]}
+            if offset:
+                where_["byteOffset"] = offset
+        else:
+            views.append({"buffer": _buffer_of(doc, old), "byteLength": payload.nbytes})
+            new_data[vidx] = payload
+            where_ = {"bufferView": vidx}
+        return {**_kept(old), **where_, **fields}
+
+    shared_away: dict[int, tuple] = {}   # freed accessor -> what it would hold unshared
     for acc_i, reqs in by_acc.items():
         classes = _partition(reqs, lambda p, q: _same_payload(p[0], q[0]))
         in_place = len(reqs) == users.get(acc_i, 0)
         old = accessors[acc_i]
         placed = False
-        for k, ((payload, is_input, retimed), refs) in enumerate(classes):
-            ctype, norm = payload.ctype, payload.norm
-            kept = {key: v for key, v in old.items() if key not in (
-                "bufferView", "byteOffset", "sparse", "min", "max", "count", "componentType",
-                "normalized")}
-            fields = dict(componentType=ctype, count=payload.count)
-            if norm:
-                fields["normalized"] = True
-            if is_input or "min" in old or "max" in old:
-                arr, conv = payload.array(), (float if ctype == gb.FLOAT else int)
-                fields["min"] = [conv(x) for x in arr.min(axis=0)]
-                fields["max"] = [conv(x) for x in arr.max(axis=0)]
-                del arr
-            new = {**kept, **fields}      # what the accessor says but where its bytes are
-            skey = share.key(new, payload) if share is not None and retimed else None
+        for (payload, is_input, retimed), refs in classes:
+            fields = _fields(payload, old, is_input)
+            skey = share.key({**_kept(old), **fields}, payload) if share and retimed else None
             target_i = share.find(skey, payload) if skey is not None else None
             if target_i is None:
-                vidx = len(views)
-                reenc = meshopt.reencodable(src_doc, src_buffers, old.get("bufferView"))
-                if reenc is not None and "sparse" not in old:
-                    # compressed like the view it came from: the fallback range (no data) at
-                    # the end of the fallback buffer, the encoded bytes in the data buffer
-                    fb, eb, name = reenc
-                    enc, stride = meshopt.encode_attributes(payload.array())
-                    end = fallback_end.get(fb, doc["buffers"][fb]["byteLength"])
-                    start = _align(end, 4)
-                    fallback_end[fb] = start + payload.nbytes
-                    doc["buffers"][fb]["byteLength"] = fallback_end[fb]
-                    views.append({"buffer": fb, "byteOffset": start,
-                                  "byteLength": payload.nbytes, "extensions": {name: {
-                                      "buffer": eb, "byteOffset": 0, "byteLength": len(enc),
-                                      "byteStride": stride, "mode": "ATTRIBUTES",
-                                      "count": payload.count}}})
-                    packed[vidx] = enc
-                    where_ = {"bufferView": vidx}
-                elif retimed:
-                    b = _buffer_of(doc, old)
-                    if b not in packs:
-                        packs[b] = vidx
-                        views.append({"buffer": b, "byteLength": 0})
-                        new_data[vidx] = _Pack()
-                    offset = new_data[packs[b]].add(payload)
-                    views[packs[b]]["byteLength"] = new_data[packs[b]].nbytes
-                    where_ = {"bufferView": packs[b]}
-                    if offset:
-                        where_["byteOffset"] = offset
-                else:
-                    views.append({"buffer": _buffer_of(doc, old), "byteLength": payload.nbytes})
-                    new_data[vidx] = payload
-                    where_ = {"bufferView": vidx}
-                new = {**kept, **where_, **fields}
+                new = place(payload, old, fields, retimed)
                 if in_place and not placed:
                     accessors[acc_i] = new
                     target_i = acc_i
@@ -335,12 +340,22 @@ def _plan(src_doc, src_buffers, members, changes, where, *, share: bool) -> Plan
                     accessors.append(new)
                 if skey is not None:
                     share.add(skey, payload, target_i)
+            elif in_place and acc_i not in shared_away:
+                shared_away[acc_i] = (payload, old, fields, refs)
             for a, s, role in refs:
                 anims[a]["samplers"][s][role] = target_i
         if in_place and not placed:
             freed.append(acc_i)
     if freed:
-        _drop_accessors(doc, freed, n_src)
+        # accessors the plan appended move into the freed slots; the slots left over close
+        # up, unless that renumbers a mesh or skin accessor in a file with extensions
+        # rotclean does not know (they might hold accessor indices): then each keeps its own
+        # copy of the data it had before sharing
+        for acc_i, now in _drop_accessors(doc, freed, n_src, _can_renumber(doc)):
+            payload, old, fields, refs = shared_away[acc_i]
+            accessors[now] = place(payload, old, fields, True)
+            for a, s, role in refs:
+                anims[a]["samplers"][s][role] = now
 
     # 3b. views still live but partly dead (old keys of a reduced channel next to the data of
     # channels that did not change, in one shared view): only the live accessors' bytes stay
@@ -522,21 +537,29 @@ def _accessor_slots(doc):
             yield from ((inst["attributes"], k) for k in inst["attributes"])
 
 
-def _drop_accessors(doc, freed: list[int], n_src: int) -> None:
+def _drop_accessors(doc, freed: list[int], n_src: int, renumber: bool) -> list[tuple]:
     """Remove the source accessors in ``freed`` (no sampler uses them any more): the
     accessors this plan appended (index >= ``n_src``) move into their slots first, so the
     source's other accessors keep their indices; slots left over are removed and the
-    accessors after them renumbered everywhere (:func:`_accessor_slots`). Raises
-    :class:`_Unsafe` (nothing changed) when a mesh or skin accessor would be renumbered in a
-    file whose extensions might refer to it (not ``_can_renumber``)."""
+    accessors after them renumbered everywhere (:func:`_accessor_slots`). With ``renumber``
+    False (a file whose extensions might hold accessor indices) no mesh or skin accessor is
+    renumbered: the slots that would need it are kept and returned as ``(source index, new
+    index)`` (the caller fills them)."""
     accessors = doc["accessors"]
     freed = sorted(freed)
     appended = list(range(n_src, len(accessors)))
     filled = {}                           # freed slot -> the appended accessor put there
     while freed and appended:
         filled[freed.pop(0)] = appended.pop(0)
+    if freed and not renumber:
+        # keep the slots below the last mesh/skin accessor (closing them up would move it)
+        fixed = [i for i in _non_animation_accessor_refs(doc) if i > freed[0]]
+        keep = [i for i in freed if fixed and i < max(fixed)]
+        freed = [i for i in freed if i not in keep]
+    else:
+        keep = []
     gone = set(freed) | set(filled.values())
-    slot_of, final = {}, []
+    slot_of, final = {}, []     # source/appended index -> new index; the new list
     for i in range(len(accessors)):
         if i in filled:
             slot_of[filled[i]] = len(final)
@@ -544,17 +567,13 @@ def _drop_accessors(doc, freed: list[int], n_src: int) -> None:
         elif i not in gone:
             slot_of[i] = len(final)
             final.append(accessors[i])
-    moved = {i for i, j in slot_of.items() if i != j}
-    if not moved:
-        accessors[:] = final
-        return
-    if not _can_renumber(doc) and moved & set(_non_animation_accessor_refs(doc)):
-        raise _Unsafe
     accessors[:] = final
-    for parent, key in _accessor_slots(doc):
-        v = parent.get(key)
-        if type(v) is int and v in slot_of:
-            parent[key] = slot_of[v]
+    if any(i != j for i, j in slot_of.items()):
+        for parent, key in _accessor_slots(doc):
+            v = parent.get(key)
+            if type(v) is int and v in slot_of:
+                parent[key] = slot_of[v]
+    return [(i, slot_of[i]) for i in keep]
 
 
 def _align(n: int, k: int) -> int:
