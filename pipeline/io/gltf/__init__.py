@@ -25,7 +25,7 @@ content, extra keys) survive byte for byte in meaning. Only channels in
   stable, except that source accessors no sampler uses after sharing are dropped (accessors
   the writer added take their slots first; the rest close up, every reference renumbered;
   in a file with extensions rotclean does not know, which might hold accessor indices, a
-  mesh or skin accessor is never renumbered: such a file is written without sharing);
+  mesh or skin accessor is never renumbered: a freed slot before one keeps its own data);
 * ``.glb`` stays GLB (BIN chunk written from memoryviews, never joined), external ``.bin``
   buffers are written next to the output (named after it unless writing in place), data-URI
   buffers stay embedded. The output and its ``.bin`` files are written atomically together.
