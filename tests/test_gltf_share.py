@@ -228,3 +228,23 @@ def test_fix_only_clean_shares_nothing(tmp_path):
     again = tmp_path / "again.glb"
     pipeline.clean_file(out, again)
     assert again.read_bytes() == out.read_bytes()
+
+
+def test_clean_gltf_hook_renumbers_meshes_in_memory(tmp_path):
+    """The exporter hook (pygltflib in memory) gets the renumbered mesh references too."""
+    import pygltflib
+    src = _constant_joints(tmp_path / "joints.glb", unknown_extension=False)
+    g = pygltflib.GLTF2().load(str(src))
+    pipeline.clean_gltf(g, reduce="1deg")
+    out = tmp_path / "hook.glb"
+    g.save(str(out))
+    ref = tmp_path / "file.glb"
+    pipeline.clean_file(src, ref, reduce="1deg")
+    def refs(path):
+        prim = load_doc(path)["meshes"][0]["primitives"][0]
+        return prim["attributes"], prim["indices"]
+    assert refs(out) == refs(ref) != refs(src)
+    assert_valid(out)
+    for (n1, v1, f1), (n2, v2, f2) in zip(mesh_arrays(src), mesh_arrays(out), strict=True):
+        np.testing.assert_array_equal(v1, v2)
+        np.testing.assert_array_equal(f1, f2)

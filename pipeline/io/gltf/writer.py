@@ -31,6 +31,9 @@ def apply(asset: GltfAsset, *, options: CleanOptions = DEFAULTS) -> None:
     new = pygltflib.GLTF2.from_json(json.dumps(plan.doc))
     for name in ("accessors", "bufferViews", "buffers", "animations"):
         setattr(native, name, getattr(new, name))
+    for name in ("meshes", "skins", "nodes"):   # accessor indices renumbered (plan sharing)
+        if plan.doc.get(name) != asset.doc.get(name):
+            setattr(native, name, getattr(new, name))
     for b in plan.changed_buffers:
         data = join_pieces(plan.buffers[b])
         uri = plan.doc["buffers"][b].get("uri")
