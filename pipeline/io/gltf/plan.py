@@ -192,7 +192,7 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
     Accessors of re-timed channels (reduce, resample) that come out equal are written once
     (:class:`_Share`); source accessors no sampler uses then are dropped (see
     :func:`_drop_accessors`)."""
-    return _plan(src_doc, src_buffers, members, changes, where, share=True)
+    return _plan(src_doc, src_buffers, members, changes, where, share=True)  # False: tests
 
 
 def _kept(old: dict) -> dict:
