@@ -151,6 +151,64 @@ def test_fix_carries_parity_across_chunks(rng, monkeypatch):
     assert np.array_equal(fix_sign_flips(q), loop_fix(q))
 
 
+def previous_fix(q):
+    """The full-array form of the rule as fix_sign_flips computed it before it was chunked
+    (dots summed ((x + y) + z) + w, the sign applied as a multiply by 1 - 2 parity)."""
+    q = np.asarray(q, dtype=np.float64)
+    out = q.copy()
+    if len(q) > 1:
+        p = q[:-1] * q[1:]
+        par = np.logical_xor.accumulate(((p[:, 0] + p[:, 1]) + p[:, 2]) + p[:, 3] < 0)
+        out[1:] = q[1:] * (1.0 - 2.0 * par)[:, None]
+    return out
+
+
+def bits(a):
+    return np.ascontiguousarray(a).view(np.uint64)
+
+
+def awkward_track(rng, n, flip_rate, dtype):
+    """A smooth track with flipped keys, runs of flipped keys, a long all-flipped run, exact
+    ties (dot 0), signed zeros and a NaN key."""
+    q = smooth_track(rng, n)
+    q[rng.random(n) < flip_rate] *= -1
+    if n > 400:
+        q[100:350] *= -1                      # a run longer than a (patched) chunk
+        q[360] = [0.0, 0.0, 0.0, 1.0]
+        q[361] = [-0.0, 1.0, 0.0, 0.0]        # dot exactly 0 with the previous key
+        q[362] = [0.0, -1.0, -0.0, 0.0]
+        q[370] = [np.nan, 0.0, 0.0, 1.0]
+    return q.astype(dtype)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+@pytest.mark.parametrize("flip_rate", [0.0, 0.01, 0.5])
+@pytest.mark.parametrize("chunk", [None, 64])
+def test_fix_matches_previous_implementation_bit_for_bit(rng, monkeypatch, dtype, flip_rate,
+                                                         chunk):
+    """The chunked fix (memcpy, in-place signs: none / all / gathered rows / +-1 table, and
+    the output prefault for long tracks) gives the bits of the former full-array version."""
+    if chunk:
+        monkeypatch.setattr(quat, "_CHUNK", chunk)
+    n = 5 * quat._CHUNK + 17 if chunk else 4 * quat._CHUNK + 1001   # prefault path too
+    q = awkward_track(rng, n, flip_rate, dtype)
+    before = q.copy()
+    out = fix_sign_flips(q)
+    assert out.dtype == np.float64 and out.shape == q.shape
+    assert np.array_equal(bits(out), bits(previous_fix(q)))
+    assert np.array_equal(bits(q), bits(before))      # input untouched
+
+
+def test_fix_random_quats_every_chunk_kind(rng, monkeypatch):
+    """Random unit keys with random signs: dense chunks (about half the keys negated)."""
+    monkeypatch.setattr(quat, "_CHUNK", 50)
+    for rate in (0.0, 0.02, 0.3, 0.5, 1.0):
+        q = random_quats(rng, 1234)
+        q[rng.random(1234) < rate] *= -1
+        assert np.array_equal(bits(fix_sign_flips(q)), bits(previous_fix(q)))
+        assert np.array_equal(fix_sign_flips(q), loop_fix(q))
+
+
 def test_fix_tie_keeps_sign_and_small_inputs():
     q = np.array([[0, 0, 0, 1.0], [1.0, 0, 0, 0], [0, 0, 0, -1.0]])  # dots 0, then 0
     assert np.array_equal(fix_sign_flips(q), q)

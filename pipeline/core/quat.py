@@ -19,7 +19,9 @@ __all__ = ["normalize", "fix_sign_flips", "slerp", "quat_dot", "quat_multiply", 
            "angle_between", "quat_exp", "quat_log", "as_quats"]
 
 #: rows per chunk for streaming passes (keeps temporaries in cache)
-_CHUNK = 1 << 14
+_CHUNK = 1 << 13
+#: fix_sign_flips gathers the odd-parity rows of a chunk when fewer than 1/_SPARSE of them
+_SPARSE = 8
 #: floor for a sine before dividing by it (0/TINY == 0, x/TINY finite for |x| <= 1)
 TINY = 1e-300
 
@@ -127,30 +129,42 @@ def fix_sign_flips(quats) -> np.ndarray:
     Only signs change (``q`` and ``-q`` are the same rotation), so every key keeps its rotation.
     Key ``i`` is negated when the number of negative dots ``q[j-1] . q[j]`` for ``j <= i``
     (computed on the *input*) is odd; a dot of exactly 0 (or NaN) counts as the same hemisphere.
+    Returns a new float64 array (the input is not modified).
 
-    No Python loop per key: the track is streamed in cache-sized chunks; per chunk the dots
-    are a multiply plus column sums, the parity is ``logical_xor.accumulate`` (carried from
-    chunk to chunk) and the output is written as ``q * (1 - 2 parity)[:, None]``
-    (branch free, so the speed does not depend on how many keys flip). The only O(N)
-    allocation is the output; temporaries are a few chunk-sized buffers.
+    No Python loop per key: the track is streamed in cache-sized chunks (:data:`_CHUNK` keys).
+    Per chunk the keys are copied to the output (a memcpy), the dots are one multiply plus
+    column sums (in the order ``((x + y) + z) + w``), the parity is ``logical_xor.accumulate``
+    (carried from chunk to chunk), and the signs are applied in place, while the chunk is in
+    cache: nothing for a chunk without odd keys, one negation for an all-odd one, a gather of
+    the few odd rows when they are fewer than 1/:data:`_SPARSE` of the chunk, otherwise one
+    contiguous multiply by a (m, 4) table of +-1 (built from the parity bytes with one integer
+    multiply, no (m, 4) broadcast, whose inner loop of 4 would be per-row). Negation is a
+    multiply by -1.0 everywhere (exact). The output's pages are faulted in before the loop
+    (one write per 4 kB), so the kernel's page zeroing does not evict the chunk buffers.
+    The only O(N) allocation is the output; temporaries are a few chunk-sized buffers.
     """
     q = as_quats(quats)
     n = q.shape[0]
     out = np.empty((n, 4))
     if n == 0:
         return out
+    if n > 4 * _CHUNK:
+        out.reshape(-1)[::512] = 0.0      # fault the output's pages in, one write each
     out[0] = q[0]
     c = min(_CHUNK, n)
     prod = np.empty((c, 4))
     d = np.empty(c)
-    neg = np.empty(c, dtype=bool)
-    sign = np.empty(c)
+    odd = np.empty(c, dtype=bool)
+    bytes4 = np.empty(c, dtype=np.uint32)
+    table = np.empty((c, 4))
     parity = False
     for s in range(1, n, c):
         e = min(s + c, n)
         m = e - s
-        pp, dd, nn, g = prod[:m], d[:m], neg[:m], sign[:m]
-        np.multiply(q[s - 1:e - 1], q[s:e], out=pp)
+        oc = out[s:e]
+        np.copyto(oc, q[s:e])
+        pp, dd, nn = prod[:m], d[:m], odd[:m]
+        np.multiply(q[s - 1:e - 1], oc, out=pp)
         np.add(pp[:, 0], pp[:, 1], out=dd)
         dd += pp[:, 2]
         dd += pp[:, 3]
@@ -159,11 +173,24 @@ def fix_sign_flips(quats) -> np.ndarray:
             nn[0] = not nn[0]
         np.logical_xor.accumulate(nn, out=nn)
         parity = bool(nn[-1])
-        np.multiply(nn, -2.0, out=g)
-        g += 1.0
-        # one (m, 4) x (m, 1) broadcast of the cache-resident chunk (measured 2x faster
-        # than four strided column multiplies on numpy 2.x)
-        np.multiply(q[s:e], g[:, None], out=out[s:e])
+        k = int(np.count_nonzero(nn))
+        if k == 0:
+            continue
+        if k == m:
+            np.multiply(oc, -1.0, out=oc)
+        elif k * _SPARSE < m:
+            rows = np.flatnonzero(nn)
+            oc[rows] = oc[rows] * -1.0
+        else:
+            # the bytes of a uint32 0/1 times 0xFEFEFEFE + 0x01010101 are four int8 +-1:
+            # as int8 (m, 4) cast to float64, the sign table of the chunk's keys
+            b = bytes4[:m]
+            np.copyto(b, nn, casting="unsafe")
+            b *= 0xFEFEFEFE
+            b += 0x01010101
+            t = table[:m]
+            np.copyto(t, b.view(np.int8).reshape(m, 4))
+            np.multiply(oc, t, out=oc)
     return out
 
 
