@@ -173,25 +173,49 @@ def fix_sign_flips(quats) -> np.ndarray:
             nn[0] = not nn[0]
         np.logical_xor.accumulate(nn, out=nn)
         parity = bool(nn[-1])
-        k = int(np.count_nonzero(nn))
-        if k == 0:
-            continue
-        if k == m:
-            np.multiply(oc, -1.0, out=oc)
-        elif k * _SPARSE < m:
-            rows = np.flatnonzero(nn)
-            oc[rows] = oc[rows] * -1.0
-        else:
-            # the bytes of a uint32 0/1 times 0xFEFEFEFE + 0x01010101 are four int8 +-1:
-            # as int8 (m, 4) cast to float64, the sign table of the chunk's keys
-            b = bytes4[:m]
-            np.copyto(b, nn, casting="unsafe")
-            b *= 0xFEFEFEFE
-            b += 0x01010101
-            t = table[:m]
-            np.copyto(t, b.view(np.int8).reshape(m, 4))
-            np.multiply(oc, t, out=oc)
+        _negate_rows(oc, nn, bytes4, table)
     return out
+
+
+def _negate_rows(a, odd, bytes4, table) -> None:
+    """Multiply by -1 (exact) the rows of ``a`` (m, 4) where ``odd`` (bool, m) is True, in place,
+    m at most the length of the buffers ``bytes4`` (uint32) and ``table`` (m, 4), ``a``'s dtype.
+
+    Nothing for no odd row, one multiply for all; the odd rows gathered when they are fewer
+    than 1/:data:`_SPARSE`; otherwise one contiguous multiply by a (m, 4) table of +-1: the
+    bytes of a uint32 0/1 times 0xFEFEFEFE plus 0x01010101 are four int8 -1/+1, which cast
+    to the table in one call (a (m, 1) broadcast would run an inner loop of 4 per row)."""
+    m = a.shape[0]
+    k = int(np.count_nonzero(odd))
+    if k == 0:
+        return
+    minus = a.dtype.type(-1)
+    if k == m:
+        np.multiply(a, minus, out=a)
+    elif k * _SPARSE < m:
+        rows = np.flatnonzero(odd)
+        a[rows] = a[rows] * minus
+    else:
+        b = bytes4[:m]
+        np.copyto(b, odd, casting="unsafe")
+        b *= 0xFEFEFEFE
+        b += 0x01010101
+        t = table[:m]
+        np.copyto(t, b.view(np.int8).reshape(m, 4))
+        np.multiply(a, t, out=a)
+
+
+def negate_rows(a, odd) -> None:
+    """Multiply by -1 (exact, in place) the rows of a float (N, 4) array ``a`` where ``odd``
+    (bool, N) is True, chunk by chunk (see :func:`_negate_rows`); ``a`` keeps its dtype."""
+    n = a.shape[0]
+    if n == 0:
+        return
+    c = min(_CHUNK, n)
+    bytes4 = np.empty(c, np.uint32)
+    table = np.empty((c, 4), a.dtype)
+    for s in range(0, n, c):
+        _negate_rows(a[s:s + c], odd[s:s + c], bytes4, table)
 
 
 def slerp(p, q, u) -> np.ndarray:

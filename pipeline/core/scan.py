@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .quat import negate_rows
+
 __all__ = ["QuatScan", "scan_quats", "fix_from_scan", "flip_parity", "stored_quats"]
 
 #: |norm - 1| above which a key is non-unit (default of diagnostics.NON_UNIT_TOL)
@@ -258,10 +260,9 @@ def fix_from_scan(quats, scan: QuatScan, *, normalize: bool = True,
     par = flip_parity(scan) if (fix_flips and scan.flips.size) else None
     if par is None and not norm_idx.size:
         return q, np.zeros(n, bool), norm_idx
-    if par is None:
-        out = q.copy()
-    else:   # negation by the sign (exact); one broadcast multiply is the fastest numpy form
-        out = q * np.where(par, q.dtype.type(-1), q.dtype.type(1))[:, None]
+    out = q.copy()
+    if par is not None:   # negation by a multiply by -1 (exact), in place, chunk by chunk
+        negate_rows(out, par)
     if norm_idx.size:
         sub = q[norm_idx].astype(np.float64)
         sub /= np.max(np.abs(sub), axis=1, keepdims=True)
