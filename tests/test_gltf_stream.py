@@ -167,3 +167,32 @@ def test_stream_errors_name_the_input(tmp_path):
         gltf.stream_file(src, tmp_path / "o2.glb", lambda ch: clean_channel(poison(ch))[0])
     assert f"key {idx}" in str(ei.value) and asset.channels[0].target in str(ei.value)
     assert not (tmp_path / "o2.glb").exists()
+
+
+@pytest.mark.parametrize("rate", [0.003, 0.3])
+def test_stream_fix_only_keeps_float_outputs_as_patches(tmp_path, monkeypatch, rate):
+    """A fix-only clean keeps a changed FLOAT output as the stored keys plus the few keys that
+    changed (rebuilt when written; dense changes are kept whole): the file is the one the
+    whole new arrays and the in-memory API give, byte for byte, with the same report."""
+    from pipeline.io.gltf import stream
+    src = synth_gltf.mocap_chain(tmp_path / "m.glb", joints=5, keys=3000, rate=rate, seed=21)
+    kinds = []
+    real = stream._patched
+
+    def spy(orig, new, payload):
+        got = real(orig, new, payload)
+        kinds.append("patch" if got.build is not None else "whole")
+        return got
+    monkeypatch.setattr(stream, "_patched", spy)
+    rep = pipeline.clean_file(src, tmp_path / "patched.glb")
+    patched_kinds, kinds[:] = list(kinds), []
+    monkeypatch.setattr(stream, "_PATCH_FRACTION", 10**12)     # never a patch
+    pipeline.clean_file(src, tmp_path / "whole.glb")
+    assert set(kinds) == {"whole"}
+    ref = _reference(src, tmp_path / "api.glb", CleanOptions())
+    data = (tmp_path / "patched.glb").read_bytes()
+    assert data == (tmp_path / "whole.glb").read_bytes() == (tmp_path / "api.glb").read_bytes()
+    assert data != src.read_bytes()
+    assert _channel_dicts(rep) == _channel_dicts(ref)
+    assert len(patched_kinds) == 5
+    assert set(patched_kinds) == ({"patch"} if rate < 0.01 else {"whole"})

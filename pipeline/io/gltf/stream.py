@@ -4,17 +4,51 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from ...core.problems import Problem
+from ...model import CUBICSPLINE
 from ...options import DEFAULTS, CleanOptions
 from .. import by_name
 from ..paths import check_destination
 from . import binary as gb
-from .plan import change_for, plan_changes, requantize
+from .plan import _Payload, change_for, plan_changes, requantize
 from .reader import FORMAT, GltfAsset, iter_channels, open_gltf
 from .writer import write_plan
 
 #: drop the input's resident mapped pages after about this many bytes have been decoded
 _RELEASE_EVERY = 32 << 20
+#: a changed float32 output is kept as a patch of its stored keys when fewer than
+#: 1/_PATCH_FRACTION of its keys changed (otherwise as its whole new array)
+_PATCH_FRACTION = 8
+
+
+def _patched(orig, new, payload):
+    """``payload`` (the new output data of ``orig``'s channel) as a patch of the stored keys:
+    for a FLOAT output handed over as its stored float32 array (``stored_float``) whose new
+    float32 values differ from it in few keys (bitwise: a fix-only clean's sign flips and
+    normalized keys), a payload that rebuilds the new array when written, from the input
+    (memory-mapped) and the changed keys; otherwise ``payload`` encoded now. So a fix-only
+    clean does not hold a new copy of every output until the write (nor fault in its pages):
+    each is rebuilt in turn, written and dropped. The bytes written are the same."""
+    old, vals = orig.values, new.values
+    if (payload.ctype != gb.FLOAT or payload.build is None or orig.interpolation == CUBICSPLINE
+            or new.interpolation == CUBICSPLINE or old.dtype != np.float32
+            or vals.dtype != np.float32 or vals.shape != old.shape or vals.ndim != 2
+            or vals.shape[1] != 4 or payload.count != old.shape[0]
+            or not (old.flags.c_contiguous and vals.flags.c_contiguous)):
+        return payload.encode_now()
+    ne = vals.view(np.uint32) != old.view(np.uint32)      # bitwise (NaN, -0.0 included)
+    rows = np.flatnonzero(ne.view(np.uint32).reshape(-1))  # a key's 4 bools as one word
+    if rows.size * _PATCH_FRACTION >= old.shape[0]:
+        return payload.encode_now()
+    keys = vals[rows]
+
+    def build(old=old, rows=rows, keys=keys):
+        out = np.array(old)
+        out[rows] = keys
+        return out
+    return _Payload(build, payload.ctype, payload.norm, payload.count, payload.ncomp)
 
 
 def stream_file(src, dst, fn, *, overwrite: bool = False,
@@ -42,7 +76,7 @@ def stream_file(src, dst, fn, *, overwrite: bool = False,
         members.append((ch.key, ch.meta))
         if new is not ch or requantize(ch, options):
             change = change_for(new, ch, options, src)
-            change.output = change.output.encode_now()
+            change.output = _patched(ch, new, change.output)
             changes[ch.key] = change
         mapped += ch.values.nbytes * (3 if ch.in_tangents is not None else 1)
         ch = new = None
