@@ -17,7 +17,7 @@ from dataclasses import fields
 
 import click
 
-from . import batch, cluster
+from . import batch
 from .core.problems import COLUMNS
 from .errors import RotcleanError, OptionError
 from .options import CleanOptions, DEFAULTS, EULER_FILTER_MODES, RESAMPLE_METHODS, STEP_MODES
@@ -61,12 +61,12 @@ def _user_errors(f):
             return f(*args, **kwargs)
         except OptionError as exc:
             raise click.UsageError(cli_words(str(exc)))
-        except cluster.SchedulerError as exc:  # --scheduler unreachable: nothing was done
-            _err(str(exc))
-            sys.exit(2)
         except RotcleanError as exc:
             _err(str(exc))
-            sys.exit(1)
+            # --scheduler unreachable: nothing was done (pipeline.cluster is imported only
+            # by a --scheduler run, the only one that raises its SchedulerError)
+            cl = sys.modules.get("pipeline.cluster")
+            sys.exit(2 if cl is not None and isinstance(exc, cl.SchedulerError) else 1)
     return wrapper
 
 
@@ -279,6 +279,7 @@ def _check_scheduler(scheduler, jobs) -> None:
     if jobs is not None:
         raise click.UsageError("use either -j/--jobs or --scheduler (local:N sets the "
                                "number of local workers)")
+    from . import cluster
     cluster.parse_scheduler(scheduler)  # OptionError -> usage error
 
 
@@ -395,6 +396,7 @@ def _run_inspect(paths, glob, jobs, as_json, label, scheduler=None):
         if scheduler is None:
             reps = batch.run_inspect(paths, glob=glob, jobs=jobs, on_result=progress.step)
         else:
+            from . import cluster
             reps = cluster.run_inspect(paths, scheduler=scheduler, glob=glob,
                                        on_result=progress.step)
     return reps, started
@@ -515,6 +517,7 @@ def clean(paths, out, in_place, override, overwrite, dry_run, glob, jobs, schedu
                                    overwrite=overwrite, dry_run=dry_run, glob=glob, jobs=jobs,
                                    options=options, on_result=progress.step, planned=planned)
         else:
+            from . import cluster
             reps = cluster.run_clean(paths, out, scheduler=scheduler, in_place=in_place,
                                      override=override, overwrite=overwrite, dry_run=dry_run,
                                      options=options, on_result=progress.step,

@@ -114,6 +114,8 @@ class CleanOptions:
     @property
     def reduce_length(self) -> str | None:
         """The ``reduce`` tolerance when it is a length (``"0.5mm"``, ``"2u"``), else None."""
+        if self.reduce is None:
+            return None
         from .lengths import is_length
         return self.reduce if is_length(self.reduce) else None
 

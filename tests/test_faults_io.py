@@ -137,7 +137,7 @@ def test_os_failures_during_commit_clean_up(tmp_path, monkeypatch, fail):
     def boom(*a, **k):
         calls.append(a)
         raise OSError(errno.EIO, os.strerror(errno.EIO))
-    target = {"fsync": (os, "fsync"), "mkstemp": (atomic.tempfile, "mkstemp"),
+    target = {"fsync": (os, "fsync"), "mkstemp": (atomic, "_mkstemp"),
               "chmod": (os, "chmod")}[fail]
     monkeypatch.setattr(*target, boom)
     dst = tmp_path / "out" / "a.glb"

@@ -60,5 +60,10 @@ def test_a_gltf_run_imports_no_pxr_matplotlib_scipy_trimesh(tmp_path, command):
     # nor what only some runs need: a process pool (-j > 1 with several files), numpy.ma
     # (np.unique imports it: 45 ms of a small file's run)
     assert not full & {"numpy.ma", "concurrent.futures.process"}, full & {"numpy.ma"}
+    # a local run needs no cluster client (logging, secrets), an angle-only run no length
+    # units, and the atomic writer makes its temporary names without tempfile (shutil, random)
+    lazy = {"pipeline.cluster", "logging", "secrets", "pipeline.lengths", "tempfile", "shutil",
+            "random"}
+    assert not full & lazy, sorted(full & lazy)
     if command == "clean":
         assert (tmp_path / "out.glb").stat().st_size > 0

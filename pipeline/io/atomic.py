@@ -7,7 +7,6 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
-import tempfile
 import threading
 from pathlib import Path
 from typing import Iterator
@@ -39,13 +38,26 @@ def temp_tag(tag: str) -> Iterator[None]:
         _TAG.value = old
 
 
+def _mkstemp(prefix: str, suffix: str, folder: str) -> tuple[int, str]:
+    """``tempfile.mkstemp`` (a new file, O_EXCL, mode 0o600) without importing tempfile (and
+    shutil, random: 20 ms of a small file's run): random names from ``os.urandom``."""
+    flags = (os.O_RDWR | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0)
+             | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0))
+    for _ in range(100):
+        name = os.path.join(folder, f"{prefix}{os.urandom(6).hex()}{suffix}")
+        try:
+            return os.open(name, flags, 0o600), os.path.abspath(name)
+        except FileExistsError:
+            continue
+    raise FileExistsError(errno.EEXIST, "no unused temporary file name found")
+
+
 def temp_path_for(dst: Path) -> Path:
     """A fresh, unused path next to ``dst`` that keeps ``dst``'s suffix (USD picks the
     file format from the suffix)."""
     dst = Path(dst)
-    fd, name = tempfile.mkstemp(prefix=f".{dst.stem}{TMP_MARKER}{current_temp_tag()}",
-                                suffix=dst.suffix,
-                                dir=str(dst.parent) if str(dst.parent) else ".")
+    fd, name = _mkstemp(f".{dst.stem}{TMP_MARKER}{current_temp_tag()}", dst.suffix,
+                        str(dst.parent) if str(dst.parent) else ".")
     os.close(fd)
     return Path(name)
 
