@@ -209,7 +209,12 @@ def negate_rows(a, odd) -> None:
     """Multiply by -1 (exact, in place) the rows of a float (N, 4) array ``a`` where ``odd``
     (bool, N) is True, chunk by chunk (see :func:`_negate_rows`); ``a`` keeps its dtype."""
     n = a.shape[0]
-    if n == 0:
+    k = int(np.count_nonzero(odd))
+    if k == 0:
+        return
+    if k * _SPARSE < n:      # few odd rows (the usual track): one gather for the whole array
+        rows = np.flatnonzero(odd)
+        a[rows] = a[rows] * a.dtype.type(-1)
         return
     c = min(_CHUNK, n)
     bytes4 = np.empty(c, np.uint32)

@@ -72,7 +72,7 @@ def stored_quats(quats) -> np.ndarray:
 
 
 #: rows per chunk of the screening pass (its temporaries stay in cache)
-_CHUNK = 8192
+_CHUNK = 16384
 
 
 def _norms2_and_dots(q):
