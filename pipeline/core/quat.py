@@ -134,14 +134,13 @@ def fix_sign_flips(quats) -> np.ndarray:
     No Python loop per key: the track is streamed in cache-sized chunks (:data:`_CHUNK` keys).
     Per chunk the keys are copied to the output (a memcpy), the dots are one multiply plus
     column sums (in the order ``((x + y) + z) + w``), the parity is ``logical_xor.accumulate``
-    (carried from chunk to chunk), and the signs are applied in place, while the chunk is in
-    cache: nothing for a chunk without odd keys, one negation for an all-odd one, a gather of
-    the few odd rows when they are fewer than 1/:data:`_SPARSE` of the chunk, otherwise one
-    contiguous multiply by a (m, 4) table of +-1 (built from the parity bytes with one integer
-    multiply, no (m, 4) broadcast, whose inner loop of 4 would be per-row). Negation is a
-    multiply by -1.0 everywhere (exact). The output's pages are faulted in before the loop
-    (one write per 4 kB), so the kernel's page zeroing does not evict the chunk buffers.
-    The only O(N) allocation is the output; temporaries are a few chunk-sized buffers.
+    (carried from chunk to chunk), and the odd keys are negated in place while the chunk is
+    in cache (:func:`_negate_rows`: a gather of the few odd rows of a mocap track, one
+    contiguous multiply by a +-1 table for a dense chunk; no (m, 1) broadcast, whose inner
+    loop of 4 runs per row). Negation is a multiply by -1.0 (exact), as it always was: the
+    bits are those of ``q * (1 - 2 parity)[:, None]``. The output's pages are faulted in
+    first (one write per 4 kB) rather than between chunks. The only O(N) allocation is the
+    output; temporaries are a few chunk-sized buffers.
     """
     q = as_quats(quats)
     n = q.shape[0]
