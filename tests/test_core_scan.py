@@ -243,3 +243,19 @@ def test_time_checks_of_a_shared_read_only_times_array_run_once(rng):
     w[20] = w[19] - 0.5                            # changed in place: found at once
     assert [p.first_indices for p in D.diagnose_quats(w, q, "w")
             if p.code == "non_increasing_times"] == [(20,)]
+
+
+def test_flip_parity_of_sparse_runs_equals_the_xor_accumulate(rng):
+    """Few flips (no ambiguous step): the negated keys set as ranges are the parity of the
+    flips, for even and odd flip counts and a flip at the last key."""
+    from pipeline.core.scan import QuatScan, flip_parity
+    empty = np.zeros(0, np.int64)
+    for n, k in ((1000, 0), (1000, 1), (1000, 2), (1000, 7), (5000, 40), (50, 49), (10, 1)):
+        for _ in range(5):
+            flips = np.sort(rng.choice(np.arange(1, n), size=k, replace=False)).astype(np.int64)
+            if k == 1 and n == 10:
+                flips = np.array([9], np.int64)
+            s = QuatScan(n, empty, empty, empty, empty, flips, 1e-2, 1e-6)
+            toggle = np.zeros(n, bool)
+            toggle[flips] = True
+            np.testing.assert_array_equal(flip_parity(s), np.logical_xor.accumulate(toggle))

@@ -234,8 +234,21 @@ def flip_parity(scan: QuatScan) -> np.ndarray:
     the last ambiguous step (the first key of each run between ambiguous steps keeps its
     authored sign, as ``fix_sign_flips`` of each run does)."""
     n = scan.n
+    f = scan.flips
+    if f.size and not scan.ambiguous.size:
+        # the negated keys are the runs [f0, f1), [f2, f3), ... (and [f_last, n) after an odd
+        # count): few keys of a mocap track, set as one concatenation of ranges
+        starts = f[0::2]
+        ends = np.append(f[1::2], n) if f.size % 2 else f[1::2]
+        lengths = ends - starts
+        total = int(lengths.sum())
+        if total * 8 < n:
+            par = np.zeros(n, bool)
+            offsets = starts - (np.cumsum(lengths) - lengths)
+            par[np.arange(total) + np.repeat(offsets, lengths)] = True
+            return par
     toggle = np.zeros(n, bool)
-    toggle[scan.flips] = True
+    toggle[f] = True
     par = np.logical_xor.accumulate(toggle)
     if scan.ambiguous.size and scan.flips.size:
         start = np.zeros(n, np.intp)
