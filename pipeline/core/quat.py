@@ -19,7 +19,9 @@ __all__ = ["normalize", "fix_sign_flips", "slerp", "quat_dot", "quat_multiply", 
            "angle_between", "quat_exp", "quat_log", "as_quats"]
 
 #: rows per chunk for streaming passes (keeps temporaries in cache)
-_CHUNK = 1 << 14
+_CHUNK = 1 << 13
+#: fix_sign_flips gathers the odd-parity rows of a chunk when fewer than 1/_SPARSE of them
+_SPARSE = 8
 #: floor for a sine before dividing by it (0/TINY == 0, x/TINY finite for |x| <= 1)
 TINY = 1e-300
 
@@ -127,30 +129,41 @@ def fix_sign_flips(quats) -> np.ndarray:
     Only signs change (``q`` and ``-q`` are the same rotation), so every key keeps its rotation.
     Key ``i`` is negated when the number of negative dots ``q[j-1] . q[j]`` for ``j <= i``
     (computed on the *input*) is odd; a dot of exactly 0 (or NaN) counts as the same hemisphere.
+    Returns a new float64 array (the input is not modified).
 
-    No Python loop per key: the track is streamed in cache-sized chunks; per chunk the dots
-    are a multiply plus column sums, the parity is ``logical_xor.accumulate`` (carried from
-    chunk to chunk) and the output is written as ``q * (1 - 2 parity)[:, None]``
-    (branch free, so the speed does not depend on how many keys flip). The only O(N)
-    allocation is the output; temporaries are a few chunk-sized buffers.
+    No Python loop per key: the track is streamed in cache-sized chunks (:data:`_CHUNK` keys).
+    Per chunk the keys are copied to the output (a memcpy), the dots are one multiply plus
+    column sums (in the order ``((x + y) + z) + w``), the parity is ``logical_xor.accumulate``
+    (carried from chunk to chunk), and the odd keys are negated in place while the chunk is
+    in cache (:func:`_negate_rows`: a gather of the few odd rows of a mocap track, one
+    contiguous multiply by a +-1 table for a dense chunk; no (m, 1) broadcast, whose inner
+    loop of 4 runs per row). Negation is a multiply by -1.0 (exact), as it always was: the
+    bits are those of ``q * (1 - 2 parity)[:, None]``. The output's pages are faulted in
+    first (one write per 4 kB) rather than between chunks. The only O(N) allocation is the
+    output; temporaries are a few chunk-sized buffers.
     """
     q = as_quats(quats)
     n = q.shape[0]
     out = np.empty((n, 4))
     if n == 0:
         return out
+    if n > 4 * _CHUNK:
+        out.reshape(-1)[::512] = 0.0      # fault the output's pages in, one write each
     out[0] = q[0]
     c = min(_CHUNK, n)
     prod = np.empty((c, 4))
     d = np.empty(c)
-    neg = np.empty(c, dtype=bool)
-    sign = np.empty(c)
+    odd = np.empty(c, dtype=bool)
+    bytes4 = np.empty(c, dtype=np.uint32)
+    table = np.empty((c, 4))
     parity = False
     for s in range(1, n, c):
         e = min(s + c, n)
         m = e - s
-        pp, dd, nn, g = prod[:m], d[:m], neg[:m], sign[:m]
-        np.multiply(q[s - 1:e - 1], q[s:e], out=pp)
+        oc = out[s:e]
+        np.copyto(oc, q[s:e])
+        pp, dd, nn = prod[:m], d[:m], odd[:m]
+        np.multiply(q[s - 1:e - 1], oc, out=pp)
         np.add(pp[:, 0], pp[:, 1], out=dd)
         dd += pp[:, 2]
         dd += pp[:, 3]
@@ -159,12 +172,54 @@ def fix_sign_flips(quats) -> np.ndarray:
             nn[0] = not nn[0]
         np.logical_xor.accumulate(nn, out=nn)
         parity = bool(nn[-1])
-        np.multiply(nn, -2.0, out=g)
-        g += 1.0
-        # one (m, 4) x (m, 1) broadcast of the cache-resident chunk (measured 2x faster
-        # than four strided column multiplies on numpy 2.x)
-        np.multiply(q[s:e], g[:, None], out=out[s:e])
+        _negate_rows(oc, nn, bytes4, table)
     return out
+
+
+def _negate_rows(a, odd, bytes4, table) -> None:
+    """Multiply by -1 (exact) the rows of ``a`` (m, 4) where ``odd`` (bool, m) is True, in place,
+    m at most the length of the buffers ``bytes4`` (uint32) and ``table`` (m, 4), ``a``'s dtype.
+
+    Nothing for no odd row, one multiply for all; the odd rows gathered when they are fewer
+    than 1/:data:`_SPARSE`; otherwise one contiguous multiply by a (m, 4) table of +-1: the
+    bytes of a uint32 0/1 times 0xFEFEFEFE plus 0x01010101 are four int8 -1/+1, which cast
+    to the table in one call (a (m, 1) broadcast would run an inner loop of 4 per row)."""
+    m = a.shape[0]
+    k = int(np.count_nonzero(odd))
+    if k == 0:
+        return
+    minus = a.dtype.type(-1)
+    if k == m:
+        np.multiply(a, minus, out=a)
+    elif k * _SPARSE < m:
+        rows = np.flatnonzero(odd)
+        a[rows] = a[rows] * minus
+    else:
+        b = bytes4[:m]
+        np.copyto(b, odd, casting="unsafe")
+        b *= 0xFEFEFEFE
+        b += 0x01010101
+        t = table[:m]
+        np.copyto(t, b.view(np.int8).reshape(m, 4))
+        np.multiply(a, t, out=a)
+
+
+def negate_rows(a, odd) -> None:
+    """Multiply by -1 (exact, in place) the rows of a float (N, 4) array ``a`` where ``odd``
+    (bool, N) is True, chunk by chunk (see :func:`_negate_rows`); ``a`` keeps its dtype."""
+    n = a.shape[0]
+    k = int(np.count_nonzero(odd))
+    if k == 0:
+        return
+    if k * _SPARSE < n:      # few odd rows (the usual track): one gather for the whole array
+        rows = np.flatnonzero(odd)
+        a[rows] = a[rows] * a.dtype.type(-1)
+        return
+    c = min(_CHUNK, n)
+    bytes4 = np.empty(c, np.uint32)
+    table = np.empty((c, 4), a.dtype)
+    for s in range(0, n, c):
+        _negate_rows(a[s:s + c], odd[s:s + c], bytes4, table)
 
 
 def slerp(p, q, u) -> np.ndarray:
