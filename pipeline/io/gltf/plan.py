@@ -31,7 +31,7 @@ def _partition(items, same):
     return classes
 
 
-class _Payload:
+class Payload:
     """New accessor data in its stored component type: either encoded when written, from
     ``build()`` (float64 values; so a big asset's new outputs never all sit in memory at
     once), or already encoded (``encoded``, the streaming path)."""
@@ -47,13 +47,13 @@ class _Payload:
             return self.encoded
         return gb.encode(self.build(), self.ctype, self.norm).reshape(self.count, self.ncomp)
 
-    def encode_now(self) -> "_Payload":
+    def encode_now(self) -> "Payload":
         """The same payload holding its encoded array (the float64 source can be dropped)."""
-        return _Payload(None, self.ctype, self.norm, self.count, self.ncomp,
+        return Payload(None, self.ctype, self.norm, self.count, self.ncomp,
                         encoded=self.array())
 
 
-def _same_payload(p: "_Payload | None", q: "_Payload | None") -> bool:
+def _same_payload(p: "Payload | None", q: "Payload | None") -> bool:
     if p is None or q is None:
         return p is q
     return p is q or (p.ctype == q.ctype and p.norm == q.norm and p.count == q.count
@@ -66,10 +66,10 @@ class _Pack:
     __slots__ = ("items", "nbytes")
 
     def __init__(self):
-        self.items: list[tuple[int, _Payload]] = []
+        self.items: list[tuple[int, Payload]] = []
         self.nbytes = 0
 
-    def add(self, payload: _Payload) -> int:
+    def add(self, payload: Payload) -> int:
         offset = _align(self.nbytes, 4)
         self.items.append((offset, payload))
         self.nbytes = offset + payload.nbytes
@@ -82,21 +82,21 @@ class _Share:
     and in its bytes is written once and used by every sampler that needs it."""
 
     def __init__(self):
-        self._seen: dict[tuple, list[tuple[_Payload, int]]] = {}
+        self._seen: dict[tuple, list[tuple[Payload, int]]] = {}
 
     @staticmethod
-    def key(body: dict, payload: _Payload) -> tuple:
+    def key(body: dict, payload: Payload) -> tuple:
         arr = np.ascontiguousarray(payload.array())
         return (json.dumps(body, sort_keys=True), hashlib.blake2b(arr.tobytes(),
                                                                   digest_size=16).digest())
 
-    def find(self, key: tuple, payload: _Payload) -> int | None:
+    def find(self, key: tuple, payload: Payload) -> int | None:
         for other, index in self._seen.get(key, ()):
             if _same_payload(other, payload):
                 return index
         return None
 
-    def add(self, key: tuple, payload: _Payload, index: int) -> None:
+    def add(self, key: tuple, payload: Payload, index: int) -> None:
         self._seen.setdefault(key, []).append((payload, index))
 
 
@@ -105,8 +105,8 @@ class _Change:
     """What a changed channel writes: its interpolation and new accessor data (``input``
     is ``None`` when the key times did not change)."""
     interpolation: str
-    output: _Payload
-    input: _Payload | None
+    output: Payload
+    input: Payload | None
 
 
 def _same_change(x: _Change | None, y: _Change | None) -> bool:
@@ -138,7 +138,7 @@ def change_for(ch: RotationChannel, orig: RotationChannel, options: CleanOptions
         def build(ch=ch):
             return ch.values
         count = ch.num_keys
-    output = _Payload(build, ctype, norm, count, ncomp)
+    output = Payload(build, ctype, norm, count, ncomp)
     inp = None
     if not (ch.times is orig.times or (ch.times.shape == orig.times.shape
                                        and np.array_equal(ch.times, orig.times))):
@@ -148,13 +148,13 @@ def change_for(ch: RotationChannel, orig: RotationChannel, options: CleanOptions
             raise ChannelDataError(f"key times are not strictly increasing once stored as "
                                    f"float32 (key {i}, t={ch.times[i]!r})", path=where,
                                    target=ch.target)
-        inp = _Payload(None, gb.FLOAT, False, t32.size, 1, encoded=t32.reshape(-1, 1))
+        inp = Payload(None, gb.FLOAT, False, t32.size, 1, encoded=t32.reshape(-1, 1))
     return _Change(ch.interpolation, output, inp)
 
 
 def chunk(piece):
-    """A buffer piece as a bytes-like object (encoding a pending :class:`_Payload`)."""
-    return memoryview(piece.array()).cast("B") if isinstance(piece, _Payload) else piece
+    """A buffer piece as a bytes-like object (encoding a pending :class:`Payload`)."""
+    return memoryview(piece.array()).cast("B") if isinstance(piece, Payload) else piece
 
 
 def join_pieces(pieces) -> bytes:
@@ -202,7 +202,7 @@ def _kept(old: dict) -> dict:
         "normalized")}
 
 
-def _fields(payload: _Payload, old: dict, is_input: bool) -> dict:
+def _fields(payload: Payload, old: dict, is_input: bool) -> dict:
     """The properties a rewritten accessor gets from its data (min/max for inputs, and for
     outputs that had them)."""
     fields = dict(componentType=payload.ctype, count=payload.count)
@@ -273,7 +273,7 @@ def _plan(src_doc, src_buffers, members, changes, where, *, share: bool) -> Plan
     for acc_i, ref, payload, is_input, retimed in requests:
         by_acc.setdefault(acc_i, []).append((ref, (payload, is_input, retimed)))
     n_src = len(accessors)
-    new_data: dict[int, _Payload | _Pack] = {}   # new view index -> data
+    new_data: dict[int, Payload | _Pack] = {}   # new view index -> data
     packed: dict[int, bytes] = {}        # new compressed view index -> encoded bytes
     fallback_end: dict[int, int] = {}    # fallback buffer -> its byteLength so far
     # data of re-timed channels (reduce, resample) is written once: equal accessors are one
@@ -387,7 +387,7 @@ def _plan(src_doc, src_buffers, members, changes, where, *, share: bool) -> Plan
             if start > cursor:
                 out.append(bytes(start - cursor))
             out.append(chunk)
-            cursor = start + (chunk.nbytes if isinstance(chunk, _Payload) else len(chunk))
+            cursor = start + (chunk.nbytes if isinstance(chunk, Payload) else len(chunk))
 
         # ranges kept in this buffer: plain views, and the encoded bytes of compressed
         # views (EXT_meshopt_compression) whose fallback view lives in another buffer
@@ -495,7 +495,7 @@ def _repack_partly_dead_views(doc, src_doc, src_buffers, views, new_data) -> Non
                         accessors[i].pop("byteOffset", None)
             keep = {k: x for k, x in view.items() if k not in ("byteOffset", "byteLength")}
             views[v] = {**keep, "byteLength": len(out)}
-            new_data[v] = _Payload(None, gb.UNSIGNED_BYTE, False, len(out), 1,
+            new_data[v] = Payload(None, gb.UNSIGNED_BYTE, False, len(out), 1,
                                    encoded=np.frombuffer(bytes(out), np.uint8).reshape(-1, 1))
 
 

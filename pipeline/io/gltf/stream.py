@@ -12,7 +12,7 @@ from ...options import DEFAULTS, CleanOptions
 from .. import by_name
 from ..paths import check_destination
 from . import binary as gb
-from .plan import _Payload, change_for, plan_changes, requantize
+from .plan import Payload, change_for, plan_changes, requantize
 from .reader import FORMAT, GltfAsset, iter_channels, open_gltf
 from .writer import write_plan
 
@@ -48,7 +48,7 @@ def _patched(orig, new, payload):
         out = np.array(old)
         out[rows] = keys
         return out
-    return _Payload(build, payload.ctype, payload.norm, payload.count, payload.ncomp)
+    return Payload(build, payload.ctype, payload.norm, payload.count, payload.ncomp)
 
 
 def stream_file(src, dst, fn, *, overwrite: bool = False,
