@@ -315,29 +315,29 @@ def _samples_of_curve(ch: RotationChannel, options: CleanOptions, default_fps):
                       meta=meta), report
 
 
-def _report_resample(ch: RotationChannel, in_play, out_play, times, out_q,
-                     opts: CleanOptions, report: ChannelReport) -> None:
+def _report_resample(ch: RotationChannel, cost, times, opts: CleanOptions,
+                     report: ChannelReport) -> None:
     """``resample_error_deg`` (input vs output playback at every input key time and output
     interval midpoint), a ``resample_error`` warning above ``opts.max_resample_error`` and
-    ``undersampled`` for grid steps turning by more than 90 degrees."""
+    ``undersampled`` for grid steps turning by more than 90 degrees. ``cost()`` gives the
+    :class:`~pipeline.playback.ResampleCost`."""
     with np.errstate(invalid="ignore", over="ignore"):
-        t, ang, under, steps = playback.resample_cost(in_play, out_play, ch.times, times, out_q)
-    err = float(ang.max()) if ang.size else 0.0
+        cost = cost()
+    err = cost.error_deg
     report.resample_error_deg = err
     if err > opts.max_resample_error:
-        over = np.flatnonzero(ang > opts.max_resample_error)
-        worst = int(np.argmax(ang))
-        shown = over[:5]
+        count, shown = cost.over(opts.max_resample_error)
         report.problems.append(Problem(
-            code=RESAMPLE_ERROR, target=ch.target, count=int(over.size),
+            code=RESAMPLE_ERROR, target=ch.target, count=int(count),
             message=(f"resampling moves the playback by up to {err:.3g} deg (at "
-                     f"{t[worst]:g}s; limit {opts.max_resample_error:g} deg): raise `fps` or "
-                     f"resample less"),
-            first_times=tuple(float(x) for x in t[shown])))
+                     f"{cost.worst_time:g}s; limit {opts.max_resample_error:g} deg): raise "
+                     f"`fps` or resample less"),
+            first_times=tuple(float(x) for x in shown)))
+    under = cost.under
     if under.size:
         report.problems.append(core.problem_at(
             UNDERSAMPLED, ch.target, under, times,
-            message=(f"grid steps turn by up to {float(steps.max()):.0f} deg (over 90 deg, "
+            message=(f"grid steps turn by up to {cost.steps_max_deg:.0f} deg (over 90 deg, "
                      f"first at {times[under[0]]:g}s): the grid is too coarse for this "
                      f"motion; raise `fps`")))
 
@@ -390,10 +390,9 @@ def fix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
             if options.fix_flips:  # a grid step can span > 180 deg (fast spin, low fps)
                 values = core.fix_sign_flips(values)
             _report_resample(
-                ch, lambda t: playback.sample_quats(ch.times, q, t, ch.interpolation,
-                                                    in_t=in_t, out_t=out_t),
-                lambda t: playback.sample_quats(times, values, t, interp),
-                times, values, options, report)
+                ch, lambda: playback.quat_resample_cost(ch.times, q, ch.interpolation, times,
+                                                        values, interp, in_t=in_t, out_t=out_t),
+                times, options, report)
             report.resampled = options.resample
             report.keys_out = int(times.shape[0])
             report.samples_changed = report.keys_out
@@ -428,11 +427,13 @@ def fix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
         times, e, interp = _resample_euler(ch, a, options, default_fps)
         # the cost: USD (and glTF texture rotations) play angles linearly, both ways
         _report_resample(
-            ch, lambda t: core.quat_from_euler(
-                playback.sample_angles(ch.times, a, t, ch.interpolation), ch.order),
-            lambda t: core.quat_from_euler(playback.sample_angles(times, e, t, interp),
-                                           ch.order),
-            times, core.quat_from_euler(e, ch.order), options, report)
+            ch, lambda: playback.resample_cost(
+                lambda t: core.quat_from_euler(
+                    playback.sample_angles(ch.times, a, t, ch.interpolation), ch.order),
+                lambda t: core.quat_from_euler(playback.sample_angles(times, e, t, interp),
+                                               ch.order),
+                ch.times, times, core.quat_from_euler(e, ch.order)),
+            times, options, report)
         report.resampled = options.resample
         report.keys_out = int(times.shape[0])
         report.samples_changed = report.keys_out

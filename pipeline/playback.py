@@ -85,14 +85,195 @@ def eval_times(key_times: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return np.sort(np.concatenate([key_times, mid]))
 
 
-def resample_cost(in_play, out_play, key_times, grid, out_quats):
-    """``(error_deg, times over (angles), undersampled step indices, step angles_deg)``.
+class ResampleCost:
+    """What a resample costs (:func:`resample_cost`, :func:`quat_resample_cost`).
 
-    ``in_play(t)`` / ``out_play(t)`` give the input's / output's played quaternions at times
-    ``t``; ``out_quats`` are the output's keys on ``grid`` (their consecutive steps are
-    checked against :data:`UNDERSAMPLED_DEG`)."""
+    ``error_deg``: the largest angle (degrees) between the input's and the output's playback
+    over every input key time and output interval midpoint (0 when there are none);
+    ``worst_time``: the first of those times where it occurs; :meth:`over` the times above a
+    limit; ``under``: indices ``i`` of grid steps ``i-1 -> i`` turning by more than
+    :data:`UNDERSAMPLED_DEG`, ``steps_max_deg`` the largest of those turns (None if none).
+
+    Built from parts ``(times, key, angles, key_of)`` (the key times, the midpoints: each
+    sorted, together the times of :func:`eval_times`): ``key`` (m,) increases with the angle
+    at each time, ``angles(idx)`` gives the angles (degrees) at indices ``idx``, and
+    ``key_of(deg)`` a key at or below that of the angle ``deg`` (candidates for a limit).
+    Only the worst time's angle is computed unless :meth:`over` asks for more.
+    """
+
+    def __init__(self, parts, under, steps_max_deg):
+        self._parts = [p for p in parts if p[0].size]
+        self.under = under
+        self.steps_max_deg = steps_max_deg
+        self.error_deg, self.worst_time = 0.0, None
+        best = []
+        for t, key, angles, _ in self._parts:
+            i = int(np.argmax(key))
+            best.append((float(angles(np.array([i]))[0]), -float(t[i])))
+        if best:
+            err, neg_t = max(best)
+            self.error_deg, self.worst_time = err, -neg_t
+
+    def over(self, limit_deg: float, first: int = 5) -> tuple[int, np.ndarray]:
+        """``(count, first times)``: how many evaluated times play more than ``limit_deg``
+        apart, and the earliest ``first`` of them (sorted)."""
+        hits = []
+        for t, key, angles, key_of in self._parts:
+            cand = np.flatnonzero(key >= key_of(limit_deg))
+            hits.append(t[cand[angles(cand) > limit_deg]])
+        count = sum(h.size for h in hits)
+        times = np.sort(np.concatenate(hits)) if hits else np.empty(0)
+        return count, times[:first]
+
+
+def _exact_part(t, ang):
+    """A :class:`ResampleCost` part of angles known at every time."""
+    return t, ang, lambda idx: ang[idx], lambda deg: deg
+
+
+def _steps(out_quats):
+    """``(under, steps_max_deg)`` of grid steps turning by more than UNDERSAMPLED_DEG: candidates
+    by a dot product (a margin below the limit's cosine), their angles by
+    :func:`core.angle_between` (the definition)."""
+    if out_quats.shape[0] < 2:
+        return np.empty(0, dtype=np.intp), None
+    a, b = out_quats[:-1], out_quats[1:]
+    d = np.abs(np.einsum("ij,ij->i", a, b))
+    n = np.sqrt(np.einsum("ij,ij->i", a, a) * np.einsum("ij,ij->i", b, b))
+    cand = np.flatnonzero(~(d > n * (np.cos(np.radians(UNDERSAMPLED_DEG / 2)) + 1e-9)))
+    if cand.size == 0:
+        return np.empty(0, dtype=np.intp), None
+    steps = np.degrees(core.angle_between(a[cand], b[cand]))
+    keep = steps > UNDERSAMPLED_DEG
+    if not keep.any():
+        return np.empty(0, dtype=np.intp), None
+    return cand[keep] + 1, float(steps[keep].max())
+
+
+def resample_cost(in_play, out_play, key_times, grid, out_quats) -> ResampleCost:
+    """The cost of any resample, from its playbacks: ``in_play(t)`` / ``out_play(t)`` give
+    the input's / output's played quaternions at times ``t``; ``out_quats`` are the output's
+    keys on ``grid`` (their consecutive steps are checked against :data:`UNDERSAMPLED_DEG`).
+    Evaluates both at every time of :func:`eval_times` (the definition; quaternion channels
+    use :func:`quat_resample_cost`, which gives the same figures with less work)."""
     t = eval_times(key_times, grid)
     ang = np.degrees(core.angle_between(in_play(t), out_play(t)))
-    steps = np.degrees(core.angle_between(out_quats[:-1], out_quats[1:]))
-    under = np.flatnonzero(steps > UNDERSAMPLED_DEG) + 1
-    return t, ang, under, steps
+    under, smax = _steps(out_quats)
+    return ResampleCost([_exact_part(t, ang)], under, smax)
+
+
+def _right(x, v):
+    """``np.searchsorted(x, v, side="right")`` of sorted ``x`` and sorted ``v``: the line-guess
+    placement of :func:`core.sampling._place` (exact), then the equal values moved past."""
+    pos = core.sampling._place(x, v)
+    n = x.shape[0]
+    eq = x[np.minimum(pos, n - 1)] == v
+    pos += eq            # x strictly increasing: at most one equal value
+    return pos
+
+
+def _unit_rows(q) -> np.ndarray:
+    """Unit component-major rows (4, N) float64 of (N, 4) quaternions (any sign)."""
+    r = np.array(q.T, dtype=np.float64, order="C")
+    n = np.einsum("ij,ij->j", r, r)
+    np.sqrt(n, out=n)
+    r /= n
+    return r
+
+
+def _chord_part(t, p, q):
+    """A :class:`ResampleCost` part of unit component-major rows ``p``, ``q`` (4, m) played
+    at times ``t``: the key is ``|p - s q|^2`` (``s`` the sign of ``p.q``), the squared chord,
+    ``4 sin^2(angle / 4)``; angles are computed where asked, ``4 atan2(|p - s q|, |p + s q|)``
+    (the rotation angle of ``p^-1 q``, :func:`core.angle_between`, no quaternion product)."""
+    d = np.einsum("ij,ij->j", p, q)
+    neg = d < 0.0
+    d = np.subtract(p, q, out=np.empty_like(p))
+    if neg.any():
+        np.add(p, q, out=d, where=neg)
+    key = np.einsum("ij,ij->j", d, d)
+
+    def angles(idx):
+        pi, qi = p[:, idx], q[:, idx]
+        qi *= np.where(np.einsum("ij,ij->j", pi, qi) < 0.0, -1.0, 1.0)
+        dn = np.sqrt(np.einsum("ij,ij->j", pi - qi, pi - qi))
+        sn = np.sqrt(np.einsum("ij,ij->j", pi + qi, pi + qi))
+        return np.degrees(4.0 * np.arctan2(dn, sn))
+
+    def key_of(deg):
+        return 4.0 * np.sin(np.radians(deg) / 4.0) ** 2 * (1.0 - 1e-6)
+
+    return t, key, angles, key_of
+
+
+def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interpolation: str,
+                       *, in_t=None, out_t=None) -> ResampleCost:
+    """:func:`resample_cost` of a quaternion resample: input keys ``(times, q)`` played as
+    ``interpolation`` (tangents ``in_t``/``out_t`` for CUBICSPLINE), output keys
+    ``(grid, out_quats)`` played as ``out_interpolation`` (LINEAR slerp or STEP hold).
+
+    The same figures as evaluating both playbacks at every time of :func:`eval_times`, with
+    the work each time needs only: at an input key time the input's playback is the key
+    itself (the later key of a duplicate pair), and the output's is its key where the time is
+    a grid point, else one slerp (or hold) of the two grid keys around it; at an output
+    midpoint the output's playback is ``normalize(a + s b)`` of its two keys (slerp at
+    ``u = 1/2``; the hold ``a`` for STEP) and the input's is sampled. Angles come from
+    ``4 atan2(|p - s q|, |p + s q|)`` of unit quaternions, no quaternion product.
+    """
+    t = np.asarray(times, dtype=np.float64)
+    g = np.asarray(grid, dtype=np.float64)
+    if g.shape[0] < 2 or t.shape[0] < 1:
+        return resample_cost(
+            lambda x: sample_quats(t, q, x, interpolation, in_t=in_t, out_t=out_t),
+            lambda x: sample_quats(g, out_quats, x, out_interpolation), t, g, out_quats)
+    mid = 0.5 * (g[1:] + g[:-1])
+    if not ((mid > g[:-1]).all() and (mid < g[1:]).all()):   # steps of one ulp: no midpoint
+        return resample_cost(
+            lambda x: sample_quats(t, q, x, interpolation, in_t=in_t, out_t=out_t),
+            lambda x: sample_quats(g, out_quats, x, out_interpolation), t, g, out_quats)
+    held = out_interpolation == STEP
+    o = _unit_rows(out_quats)                        # (4, M)
+    m = g.shape[0]
+
+    # input key times: the input's playback is its keys (the later one of a duplicate pair)
+    p = _unit_rows(q)
+    dup = core.find_duplicate_times(t)
+    if dup.size:
+        p[:, dup - 1] = p[:, dup]
+    # the output's playback there: the grid key at or before each time, slerped toward the
+    # next one unless the time is that grid key's (or the output holds)
+    j = _right(g, t) - 1
+    np.clip(j, 0, m - 1, out=j)
+    qa = np.take(o, j, axis=1)
+    if not held:
+        inside = np.flatnonzero(g[j] != t)
+        inside = inside[j[inside] < m - 1]              # after the last grid key: clamped
+        if inside.size:
+            k = j[inside]
+            u = (t[inside] - g[k]) / (g[k + 1] - g[k])
+            np.clip(u, 0.0, 1.0, out=u)
+            qa[:, inside] = core.slerp_rows(o[:, k], o[:, k + 1], u)
+    keys_part = _chord_part(t, p, qa)
+
+    # output midpoints: the output's playback is the normalized sum of its two keys
+    if held:
+        qb = o[:, :-1].copy()
+    else:
+        a, b = o[:, :-1], o[:, 1:]
+        s = np.where(np.einsum("ij,ij->j", a, b) < 0.0, -1.0, 1.0)
+        qb = b * s
+        qb += a
+        qb /= np.sqrt(np.einsum("ij,ij->j", qb, qb))
+    if interpolation != STEP and interpolation != CUBICSPLINE and not dup.size \
+            and t.shape[0] > 1:
+        # slerp of the input's two keys around each midpoint (no search beyond the keys)
+        n = t.shape[0]
+        k = _right(t, mid) - 1
+        np.clip(k, 0, n - 2, out=k)
+        u = (mid - t[k]) / (t[k + 1] - t[k])
+        np.clip(u, 0.0, 1.0, out=u)
+        pb = core.slerp_rows(p[:, k], p[:, k + 1], u)
+    else:
+        pb = _unit_rows(sample_quats(t, q, mid, interpolation, in_t=in_t, out_t=out_t))
+    under, smax = _steps(out_quats)
+    return ResampleCost([keys_part, _chord_part(mid, pb, qb)], under, smax)

@@ -80,3 +80,89 @@ def test_euler_resample_reports_its_cost():
     played_out = np.interp(t_eval, new.times, new.values[:, 0])
     ref = np.degrees(np.abs(played_in - played_out)).max()
     assert abs(rep.resample_error_deg - ref) < 1e-6 and ref > 20
+
+
+# ----------------------------------------------------------------------------- resample cost
+def _reference_cost(t, q, interp, grid, out, out_interp, in_t=None, out_t=None):
+    """The definition of ``resample_error_deg``, slowly: both playbacks at every time of
+    eval_times, angles of the relative quaternion (quat_multiply)."""
+    te = playback.eval_times(t, grid)
+    a = playback.sample_quats(t, q, te, interp, in_t=in_t, out_t=out_t)
+    b = playback.sample_quats(grid, out, te, out_interp)
+    r = core.quat_multiply(core.quat_conjugate(a), b)
+    ang = np.degrees(2.0 * np.arctan2(np.linalg.norm(r[:, :3], axis=1), np.abs(r[:, 3])))
+    steps = np.degrees(core.angle_between(out[:-1], out[1:]))
+    return te, ang, np.flatnonzero(steps > playback.UNDERSAMPLED_DEG) + 1, steps
+
+
+def _random_track(rng, trial):
+    n = int(rng.integers(2, 80))
+    steps = rng.integers(1, 20, n) * rng.choice([1 / 64, 0.01])
+    steps[0] = 0.0
+    if trial % 4 == 0 and n > 4:                 # a duplicate pair (a step written as 2 keys)
+        steps[int(rng.integers(2, n - 1))] = 0.0
+    t = np.cumsum(steps)
+    q = rng.normal(size=(n, 4))
+    if trial % 2:                                # smooth motion (small steps), and fast spins
+        q = np.cumsum(q * rng.choice([0.05, 0.5]), axis=0) + [0, 0, 0, 1.0]
+    q[rng.random(n) < 0.2] *= -1                 # sign flips
+    q *= rng.uniform(0.9, 1.1, (n, 1))           # not unit
+    return t, q
+
+
+def test_quat_resample_cost_is_the_definition(rng):
+    """The fast cost (keys are their own playback, midpoints are normalized sums, chords
+    instead of quaternion products) equals the definition on random tracks with flips,
+    duplicate pairs, non-unit keys, STEP / LINEAR / CUBICSPLINE inputs, slerp / Bezier /
+    held outputs, sign-fixed or not."""
+    checked = {"LINEAR": 0, "STEP": 0, "CUBICSPLINE": 0}
+    for trial in range(240):
+        t, q = _random_track(rng, trial)
+        interp = ("LINEAR", "STEP", "CUBICSPLINE")[trial % 3]
+        in_t = out_t = None
+        if interp == "CUBICSPLINE":
+            in_t, out_t = rng.normal(size=q.shape), rng.normal(size=q.shape)
+        grid = core.uniform_grid(t[0], t[-1], float(rng.choice([2.0, 7.0, 24.0, 30.0])))
+        out_interp = "STEP" if interp == "STEP" and trial % 2 else "LINEAR"
+        out = playback.sample_quats(t, q, grid, interp, in_t=in_t, out_t=out_t,
+                                    method="bezier" if trial % 5 else "slerp",
+                                    step="hold" if out_interp == "STEP" else "interpolate")
+        if trial % 3 == 1:
+            out = core.fix_sign_flips(out)
+        te, ang, under, steps = _reference_cost(t, q, interp, grid, out, out_interp, in_t, out_t)
+        cost = playback.quat_resample_cost(t, q, interp, grid, out, out_interp,
+                                           in_t=in_t, out_t=out_t)
+        assert abs(cost.error_deg - ang.max()) <= 1e-9, trial
+        assert cost.under.tolist() == under.tolist()
+        if under.size:
+            assert abs(cost.steps_max_deg - steps.max()) <= 1e-9
+        # times over a limit, and the worst time, wherever rounding cannot decide them
+        order = np.sort(ang)
+        if ang.max() > 1e-6 and (order.size < 2 or order[-1] - order[-2] > 1e-9):
+            assert cost.worst_time == te[np.argmax(ang)]
+        for lim in (0.5 * ang.max(), 0.1 * ang.max(), 1.0):
+            if np.abs(ang - lim).min() > 1e-9:
+                count, first = cost.over(lim)
+                over = np.flatnonzero(ang > lim)
+                assert count == over.size
+                assert first.tolist() == te[over[:5]].tolist()
+        checked[interp] += 1
+    assert min(checked.values()) >= 60
+
+
+def test_quat_resample_cost_at_rounding_level(rng):
+    """A resample that reproduces the input (grid through every key, same curve) costs
+    rounding only, as the definition does; a 2-key track at any grid costs nothing."""
+    t = np.arange(11) / 10.0
+    q = _unit(rng, 11)
+    grid = core.uniform_grid(0.0, 1.0, 10.0)
+    out = core.sample_slerp(t, q, grid)
+    cost = playback.quat_resample_cost(t, q, "LINEAR", grid, out, "LINEAR")
+    assert cost.error_deg < 1e-9
+    count, first = cost.over(1e-6)
+    assert count == 0 and first.size == 0
+    t2, q2 = np.array([0.0, 1.0]), _unit(rng, 2)
+    g2 = core.uniform_grid(0.0, 1.0, 7.0)
+    cost = playback.quat_resample_cost(t2, q2, "LINEAR", g2, core.sample_slerp(t2, q2, g2),
+                                       "LINEAR")
+    assert cost.error_deg < 1e-9

@@ -27,7 +27,7 @@ import numpy as np
 
 from .quat import TINY, as_quats, fix_sign_flips, normalize
 
-__all__ = ["sample_slerp", "sample_bezier", "sample_step", "sample_cubicspline", "uniform_grid"]
+__all__ = ["sample_slerp", "slerp_rows", "sample_bezier", "sample_step", "sample_cubicspline", "uniform_grid"]
 
 #: samples per evaluation chunk
 _CHUNK = 1 << 14
@@ -331,6 +331,45 @@ def sample_slerp(times, quats, new_times) -> np.ndarray:
         np.add(p, r, out=out)
 
     return _run(t, nt, 4, build, kernel)
+
+
+def slerp_rows(a, b, u) -> np.ndarray:
+    """Shortest-arc slerps of unit component-major rows ``a`` -> ``b`` (4, m) at ``u`` (m,).
+
+    The curve of :func:`sample_slerp` between two keys (``b`` is negated where ``a.b < 0``,
+    as the samplers' sign fix does; the same Gram-Schmidt form ``a cos(uw) + r sin(uw)``),
+    for callers that already know each sample's pair of keys and its parameter ``u`` in
+    [0, 1] (no segment search, no key table). Returns a new (4, m) float64 array; evaluated
+    in chunks of reused buffers.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    u = np.asarray(u, dtype=np.float64)
+    m = u.shape[0]
+    out = np.empty((4, m))
+    ws = _Scratch()
+    for i in range(0, m, _CHUNK):
+        j = min(i + _CHUNK, m)
+        n = j - i
+        ai, bi = a[:, i:j], b[:, i:j]
+        c = np.einsum("ij,ij->j", ai, bi, out=ws("c", n))
+        sg = np.where(c < 0.0, -1.0, 1.0)          # the samplers' rule: flip when a.b < 0
+        c *= sg
+        r = np.multiply(bi, sg, out=ws("r", 4, n))
+        r -= ai * c                                  # b (sign-fixed) - (a.b) a
+        s = np.einsum("ij,ij->j", r, r, out=ws("s", n))
+        np.sqrt(s, out=s)
+        h = np.arctan2(s, c, out=ws("h", n))
+        h *= 0.5
+        h *= u[i:j]
+        cs, sn = _cos_sin_2x(h, ws("cs", n), h)
+        np.maximum(s, TINY, out=s)
+        sn /= s
+        o = out[:, i:j]
+        np.multiply(ai, cs, out=o)
+        r *= sn
+        o += r
+    return out
 
 
 # ----------------------------------------------------------------------------- bezier
