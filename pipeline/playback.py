@@ -94,22 +94,20 @@ class ResampleCost:
     limit; ``under``: indices ``i`` of grid steps ``i-1 -> i`` turning by more than
     :data:`UNDERSAMPLED_DEG`, ``steps_max_deg`` the largest of those turns (None if none).
 
-    Built from parts ``(times, key, angles, key_of)`` (the key times, the midpoints: each
-    sorted, together the times of :func:`eval_times`): ``key`` (m,) increases with the angle
-    at each time, ``angles(idx)`` gives the angles (degrees) at indices ``idx``, and
-    ``key_of(deg)`` a key at or below that of the angle ``deg`` (candidates for a limit).
-    Only the worst time's angle is computed unless :meth:`over` asks for more.
+    Built from parts (:class:`_ExactPart`, :class:`_ChordPart`: the key times and the
+    midpoints, each sorted, together the times of :func:`eval_times`); only the worst
+    time's angle is computed unless :meth:`over` asks for more.
     """
 
     def __init__(self, parts, under, steps_max_deg):
-        self._parts = [p for p in parts if p[0].size]
+        self._parts = [p for p in parts if p.t.size]
         self.under = under
         self.steps_max_deg = steps_max_deg
         self.error_deg, self.worst_time = 0.0, None
         best = []
-        for t, key, angles, _ in self._parts:
-            i = int(np.argmax(key))
-            best.append((float(angles(np.array([i]))[0]), -float(t[i])))
+        for part in self._parts:
+            i = int(np.argmax(part.key))
+            best.append((float(part.angles(np.array([i]))[0]), -float(part.t[i])))
         if best:
             err, neg_t = max(best)
             self.error_deg, self.worst_time = err, -neg_t
@@ -118,17 +116,29 @@ class ResampleCost:
         """``(count, first times)``: how many evaluated times play more than ``limit_deg``
         apart, and the earliest ``first`` of them (sorted)."""
         hits = []
-        for t, key, angles, key_of in self._parts:
-            cand = np.flatnonzero(key >= key_of(limit_deg))
-            hits.append(t[cand[angles(cand) > limit_deg]])
+        for part in self._parts:
+            cand = np.flatnonzero(part.key >= part.key_of(limit_deg))
+            hits.append(part.t[cand[part.angles(cand) > limit_deg]])
         count = sum(h.size for h in hits)
         times = np.sort(np.concatenate(hits)) if hits else np.empty(0)
         return count, times[:first]
 
 
-def _exact_part(t, ang):
-    """A :class:`ResampleCost` part of angles known at every time."""
-    return t, ang, lambda idx: ang[idx], lambda deg: deg
+class _ExactPart:
+    """A :class:`ResampleCost` part: times ``t`` (sorted), a ``key`` per time that increases
+    with the angle there, ``angles(idx)`` the angles (degrees) at indices ``idx`` and
+    ``key_of(deg)`` a key at or below the key of an angle ``deg``. Here: angles known at every
+    time, they are their own key."""
+
+    def __init__(self, t, ang):
+        self.t, self.key = t, ang
+
+    def angles(self, idx):
+        return self.key[idx]
+
+    @staticmethod
+    def key_of(deg):
+        return deg
 
 
 def _steps(out_quats):
@@ -159,7 +169,7 @@ def resample_cost(in_play, out_play, key_times, grid, out_quats) -> ResampleCost
     t = eval_times(key_times, grid)
     ang = np.degrees(core.angle_between(in_play(t), out_play(t)))
     under, smax = _steps(out_quats)
-    return ResampleCost([_exact_part(t, ang)], under, smax)
+    return ResampleCost([_ExactPart(t, ang)], under, smax)
 
 
 def _right(x, v):
@@ -181,29 +191,51 @@ def _unit_rows(q) -> np.ndarray:
     return r
 
 
-def _chord_part(t, p, q):
-    """A :class:`ResampleCost` part of unit component-major rows ``p``, ``q`` (4, m) played
-    at times ``t``: the key is ``|p - s q|^2`` (``s`` the sign of ``p.q``), the squared chord,
-    ``4 sin^2(angle / 4)``; angles are computed where asked, ``4 atan2(|p - s q|, |p + s q|)``
-    (the rotation angle of ``p^-1 q``, :func:`core.angle_between`, no quaternion product)."""
-    d = np.einsum("ij,ij->j", p, q)
-    neg = d < 0.0
-    d = np.subtract(p, q, out=np.empty_like(p))
-    if neg.any():
-        np.add(p, q, out=d, where=neg)
-    key = np.einsum("ij,ij->j", d, d)
+#: evaluations per chunk of :func:`quat_resample_cost` (temporaries of (4, chunk) float64
+#: stay in cache and are reused)
+_COST_CHUNK = 1 << 13
 
-    def angles(idx):
-        pi, qi = p[:, idx], q[:, idx]
-        qi *= np.where(np.einsum("ij,ij->j", pi, qi) < 0.0, -1.0, 1.0)
-        dn = np.sqrt(np.einsum("ij,ij->j", pi - qi, pi - qi))
-        sn = np.sqrt(np.einsum("ij,ij->j", pi + qi, pi + qi))
+
+class _ChordPart(_ExactPart):
+    """A :class:`ResampleCost` part (see :class:`_ExactPart`) from ``pq(sel)``: the unit component-major rows
+    ``(p, q)`` (4, m) of the input's and the output's playback at times ``t[sel]`` (``sel`` a
+    slice or an index array). The key is ``|p - s q|^2`` (``s`` the sign of ``p.q``), the
+    squared chord ``4 sin^2(angle / 4)``, computed chunk by chunk; angles are computed where
+    asked, ``4 atan2(|p - s q|, |p + s q|)`` (the rotation angle of ``p^-1 q``, as
+    :func:`core.angle_between`, no quaternion product)."""
+
+    def __init__(self, t, pq, ws):
+        self.t, self._pq = t, pq
+        m = t.shape[0]
+        key = self.key = np.empty(m)
+        for i in range(0, m, _COST_CHUNK):
+            j = min(i + _COST_CHUNK, m)
+            p, q = pq(slice(i, j))
+            n = j - i
+            d = np.einsum("ij,ij->j", p, q, out=ws("cp_d", n))
+            neg = d < 0.0
+            r = np.subtract(p, q, out=ws("cp_r", 4, n))
+            if neg.any():
+                np.add(p, q, out=r, where=neg)
+            np.einsum("ij,ij->j", r, r, out=key[i:j])
+
+    def angles(self, idx):
+        p, q = self._pq(idx)
+        q = q * np.where(np.einsum("ij,ij->j", p, q) < 0.0, -1.0, 1.0)
+        dn = np.sqrt(np.einsum("ij,ij->j", p - q, p - q))
+        sn = np.sqrt(np.einsum("ij,ij->j", p + q, p + q))
         return np.degrees(4.0 * np.arctan2(dn, sn))
 
+    @staticmethod
     def key_of(deg):
         return 4.0 * np.sin(np.radians(deg) / 4.0) ** 2 * (1.0 - 1e-6)
 
-    return t, key, angles, key_of
+
+def _pick(rows, sel, ws, name):
+    """``rows[:, sel]``: a view for a slice, a gathered copy into scratch for indices."""
+    if isinstance(sel, slice):
+        return rows[:, sel]
+    return np.take(rows, sel, axis=1, out=ws(name, rows.shape[0], sel.shape[0]))
 
 
 def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interpolation: str,
@@ -214,66 +246,91 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
 
     The same figures as evaluating both playbacks at every time of :func:`eval_times`, with
     the work each time needs only: at an input key time the input's playback is the key
-    itself (the later key of a duplicate pair), and the output's is its key where the time is
-    a grid point, else one slerp (or hold) of the two grid keys around it; at an output
-    midpoint the output's playback is ``normalize(a + s b)`` of its two keys (slerp at
-    ``u = 1/2``; the hold ``a`` for STEP) and the input's is sampled. Angles come from
-    ``4 atan2(|p - s q|, |p + s q|)`` of unit quaternions, no quaternion product.
+    itself (the later key of a duplicate pair), and the output's is one slerp (or hold) of
+    the two grid keys around it (``u = 0``, the grid key itself, where the time is one); at
+    an output midpoint the output's playback is ``normalize(a + s b)`` of its two keys
+    (slerp at ``u = 1/2``; the hold ``a`` for STEP) and the input's one slerp of its two keys
+    around it (sampled by :func:`sample_quats` for STEP, CUBICSPLINE and duplicate pairs).
+    The largest angle is found on squared chords, chunk by chunk, and computed once.
     """
     t = np.asarray(times, dtype=np.float64)
     g = np.asarray(grid, dtype=np.float64)
-    if g.shape[0] < 2 or t.shape[0] < 1:
-        return resample_cost(
-            lambda x: sample_quats(t, q, x, interpolation, in_t=in_t, out_t=out_t),
-            lambda x: sample_quats(g, out_quats, x, out_interpolation), t, g, out_quats)
+    n, m = t.shape[0], g.shape[0]
     mid = 0.5 * (g[1:] + g[:-1])
-    if not ((mid > g[:-1]).all() and (mid < g[1:]).all()):   # steps of one ulp: no midpoint
+    if m < 2 or n < 1 or not ((mid > g[:-1]).all() and (mid < g[1:]).all()):
+        # no grid interval, or steps of one ulp (no midpoint inside): the definition
         return resample_cost(
             lambda x: sample_quats(t, q, x, interpolation, in_t=in_t, out_t=out_t),
             lambda x: sample_quats(g, out_quats, x, out_interpolation), t, g, out_quats)
     held = out_interpolation == STEP
+    ws = core.sampling._Scratch()
     o = _unit_rows(out_quats)                        # (4, M)
-    m = g.shape[0]
-
-    # input key times: the input's playback is its keys (the later one of a duplicate pair)
-    p = _unit_rows(q)
+    p = _unit_rows(q)                                # (4, N)
     dup = core.find_duplicate_times(t)
-    if dup.size:
-        p[:, dup - 1] = p[:, dup]
-    # the output's playback there: the grid key at or before each time, slerped toward the
-    # next one unless the time is that grid key's (or the output holds)
-    j = _right(g, t) - 1
-    np.clip(j, 0, m - 1, out=j)
-    qa = np.take(o, j, axis=1)
-    if not held:
-        inside = np.flatnonzero(g[j] != t)
-        inside = inside[j[inside] < m - 1]              # after the last grid key: clamped
-        if inside.size:
-            k = j[inside]
-            u = (t[inside] - g[k]) / (g[k + 1] - g[k])
-            np.clip(u, 0.0, 1.0, out=u)
-            qa[:, inside] = core.slerp_rows(o[:, k], o[:, k + 1], u)
-    keys_part = _chord_part(t, p, qa)
 
-    # output midpoints: the output's playback is the normalized sum of its two keys
-    if held:
-        qb = o[:, :-1].copy()
-    else:
-        a, b = o[:, :-1], o[:, 1:]
-        s = np.where(np.einsum("ij,ij->j", a, b) < 0.0, -1.0, 1.0)
-        qb = b * s
-        qb += a
-        qb /= np.sqrt(np.einsum("ij,ij->j", qb, qb))
-    if interpolation != STEP and interpolation != CUBICSPLINE and not dup.size \
-            and t.shape[0] > 1:
-        # slerp of the input's two keys around each midpoint (no search beyond the keys)
-        n = t.shape[0]
+    # the input's playback at its key times: the keys (the later one of a duplicate pair)
+    pk = p
+    if dup.size:
+        pk = p.copy()
+        pk[:, dup - 1] = p[:, dup]
+    # the output's there: grid key j at or before each time, slerped toward j + 1 by u
+    j = _right(g, t) - 1
+    hold = np.clip(j, 0, m - 1) if held else None     # the held key: the last one at the end
+    np.clip(j, 0, m - 2, out=j)
+    u = t - g[j]
+    u /= g[j + 1] - g[j]
+    np.clip(u, 0.0, 1.0, out=u)
+
+    def keys_pq(sel):
+        if held:
+            return pk[:, sel], _pick(o, hold[sel], ws, "pq_a")
+        js, us = j[sel], u[sel]
+        qa = _pick(o, js, ws, "pq_a").copy() if isinstance(sel, slice) else \
+            np.take(o, js, axis=1)
+        inside = np.flatnonzero(us > 0.0)    # u = 0: the grid key itself (what slerp gives)
+        if inside.size:
+            ji = js[inside]
+            qa[:, inside] = core.slerp_rows(np.take(o, ji, axis=1, out=ws("pq_a", 4, ji.size)),
+                                            np.take(o, ji + 1, axis=1,
+                                                    out=ws("pq_b", 4, ji.size)),
+                                            us[inside], out=ws("pq_q", 4, ji.size), ws=ws)
+        return pk[:, sel], qa
+
+    # at the output midpoints: the input's playback (one slerp of its two keys, or sampled)
+    fast_in = interpolation != STEP and interpolation != CUBICSPLINE and not dup.size and n > 1
+    if fast_in:
         k = _right(t, mid) - 1
         np.clip(k, 0, n - 2, out=k)
-        u = (mid - t[k]) / (t[k + 1] - t[k])
-        np.clip(u, 0.0, 1.0, out=u)
-        pb = core.slerp_rows(p[:, k], p[:, k + 1], u)
+        uk = mid - t[k]
+        uk /= t[k + 1] - t[k]
+        np.clip(uk, 0.0, 1.0, out=uk)
     else:
         pb = _unit_rows(sample_quats(t, q, mid, interpolation, in_t=in_t, out_t=out_t))
+
+    def mids_pq(sel):
+        if isinstance(sel, slice):
+            a, b = o[:, sel.start:sel.stop], o[:, sel.start + 1:sel.stop + 1]
+        else:
+            a, b = o[:, sel], o[:, sel + 1]
+        c = a.shape[1]
+        if held:
+            qm = a
+        else:
+            s = np.less(np.einsum("ij,ij->j", a, b, out=ws("pm_s", c)), 0.0,
+                        out=ws("pm_sg", c))
+            s *= -2.0
+            s += 1.0
+            qm = np.multiply(b, s, out=ws("pm_q", 4, c))
+            qm += a
+            nrm = np.einsum("ij,ij->j", qm, qm, out=ws("pm_n", c))
+            np.sqrt(nrm, out=nrm)
+            qm /= nrm
+        if not fast_in:
+            return pb[:, sel], qm
+        ks = k[sel]
+        pa = np.take(p, ks, axis=1, out=ws("pm_pa", 4, c))
+        pn = np.take(p, ks + 1, axis=1, out=ws("pm_pb", 4, c))
+        return core.slerp_rows(pa, pn, uk[sel], out=ws("pm_p", 4, c), ws=ws), qm
+
     under, smax = _steps(out_quats)
-    return ResampleCost([keys_part, _chord_part(mid, pb, qb)], under, smax)
+    return ResampleCost([_ChordPart(t, keys_pq, ws), _ChordPart(mid, mids_pq, ws)], under, smax)

@@ -153,7 +153,18 @@ def _place(x, v):
         ok &= x[gi - 1] < w
         if not ok.all():
             bad = np.flatnonzero(~ok)
-            gi[bad] = np.searchsorted(x, w[bad], side="left")
+            # rounded key times (float32 in a file) are off the line by a fraction of a step:
+            # the guess is one off; the rest are binary searched
+            gb, wb = gi[bad], w[bad]
+            up = x[gb] < wb                        # too low by one? (gb <= m - 1)
+            gb[up & (gb < m - 1)] += 1
+            dn = ~up
+            gb[dn & (gb > 1)] -= 1
+            ok2 = (x[gb] >= wb) & (x[gb - 1] < wb)
+            if not ok2.all():
+                b2 = np.flatnonzero(~ok2)
+                gb[b2] = np.searchsorted(x, wb[b2], side="left")
+            gi[bad] = gb
     return pos
 
 
@@ -333,36 +344,40 @@ def sample_slerp(times, quats, new_times) -> np.ndarray:
     return _run(t, nt, 4, build, kernel)
 
 
-def slerp_rows(a, b, u) -> np.ndarray:
+def slerp_rows(a, b, u, out=None, ws=None) -> np.ndarray:
     """Shortest-arc slerps of unit component-major rows ``a`` -> ``b`` (4, m) at ``u`` (m,).
 
     The curve of :func:`sample_slerp` between two keys (``b`` is negated where ``a.b < 0``,
-    as the samplers' sign fix does; the same Gram-Schmidt form ``a cos(uw) + r sin(uw)``),
-    for callers that already know each sample's pair of keys and its parameter ``u`` in
-    [0, 1] (no segment search, no key table). Returns a new (4, m) float64 array; evaluated
-    in chunks of reused buffers.
+    as the samplers' sign fix does; the same Gram-Schmidt form ``a cos(uw) + r sin(uw)``;
+    ``u = 0`` gives ``a`` exactly), for callers that already know each sample's pair of keys
+    and its parameter ``u`` in [0, 1] (no segment search, no key table). ``out``: optional
+    (4, m) result; ``ws``: a :class:`_Scratch` for the temporaries (reused by a caller that
+    evaluates chunk after chunk). Evaluated in chunks of ``_CHUNK`` samples.
     """
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     u = np.asarray(u, dtype=np.float64)
     m = u.shape[0]
-    out = np.empty((4, m))
-    ws = _Scratch()
+    if out is None:
+        out = np.empty((4, m))
+    ws = ws or _Scratch()
     for i in range(0, m, _CHUNK):
         j = min(i + _CHUNK, m)
         n = j - i
         ai, bi = a[:, i:j], b[:, i:j]
-        c = np.einsum("ij,ij->j", ai, bi, out=ws("c", n))
-        sg = np.where(c < 0.0, -1.0, 1.0)          # the samplers' rule: flip when a.b < 0
+        c = np.einsum("ij,ij->j", ai, bi, out=ws("sr_c", n))
+        sg = np.less(c, 0.0, out=ws("sr_sg", n))   # the samplers' rule: flip when a.b < 0
+        sg *= -2.0
+        sg += 1.0
         c *= sg
-        r = np.multiply(bi, sg, out=ws("r", 4, n))
-        r -= ai * c                                  # b (sign-fixed) - (a.b) a
-        s = np.einsum("ij,ij->j", r, r, out=ws("s", n))
+        r = np.multiply(bi, sg, out=ws("sr_r", 4, n))
+        r -= np.multiply(ai, c, out=ws("sr_t", 4, n))   # b (sign-fixed) - (a.b) a
+        s = np.einsum("ij,ij->j", r, r, out=ws("sr_s", n))
         np.sqrt(s, out=s)
-        h = np.arctan2(s, c, out=ws("h", n))
+        h = np.arctan2(s, c, out=ws("sr_h", n))
         h *= 0.5
         h *= u[i:j]
-        cs, sn = _cos_sin_2x(h, ws("cs", n), h)
+        cs, sn = _cos_sin_2x(h, ws("sr_cs", n), h)
         np.maximum(s, TINY, out=s)
         sn /= s
         o = out[:, i:j]
