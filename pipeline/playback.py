@@ -105,9 +105,12 @@ class ResampleCost:
         self.steps_max_deg = steps_max_deg
         self.error_deg, self.worst_time = 0.0, None
         best = []
-        for part in self._parts:
-            i = int(np.argmax(part.key))
-            best.append((float(part.angles(np.array([i]))[0]), -float(part.t[i])))
+        for part in self._parts:     # the angles of every time whose key is within the
+            key = part.key           # key's rounding of the largest: the first largest angle
+            cand = np.flatnonzero(key >= key.max() - part.margin)
+            ang = part.angles(cand)
+            i = int(np.argmax(ang))
+            best.append((float(ang[i]), -float(part.t[cand[i]])))
         if best:
             err, neg_t = max(best)
             self.error_deg, self.worst_time = err, -neg_t
@@ -117,7 +120,7 @@ class ResampleCost:
         apart, and the earliest ``first`` of them (sorted)."""
         hits = []
         for part in self._parts:
-            cand = np.flatnonzero(part.key >= part.key_of(limit_deg))
+            cand = np.flatnonzero(part.key >= part.key_of(limit_deg) - part.margin)
             hits.append(part.t[cand[part.angles(cand) > limit_deg]])
         count = sum(h.size for h in hits)
         times = np.sort(np.concatenate(hits)) if hits else np.empty(0)
@@ -127,8 +130,11 @@ class ResampleCost:
 class _ExactPart:
     """A :class:`ResampleCost` part: times ``t`` (sorted), a ``key`` per time that increases
     with the angle there, ``angles(idx)`` the angles (degrees) at indices ``idx`` and
-    ``key_of(deg)`` a key at or below the key of an angle ``deg``. Here: angles known at every
-    time, they are their own key."""
+    ``key_of(deg)`` the key of an angle ``deg``; keys are exact to ``margin`` (the angles of
+    every time within it of a bound are computed). Here: angles known at every time, they
+    are their own key."""
+
+    margin = 0.0
 
     def __init__(self, t, ang):
         self.t, self.key = t, ang
@@ -196,46 +202,104 @@ def _unit_rows(q) -> np.ndarray:
 _COST_CHUNK = 1 << 13
 
 
-class _ChordPart(_ExactPart):
-    """A :class:`ResampleCost` part (see :class:`_ExactPart`) from ``pq(sel)``: the unit component-major rows
-    ``(p, q)`` (4, m) of the input's and the output's playback at times ``t[sel]`` (``sel`` a
-    slice or an index array). The key is ``|p - s q|^2`` (``s`` the sign of ``p.q``), the
-    squared chord ``4 sin^2(angle / 4)``, computed chunk by chunk; angles are computed where
-    asked, ``4 atan2(|p - s q|, |p + s q|)`` (the rotation angle of ``p^-1 q``, as
-    :func:`core.angle_between`, no quaternion product)."""
+class _DotPart(_ExactPart):
+    """A :class:`ResampleCost` part (see :class:`_ExactPart`) of playbacks given two ways:
+    ``dots()``, the dot products ``p.q`` of the input's and the output's played unit
+    quaternions at every time (formulas that need no played quaternion: see
+    :func:`quat_resample_cost`), and ``pq(idx)``, those unit quaternions (4, m) at times
+    ``t[idx]``. The key is ``-|p.q|`` (it increases with the angle ``2 acos|p.q|``), exact to
+    rounding (``margin``); angles are computed where asked, from ``pq``:
+    ``4 atan2(|p - s q|, |p + s q|)`` with ``s`` the sign of ``p.q`` (the rotation angle of
+    ``p^-1 q``, as :func:`core.angle_between`, no quaternion product), accurate at 0."""
 
-    def __init__(self, t, pq, ws):
+    #: bound of the rounding of ``|p.q|`` from the formulas (a few ulps of 1)
+    margin = 1e-12
+
+    def __init__(self, t, dots, pq):
         self.t, self._pq = t, pq
-        m = t.shape[0]
-        key = self.key = np.empty(m)
-        for i in range(0, m, _COST_CHUNK):
-            j = min(i + _COST_CHUNK, m)
-            p, q = pq(slice(i, j))
-            n = j - i
-            d = np.einsum("ij,ij->j", p, q, out=ws("cp_d", n))
-            neg = d < 0.0
-            r = np.subtract(p, q, out=ws("cp_r", 4, n))
-            if neg.any():
-                np.add(p, q, out=r, where=neg)
-            np.einsum("ij,ij->j", r, r, out=key[i:j])
+        key = self.key = dots()
+        np.abs(key, out=key)
+        np.negative(key, out=key)
 
     def angles(self, idx):
-        p, q = self._pq(idx)
-        q = q * np.where(np.einsum("ij,ij->j", p, q) < 0.0, -1.0, 1.0)
-        dn = np.sqrt(np.einsum("ij,ij->j", p - q, p - q))
-        sn = np.sqrt(np.einsum("ij,ij->j", p + q, p + q))
-        return np.degrees(4.0 * np.arctan2(dn, sn))
+        out = np.empty(idx.shape[0])
+        for i in range(0, idx.shape[0], _COST_CHUNK):
+            p, q = self._pq(idx[i:i + _COST_CHUNK])
+            q = q * np.where(np.einsum("ij,ij->j", p, q) < 0.0, -1.0, 1.0)
+            dn = np.sqrt(np.einsum("ij,ij->j", p - q, p - q))
+            sn = np.sqrt(np.einsum("ij,ij->j", p + q, p + q))
+            out[i:i + _COST_CHUNK] = np.degrees(4.0 * np.arctan2(dn, sn))
+        return out
 
     @staticmethod
     def key_of(deg):
-        return 4.0 * np.sin(np.radians(deg) / 4.0) ** 2 * (1.0 - 1e-6)
+        return -np.cos(np.radians(deg) / 2.0)
+
+
+def _arcs(a, b, ws, r=None, w=None):
+    """Slerp basis of unit component-major rows ``a`` -> ``b`` (4, L): the unit tangent ``r``
+    (4, L) at ``a`` toward the sign-fixed ``b`` and the arc ``w`` (L,), so that
+    ``slerp(a, b, u) = a cos(uw) + r sin(uw)`` (as :func:`core.slerp_rows`). Chunk by chunk
+    into ``r``, ``w`` (new arrays unless given)."""
+    L = a.shape[1]
+    r = np.empty((4, L)) if r is None else r
+    w = np.empty(L) if w is None else w
+    for i in range(0, L, _COST_CHUNK):
+        j = min(i + _COST_CHUNK, L)
+        n = j - i
+        ai, bi, ri = a[:, i:j], b[:, i:j], r[:, i:j]
+        c = np.einsum("ij,ij->j", ai, bi, out=ws("ar_c", n))
+        sg = np.less(c, 0.0, out=ws("ar_g", n))
+        sg *= -2.0
+        sg += 1.0
+        c *= sg
+        np.multiply(bi, sg, out=ri)
+        ri -= np.multiply(ai, c, out=ws("ar_t", 4, n))
+        sn = np.einsum("ij,ij->j", ri, ri, out=ws("ar_s", n))
+        np.sqrt(sn, out=sn)
+        np.arctan2(sn, c, out=w[i:j])
+        np.maximum(sn, core.quat.TINY, out=sn)
+        ri /= sn
+    return r, w
+
+
+def _slerp_dots(v, x, r, w, k, u, ws):
+    """``v_i . slerp(x_k, x_{k+1}, u)`` for unit rows ``v`` (4, m) (a view or an array),
+    segments ``k`` (m,) and parameters ``u`` (m,), from the slerp basis ``(r, w)`` of
+    :func:`_arcs` (``r=None``: computed for each sample's segment):
+    ``(v.x_k) cos(u w_k) + (v.r_k) sin(u w_k)``; chunk by chunk, no played quaternion. ``v``
+    may be a callable ``v(i, j)`` giving the rows of samples ``i..j-1``."""
+    m = k.shape[0]
+    out = np.empty(m)
+    for i in range(0, m, _COST_CHUNK):
+        j = min(i + _COST_CHUNK, m)
+        c = j - i
+        ks = k[i:j]
+        vi = v(i, j) if callable(v) else v[:, i:j]
+        g = np.take(x, ks, axis=1, mode="clip", out=ws("sd_g", 4, c))
+        d0 = np.einsum("ij,ij->j", vi, g, out=ws("sd_0", c))
+        if r is None:
+            ks1 = ks + 1
+            gb = np.take(x, ks1, axis=1, mode="clip", out=ws("sd_b", 4, c))
+            rr, h = _arcs(g, gb, ws, r=ws("sd_r", 4, c), w=ws("sd_h", c))
+        else:
+            rr = np.take(r, ks, axis=1, mode="clip", out=ws("sd_r", 4, c))
+            h = np.take(w, ks, mode="clip", out=ws("sd_h", c))
+        d1 = np.einsum("ij,ij->j", vi, rr, out=ws("sd_1", c))
+        h *= u[i:j]
+        h *= 0.5
+        cs, sn = core.sampling._cos_sin_2x(h, ws("sd_c", c), h)
+        d0 *= cs
+        d1 *= sn
+        np.add(d0, d1, out=out[i:j])
+    return out
 
 
 def _pick(rows, sel, ws, name):
     """``rows[:, sel]``: a view for a slice, a gathered copy into scratch for indices."""
     if isinstance(sel, slice):
         return rows[:, sel]
-    return np.take(rows, sel, axis=1, out=ws(name, rows.shape[0], sel.shape[0]))
+    return np.take(rows, sel, axis=1, mode="clip", out=ws(name, rows.shape[0], sel.shape[0]))
 
 
 def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interpolation: str,
@@ -251,7 +315,10 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
     an output midpoint the output's playback is ``normalize(a + s b)`` of its two keys
     (slerp at ``u = 1/2``; the hold ``a`` for STEP) and the input's one slerp of its two keys
     around it (sampled by :func:`sample_quats` for STEP, CUBICSPLINE and duplicate pairs).
-    The largest angle is found on squared chords, chunk by chunk, and computed once.
+    The largest angle is found on dot products ``p.q`` that need no played quaternion (a
+    slerp's dot with ``v`` is ``(v.a) cos(uw) + (v.r) sin(uw)`` with the arc's basis ``r, w``
+    computed once per segment), and its angle computed once, from the played quaternions,
+    for the times within rounding of it (:class:`_DotPart`).
     """
     t = np.asarray(times, dtype=np.float64)
     g = np.asarray(grid, dtype=np.float64)
@@ -285,13 +352,12 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
         if held:
             return pk[:, sel], _pick(o, hold[sel], ws, "pq_a")
         js, us = j[sel], u[sel]
-        qa = _pick(o, js, ws, "pq_a").copy() if isinstance(sel, slice) else \
-            np.take(o, js, axis=1)
+        qa = np.take(o, js, axis=1, mode="clip")
         inside = np.flatnonzero(us > 0.0)    # u = 0: the grid key itself (what slerp gives)
         if inside.size:
             ji = js[inside]
-            qa[:, inside] = core.slerp_rows(np.take(o, ji, axis=1, out=ws("pq_a", 4, ji.size)),
-                                            np.take(o, ji + 1, axis=1,
+            qa[:, inside] = core.slerp_rows(np.take(o, ji, axis=1, mode="clip", out=ws("pq_a", 4, ji.size)),
+                                            np.take(o, ji + 1, axis=1, mode="clip",
                                                     out=ws("pq_b", 4, ji.size)),
                                             us[inside], out=ws("pq_q", 4, ji.size), ws=ws)
         return pk[:, sel], qa
@@ -307,7 +373,7 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
     else:
         pb = _unit_rows(sample_quats(t, q, mid, interpolation, in_t=in_t, out_t=out_t))
 
-    def mids_pq(sel):
+    def mids_out(sel):          # the output's played quaternions at midpoints sel
         if isinstance(sel, slice):
             a, b = o[:, sel.start:sel.stop], o[:, sel.start + 1:sel.stop + 1]
         else:
@@ -325,12 +391,33 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
             nrm = np.einsum("ij,ij->j", qm, qm, out=ws("pm_n", c))
             np.sqrt(nrm, out=nrm)
             qm /= nrm
+        return qm
+
+    def mids_pq(sel):
+        qm = mids_out(sel)
         if not fast_in:
             return pb[:, sel], qm
+        c = qm.shape[1]
         ks = k[sel]
-        pa = np.take(p, ks, axis=1, out=ws("pm_pa", 4, c))
-        pn = np.take(p, ks + 1, axis=1, out=ws("pm_pb", 4, c))
+        pa = np.take(p, ks, axis=1, mode="clip", out=ws("pm_pa", 4, c))
+        pn = np.take(p, ks + 1, axis=1, mode="clip", out=ws("pm_pb", 4, c))
         return core.slerp_rows(pa, pn, uk[sel], out=ws("pm_p", 4, c), ws=ws), qm
 
+    def keys_dots():
+        if held:
+            return np.einsum("ij,ij->j", pk, np.take(o, hold, axis=1, mode="clip"))
+        r, w = _arcs(o[:, :-1], o[:, 1:], ws)
+        return _slerp_dots(pk, o, r, w, j, u, ws)
+
+    def mids_dots():
+        if not fast_in:
+            dots = np.empty(m - 1)
+            for i in range(0, m - 1, _COST_CHUNK):
+                e = min(i + _COST_CHUNK, m - 1)
+                dots[i:e] = np.einsum("ij,ij->j", pb[:, i:e], mids_out(slice(i, e)))
+            return dots
+        return _slerp_dots(lambda i, e: mids_out(slice(i, e)), p, None, None, k, uk, ws)
+
     under, smax = _steps(out_quats)
-    return ResampleCost([_ChordPart(t, keys_pq, ws), _ChordPart(mid, mids_pq, ws)], under, smax)
+    return ResampleCost([_DotPart(t, keys_dots, keys_pq), _DotPart(mid, mids_dots, mids_pq)],
+                        under, smax)

@@ -149,8 +149,10 @@ def _place(x, v):
         np.clip(g, 1, m - 1, out=g)
         gi = pos[a:b]
         gi[...] = g
-        ok = x[gi] >= w
-        ok &= x[gi - 1] < w
+        ok = np.take(x, gi, mode="clip") >= w
+        gi -= 1
+        ok &= np.take(x, gi, mode="clip") < w
+        gi += 1
         if not ok.all():
             bad = np.flatnonzero(~ok)
             # rounded key times (float32 in a file) are off the line by a fraction of a step:
