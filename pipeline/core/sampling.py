@@ -33,6 +33,8 @@ __all__ = ["sample_slerp", "slerp_rows", "sample_bezier", "sample_step", "sample
 _CHUNK = 1 << 14
 #: segments per table chunk when the samples are sorted
 _KEY_CHUNK = 1 << 12
+#: at most this many samples are evaluated segment by segment (no key placement)
+_FEW = 8
 
 
 # ----------------------------------------------------------------------------- validation
@@ -222,6 +224,16 @@ def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
     lo, hi = t[0], t[-1]
     nseg = t.shape[0] - 1
     if m == 0:
+        return out.reshape(nt.shape + (k,))
+    if m <= _FEW and nseg > 8 * _FEW:
+        # a few samples (the last key of a grid through keys): one table of one segment
+        # each, not a placement of every key
+        tc = np.clip(flat, lo, hi)
+        idx = _segments(t, tc)
+        zero = np.zeros(1, dtype=np.intp)
+        for i in range(m):
+            s = int(idx[i])
+            kernel(tc[i:i + 1], zero, build(s, s + 1, None), out[i:i + 1].T)
         return out.reshape(nt.shape + (k,))
     if m > 1 and not (flat[1:] >= flat[:-1]).all():
         tab = build(0, nseg, None)
