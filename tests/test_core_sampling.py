@@ -463,3 +463,32 @@ def test_samplers_survive_repeated_keys_and_180_degree_steps():
         assert_same_rotation(f(t, q, t), q, 1e-12)
     assert sample_bezier(t, q, np.zeros(0)).shape == (0, 4)
     assert sample_slerp(t, q, np.zeros((0, 3))).shape == (0, 3, 4)
+
+
+@pytest.mark.parametrize("sampler", ["slerp", "bezier"])
+def test_a_few_samples_equal_the_dense_evaluation(rng, sampler):
+    """A few samples of a long track (the last key of a grid through keys) are evaluated
+    segment by segment: the same values as among many samples."""
+    t, q = track(rng, 2000)
+    f = sample_slerp if sampler == "slerp" else sample_bezier
+    dense = np.linspace(t[0] - 0.5, t[-1] + 0.5, 5001)
+    ref = f(t, q, dense)
+    for pick in ([17], [0, 2500, 5000], [4999, 5000], list(range(100, 108))):
+        np.testing.assert_allclose(f(t, q, dense[pick]), ref[pick], atol=1e-15)
+    # on a grid through every other key, the last sample (u = 1) is the curve's end
+    grid = np.concatenate([t[::2], t[-1:]])
+    got = f(t, q, grid)
+    np.testing.assert_allclose(got[:-1], fix_sign_flips(q)[::2][:got.shape[0] - 1], atol=1e-12)
+    np.testing.assert_allclose(got[-1], f(t, q, dense[-2:])[-1], atol=1e-15)
+
+
+def test_slerp_rows_is_sample_slerp_between_two_keys(rng):
+    t, q = track(rng, 60, flip_rate=0.3)
+    nt = np.sort(rng.uniform(t[0], t[-1], 3000))
+    k = np.clip(np.searchsorted(t, nt, side="right") - 1, 0, t.shape[0] - 2)
+    u = (nt - t[k]) / (t[k + 1] - t[k])
+    unit = q / np.linalg.norm(q, axis=1, keepdims=True)
+    got = sampling.slerp_rows(unit[k].T, unit[k + 1].T, u).T
+    assert_same_rotation(got, sample_slerp(t, q, nt), 1e-13)
+    np.testing.assert_array_equal(sampling.slerp_rows(unit[k].T, unit[k + 1].T, 0.0 * u).T,
+                                  unit[k])       # u = 0: the first key exactly
