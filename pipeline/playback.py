@@ -9,7 +9,9 @@ core sampler.
 :func:`resample_cost` compares the input's playback with the output's: the largest angle
 between them at every input key time and at the midpoint of every output interval
 (``resample_error_deg``), and the grid steps turning by more than 90 degrees (too coarse a
-grid for the motion).
+grid for the motion). :func:`quat_resample_cost` gives the same figures for a quaternion
+resample with the work each of those times needs only (the definition evaluates both
+playbacks at every time: 1.5e7 evaluations for 100 channels of 100,000 keys).
 """
 from __future__ import annotations
 
@@ -94,7 +96,7 @@ class ResampleCost:
     limit; ``under``: indices ``i`` of grid steps ``i-1 -> i`` turning by more than
     :data:`UNDERSAMPLED_DEG`, ``steps_max_deg`` the largest of those turns (None if none).
 
-    Built from parts (:class:`_ExactPart`, :class:`_ChordPart`: the key times and the
+    Built from parts (:class:`_ExactPart`, :class:`_DotPart`: the key times and the
     midpoints, each sorted, together the times of :func:`eval_times`); only the worst
     time's angle is computed unless :meth:`over` asks for more.
     """
@@ -356,10 +358,9 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
         inside = np.flatnonzero(us > 0.0)    # u = 0: the grid key itself (what slerp gives)
         if inside.size:
             ji = js[inside]
-            qa[:, inside] = core.slerp_rows(np.take(o, ji, axis=1, mode="clip", out=ws("pq_a", 4, ji.size)),
-                                            np.take(o, ji + 1, axis=1, mode="clip",
-                                                    out=ws("pq_b", 4, ji.size)),
-                                            us[inside], out=ws("pq_q", 4, ji.size), ws=ws)
+            a = np.take(o, ji, axis=1, mode="clip", out=ws("pq_a", 4, ji.size))
+            b = np.take(o, ji + 1, axis=1, mode="clip", out=ws("pq_b", 4, ji.size))
+            qa[:, inside] = core.slerp_rows(a, b, us[inside], out=ws("pq_q", 4, ji.size), ws=ws)
         return pk[:, sel], qa
 
     # at the output midpoints: the input's playback (one slerp of its two keys, or sampled)

@@ -27,7 +27,8 @@ import numpy as np
 
 from .quat import TINY, as_quats, fix_sign_flips, normalize
 
-__all__ = ["sample_slerp", "slerp_rows", "sample_bezier", "sample_step", "sample_cubicspline", "uniform_grid"]
+__all__ = ["sample_slerp", "slerp_rows", "sample_bezier", "sample_step", "sample_cubicspline",
+           "uniform_grid"]
 
 #: samples per evaluation chunk
 _CHUNK = 1 << 14
@@ -206,6 +207,8 @@ def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
     see :func:`_ends`); ``kernel(tc, idx, tab, out)`` evaluates clamped times ``tc`` in
     table columns ``idx`` into ``out``, a (k, m) view of the result rows (so the last ufunc
     writes the (m, k) result directly, no transposing copy); it must not write to ``tc``.
+    ``idx=None``: column ``i`` is sample ``i``'s and ``tab`` is the kernel's to overwrite
+    (a sparse key chunk with one sample per segment).
 
     Sorted samples (the usual grid) are evaluated key chunk by key chunk: the table of
     ``key_chunk`` segments is built, the samples falling in them are evaluated, and the
@@ -258,6 +261,14 @@ def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
             new[0] = True
             np.not_equal(idx[1:], idx[:-1], out=new[1:])
             tab = build(s, e, idx[new])
+            if new.all() and i1 - i0 <= chunk:
+                # one sample per segment (a grid coarser than the keys): the table's
+                # columns are the samples' own, in order: evaluated in place, no gather
+                tc = flat[i0:i1]
+                if i0 < i_lo or i1 > i_hi:
+                    tc = np.clip(tc, lo, hi)
+                kernel(tc, None, tab, out[i0:i1].T)
+                continue
             idx = np.cumsum(new)
             idx -= 1                       # column of each sample's segment in tab
         else:
@@ -346,7 +357,7 @@ def sample_slerp(times, quats, new_times) -> np.ndarray:
 
     def kernel(tc, idx, tab, out):
         m = tc.shape[0]
-        g = np.take(tab, idx, axis=1, mode="clip", out=ws("g", 10, m))
+        g = tab if idx is None else np.take(tab, idx, axis=1, mode="clip", out=ws("g", 10, m))
         h = np.subtract(tc, g[0], out=ws("h", m))
         h *= g[1]
         c, s = _cos_sin_2x(h, ws("c", m), h)
@@ -641,7 +652,8 @@ def _bezier_eval(t, qt, nt):
 
     def kernel(tc, idx, tab, out):
         m = tc.shape[0]
-        g = np.take(tab, idx, axis=1, mode="clip", out=ws("g", 29, m))   # gathered copy
+        g = tab if idx is None else \
+            np.take(tab, idx, axis=1, mode="clip", out=ws("g", 29, m))   # gathered copy
         u = np.subtract(tc, g[0], out=ws("u", m))
         u *= g[1]
         np.clip(u, 0.0, 1.0, out=u)
@@ -714,7 +726,7 @@ def sample_cubicspline(times, in_tangents, values, out_tangents, new_times, *,
                                    vk[j1].T, ak[j1].T * dt])
 
         def kernel(tc, idx, tab, out):
-            g = np.take(tab, idx, axis=1, mode="clip")
+            g = tab if idx is None else np.take(tab, idx, axis=1, mode="clip")
             s = (tc - g[0]) / g[1]
             s2 = s * s
             s3 = s2 * s
