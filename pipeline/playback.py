@@ -201,7 +201,7 @@ def _unit_rows(q) -> np.ndarray:
 
 #: evaluations per chunk of :func:`quat_resample_cost` (temporaries of (4, chunk) float64
 #: stay in cache and are reused)
-_COST_CHUNK = 1 << 13
+_COST_CHUNK = 1 << 14
 
 
 class _DotPart(_ExactPart):
