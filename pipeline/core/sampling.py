@@ -634,7 +634,8 @@ def sample_bezier(times, quats, new_times) -> np.ndarray:
         flat = nt.reshape(-1)
         out = np.empty((flat.shape[0], 4))
         at, hit = on_key
-        np.take(qt, at, axis=1, out=out.T)      # every sample's key; the others overwritten
+        # every sample's key (the others overwritten); "clip": no bounds pass (at < N)
+        np.take(qt, at, axis=1, mode="clip", out=out.T)
         if not hit.all():
             rest = ~hit
             out[rest] = _bezier_eval(t, qt, flat[rest])
