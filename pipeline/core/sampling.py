@@ -27,12 +27,15 @@ import numpy as np
 
 from .quat import TINY, as_quats, fix_sign_flips, normalize
 
-__all__ = ["sample_slerp", "sample_bezier", "sample_step", "sample_cubicspline", "uniform_grid"]
+__all__ = ["sample_slerp", "slerp_rows", "sample_bezier", "sample_step", "sample_cubicspline",
+           "uniform_grid"]
 
 #: samples per evaluation chunk
 _CHUNK = 1 << 14
 #: segments per table chunk when the samples are sorted
 _KEY_CHUNK = 1 << 12
+#: at most this many samples are evaluated segment by segment (no key placement)
+_FEW = 8
 
 
 # ----------------------------------------------------------------------------- validation
@@ -149,11 +152,24 @@ def _place(x, v):
         np.clip(g, 1, m - 1, out=g)
         gi = pos[a:b]
         gi[...] = g
-        ok = x[gi] >= w
-        ok &= x[gi - 1] < w
+        ok = np.take(x, gi, mode="clip") >= w
+        gi -= 1
+        ok &= np.take(x, gi, mode="clip") < w
+        gi += 1
         if not ok.all():
             bad = np.flatnonzero(~ok)
-            gi[bad] = np.searchsorted(x, w[bad], side="left")
+            # rounded key times (float32 in a file) are off the line by a fraction of a step:
+            # the guess is one off; the rest are binary searched
+            gb, wb = gi[bad], w[bad]
+            up = x[gb] < wb                        # too low by one? (gb <= m - 1)
+            gb[up & (gb < m - 1)] += 1
+            dn = ~up
+            gb[dn & (gb > 1)] -= 1
+            ok2 = (x[gb] >= wb) & (x[gb - 1] < wb)
+            if not ok2.all():
+                b2 = np.flatnonzero(~ok2)
+                gb[b2] = np.searchsorted(x, wb[b2], side="left")
+            gi[bad] = gb
     return pos
 
 
@@ -191,6 +207,8 @@ def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
     see :func:`_ends`); ``kernel(tc, idx, tab, out)`` evaluates clamped times ``tc`` in
     table columns ``idx`` into ``out``, a (k, m) view of the result rows (so the last ufunc
     writes the (m, k) result directly, no transposing copy); it must not write to ``tc``.
+    ``idx=None``: column ``i`` is sample ``i``'s and ``tab`` is the kernel's to overwrite
+    (a sparse key chunk with one sample per segment).
 
     Sorted samples (the usual grid) are evaluated key chunk by key chunk: the table of
     ``key_chunk`` segments is built, the samples falling in them are evaluated, and the
@@ -209,6 +227,16 @@ def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
     lo, hi = t[0], t[-1]
     nseg = t.shape[0] - 1
     if m == 0:
+        return out.reshape(nt.shape + (k,))
+    if m <= _FEW and nseg > 8 * _FEW:
+        # a few samples (the last key of a grid through keys): one table of one segment
+        # each, not a placement of every key
+        tc = np.clip(flat, lo, hi)
+        idx = _segments(t, tc)
+        zero = np.zeros(1, dtype=np.intp)
+        for i in range(m):
+            s = int(idx[i])
+            kernel(tc[i:i + 1], zero, build(s, s + 1, None), out[i:i + 1].T)
         return out.reshape(nt.shape + (k,))
     if m > 1 and not (flat[1:] >= flat[:-1]).all():
         tab = build(0, nseg, None)
@@ -233,6 +261,14 @@ def _run(t, nt, k, build, kernel, chunk=None, key_chunk=None):
             new[0] = True
             np.not_equal(idx[1:], idx[:-1], out=new[1:])
             tab = build(s, e, idx[new])
+            if new.all() and i1 - i0 <= chunk:
+                # one sample per segment (a grid coarser than the keys): the table's
+                # columns are the samples' own, in order: evaluated in place, no gather
+                tc = flat[i0:i1]
+                if i0 < i_lo or i1 > i_hi:
+                    tc = np.clip(tc, lo, hi)
+                kernel(tc, None, tab, out[i0:i1].T)
+                continue
             idx = np.cumsum(new)
             idx -= 1                       # column of each sample's segment in tab
         else:
@@ -321,7 +357,7 @@ def sample_slerp(times, quats, new_times) -> np.ndarray:
 
     def kernel(tc, idx, tab, out):
         m = tc.shape[0]
-        g = np.take(tab, idx, axis=1, mode="clip", out=ws("g", 10, m))
+        g = tab if idx is None else np.take(tab, idx, axis=1, mode="clip", out=ws("g", 10, m))
         h = np.subtract(tc, g[0], out=ws("h", m))
         h *= g[1]
         c, s = _cos_sin_2x(h, ws("c", m), h)
@@ -331,6 +367,49 @@ def sample_slerp(times, quats, new_times) -> np.ndarray:
         np.add(p, r, out=out)
 
     return _run(t, nt, 4, build, kernel)
+
+
+def slerp_rows(a, b, u, out=None, ws=None) -> np.ndarray:
+    """Shortest-arc slerps of unit component-major rows ``a`` -> ``b`` (4, m) at ``u`` (m,).
+
+    The curve of :func:`sample_slerp` between two keys (``b`` is negated where ``a.b < 0``,
+    as the samplers' sign fix does; the same Gram-Schmidt form ``a cos(uw) + r sin(uw)``;
+    ``u = 0`` gives ``a`` exactly), for callers that already know each sample's pair of keys
+    and its parameter ``u`` in [0, 1] (no segment search, no key table). ``out``: optional
+    (4, m) result; ``ws``: a :class:`_Scratch` for the temporaries (reused by a caller that
+    evaluates chunk after chunk). Evaluated in chunks of ``_CHUNK`` samples.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    u = np.asarray(u, dtype=np.float64)
+    m = u.shape[0]
+    if out is None:
+        out = np.empty((4, m))
+    ws = ws or _Scratch()
+    for i in range(0, m, _CHUNK):
+        j = min(i + _CHUNK, m)
+        n = j - i
+        ai, bi = a[:, i:j], b[:, i:j]
+        c = np.einsum("ij,ij->j", ai, bi, out=ws("sr_c", n))
+        sg = np.less(c, 0.0, out=ws("sr_sg", n))   # the samplers' rule: flip when a.b < 0
+        sg *= -2.0
+        sg += 1.0
+        c *= sg
+        r = np.multiply(bi, sg, out=ws("sr_r", 4, n))
+        r -= np.multiply(ai, c, out=ws("sr_t", 4, n))   # b (sign-fixed) - (a.b) a
+        s = np.einsum("ij,ij->j", r, r, out=ws("sr_s", n))
+        np.sqrt(s, out=s)
+        h = np.arctan2(s, c, out=ws("sr_h", n))
+        h *= 0.5
+        h *= u[i:j]
+        cs, sn = _cos_sin_2x(h, ws("sr_cs", n), h)
+        np.maximum(s, TINY, out=s)
+        sn /= s
+        o = out[:, i:j]
+        np.multiply(ai, cs, out=o)
+        r *= sn
+        o += r
+    return out
 
 
 # ----------------------------------------------------------------------------- bezier
@@ -555,7 +634,8 @@ def sample_bezier(times, quats, new_times) -> np.ndarray:
         flat = nt.reshape(-1)
         out = np.empty((flat.shape[0], 4))
         at, hit = on_key
-        np.take(qt, at, axis=1, out=out.T)      # every sample's key; the others overwritten
+        # every sample's key (the others overwritten); "clip": no bounds pass (at < N)
+        np.take(qt, at, axis=1, mode="clip", out=out.T)
         if not hit.all():
             rest = ~hit
             out[rest] = _bezier_eval(t, qt, flat[rest])
@@ -573,7 +653,8 @@ def _bezier_eval(t, qt, nt):
 
     def kernel(tc, idx, tab, out):
         m = tc.shape[0]
-        g = np.take(tab, idx, axis=1, mode="clip", out=ws("g", 29, m))   # gathered copy
+        g = tab if idx is None else \
+            np.take(tab, idx, axis=1, mode="clip", out=ws("g", 29, m))   # gathered copy
         u = np.subtract(tc, g[0], out=ws("u", m))
         u *= g[1]
         np.clip(u, 0.0, 1.0, out=u)
@@ -646,7 +727,7 @@ def sample_cubicspline(times, in_tangents, values, out_tangents, new_times, *,
                                    vk[j1].T, ak[j1].T * dt])
 
         def kernel(tc, idx, tab, out):
-            g = np.take(tab, idx, axis=1, mode="clip")
+            g = tab if idx is None else np.take(tab, idx, axis=1, mode="clip")
             s = (tc - g[0]) / g[1]
             s2 = s * s
             s3 = s2 * s
