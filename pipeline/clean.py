@@ -219,7 +219,15 @@ def snap_to_keys(grid: np.ndarray, times: np.ndarray, fps: float) -> np.ndarray:
     lo, hi = times[j - 1], times[j]
     near = np.where(np.abs(grid - lo) <= np.abs(hi - grid), lo, hi)
     tol = np.minimum(1e-6 * np.maximum(1.0, np.abs(grid)), 0.25 / fps)
-    return np.where(np.abs(grid - near) <= tol, near, grid)
+    out = np.where(np.abs(grid - near) <= tol, near, grid)
+    # a grid point that snapped onto its neighbour's time (the last regular point onto the end
+    # key, whose snapping tolerance is wider than the grid's own) is the same sample: drop it
+    dup = (out[1:] == out[:-1]) & (grid[1:] != grid[:-1])
+    if dup.any():
+        moved = np.flatnonzero(dup)
+        moved = np.where(out[moved] != grid[moved], moved, moved + 1)
+        out = np.delete(out, moved)
+    return out
 
 
 def _grid(ch: RotationChannel, opts: CleanOptions, default_fps: float | None) -> np.ndarray:

@@ -76,6 +76,20 @@ def test_resampled_output_keeps_the_shortest_path_rule(seed, fps):
         assert out.times[0] == times[0] and out.times[-1] == times[-1]
 
 
+def test_grid_point_snapping_onto_the_end_key_is_dropped():
+    # float32 times of 100,000 keys at 120 fps end at 833.325 s; at 37 fps the last regular
+    # grid point is 0.68 ms before it: within the key-snapping tolerance (1e-6 |t|) but not
+    # the grid's own (2.4e-7 |t|), so it snapped onto the end key and the resample was
+    # refused as "too coarse in float64"
+    t = (np.arange(100_000) / 120).astype(np.float32).astype(np.float64)
+    ch = _spin_z(t, np.linspace(0.0, 40.0, t.size))
+    out, _ = clean_channel(ch, CleanOptions(resample="slerp", fps=37.0))
+    assert np.all(np.diff(out.times) > 0)
+    assert out.times[-1] == t[-1] and out.times[0] == t[0]
+    grid = core.uniform_grid(t[0], t[-1], 37.0)
+    assert out.num_keys == grid.size - 1     # the one near-duplicate grid point, no other
+
+
 def test_cli_resampled_usd_spin_passes_check(tmp_path):
     from helpers.cli import run
     from pxr import Gf, Usd, UsdGeom
