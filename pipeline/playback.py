@@ -9,7 +9,9 @@ core sampler.
 :func:`resample_cost` compares the input's playback with the output's: the largest angle
 between them at every input key time and at the midpoint of every output interval
 (``resample_error_deg``), and the grid steps turning by more than 90 degrees (too coarse a
-grid for the motion).
+grid for the motion). :func:`quat_resample_cost` gives the same figures for a quaternion
+resample with the work each of those times needs only (the definition evaluates both
+playbacks at every time: 1.5e7 evaluations for 100 channels of 100,000 keys).
 """
 from __future__ import annotations
 
@@ -85,14 +87,338 @@ def eval_times(key_times: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return np.sort(np.concatenate([key_times, mid]))
 
 
-def resample_cost(in_play, out_play, key_times, grid, out_quats):
-    """``(error_deg, times over (angles), undersampled step indices, step angles_deg)``.
+class ResampleCost:
+    """What a resample costs (:func:`resample_cost`, :func:`quat_resample_cost`).
 
-    ``in_play(t)`` / ``out_play(t)`` give the input's / output's played quaternions at times
-    ``t``; ``out_quats`` are the output's keys on ``grid`` (their consecutive steps are
-    checked against :data:`UNDERSAMPLED_DEG`)."""
+    ``error_deg``: the largest angle (degrees) between the input's and the output's playback
+    over every input key time and output interval midpoint (0 when there are none);
+    ``worst_time``: the first of those times where it occurs; :meth:`over` the times above a
+    limit; ``under``: indices ``i`` of grid steps ``i-1 -> i`` turning by more than
+    :data:`UNDERSAMPLED_DEG`, ``steps_max_deg`` the largest of those turns (None if none).
+
+    Built from parts (:class:`_ExactPart`, :class:`_DotPart`: the key times and the
+    midpoints, each sorted, together the times of :func:`eval_times`); only the worst
+    time's angle is computed unless :meth:`over` asks for more.
+    """
+
+    def __init__(self, parts, under, steps_max_deg):
+        self._parts = [p for p in parts if p.t.size]
+        self.under = under
+        self.steps_max_deg = steps_max_deg
+        self.error_deg, self.worst_time = 0.0, None
+        best = []
+        for part in self._parts:     # the angles of every time whose key is within the
+            key = part.key           # key's rounding of the largest: the first largest angle
+            cand = np.flatnonzero(key >= key.max() - part.margin)
+            ang = part.angles(cand)
+            i = int(np.argmax(ang))
+            best.append((float(ang[i]), -float(part.t[cand[i]])))
+        if best:
+            err, neg_t = max(best)
+            self.error_deg, self.worst_time = err, -neg_t
+
+    def over(self, limit_deg: float, first: int = 5) -> tuple[int, np.ndarray]:
+        """``(count, first times)``: how many evaluated times play more than ``limit_deg``
+        apart, and the earliest ``first`` of them (sorted)."""
+        hits = []
+        for part in self._parts:
+            cand = np.flatnonzero(part.key >= part.key_of(limit_deg) - part.margin)
+            hits.append(part.t[cand[part.angles(cand) > limit_deg]])
+        count = sum(h.size for h in hits)
+        times = np.sort(np.concatenate(hits)) if hits else np.empty(0)
+        return count, times[:first]
+
+
+class _ExactPart:
+    """A :class:`ResampleCost` part: times ``t`` (sorted), a ``key`` per time that increases
+    with the angle there, ``angles(idx)`` the angles (degrees) at indices ``idx`` and
+    ``key_of(deg)`` the key of an angle ``deg``; keys are exact to ``margin`` (the angles of
+    every time within it of a bound are computed). Here: angles known at every time, they
+    are their own key."""
+
+    margin = 0.0
+
+    def __init__(self, t, ang):
+        self.t, self.key = t, ang
+
+    def angles(self, idx):
+        return self.key[idx]
+
+    @staticmethod
+    def key_of(deg):
+        return deg
+
+
+def _steps(out_quats):
+    """``(under, steps_max_deg)`` of grid steps turning by more than UNDERSAMPLED_DEG: candidates
+    by a dot product (a margin below the limit's cosine), their angles by
+    :func:`core.angle_between` (the definition)."""
+    if out_quats.shape[0] < 2:
+        return np.empty(0, dtype=np.intp), None
+    a, b = out_quats[:-1], out_quats[1:]
+    d = np.abs(np.einsum("ij,ij->i", a, b))
+    n = np.sqrt(np.einsum("ij,ij->i", a, a) * np.einsum("ij,ij->i", b, b))
+    cand = np.flatnonzero(~(d > n * (np.cos(np.radians(UNDERSAMPLED_DEG / 2)) + 1e-9)))
+    if cand.size == 0:
+        return np.empty(0, dtype=np.intp), None
+    steps = np.degrees(core.angle_between(a[cand], b[cand]))
+    keep = steps > UNDERSAMPLED_DEG
+    if not keep.any():
+        return np.empty(0, dtype=np.intp), None
+    return cand[keep] + 1, float(steps[keep].max())
+
+
+def resample_cost(in_play, out_play, key_times, grid, out_quats) -> ResampleCost:
+    """The cost of any resample, from its playbacks: ``in_play(t)`` / ``out_play(t)`` give
+    the input's / output's played quaternions at times ``t``; ``out_quats`` are the output's
+    keys on ``grid`` (their consecutive steps are checked against :data:`UNDERSAMPLED_DEG`).
+    Evaluates both at every time of :func:`eval_times` (the definition; quaternion channels
+    use :func:`quat_resample_cost`, which gives the same figures with less work)."""
     t = eval_times(key_times, grid)
     ang = np.degrees(core.angle_between(in_play(t), out_play(t)))
-    steps = np.degrees(core.angle_between(out_quats[:-1], out_quats[1:]))
-    under = np.flatnonzero(steps > UNDERSAMPLED_DEG) + 1
-    return t, ang, under, steps
+    under, smax = _steps(out_quats)
+    return ResampleCost([_ExactPart(t, ang)], under, smax)
+
+
+def _right(x, v):
+    """``np.searchsorted(x, v, side="right")`` of sorted ``x`` and sorted ``v``: the line-guess
+    placement of :func:`core.sampling._place` (exact), then the equal values moved past."""
+    pos = core.sampling._place(x, v)
+    n = x.shape[0]
+    eq = x[np.minimum(pos, n - 1)] == v
+    pos += eq            # x strictly increasing: at most one equal value
+    return pos
+
+
+def _unit_rows(q) -> np.ndarray:
+    """Unit component-major rows (4, N) float64 of (N, 4) quaternions (any sign)."""
+    r = np.array(q.T, dtype=np.float64, order="C")
+    n = np.einsum("ij,ij->j", r, r)
+    np.sqrt(n, out=n)
+    r /= n
+    return r
+
+
+#: evaluations per chunk of :func:`quat_resample_cost` (temporaries of (4, chunk) float64
+#: stay in cache and are reused)
+_COST_CHUNK = 1 << 14
+
+
+class _DotPart(_ExactPart):
+    """A :class:`ResampleCost` part (see :class:`_ExactPart`) of playbacks given two ways:
+    ``dots()``, the dot products ``p.q`` of the input's and the output's played unit
+    quaternions at every time (formulas that need no played quaternion: see
+    :func:`quat_resample_cost`), and ``pq(idx)``, those unit quaternions (4, m) at times
+    ``t[idx]``. The key is ``-|p.q|`` (it increases with the angle ``2 acos|p.q|``), exact to
+    rounding (``margin``); angles are computed where asked, from ``pq``:
+    ``4 atan2(|p - s q|, |p + s q|)`` with ``s`` the sign of ``p.q`` (the rotation angle of
+    ``p^-1 q``, as :func:`core.angle_between`, no quaternion product), accurate at 0."""
+
+    #: bound of the rounding of ``|p.q|`` from the formulas (a few ulps of 1)
+    margin = 1e-12
+
+    def __init__(self, t, dots, pq):
+        self.t, self._pq = t, pq
+        key = self.key = dots()
+        np.abs(key, out=key)
+        np.negative(key, out=key)
+
+    def angles(self, idx):
+        out = np.empty(idx.shape[0])
+        for i in range(0, idx.shape[0], _COST_CHUNK):
+            p, q = self._pq(idx[i:i + _COST_CHUNK])
+            q = q * np.where(np.einsum("ij,ij->j", p, q) < 0.0, -1.0, 1.0)
+            dn = np.sqrt(np.einsum("ij,ij->j", p - q, p - q))
+            sn = np.sqrt(np.einsum("ij,ij->j", p + q, p + q))
+            out[i:i + _COST_CHUNK] = np.degrees(4.0 * np.arctan2(dn, sn))
+        return out
+
+    @staticmethod
+    def key_of(deg):
+        return -np.cos(np.radians(deg) / 2.0)
+
+
+def _arcs(a, b, ws, r=None, w=None):
+    """Slerp basis of unit component-major rows ``a`` -> ``b`` (4, L): the unit tangent ``r``
+    (4, L) at ``a`` toward the sign-fixed ``b`` and the arc ``w`` (L,), so that
+    ``slerp(a, b, u) = a cos(uw) + r sin(uw)`` (as :func:`core.slerp_rows`). Chunk by chunk
+    into ``r``, ``w`` (new arrays unless given)."""
+    L = a.shape[1]
+    r = np.empty((4, L)) if r is None else r
+    w = np.empty(L) if w is None else w
+    for i in range(0, L, _COST_CHUNK):
+        j = min(i + _COST_CHUNK, L)
+        n = j - i
+        ai, bi, ri = a[:, i:j], b[:, i:j], r[:, i:j]
+        c = np.einsum("ij,ij->j", ai, bi, out=ws("ar_c", n))
+        sg = np.less(c, 0.0, out=ws("ar_g", n))
+        sg *= -2.0
+        sg += 1.0
+        c *= sg
+        np.multiply(bi, sg, out=ri)
+        ri -= np.multiply(ai, c, out=ws("ar_t", 4, n))
+        sn = np.einsum("ij,ij->j", ri, ri, out=ws("ar_s", n))
+        np.sqrt(sn, out=sn)
+        np.arctan2(sn, c, out=w[i:j])
+        np.maximum(sn, core.quat.TINY, out=sn)
+        ri /= sn
+    return r, w
+
+
+def _slerp_dots(v, x, r, w, k, u, ws):
+    """``v_i . slerp(x_k, x_{k+1}, u)`` for unit rows ``v`` (4, m) (a view or an array),
+    segments ``k`` (m,) and parameters ``u`` (m,), from the slerp basis ``(r, w)`` of
+    :func:`_arcs` (``r=None``: computed for each sample's segment):
+    ``(v.x_k) cos(u w_k) + (v.r_k) sin(u w_k)``; chunk by chunk, no played quaternion. ``v``
+    may be a callable ``v(i, j)`` giving the rows of samples ``i..j-1``."""
+    m = k.shape[0]
+    out = np.empty(m)
+    for i in range(0, m, _COST_CHUNK):
+        j = min(i + _COST_CHUNK, m)
+        c = j - i
+        ks = k[i:j]
+        vi = v(i, j) if callable(v) else v[:, i:j]
+        g = np.take(x, ks, axis=1, mode="clip", out=ws("sd_g", 4, c))
+        d0 = np.einsum("ij,ij->j", vi, g, out=ws("sd_0", c))
+        if r is None:
+            ks1 = ks + 1
+            gb = np.take(x, ks1, axis=1, mode="clip", out=ws("sd_b", 4, c))
+            rr, h = _arcs(g, gb, ws, r=ws("sd_r", 4, c), w=ws("sd_h", c))
+        else:
+            rr = np.take(r, ks, axis=1, mode="clip", out=ws("sd_r", 4, c))
+            h = np.take(w, ks, mode="clip", out=ws("sd_h", c))
+        d1 = np.einsum("ij,ij->j", vi, rr, out=ws("sd_1", c))
+        h *= u[i:j]
+        h *= 0.5
+        cs, sn = core.sampling._cos_sin_2x(h, ws("sd_c", c), h)
+        d0 *= cs
+        d1 *= sn
+        np.add(d0, d1, out=out[i:j])
+    return out
+
+
+def _pick(rows, sel, ws, name):
+    """``rows[:, sel]``: a view for a slice, a gathered copy into scratch for indices."""
+    if isinstance(sel, slice):
+        return rows[:, sel]
+    return np.take(rows, sel, axis=1, mode="clip", out=ws(name, rows.shape[0], sel.shape[0]))
+
+
+def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interpolation: str,
+                       *, in_t=None, out_t=None) -> ResampleCost:
+    """:func:`resample_cost` of a quaternion resample: input keys ``(times, q)`` played as
+    ``interpolation`` (tangents ``in_t``/``out_t`` for CUBICSPLINE), output keys
+    ``(grid, out_quats)`` played as ``out_interpolation`` (LINEAR slerp or STEP hold).
+
+    The same figures as evaluating both playbacks at every time of :func:`eval_times`, with
+    the work each time needs only: at an input key time the input's playback is the key
+    itself (the later key of a duplicate pair), and the output's is one slerp (or hold) of
+    the two grid keys around it (``u = 0``, the grid key itself, where the time is one); at
+    an output midpoint the output's playback is ``normalize(a + s b)`` of its two keys
+    (slerp at ``u = 1/2``; the hold ``a`` for STEP) and the input's one slerp of its two keys
+    around it (sampled by :func:`sample_quats` for STEP, CUBICSPLINE and duplicate pairs).
+    The largest angle is found on dot products ``p.q`` that need no played quaternion (a
+    slerp's dot with ``v`` is ``(v.a) cos(uw) + (v.r) sin(uw)`` with the arc's basis ``r, w``
+    computed once per segment), and its angle computed once, from the played quaternions,
+    for the times within rounding of it (:class:`_DotPart`).
+    """
+    t = np.asarray(times, dtype=np.float64)
+    g = np.asarray(grid, dtype=np.float64)
+    n, m = t.shape[0], g.shape[0]
+    mid = 0.5 * (g[1:] + g[:-1])
+    if m < 2 or n < 1 or not ((mid > g[:-1]).all() and (mid < g[1:]).all()):
+        # no grid interval, or steps of one ulp (no midpoint inside): the definition
+        return resample_cost(
+            lambda x: sample_quats(t, q, x, interpolation, in_t=in_t, out_t=out_t),
+            lambda x: sample_quats(g, out_quats, x, out_interpolation), t, g, out_quats)
+    held = out_interpolation == STEP
+    ws = core.sampling._Scratch()
+    o = _unit_rows(out_quats)                        # (4, M)
+    p = _unit_rows(q)                                # (4, N)
+    dup = core.find_duplicate_times(t)
+
+    # the input's playback at its key times: the keys (the later one of a duplicate pair)
+    pk = p
+    if dup.size:
+        pk = p.copy()
+        pk[:, dup - 1] = p[:, dup]
+    # the output's there: grid key j at or before each time, slerped toward j + 1 by u
+    j = _right(g, t) - 1
+    hold = np.clip(j, 0, m - 1) if held else None     # the held key: the last one at the end
+    np.clip(j, 0, m - 2, out=j)
+    u = t - g[j]
+    u /= g[j + 1] - g[j]
+    np.clip(u, 0.0, 1.0, out=u)
+
+    def keys_pq(sel):
+        if held:
+            return pk[:, sel], _pick(o, hold[sel], ws, "pq_a")
+        js, us = j[sel], u[sel]
+        qa = np.take(o, js, axis=1, mode="clip")
+        inside = np.flatnonzero(us > 0.0)    # u = 0: the grid key itself (what slerp gives)
+        if inside.size:
+            ji = js[inside]
+            a = np.take(o, ji, axis=1, mode="clip", out=ws("pq_a", 4, ji.size))
+            b = np.take(o, ji + 1, axis=1, mode="clip", out=ws("pq_b", 4, ji.size))
+            qa[:, inside] = core.slerp_rows(a, b, us[inside], out=ws("pq_q", 4, ji.size), ws=ws)
+        return pk[:, sel], qa
+
+    # at the output midpoints: the input's playback (one slerp of its two keys, or sampled)
+    fast_in = interpolation != STEP and interpolation != CUBICSPLINE and not dup.size and n > 1
+    if fast_in:
+        k = _right(t, mid) - 1
+        np.clip(k, 0, n - 2, out=k)
+        uk = mid - t[k]
+        uk /= t[k + 1] - t[k]
+        np.clip(uk, 0.0, 1.0, out=uk)
+    else:
+        pb = _unit_rows(sample_quats(t, q, mid, interpolation, in_t=in_t, out_t=out_t))
+
+    def mids_out(sel):          # the output's played quaternions at midpoints sel
+        if isinstance(sel, slice):
+            a, b = o[:, sel.start:sel.stop], o[:, sel.start + 1:sel.stop + 1]
+        else:
+            a, b = o[:, sel], o[:, sel + 1]
+        c = a.shape[1]
+        if held:
+            qm = a
+        else:
+            s = np.less(np.einsum("ij,ij->j", a, b, out=ws("pm_s", c)), 0.0,
+                        out=ws("pm_sg", c))
+            s *= -2.0
+            s += 1.0
+            qm = np.multiply(b, s, out=ws("pm_q", 4, c))
+            qm += a
+            nrm = np.einsum("ij,ij->j", qm, qm, out=ws("pm_n", c))
+            np.sqrt(nrm, out=nrm)
+            qm /= nrm
+        return qm
+
+    def mids_pq(sel):
+        qm = mids_out(sel)
+        if not fast_in:
+            return pb[:, sel], qm
+        c = qm.shape[1]
+        ks = k[sel]
+        pa = np.take(p, ks, axis=1, mode="clip", out=ws("pm_pa", 4, c))
+        pn = np.take(p, ks + 1, axis=1, mode="clip", out=ws("pm_pb", 4, c))
+        return core.slerp_rows(pa, pn, uk[sel], out=ws("pm_p", 4, c), ws=ws), qm
+
+    def keys_dots():
+        if held:
+            return np.einsum("ij,ij->j", pk, np.take(o, hold, axis=1, mode="clip"))
+        r, w = _arcs(o[:, :-1], o[:, 1:], ws)
+        return _slerp_dots(pk, o, r, w, j, u, ws)
+
+    def mids_dots():
+        if not fast_in:
+            dots = np.empty(m - 1)
+            for i in range(0, m - 1, _COST_CHUNK):
+                e = min(i + _COST_CHUNK, m - 1)
+                dots[i:e] = np.einsum("ij,ij->j", pb[:, i:e], mids_out(slice(i, e)))
+            return dots
+        return _slerp_dots(lambda i, e: mids_out(slice(i, e)), p, None, None, k, uk, ws)
+
+    under, smax = _steps(out_quats)
+    return ResampleCost([_DotPart(t, keys_dots, keys_pq), _DotPart(mid, mids_dots, mids_pq)],
+                        under, smax)

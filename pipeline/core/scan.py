@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .quat import negate_rows
+
 __all__ = ["QuatScan", "scan_quats", "fix_from_scan", "flip_parity", "stored_quats"]
 
 #: |norm - 1| above which a key is non-unit (default of diagnostics.NON_UNIT_TOL)
@@ -70,7 +72,7 @@ def stored_quats(quats) -> np.ndarray:
 
 
 #: rows per chunk of the screening pass (its temporaries stay in cache)
-_CHUNK = 8192
+_CHUNK = 16384
 
 
 def _norms2_and_dots(q):
@@ -232,8 +234,21 @@ def flip_parity(scan: QuatScan) -> np.ndarray:
     the last ambiguous step (the first key of each run between ambiguous steps keeps its
     authored sign, as ``fix_sign_flips`` of each run does)."""
     n = scan.n
+    f = scan.flips
+    if f.size and not scan.ambiguous.size:
+        # the negated keys are the runs [f0, f1), [f2, f3), ... (and [f_last, n) after an odd
+        # count): few keys of a mocap track, set as one concatenation of ranges
+        starts = f[0::2]
+        ends = np.append(f[1::2], n) if f.size % 2 else f[1::2]
+        lengths = ends - starts
+        total = int(lengths.sum())
+        if total * 8 < n:
+            par = np.zeros(n, bool)
+            offsets = starts - (np.cumsum(lengths) - lengths)
+            par[np.arange(total) + np.repeat(offsets, lengths)] = True
+            return par
     toggle = np.zeros(n, bool)
-    toggle[scan.flips] = True
+    toggle[f] = True
     par = np.logical_xor.accumulate(toggle)
     if scan.ambiguous.size and scan.flips.size:
         start = np.zeros(n, np.intp)
@@ -258,10 +273,9 @@ def fix_from_scan(quats, scan: QuatScan, *, normalize: bool = True,
     par = flip_parity(scan) if (fix_flips and scan.flips.size) else None
     if par is None and not norm_idx.size:
         return q, np.zeros(n, bool), norm_idx
-    if par is None:
-        out = q.copy()
-    else:   # negation by the sign (exact); one broadcast multiply is the fastest numpy form
-        out = q * np.where(par, q.dtype.type(-1), q.dtype.type(1))[:, None]
+    out = q.copy()
+    if par is not None:   # negation by a multiply by -1 (exact), in place, chunk by chunk
+        negate_rows(out, par)
     if norm_idx.size:
         sub = q[norm_idx].astype(np.float64)
         sub /= np.max(np.abs(sub), axis=1, keepdims=True)

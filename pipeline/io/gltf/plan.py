@@ -3,6 +3,8 @@ changed channels, and nothing else. See the package docstring."""
 from __future__ import annotations
 
 import copy
+import hashlib
+import json
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,7 +31,7 @@ def _partition(items, same):
     return classes
 
 
-class _Payload:
+class Payload:
     """New accessor data in its stored component type: either encoded when written, from
     ``build()`` (float64 values; so a big asset's new outputs never all sit in memory at
     once), or already encoded (``encoded``, the streaming path)."""
@@ -45,17 +47,57 @@ class _Payload:
             return self.encoded
         return gb.encode(self.build(), self.ctype, self.norm).reshape(self.count, self.ncomp)
 
-    def encode_now(self) -> "_Payload":
+    def encode_now(self) -> "Payload":
         """The same payload holding its encoded array (the float64 source can be dropped)."""
-        return _Payload(None, self.ctype, self.norm, self.count, self.ncomp,
+        return Payload(None, self.ctype, self.norm, self.count, self.ncomp,
                         encoded=self.array())
 
 
-def _same_payload(p: "_Payload | None", q: "_Payload | None") -> bool:
+def _same_payload(p: "Payload | None", q: "Payload | None") -> bool:
     if p is None or q is None:
         return p is q
     return p is q or (p.ctype == q.ctype and p.norm == q.norm and p.count == q.count
                       and np.array_equal(p.array(), q.array()))
+
+
+class _Pack:
+    """Several new payloads in one bufferView (4-byte aligned each): the data of re-timed
+    channels, so the JSON does not get one view per accessor."""
+    __slots__ = ("items", "nbytes")
+
+    def __init__(self):
+        self.items: list[tuple[int, Payload]] = []
+        self.nbytes = 0
+
+    def add(self, payload: Payload) -> int:
+        offset = _align(self.nbytes, 4)
+        self.items.append((offset, payload))
+        self.nbytes = offset + payload.nbytes
+        return offset
+
+
+class _Share:
+    """The accessors written for re-timed channels, by content: an accessor equal in every
+    property but its place (componentType, type, count, normalized, min/max, name, extras...)
+    and in its bytes is written once and used by every sampler that needs it."""
+
+    def __init__(self):
+        self._seen: dict[tuple, list[tuple[Payload, int]]] = {}
+
+    @staticmethod
+    def key(body: dict, payload: Payload) -> tuple:
+        arr = np.ascontiguousarray(payload.array())
+        return (json.dumps(body, sort_keys=True), hashlib.blake2b(arr.tobytes(),
+                                                                  digest_size=16).digest())
+
+    def find(self, key: tuple, payload: Payload) -> int | None:
+        for other, index in self._seen.get(key, ()):
+            if _same_payload(other, payload):
+                return index
+        return None
+
+    def add(self, key: tuple, payload: Payload, index: int) -> None:
+        self._seen.setdefault(key, []).append((payload, index))
 
 
 @dataclass(eq=False)
@@ -63,8 +105,8 @@ class _Change:
     """What a changed channel writes: its interpolation and new accessor data (``input``
     is ``None`` when the key times did not change)."""
     interpolation: str
-    output: _Payload
-    input: _Payload | None
+    output: Payload
+    input: Payload | None
 
 
 def _same_change(x: _Change | None, y: _Change | None) -> bool:
@@ -96,7 +138,7 @@ def change_for(ch: RotationChannel, orig: RotationChannel, options: CleanOptions
         def build(ch=ch):
             return ch.values
         count = ch.num_keys
-    output = _Payload(build, ctype, norm, count, ncomp)
+    output = Payload(build, ctype, norm, count, ncomp)
     inp = None
     if not (ch.times is orig.times or (ch.times.shape == orig.times.shape
                                        and np.array_equal(ch.times, orig.times))):
@@ -106,13 +148,13 @@ def change_for(ch: RotationChannel, orig: RotationChannel, options: CleanOptions
             raise ChannelDataError(f"key times are not strictly increasing once stored as "
                                    f"float32 (key {i}, t={ch.times[i]!r})", path=where,
                                    target=ch.target)
-        inp = _Payload(None, gb.FLOAT, False, t32.size, 1, encoded=t32.reshape(-1, 1))
+        inp = Payload(None, gb.FLOAT, False, t32.size, 1, encoded=t32.reshape(-1, 1))
     return _Change(ch.interpolation, output, inp)
 
 
 def chunk(piece):
-    """A buffer piece as a bytes-like object (encoding a pending :class:`_Payload`)."""
-    return memoryview(piece.array()).cast("B") if isinstance(piece, _Payload) else piece
+    """A buffer piece as a bytes-like object (encoding a pending :class:`Payload`)."""
+    return memoryview(piece.array()).cast("B") if isinstance(piece, Payload) else piece
 
 
 def join_pieces(pieces) -> bytes:
@@ -145,7 +187,35 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
 
     ``members``: ``(key, meta)`` of every rotation channel as read; ``changes``: key ->
     :class:`_Change` of the channels that changed; ``where`` names the file in errors (a
-    bufferView the reader did not use but the compaction must move is checked here)."""
+    bufferView the reader did not use but the compaction must move is checked here).
+
+    Accessors of re-timed channels (reduce, resample) that come out equal are written once
+    (:class:`_Share`); source accessors no sampler uses then are dropped (see
+    :func:`_drop_accessors`)."""
+    return _plan(src_doc, src_buffers, members, changes, where, share=True)  # False: tests
+
+
+def _kept(old: dict) -> dict:
+    """The properties a rewritten accessor keeps from ``old`` (name, extras, type...)."""
+    return {key: v for key, v in old.items() if key not in (
+        "bufferView", "byteOffset", "sparse", "min", "max", "count", "componentType",
+        "normalized")}
+
+
+def _fields(payload: Payload, old: dict, is_input: bool) -> dict:
+    """The properties a rewritten accessor gets from its data (min/max for inputs, and for
+    outputs that had them)."""
+    fields = dict(componentType=payload.ctype, count=payload.count)
+    if payload.norm:
+        fields["normalized"] = True
+    if is_input or "min" in old or "max" in old:
+        arr, conv = payload.array(), (float if payload.ctype == gb.FLOAT else int)
+        fields["min"] = [conv(x) for x in arr.min(axis=0)]
+        fields["max"] = [conv(x) for x in arr.max(axis=0)]
+    return fields
+
+
+def _plan(src_doc, src_buffers, members, changes, where, *, share: bool) -> Plan:
     doc = src_doc
     if not changes:
         return Plan(doc, [[b] for b in src_buffers], [len(b) for b in src_buffers], set())
@@ -180,12 +250,14 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
             rewrites.append((a, sidx, result, meta_of[keys[0]]))
 
     # 2. payloads per (sampler, role)
-    requests = []  # (accessor index, (a, s, role), encoded array, is_input)
+    requests = []  # (accessor index, (a, s, role), payload, is_input, retimed)
     for a, s, change, meta in rewrites:
         anims[a]["samplers"][s]["interpolation"] = change.interpolation
-        requests.append((meta["output_accessor"], (a, s, "output"), change.output, False))
-        if change.input is not None:
-            requests.append((meta["input_accessor"], (a, s, "input"), change.input, True))
+        retimed = change.input is not None
+        requests.append((meta["output_accessor"], (a, s, "output"), change.output, False,
+                         retimed))
+        if retimed:
+            requests.append((meta["input_accessor"], (a, s, "input"), change.input, True, True))
 
     # 3. accessor users: every sampler reference + mesh/skin/other references
     users: dict[int, int] = {}
@@ -198,56 +270,92 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
         users[i] = users.get(i, 0) + 1
 
     by_acc: dict[int, list] = {}
-    for acc_i, ref, payload, is_input in requests:
-        by_acc.setdefault(acc_i, []).append((ref, (payload, is_input)))
-    new_data: dict[int, _Payload] = {}   # new view index -> data
+    for acc_i, ref, payload, is_input, retimed in requests:
+        by_acc.setdefault(acc_i, []).append((ref, (payload, is_input, retimed)))
+    n_src = len(accessors)
+    new_data: dict[int, Payload | _Pack] = {}   # new view index -> data
     packed: dict[int, bytes] = {}        # new compressed view index -> encoded bytes
     fallback_end: dict[int, int] = {}    # fallback buffer -> its byteLength so far
+    # data of re-timed channels (reduce, resample) is written once: equal accessors are one
+    # accessor (_Share; only where every accessor reference is known, since the accessors
+    # no sampler uses any more are dropped), and it goes to one view per buffer (_Pack)
+    share = _Share() if share else None
+    packs: dict[int, int] = {}           # buffer -> its pack view
+    freed: list[int] = []                # source accessors no sampler uses any more
+    def place(payload, old, fields, retimed) -> dict:
+        """A new view (or a place in the buffer's pack) for ``payload``; its accessor JSON."""
+        vidx = len(views)
+        reenc = meshopt.reencodable(src_doc, src_buffers, old.get("bufferView"))
+        if reenc is not None and "sparse" not in old:
+            # compressed like the view it came from: the fallback range (no data) at
+            # the end of the fallback buffer, the encoded bytes in the data buffer
+            fb, eb, name = reenc
+            enc, stride = meshopt.encode_attributes(payload.array())
+            end = fallback_end.get(fb, doc["buffers"][fb]["byteLength"])
+            start = _align(end, 4)
+            fallback_end[fb] = start + payload.nbytes
+            doc["buffers"][fb]["byteLength"] = fallback_end[fb]
+            views.append({"buffer": fb, "byteOffset": start, "byteLength": payload.nbytes,
+                          "extensions": {name: {
+                              "buffer": eb, "byteOffset": 0, "byteLength": len(enc),
+                              "byteStride": stride, "mode": "ATTRIBUTES",
+                              "count": payload.count}}})
+            packed[vidx] = enc
+            where_ = {"bufferView": vidx}
+        elif retimed:
+            b = _buffer_of(doc, old)
+            if b not in packs:
+                packs[b] = vidx
+                views.append({"buffer": b, "byteLength": 0})
+                new_data[vidx] = _Pack()
+            offset = new_data[packs[b]].add(payload)
+            views[packs[b]]["byteLength"] = new_data[packs[b]].nbytes
+            where_ = {"bufferView": packs[b]}
+            if offset:
+                where_["byteOffset"] = offset
+        else:
+            views.append({"buffer": _buffer_of(doc, old), "byteLength": payload.nbytes})
+            new_data[vidx] = payload
+            where_ = {"bufferView": vidx}
+        return {**_kept(old), **where_, **fields}
+
+    shared_away: dict[int, tuple] = {}   # freed accessor -> what it would hold unshared
     for acc_i, reqs in by_acc.items():
         classes = _partition(reqs, lambda p, q: _same_payload(p[0], q[0]))
         in_place = len(reqs) == users.get(acc_i, 0)
         old = accessors[acc_i]
-        for k, ((payload, is_input), refs) in enumerate(classes):
-            ctype, norm = payload.ctype, payload.norm
-            vidx = len(views)
-            reenc = meshopt.reencodable(src_doc, src_buffers, old.get("bufferView"))
-            if reenc is not None and "sparse" not in old:
-                # compressed like the view it came from: the fallback range (no data) at
-                # the end of the fallback buffer, the encoded bytes in the data buffer
-                fb, eb, name = reenc
-                enc, stride = meshopt.encode_attributes(payload.array())
-                end = fallback_end.get(fb, doc["buffers"][fb]["byteLength"])
-                start = _align(end, 4)
-                fallback_end[fb] = start + payload.nbytes
-                doc["buffers"][fb]["byteLength"] = fallback_end[fb]
-                views.append({"buffer": fb, "byteOffset": start, "byteLength": payload.nbytes,
-                              "extensions": {name: {
-                                  "buffer": eb, "byteOffset": 0, "byteLength": len(enc),
-                                  "byteStride": stride, "mode": "ATTRIBUTES",
-                                  "count": payload.count}}})
-                packed[vidx] = enc
-            else:
-                views.append({"buffer": _buffer_of(doc, old), "byteLength": payload.nbytes})
-                new_data[vidx] = payload
-            new = {key: v for key, v in old.items() if key not in (
-                "bufferView", "byteOffset", "sparse", "min", "max", "count", "componentType",
-                "normalized")}
-            new.update(bufferView=vidx, componentType=ctype, count=payload.count)
-            if norm:
-                new["normalized"] = True
-            if is_input or "min" in old or "max" in old:
-                arr, conv = payload.array(), (float if ctype == gb.FLOAT else int)
-                new["min"] = [conv(x) for x in arr.min(axis=0)]
-                new["max"] = [conv(x) for x in arr.max(axis=0)]
-                del arr
-            if k == 0 and in_place:
-                accessors[acc_i] = new
-                target_i = acc_i
-            else:
-                target_i = len(accessors)
-                accessors.append(new)
+        placed = False
+        for (payload, is_input, retimed), refs in classes:
+            fields = _fields(payload, old, is_input)
+            skey = share.key({**_kept(old), **fields}, payload) if share and retimed else None
+            target_i = share.find(skey, payload) if skey is not None else None
+            if target_i is None:
+                new = place(payload, old, fields, retimed)
+                if in_place and not placed:
+                    accessors[acc_i] = new
+                    target_i = acc_i
+                    placed = True
+                else:
+                    target_i = len(accessors)
+                    accessors.append(new)
+                if skey is not None:
+                    share.add(skey, payload, target_i)
+            elif in_place and acc_i not in shared_away:
+                shared_away[acc_i] = (payload, old, fields, refs)
             for a, s, role in refs:
                 anims[a]["samplers"][s][role] = target_i
+        if in_place and not placed:
+            freed.append(acc_i)
+    if freed:
+        # accessors the plan appended move into the freed slots; the slots left over close
+        # up, unless that renumbers a mesh or skin accessor in a file with extensions
+        # rotclean does not know (they might hold accessor indices): then each keeps its own
+        # copy of the data it had before sharing
+        for acc_i, now in _drop_accessors(doc, freed, n_src, _can_renumber(doc)):
+            payload, old, fields, refs = shared_away[acc_i]
+            accessors[now] = place(payload, old, fields, True)
+            for a, s, role in refs:
+                anims[a]["samplers"][s][role] = now
 
     # 3b. views still live but partly dead (old keys of a reduced channel next to the data of
     # channels that did not change, in one shared view): only the live accessors' bytes stay
@@ -279,7 +387,7 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
             if start > cursor:
                 out.append(bytes(start - cursor))
             out.append(chunk)
-            cursor = start + (chunk.nbytes if isinstance(chunk, _Payload) else len(chunk))
+            cursor = start + (chunk.nbytes if isinstance(chunk, Payload) else len(chunk))
 
         # ranges kept in this buffer: plain views, and the encoded bytes of compressed
         # views (EXT_meshopt_compression) whose fallback view lives in another buffer
@@ -293,7 +401,11 @@ def plan_changes(src_doc: dict, src_buffers: list, members: list, changes: dict,
         for v in keep:
             if v in new_data and views[v]["buffer"] == b:
                 start = _align(cursor, 4)
-                put(new_data[v], start)
+                if isinstance(new_data[v], _Pack):
+                    for offset, payload in new_data[v].items:
+                        put(payload, start + offset)
+                else:
+                    put(new_data[v], start)
                 views[v]["byteOffset"] = start
         for v in keep:
             if v in packed:
@@ -383,8 +495,85 @@ def _repack_partly_dead_views(doc, src_doc, src_buffers, views, new_data) -> Non
                         accessors[i].pop("byteOffset", None)
             keep = {k: x for k, x in view.items() if k not in ("byteOffset", "byteLength")}
             views[v] = {**keep, "byteLength": len(out)}
-            new_data[v] = _Payload(None, gb.UNSIGNED_BYTE, False, len(out), 1,
+            new_data[v] = Payload(None, gb.UNSIGNED_BYTE, False, len(out), 1,
                                    encoded=np.frombuffer(bytes(out), np.uint8).reshape(-1, 1))
+
+
+#: extensions that reference no accessor by index, or only where _accessor_slots looks
+_RENUMBER_SAFE = {
+    "KHR_texture_transform", "KHR_texture_basisu", "KHR_lights_punctual",
+    "KHR_mesh_quantization", "KHR_draco_mesh_compression", "KHR_animation_pointer",
+    "KHR_xmp_json_ld", "EXT_meshopt_compression", "EXT_mesh_gpu_instancing",
+    "EXT_texture_webp", "EXT_texture_avif", "EXT_lights_image_based"}
+
+
+def _can_renumber(doc) -> bool:
+    """Whether every accessor reference of ``doc`` is one :func:`_accessor_slots` knows
+    (core glTF and the extensions in ``_RENUMBER_SAFE``, all ``KHR_materials_*``)."""
+    used = doc.get("extensionsUsed") or []
+    return type(used) is list and all(
+        type(e) is str and (e in _RENUMBER_SAFE or e.startswith("KHR_materials_")) for e in used)
+
+
+def _accessor_slots(doc):
+    """``(container, key)`` of every accessor reference: samplers, mesh attributes, morph
+    targets and indices, skins, EXT_mesh_gpu_instancing attributes."""
+    for anim in _objects(doc.get("animations")):
+        for smp in _objects(anim.get("samplers")):
+            for role in ("input", "output"):
+                yield smp, role
+    for mesh in _objects(doc.get("meshes")):
+        for prim in _objects(mesh.get("primitives")):
+            for part in [prim.get("attributes"), *_objects(prim.get("targets"))]:
+                if type(part) is dict:
+                    yield from ((part, k) for k in part)
+            yield prim, "indices"
+    for skin in _objects(doc.get("skins")):
+        yield skin, "inverseBindMatrices"
+    for node in _objects(doc.get("nodes")):
+        ext = (node.get("extensions") or {}) if type(node.get("extensions")) is dict else {}
+        inst = ext.get("EXT_mesh_gpu_instancing")
+        if type(inst) is dict and type(inst.get("attributes")) is dict:
+            yield from ((inst["attributes"], k) for k in inst["attributes"])
+
+
+def _drop_accessors(doc, freed: list[int], n_src: int, renumber: bool) -> list[tuple]:
+    """Remove the source accessors in ``freed`` (no sampler uses them any more): the
+    accessors this plan appended (index >= ``n_src``) move into their slots first, so the
+    source's other accessors keep their indices; slots left over are removed and the
+    accessors after them renumbered everywhere (:func:`_accessor_slots`). With ``renumber``
+    False (a file whose extensions might hold accessor indices) no mesh or skin accessor is
+    renumbered: the slots that would need it are kept and returned as ``(source index, new
+    index)`` (the caller fills them)."""
+    accessors = doc["accessors"]
+    freed = sorted(freed)
+    appended = list(range(n_src, len(accessors)))
+    filled = {}                           # freed slot -> the appended accessor put there
+    while freed and appended:
+        filled[freed.pop(0)] = appended.pop(0)
+    if freed and not renumber:
+        # keep the slots below the last mesh/skin accessor (closing them up would move it)
+        fixed = [i for i in _non_animation_accessor_refs(doc) if i > freed[0]]
+        keep = [i for i in freed if fixed and i < max(fixed)]
+        freed = [i for i in freed if i not in keep]
+    else:
+        keep = []
+    gone = set(freed) | set(filled.values())
+    slot_of, final = {}, []     # source/appended index -> new index; the new list
+    for i in range(len(accessors)):
+        if i in filled:
+            slot_of[filled[i]] = len(final)
+            final.append(accessors[filled[i]])
+        elif i not in gone:
+            slot_of[i] = len(final)
+            final.append(accessors[i])
+    accessors[:] = final
+    if any(i != j for i, j in slot_of.items()):
+        for parent, key in _accessor_slots(doc):
+            v = parent.get(key)
+            if type(v) is int and v in slot_of:
+                parent[key] = slot_of[v]
+    return [(i, slot_of[i]) for i in keep]
 
 
 def _align(n: int, k: int) -> int:
@@ -470,9 +659,9 @@ def _objects(value) -> list:
 
 
 def _non_animation_accessor_refs(doc):
-    """Accessor indices used by meshes and skins (anything but samplers). Only counts users
-    (so a shared accessor is split, not rewritten): a malformed mesh or skin part holds no
-    reference and is skipped, the writer leaves it as it was."""
+    """Accessor indices used by meshes, skins and instancing (anything but samplers). Only
+    counts users (so a shared accessor is split, not rewritten): a malformed mesh or skin part
+    holds no reference and is skipped, the writer leaves it as it was."""
     refs = []
     for mesh in _objects(doc.get("meshes")):
         for prim in _objects(mesh.get("primitives")):
@@ -483,4 +672,9 @@ def _non_animation_accessor_refs(doc):
             refs.append(prim.get("indices"))
     for skin in _objects(doc.get("skins")):
         refs.append(skin.get("inverseBindMatrices"))
+    for node in _objects(doc.get("nodes")):
+        ext = node.get("extensions")
+        inst = ext.get("EXT_mesh_gpu_instancing") if type(ext) is dict else None
+        if type(inst) is dict and type(inst.get("attributes")) is dict:
+            refs.extend(inst["attributes"].values())
     return [r for r in refs if type(r) is int]
