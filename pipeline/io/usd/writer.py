@@ -95,9 +95,23 @@ def _relocate_asset_paths(layer: Sdf.Layer, src_dir: str, package: str | None,
         layer.subLayerOffsets[i] = off
 
 
+#: the last ``siblings`` map and its normalized copy: a batch passes the same map (every
+#: file of the batch) with each of its files, so it is normalized once per process, not
+#: once per file (10,000 entries cost about 25 ms each time)
+_ABS_MAP_LAST: tuple = (None, {})
+
+
 def _abs_map(siblings) -> dict[str, str]:
-    return {os.path.normpath(os.path.abspath(k)): os.path.normpath(os.path.abspath(v))
-            for k, v in (siblings or {}).items()}
+    global _ABS_MAP_LAST
+    if not siblings:
+        return {}
+    last, mapped = _ABS_MAP_LAST
+    if last is siblings and len(mapped) == len(siblings):
+        return mapped
+    mapped = {os.path.normpath(os.path.abspath(k)): os.path.normpath(os.path.abspath(v))
+              for k, v in siblings.items()}
+    _ABS_MAP_LAST = (siblings, mapped)
+    return mapped
 
 
 def _rel(target: str, dst_dir: str) -> str:
