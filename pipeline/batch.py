@@ -253,28 +253,57 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+_SHARED = None   # a pool worker's copy of pool_map's ``shared`` argument
+
+
+def _init_pool_worker(shared) -> None:
+    global _SHARED
+    _ignore_sigint()
+    _SHARED = shared
+
+
+def _call_shared(fn, args: tuple):
+    return fn(*args, _SHARED)
+
+
+def pool_executor(jobs: int, shared=None):
+    """A process pool of ``jobs`` workers that ignore Ctrl-C and hold ``shared``, sent to
+    each worker once (see :func:`submit_shared`)."""
+    from concurrent.futures import ProcessPoolExecutor   # only for a pool
+    return ProcessPoolExecutor(max_workers=jobs, mp_context=_mp_context(),
+                               initializer=_init_pool_worker, initargs=(shared,))
+
+
+def submit_shared(ex, fn, args: tuple):
+    """``fn(*args, shared)`` on a :func:`pool_executor` pool: ``shared`` (the batch's
+    input -> output map, 1.3 MB pickled for 10,000 files) is not pickled with every file."""
+    return ex.submit(_call_shared, fn, args)
+
+
 def pool_map(fn, items: list[tuple], jobs: int | None,
-              on_result: Callable | None) -> list[FileReport]:
-    """``[fn(*it) for it in items]``, in a process pool when ``jobs > 1`` and there is more
-    than one item; results in input order, ``on_result`` called as each one finishes."""
+             on_result: Callable | None, shared=None) -> list[FileReport]:
+    """``[fn(*it, shared) for it in items]`` (``fn(*it)`` without ``shared``), in a process
+    pool when ``jobs > 1`` and there is more than one item; results in input order,
+    ``on_result`` called as each one finishes. ``shared`` goes to each worker once."""
     n = len(items)
     jobs = default_jobs([it[0].src if isinstance(it[0], Job) else it[0] for it in items]) \
         if jobs is None else int(jobs)
     if jobs < 1:
         raise OptionError(f"Expected `jobs` to be at least 1, got {jobs}")
+    extra = () if shared is None else (shared,)
     if jobs == 1 or n <= 1:
         results = []
         for it in items:
-            r = fn(*it)
+            r = fn(*it, *extra)
             results.append(r)
             if on_result:
                 on_result(r)
         return results
-    from concurrent.futures import ProcessPoolExecutor, as_completed   # only for a pool
+    from concurrent.futures import as_completed   # only for a pool
     results: list[FileReport | None] = [None] * n
-    with ProcessPoolExecutor(max_workers=min(jobs, n), mp_context=_mp_context(),
-                             initializer=_ignore_sigint) as ex:
-        futures = {ex.submit(fn, *it): i for i, it in enumerate(items)}
+    with pool_executor(min(jobs, n), shared) as ex:
+        futures = {(submit_shared(ex, fn, it) if extra else ex.submit(fn, *it)): i
+                   for i, it in enumerate(items)}
         try:
             for fut in as_completed(futures):
                 r = fut.result()
@@ -315,8 +344,8 @@ def run_clean(paths: Sequence, out=None, *, in_place: bool = False, override=Non
     # outputs of a batch refer to each other where their inputs did
     siblings = {os.path.abspath(j.src): os.path.abspath(j.dst) for j in jobs_
                 if j.dst is not None} if len(jobs_) > 1 else None
-    items = [(j, options, in_place, override, overwrite, dry_run, siblings) for j in jobs_]
-    return pool_map(_clean_one, items, jobs, on_result)
+    items = [(j, options, in_place, override, overwrite, dry_run) for j in jobs_]
+    return pool_map(_clean_one, items, jobs, on_result, shared=siblings)
 
 
 def run_inspect(paths: Sequence, *, glob: str | None = None, jobs: int | None = 1,

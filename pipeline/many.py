@@ -11,7 +11,7 @@ Dask cluster.
 from __future__ import annotations
 
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from typing import Callable, Iterator, Sequence
 
 from . import batch
@@ -22,21 +22,21 @@ from .report import FileReport
 __all__ = ["clean_many"]
 
 
-def _iter_pool(fn, items: list[tuple], jobs: int,
-               on_result: Callable | None) -> Iterator[FileReport]:
-    """``fn(*it)`` for each item on a local process pool (as :func:`batch.pool_map`),
-    yielded in input order as soon as each next report is there."""
+def _iter_pool(fn, items: list[tuple], jobs: int, on_result: Callable | None,
+               shared=None) -> Iterator[FileReport]:
+    """``fn(*it, shared)`` for each item on a local process pool (as :func:`batch.pool_map`,
+    ``shared`` sent to each worker once), yielded in input order as soon as each next
+    report is there."""
     if jobs == 1 or len(items) <= 1:
         for it in items:
-            r = fn(*it)
+            r = fn(*it, shared)
             if on_result:
                 on_result(r)
             yield r
         return
-    ex = ProcessPoolExecutor(max_workers=min(jobs, len(items)), mp_context=batch._mp_context(),
-                             initializer=batch._ignore_sigint)
+    ex = batch.pool_executor(min(jobs, len(items)), shared)
     try:
-        futures = {ex.submit(fn, *it): i for i, it in enumerate(items)}
+        futures = {batch.submit_shared(ex, fn, it): i for i, it in enumerate(items)}
         done: dict[int, FileReport] = {}
         nxt = 0
         for fut in as_completed(futures):
@@ -84,5 +84,5 @@ def clean_many(paths: Sequence, out=None, client=None, *, in_place: bool = False
         raise OptionError(f"Expected `jobs` to be at least 1, got {jobs}")
     siblings = {os.path.abspath(j.src): os.path.abspath(j.dst) for j in planned
                 if j.dst is not None} if len(planned) > 1 else None   # as batch.run_clean
-    items = [(j, opts, in_place, override, overwrite, dry_run, siblings) for j in planned]
-    return _iter_pool(batch._clean_one, items, n, on_result)
+    items = [(j, opts, in_place, override, overwrite, dry_run) for j in planned]
+    return _iter_pool(batch._clean_one, items, n, on_result, siblings)

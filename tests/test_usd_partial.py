@@ -82,6 +82,28 @@ def test_batch_outputs_reference_their_cleaned_siblings(tmp_path):
     assert set(layer.GetCompositionAssetDependencies()) == {"./Step5.usda"}
 
 
+def test_batch_on_a_pool_references_cleaned_siblings(tmp_path):
+    """The same with -j 2: the pool's workers get the batch's input -> output map once
+    (batch.pool_map's ``shared``), not with every file, and still use it."""
+    out = tmp_path / "out"
+    r = run("clean", SHARED / "usd_openusd_animatedTop", "-o", out, "-j", "2")
+    assert r.exit_code == 0, r.stderr
+    layer = Sdf.Layer.FindOrOpen(str(out / "Step6.usda"))
+    assert set(layer.GetCompositionAssetDependencies()) == {"./Step5.usda"}
+
+
+def test_sibling_map_is_normalized_once_per_batch_map():
+    from pipeline.io.usd import writer
+    a = {"/x/./a.usda": "/o/b/../a.usda"}
+    m = writer._abs_map(a)
+    assert m == {"/x/a.usda": "/o/a.usda"}
+    assert writer._abs_map(a) is m               # the same batch map: not normalized again
+    a["/x/c.usda"] = "/o/./c.usda"               # a grown map is normalized again
+    assert writer._abs_map(a) == {"/x/a.usda": "/o/a.usda", "/x/c.usda": "/o/c.usda"}
+    b = {"/y/a.usda": "/p/a.usda"}
+    assert writer._abs_map(b) == b and writer._abs_map(None) == {}
+
+
 def _referencing_pair(d: Path) -> Path:
     (d / "anim.usda").write_text(
         '#usda 1.0\ndef Xform "A"\n{\n    quatf xformOp:orient.timeSamples = {\n'
