@@ -387,6 +387,7 @@ def main():
 
 def _run_inspect(paths, glob, jobs, as_json, label, scheduler=None):
     _check_scheduler(scheduler, jobs)
+    cluster.prepare(scheduler)
     started = time.perf_counter()
     n = len(batch.discover(paths, glob=glob))
     if n == 0:
@@ -500,6 +501,7 @@ def clean(paths, out, in_place, override, overwrite, dry_run, glob, jobs, schedu
         raise click.UsageError("use only one of -o/--output, --in-place and --override")
     if given == 0 and not dry_run:
         raise click.UsageError("give -o/--output OUT, --in-place or --override LAYER")
+    cluster.prepare(scheduler)      # local:N: its workers start while the batch is planned
     started = time.perf_counter()
     planned = batch.plan(paths, out, in_place=in_place or override is not None, glob=glob)
     if not planned:

@@ -117,12 +117,60 @@ def parse_scheduler(spec: str) -> tuple[str, object]:
     raise OptionError(f"`scheduler` {spec!r}: expected tcp://HOST:PORT or local[:N]")
 
 
+#: what a worker imports before its first task: the clean and inspect path of every
+#: format (a missing optional dependency is reported per file, as locally)
+CLEAN_PATH = ("pipeline.api", "pipeline.io.gltf", "pipeline.io.usd")
+#: what the forkserver that ``local[:N]`` forks its workers from imports, once for all of them
+WORKER_MODULES = ("distributed", __name__, *CLEAN_PATH)
+
+
+def import_clean_path() -> None:
+    """Import the modules :data:`CLEAN_PATH` (those whose dependency is installed)."""
+    import importlib
+    for name in CLEAN_PATH:
+        with contextlib.suppress(ImportError):
+            importlib.import_module(name)
+
+
 def dask_setup(worker=None) -> None:
-    """Worker preload (``LocalCluster`` workers get it): Ctrl-C is the client's business.
-    Worker processes of a LocalCluster share the terminal's process group; the client
-    cancels what has not started and lets running tasks finish their atomic writes."""
+    """Worker preload (``LocalCluster`` workers get it; ``dask worker --preload
+    pipeline.cluster`` for others): the clean path is imported before the first task, and
+    Ctrl-C is the client's business. Worker processes of a LocalCluster share the
+    terminal's process group; the client cancels what has not started and lets running
+    tasks finish their atomic writes."""
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+    import_clean_path()
+
+
+def _forkserver():
+    """The multiprocessing context ``local[:N]`` starts its workers with: the forkserver
+    (started now, in the background, with :data:`WORKER_MODULES` imported: a worker is
+    then a fork of a process that has the imports done, not a fresh interpreter doing
+    them again), or None where there is none. A forkserver already running (an earlier
+    pool or cluster of this process) is used as it is."""
+    import importlib.util
+    import multiprocessing
+    if ("forkserver" not in multiprocessing.get_all_start_methods()
+            or importlib.util.find_spec("distributed") is None):   # (the extra's error follows)
+        return None
+    from multiprocessing import forkserver
+    ctx = multiprocessing.get_context("forkserver")
+    with _FORKSERVER_LOCK:
+        ctx.set_forkserver_preload(list(WORKER_MODULES))
+        forkserver.ensure_running()
+    return ctx
+
+
+_FORKSERVER_LOCK = threading.Lock()
+
+
+def prepare(spec: str | None) -> None:
+    """Start what ``spec`` needs that can start before the batch is planned: for
+    ``local[:N]``, the forkserver its workers fork from (it imports Dask and the clean path
+    in its own process meanwhile). Nothing for a scheduler address or None."""
+    if spec is not None and parse_scheduler(spec)[0] == "local":
+        _forkserver()
 
 
 @contextlib.contextmanager
@@ -130,13 +178,17 @@ def connect(spec: str, *, timeout=None) -> Iterator[object]:
     """A ``distributed.Client`` for ``spec`` (see :func:`parse_scheduler`); ``local[:N]``
     starts a LocalCluster of N single-threaded worker processes (default: the CPUs) for
     the block. ``timeout`` defaults to Dask's ``distributed.comm.timeouts.connect``."""
-    distributed = require_distributed()
     kind, arg = parse_scheduler(spec)
+    ctx = _forkserver() if kind == "local" else None
+    distributed = require_distributed()
     if kind == "local":
         import dask
         n = arg or batch.cpus()
         preload = [*(dask.config.get("distributed.worker.preload", None) or []), __name__]
-        with warnings.catch_warnings(), dask.config.set(QUIET_WORKERS):
+        settings = dict(QUIET_WORKERS)
+        if ctx is not None:
+            settings["distributed.worker.multiprocessing-method"] = "forkserver"
+        with warnings.catch_warnings(), dask.config.set(settings):
             # (the warning: its HTTP server moving off a busy port 8787)
             warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
             cluster = distributed.LocalCluster(

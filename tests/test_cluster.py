@@ -197,6 +197,20 @@ def test_local_cluster_option(generated, tmp_path):
     assert tree_digests(tmp_path / "o1") == tree_digests(tmp_path / "o2")
 
 
+def test_local_workers_have_the_clean_path_imported_before_their_first_task():
+    """local:N workers are forks of a forkserver that imported Dask and the clean path
+    once (cluster.prepare / connect); the preload imports what is missing."""
+    cluster.prepare("local:2")
+    with cluster.connect("local:2") as client:
+        seen = client.run(lambda: ([m for m in cluster.CLEAN_PATH if m in sys.modules],
+                                   os.getppid()))
+    assert len(seen) == 2
+    assert all(mods == list(cluster.CLEAN_PATH) for mods, _ in seen.values())
+    (parent,) = {ppid for _, ppid in seen.values()}
+    cmdline = Path(f"/proc/{parent}/cmdline").read_bytes().replace(b"\0", b" ")
+    assert parent != os.getpid() and b"forkserver" in cmdline, cmdline
+
+
 # ----------------------------------------------------------------------------- faults
 def test_worker_killed_mid_file_is_rerun(dask_procs, generated, tmp_path):
     """kill -9 of the worker while it writes c_HOLD.glb (its temporary file exists, the
