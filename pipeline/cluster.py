@@ -57,13 +57,16 @@ from .options import CleanOptions, DEFAULTS
 from .report import FileReport
 
 __all__ = ["SchedulerError", "parse_scheduler", "connect", "iter_clean", "iter_inspect",
-           "run_clean", "run_inspect", "BYTES_PER_TASK", "MAX_FILES_PER_TASK"]
+           "run_clean", "run_inspect", "prepare", "chunk", "BYTES_PER_TASK",
+           "MAX_FILES_PER_TASK", "TASKS_PER_THREAD"]
 
 EXTRA = "pip install 'rotclean[dask]'"
 #: a file this big is a task of its own; smaller files are grouped up to this many bytes
 BYTES_PER_TASK = 4 << 20
-#: at most this many files in one task (the automatic size also leaves >= 8 tasks a thread)
-MAX_FILES_PER_TASK = 64
+#: at most this many files in one task (automatic sizes, see :func:`chunk`)
+MAX_FILES_PER_TASK = 256
+#: automatic task sizes: each task takes the files left over this many tasks per thread
+TASKS_PER_THREAD = 2
 #: ``retries=`` of every task (a task that raised; worker deaths are the scheduler's
 #: ``allowed-failures``)
 RETRIES = 2
@@ -120,8 +123,9 @@ def parse_scheduler(spec: str) -> tuple[str, object]:
 #: what a worker imports before its first task: the clean and inspect path of every
 #: format (a missing optional dependency is reported per file, as locally)
 CLEAN_PATH = ("pipeline.api", "pipeline.io.gltf", "pipeline.io.usd")
-#: what the forkserver that ``local[:N]`` forks its workers from imports, once for all of them
-WORKER_MODULES = ("distributed", __name__, *CLEAN_PATH)
+#: what the forkserver that ``local[:N]`` forks its workers from imports, once for all of
+#: them (``__main__``: the program's main module, which a worker would import otherwise)
+WORKER_MODULES = ("__main__", "distributed", __name__, *CLEAN_PATH)
 
 
 def import_clean_path() -> None:
@@ -326,20 +330,28 @@ class _Existing:
 
 def chunk(sizes: Sequence[int | None], threads: int,
           files_per_task: int | None = None) -> list[list[int]]:
-    """Group file indices (input order) into tasks: at most ``files_per_task`` files
-    (automatic: ``ceil(n / (8 * threads))`` capped at :data:`MAX_FILES_PER_TASK`) and
-    :data:`BYTES_PER_TASK` bytes; a bigger file is a task of its own."""
+    """Group file indices (input order) into tasks of at most :data:`BYTES_PER_TASK` bytes
+    (a bigger file is a task of its own) and at most ``files_per_task`` files.
+
+    Automatic (``files_per_task=None``): guided sizes. Each task takes the files left over
+    ``TASKS_PER_THREAD * threads``, at most :data:`MAX_FILES_PER_TASK`, at least one: a
+    batch is a few hundred-file tasks (each costs the scheduler, the client and the worker
+    about 5 ms whatever its size) that shrink towards the end, so the threads finish
+    together (the last tasks are single files, not a large task on one worker while the
+    others idle)."""
     n = len(sizes)
-    if files_per_task is None:
-        files_per_task = max(1, min(MAX_FILES_PER_TASK, math.ceil(n / (8 * max(1, threads)))))
-    elif files_per_task < 1:
+    if files_per_task is not None and files_per_task < 1:
         raise OptionError(f"Expected `files_per_task` to be at least 1, got {files_per_task}")
-    tasks, cur, nbytes = [], [], 0
+    share = TASKS_PER_THREAD * max(1, threads)
+    tasks, cur, nbytes, cap = [], [], 0, 0
     for i, s in enumerate(sizes):
         s = s or 0
-        if cur and (len(cur) >= files_per_task or nbytes + s > BYTES_PER_TASK):
+        if cur and (len(cur) >= cap or nbytes + s > BYTES_PER_TASK):
             tasks.append(cur)
             cur, nbytes = [], 0
+        if not cur:
+            cap = files_per_task if files_per_task is not None else \
+                max(1, min(MAX_FILES_PER_TASK, math.ceil((n - i) / share)))
         cur.append(i)
         nbytes += s
     if cur:
@@ -433,13 +445,16 @@ def _stream(client, kind: str, items: list, displays: list[str], pairs: list, co
     shared = None if siblings is None else client.scatter([siblings], broadcast=True,
                                                           hash=False)[0]
 
-    def submit(idx_lists):
+    def submit(idx_lists, priority=0):
         nonlocal seq
+        if not idx_lists:
+            return []
         keys = [f"rotclean-{kind}-{tag}{seq + i}" for i in range(len(idx_lists))]
         seq += len(idx_lists)
         futs = client.map(run_task, [kind] * len(keys), [tag] * len(keys),
                           [[items[i] for i in g] for g in idx_lists], [common] * len(keys),
-                          [shared] * len(keys), key=keys, pure=False, retries=RETRIES)
+                          [shared] * len(keys), key=keys, pure=False, retries=RETRIES,
+                          priority=priority)
         for k, f, g in zip(keys, futs, idx_lists):
             futures[k] = f
             members[k] = g
@@ -449,7 +464,12 @@ def _stream(client, kind: str, items: list, displays: list[str], pairs: list, co
     nxt = 0
     finished = False
     try:
-        ac = distributed.as_completed(submit(groups), loop=client.loop)
+        # files above BYTES_PER_TASK first (the longest tasks), then the groups in input
+        # order: their sizes shrink towards the end (see chunk)
+        large = [len(g) == 1 and (sizes[g[0]] or 0) > BYTES_PER_TASK for g in groups]
+        ac = distributed.as_completed(
+            submit([g for g, b in zip(groups, large) if b], priority=1)
+            + submit([g for g, b in zip(groups, large) if not b]), loop=client.loop)
         for fut in ac:
             idxs = members.pop(fut.key)
             futures.pop(fut.key, None)

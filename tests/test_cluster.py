@@ -211,6 +211,20 @@ def test_local_workers_have_the_clean_path_imported_before_their_first_task():
     assert parent != os.getpid() and b"forkserver" in cmdline, cmdline
 
 
+def test_files_above_the_task_size_run_first_and_reports_keep_input_order(tmp_path,
+                                                                          monkeypatch):
+    files = [flipped_glb(tmp_path / "in" / f"f{i}.glb", seed=i, keys=40) for i in range(6)]
+    files.append(flipped_glb(tmp_path / "in" / "g_large.glb", seed=9, keys=400))
+    monkeypatch.setattr(cluster, "BYTES_PER_TASK", files[-1].stat().st_size - 1)
+    arrived = []
+    with cluster.connect("local:1") as client:
+        reps = list(pipeline.clean_many(files, tmp_path / "out", client=client,
+                                        on_result=arrived.append))
+    assert [r.input for r in reps] == [str(f) for f in files]
+    assert arrived[0].input == str(files[-1])             # the large file's task ran first
+    assert sorted(r.input for r in arrived) == sorted(r.input for r in reps)
+
+
 # ----------------------------------------------------------------------------- faults
 def test_worker_killed_mid_file_is_rerun(dask_procs, generated, tmp_path):
     """kill -9 of the worker while it writes c_HOLD.glb (its temporary file exists, the
@@ -318,8 +332,10 @@ def test_ctrl_c_waits_for_running_tasks_and_cancels_the_rest(dask_procs, tmp_pat
     those tasks finish their writes, nothing else is written, exit 130, no temporaries."""
     dask_procs.ready()
     src = tmp_path / "in"
-    names = [f"f{i:02d}{'_HOLD' if i % 3 == 0 else ''}.glb" for i in range(48)]
-    for i, n in enumerate(names):                # 3 files a task: each task starts with HOLD
+    groups = cluster.chunk([0] * 48, threads=2)  # the automatic tasks: each starts with HOLD
+    starts = {g[0] for g in groups}
+    names = [f"f{i:02d}{'_HOLD' if i in starts else ''}.glb" for i in range(48)]
+    for i, n in enumerate(names):
         flipped_glb(src / n, seed=200 + i, keys=60)
     o1, o2 = tmp_path / "o1", tmp_path / "o2"
     assert run("clean", src, "-o", o1, "-j", "1").exit_code == 0
@@ -344,7 +360,8 @@ def test_ctrl_c_waits_for_running_tasks_and_cancels_the_rest(dask_procs, tmp_pat
     assert err.strip().splitlines()[-1] == "rotclean: error: interrupted"
     ref, got = tree_digests(o1), tree_digests(o2)
     assert set(held()) <= set(got)                  # the held files completed
-    assert len(got) <= 4 * 3 < len(ref)             # at most the tasks on the workers
+    on_workers = sum(len(g) for g in groups[:4])   # running and next, on each worker
+    assert len(got) <= on_workers < len(ref)        # at most the tasks on the workers
     assert all(ref[k] == v for k, v in got.items())
     assert no_temporaries(o2) == []
     _wait_for(lambda: not _our_tasks(dask_procs.client), "a clean scheduler")
@@ -424,8 +441,15 @@ def test_chunks_keep_order_cap_files_and_bytes():
         assert all(sum(sizes[i] or 0 for i in g) <= big or len(g) == 1 for g in groups)
         if per is not None:
             assert max(len(g) for g in groups) <= per
-    auto = cluster.chunk([10] * 10_000, threads=2)
-    assert max(len(g) for g in auto) == cluster.MAX_FILES_PER_TASK
-    assert [len(g) for g in cluster.chunk([10] * 40, threads=2)] == [3] * 13 + [1]
+    auto = [len(g) for g in cluster.chunk([10] * 10_000, threads=2)]
+    assert max(auto) == cluster.MAX_FILES_PER_TASK and sum(auto) == 10_000
+    assert auto == sorted(auto, reverse=True) and auto[-4:] == [1] * 4    # guided: shrinking
+    assert len(auto) < 2 * 10_000 / cluster.MAX_FILES_PER_TASK
+    # each task takes the files left over TASKS_PER_THREAD tasks a thread
+    assert [len(g) for g in cluster.chunk([10] * 40, threads=2)] == [10, 8, 6, 4, 3, 3, 2,
+                                                                      1, 1, 1, 1]
+    assert [len(g) for g in cluster.chunk([10] * 40, threads=4)] == [5, 5, 4, 4, 3, 3, 2,
+                                                                      2, 2, 2] + [1] * 8
+    assert cluster.chunk([], threads=2) == [] and cluster.chunk([5], threads=2) == [[0]]
     with pytest.raises(OptionError):
         cluster.chunk([1], threads=1, files_per_task=0)
