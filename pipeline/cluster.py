@@ -37,6 +37,7 @@ back to back) leaves the .bin, and the rerun reports "output exists" for that fi
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import math
 import os
@@ -170,43 +171,134 @@ _FORKSERVER_LOCK = threading.Lock()
 
 
 def prepare(spec: str | None) -> None:
-    """Start what ``spec`` needs that can start before the batch is planned: for
-    ``local[:N]``, the forkserver its workers fork from (it imports Dask and the clean path
-    in its own process meanwhile). Nothing for a scheduler address or None."""
-    if spec is not None and parse_scheduler(spec)[0] == "local":
-        _forkserver()
+    """Start what ``spec`` needs before the batch is planned, so that the two overlap: for
+    ``local[:N]``, the forkserver its workers fork from, and the LocalCluster itself in a
+    background thread; :func:`connect` with the same ``spec`` takes that cluster (a
+    cluster never taken is closed when the process exits). Nothing for a scheduler
+    address or None, or without the ``dask`` extra (:func:`connect` then says so)."""
+    if spec is None:
+        return
+    kind, arg = parse_scheduler(spec)
+    if kind != "local" or _forkserver() is None:
+        return
+    n = arg or batch.cpus()
+    with _STARTING_LOCK:
+        if n not in _STARTING:
+            _STARTING[n] = _LocalStart(n)
+
+
+class _LocalStart:
+    """``_start_local(n)`` in a background thread (:func:`prepare`)."""
+
+    def __init__(self, n: int):
+        self.n, self.made, self.error = n, None, None
+        self.thread = threading.Thread(target=self._run, name="rotclean-local-cluster",
+                                       daemon=True)
+        self.thread.start()
+        _close_at_exit()
+
+    def _run(self):
+        try:
+            self.made = _start_local(self.n)
+        except BaseException as exc:   # raised by take(), in the thread that connects
+            self.error = exc
+
+    def take(self):
+        self.thread.join()
+        if self.error is not None:
+            raise self.error
+        return self.made
+
+
+_STARTING: dict[int, _LocalStart] = {}
+_STARTING_LOCK = threading.Lock()
+
+
+@functools.lru_cache(maxsize=None)
+def _close_at_exit() -> None:
+    import atexit
+
+    def close_untaken():
+        with _STARTING_LOCK:
+            left = list(_STARTING.values())
+            _STARTING.clear()
+        for start in left:
+            with contextlib.suppress(BaseException):
+                _stop_local(*start.take())
+    atexit.register(close_untaken)
+
+
+def _discard(spec: str) -> None:
+    """Close the cluster :func:`prepare` started for ``spec``, if any (not taken)."""
+    kind, arg = parse_scheduler(spec)
+    if kind == "local":
+        with _STARTING_LOCK:
+            start = _STARTING.pop(arg or batch.cpus(), None)
+        if start is not None:
+            with contextlib.suppress(Exception):
+                _stop_local(*start.take())
+
+
+@contextlib.contextmanager
+def _prepared(spec: str):
+    """:func:`prepare` ``spec`` for a block that plans the batch; if the block fails, a
+    cluster started for it is closed."""
+    prepare(spec)
+    try:
+        yield
+    except BaseException:
+        _discard(spec)
+        raise
+
+
+def _start_local(n: int):
+    """A LocalCluster of ``n`` single-threaded worker processes and a Client of it."""
+    distributed = require_distributed()
+    import dask
+    ctx = _forkserver()
+    preload = [*(dask.config.get("distributed.worker.preload", None) or []), __name__]
+    settings = dict(QUIET_WORKERS)
+    if ctx is not None:
+        settings["distributed.worker.multiprocessing-method"] = "forkserver"
+    with warnings.catch_warnings(), dask.config.set(settings):
+        # (the warning: its HTTP server moving off a busy port 8787)
+        warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
+        cluster = distributed.LocalCluster(
+            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+            silence_logs=logging.ERROR, preload=preload)
+    try:
+        client = distributed.Client(cluster, set_as_default=False)
+    except BaseException:
+        cluster.close()
+        raise
+    return cluster, client
+
+
+def _stop_local(cluster, client) -> None:
+    try:
+        client.close()
+    finally:
+        cluster.close()
 
 
 @contextlib.contextmanager
 def connect(spec: str, *, timeout=None) -> Iterator[object]:
     """A ``distributed.Client`` for ``spec`` (see :func:`parse_scheduler`); ``local[:N]``
     starts a LocalCluster of N single-threaded worker processes (default: the CPUs) for
-    the block. ``timeout`` defaults to Dask's ``distributed.comm.timeouts.connect``."""
+    the block, or takes the one :func:`prepare` started. ``timeout`` defaults to Dask's
+    ``distributed.comm.timeouts.connect``."""
     kind, arg = parse_scheduler(spec)
-    ctx = _forkserver() if kind == "local" else None
-    distributed = require_distributed()
     if kind == "local":
-        import dask
         n = arg or batch.cpus()
-        preload = [*(dask.config.get("distributed.worker.preload", None) or []), __name__]
-        settings = dict(QUIET_WORKERS)
-        if ctx is not None:
-            settings["distributed.worker.multiprocessing-method"] = "forkserver"
-        with warnings.catch_warnings(), dask.config.set(settings):
-            # (the warning: its HTTP server moving off a busy port 8787)
-            warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
-            cluster = distributed.LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                silence_logs=logging.ERROR, preload=preload)
+        with _STARTING_LOCK:
+            start = _STARTING.pop(n, None)
+        cluster, client = start.take() if start is not None else _start_local(n)
         try:
-            client = distributed.Client(cluster, set_as_default=False)
-            try:
-                yield client
-            finally:
-                client.close()
+            yield client
         finally:
-            cluster.close()
+            _stop_local(cluster, client)
         return
+    distributed = require_distributed()
     try:
         kw = {} if timeout is None else {"timeout": timeout}
         client = distributed.Client(arg, set_as_default=False, **kw)
@@ -571,8 +663,9 @@ def run_clean(paths: Sequence, out=None, *, scheduler: str, in_place: bool = Fal
     """:func:`pipeline.batch.run_clean` on the Dask scheduler ``scheduler``
     (``tcp://HOST:PORT`` or ``local[:N]``)."""
     batch.check_destinations(paths, out, in_place, override, dry_run)
-    jobs = planned if planned is not None else \
-        batch.plan(paths, out, in_place=in_place or override is not None, glob=glob)
+    with _prepared(scheduler):
+        jobs = planned if planned is not None else \
+            batch.plan(paths, out, in_place=in_place or override is not None, glob=glob)
     with connect(scheduler) as client:
         return list(iter_clean(client, jobs, options=options, in_place=in_place,
                                override=override, overwrite=overwrite, dry_run=dry_run,
@@ -583,7 +676,8 @@ def run_inspect(paths: Sequence, *, scheduler: str, glob: str | None = None,
                 on_result: Callable[[FileReport], None] | None = None,
                 files_per_task: int | None = None) -> list[FileReport]:
     """:func:`pipeline.batch.run_inspect` on the Dask scheduler ``scheduler``."""
-    srcs = [src for src, _, _ in batch.discover(paths, glob=glob)]
+    with _prepared(scheduler):
+        srcs = [src for src, _, _ in batch.discover(paths, glob=glob)]
     with connect(scheduler) as client:
         return list(iter_inspect(client, srcs, files_per_task=files_per_task,
                                  on_result=on_result))

@@ -211,6 +211,35 @@ def test_local_workers_have_the_clean_path_imported_before_their_first_task():
     assert parent != os.getpid() and b"forkserver" in cmdline, cmdline
 
 
+def _forked_workers() -> set[int]:
+    """Live processes forked by this process's multiprocessing forkserver (local:N workers)."""
+    import psutil
+    out = set()
+    for p in psutil.Process().children(recursive=True):
+        with contextlib.suppress(psutil.Error):
+            parent = p.parent()
+            if (parent is not None and parent.pid != os.getpid() and p.status() != "zombie"
+                    and "forkserver" in " ".join(parent.cmdline())):
+                out.add(p.pid)
+    return out
+
+
+def test_prepare_starts_the_local_cluster_that_connect_takes(tmp_path):
+    """The CLI calls cluster.prepare before planning: the LocalCluster starts meanwhile and
+    connect uses it; a planning failure closes it (no worker processes left)."""
+    before = _forked_workers()
+    cluster.prepare("local:1")
+    started = _wait_for(lambda: _forked_workers() - before, "the prepared worker")
+    with cluster.connect("local:1") as client:
+        (pid,) = client.run(os.getpid).values()
+    assert {pid} == started
+    _wait_for(lambda: not _forked_workers() - before, "the worker to exit")
+    f = flipped_glb(tmp_path / "a.glb")
+    with pytest.raises(OptionError, match="is an input"):
+        cluster.run_clean([f, tmp_path], tmp_path, scheduler="local:1")
+    _wait_for(lambda: not _forked_workers() - before, "the discarded cluster's worker to exit")
+
+
 def test_files_above_the_task_size_run_first_and_reports_keep_input_order(tmp_path,
                                                                           monkeypatch):
     files = [flipped_glb(tmp_path / "in" / f"f{i}.glb", seed=i, keys=40) for i in range(6)]
