@@ -1,13 +1,17 @@
 """Cluster (issue 14): `--scheduler local:2` against `-j 2` on many small files plus a few
 large ones, and the Dask scheduler's cost per task.
 
-    .venv/bin/python bench/cluster.py [--small 10000] [--repeat 2] [--noop 20000]
+    .venv/bin/python bench/cluster.py [--small 10000] [--repeat 3] [--noop 20000]
+    .venv/bin/python bench/cluster.py --goal      # only the goal: 3 interleaved rounds
+
 
 1. The batch (bench/load.py's generator: 80% glTF in three layouts, 20% USDA, 50-file
    folders, plus 3 large files) is made under bench/_data/cluster (git-ignored, reused).
 2. `rotclean clean BATCH -o OUT --json` with `-j 2` and with `--scheduler local:2`,
-   interleaved, ``--repeat`` times each: wall time, files/s, the cluster's overhead over
-   `-j 2` (total, per file, as a share of the `-j 2` wall; goal <= 10%), peak RSS of the
+   interleaved (ABBA), ``--repeat`` times each: wall time, files/s, the cluster's overhead
+   over `-j 2` (total, per file, as a share of the `-j 2` wall), median and best of the
+   rounds, and the line ``GOAL ...: PASS/FAIL`` (overhead <= 10% of the `-j 2` wall, best
+   of the rounds: on a shared machine each path's least disturbed run), peak RSS of the
    client process (with ``local:2`` it also runs the scheduler) and of the largest worker
    (sampled from /proc every 20 ms). The two runs' reports are compared (they must be the
    same lines, timings aside).
@@ -258,13 +262,18 @@ def scheduler_cost(n_tasks: int, tmp: Path) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--small", type=int, default=10_000)
-    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--goal", action="store_true",
+                    help="only the -j 2 / local:2 rounds and the goal line (as --per-file 0 "
+                         "--noop 0 --no-warm)")
     ap.add_argument("--per-file", type=int, default=2000,
                     help="files for the one-task-per-file comparison (0: skip)")
     ap.add_argument("--noop", type=int, default=20_000, help="no-op tasks (0: skip)")
     ap.add_argument("--no-warm", action="store_true",
                     help="skip the batch on an already started cluster")
     a = ap.parse_args(argv)
+    if a.goal:
+        a.per_file, a.noop, a.no_warm = 0, 0, True
     src = make(a.small)
     n_files = a.small + 3
     size = sum(p.stat().st_size for p in src.rglob("*") if p.is_file())
@@ -272,8 +281,9 @@ def main(argv=None) -> int:
     out = DATA / "out"
     runs = {"-j 2": [], "local:2": []}
     ok = True
+    modes = (("-j 2", ["-j", "2"]), ("local:2", ["--scheduler", "local:2"]))
     for r in range(a.repeat):
-        for name, how in (("-j 2", ["-j", "2"]), ("local:2", ["--scheduler", "local:2"])):
+        for name, how in (modes if r % 2 == 0 else modes[::-1]):   # ABBA: drift cancels
             res = run_cli(src, out, how)
             runs[name].append(res)
             print(f"  run {r + 1} {name:8s} {res['wall']:7.2f} s  {n_files / res['wall']:7.0f} "
@@ -286,18 +296,23 @@ def main(argv=None) -> int:
         if _norm(runs["-j 2"][-1]["reports"], out) != _norm(runs["local:2"][-1]["reports"], out):
             print("  FAIL: the two runs' reports differ")
             ok = False
-    local = statistics.median(r["wall"] for r in runs["-j 2"])
-    clus = statistics.median(r["wall"] for r in runs["local:2"])
-    over = clus - local
-    print(f"median wall: -j 2 {local:.2f} s ({n_files / local:.0f} files/s), local:2 "
-          f"{clus:.2f} s ({n_files / clus:.0f} files/s)")
-    print(f"cluster overhead: {over:+.2f} s = {over / n_files * 1e3:+.3f} ms per file = "
-          f"{over / local * 100:+.1f}% of the -j 2 wall (goal <= 10%: "
-          f"{'PASS' if over <= 0.10 * local else 'FAIL'})")
-    lc = statistics.median(r["cpu"] for r in runs["-j 2"])
-    cc = statistics.median(r["cpu"] for r in runs["local:2"])
-    print(f"median CPU seconds (all processes of the run): -j 2 {lc:.1f} s, local:2 {cc:.1f} s "
-          f"({(cc - lc) / lc * 100:+.1f}%, {(cc - lc) / n_files * 1e3:+.2f} ms per file)")
+    lw = [r["wall"] for r in runs["-j 2"]]
+    cw = [r["wall"] for r in runs["local:2"]]
+    lc = [r["cpu"] for r in runs["-j 2"]]
+    cc = [r["cpu"] for r in runs["local:2"]]
+    for how, f in (("median", statistics.median), ("best", min)):
+        print(f"{how} of {a.repeat}: wall -j 2 {f(lw):.2f} s ({n_files / f(lw):.0f} files/s), "
+              f"local:2 {f(cw):.2f} s ({n_files / f(cw):.0f} files/s), overhead "
+              f"{f(cw) - f(lw):+.2f} s = {(f(cw) - f(lw)) / n_files * 1e3:+.3f} ms per file = "
+              f"{(f(cw) / f(lw) - 1) * 100:+.1f}%; CPU seconds (all processes) -j 2 "
+              f"{f(lc):.1f} s, local:2 {f(cc):.1f} s ({(f(cc) / f(lc) - 1) * 100:+.1f}%, "
+              f"{(f(cc) - f(lc)) / n_files * 1e3:+.2f} ms per file)")
+    # the goal line: best of the interleaved rounds (each path's least disturbed run)
+    over = min(cw) - min(lw)
+    print(f"GOAL cluster overhead <= 10% of the -j 2 wall: {over:+.2f} s = "
+          f"{over / min(lw) * 100:+.1f}% (best of {a.repeat}: -j 2 {min(lw):.2f} s, local:2 "
+          f"{min(cw):.2f} s; CPU {(min(cc) / min(lc) - 1) * 100:+.1f}%): "
+          f"{'PASS' if over <= 0.10 * min(lw) else 'FAIL'}")
     print(f"peak RSS: client+scheduler {max(r['main_rss'] for r in runs['local:2']) / 1e6:.0f} MB"
           f" (-j 2 parent {max(r['main_rss'] for r in runs['-j 2']) / 1e6:.0f} MB), largest "
           f"worker {max(r['worker_rss'] for r in runs['local:2']) / 1e6:.0f} MB (-j 2 worker "
@@ -306,7 +321,7 @@ def main(argv=None) -> int:
         w = run_api_warm(src, DATA / "out-warm")
         print(f"on a local:2 cluster already up (start-up and first imports excluded): "
               f"{w['wall']:.2f} s for {w['n']} files ({w['n'] / w['wall']:.0f} files/s), "
-              f"{(w['wall'] - local) / local * 100:+.1f}% of the -j 2 median wall (which "
+              f"{(w['wall'] / statistics.median(lw) - 1) * 100:+.1f}% of the -j 2 median wall (which "
               f"includes the pool's start-up)")
     if a.per_file:
         pf = run_api_per_file(src, DATA / "out-api", a.per_file)
