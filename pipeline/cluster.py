@@ -41,6 +41,7 @@ import functools
 import logging
 import math
 import os
+import pickle
 import re
 import secrets
 import shutil
@@ -355,15 +356,31 @@ def _cannot_read(src: str, cause: str, where: str) -> FileReport:
                             f"(workers must see the client's files at the same paths)")
 
 
+_SIBLINGS: tuple = (None, None)   # the last pickled sibling map a task got, and the map
+
+
+def _siblings(blob: bytes | None) -> dict | None:
+    """The batch's sibling map from its pickle, unpickled once per worker process: every
+    task of a batch gets the same scattered bytes object (so the USD writer's normalized
+    copy is also made once, pipeline.io.usd.writer)."""
+    global _SIBLINGS
+    if blob is None or not isinstance(blob, (bytes, bytearray, memoryview)):
+        return blob
+    if _SIBLINGS[0] is not blob:
+        _SIBLINGS = (blob, pickle.loads(blob))
+    return _SIBLINGS[1]
+
+
 def run_task(kind: str, tag: str, items: list, common: tuple,
-             siblings: dict | None = None) -> list[FileReport]:
+             siblings: bytes | None = None) -> list[FileReport]:
     """One task: the files ``items`` through the local pool's per-file function, in order.
     ``kind`` "clean": items ``(Job, fresh, seen)``, common ``(options, in_place, override,
     overwrite, dry_run)``; "inspect": items ``(src, seen)``. ``seen``: the client could
     stat the input; ``fresh``: the output did not exist when the batch started;
     ``siblings``: the batch's input -> output map (outputs refer to each other where their
-    inputs did), as :func:`pipeline.batch.run_clean` passes it."""
+    inputs did), as :func:`pipeline.batch.run_clean` passes it, pickled."""
     where = _worker_address()
+    siblings = _siblings(siblings)
     rerun = None
     out = []
     with _LOCK, atomic.temp_tag(tag):
@@ -522,8 +539,9 @@ def _stop(client, futures) -> None:
 
 
 def _stream(client, kind: str, items: list, displays: list[str], pairs: list, common,
-            sizes, folders, files_per_task, on_result,
-            siblings: dict | None = None) -> Iterator[FileReport]:
+            sizes, folders, siblings: bytes | None, files_per_task,
+            on_result) -> Iterator[FileReport]:
+    """Run the prepared batch (:func:`_clean_work`, :func:`_inspect_work`) on ``client``."""
     import distributed
     from distributed.scheduler import KilledWorker
 
@@ -533,7 +551,9 @@ def _stream(client, kind: str, items: list, displays: list[str], pairs: list, co
     futures: dict[str, object] = {}
     members: dict[str, list[int]] = {}
     seq = 0
-    # sent to each worker once (not with every task): it names every output of the batch
+    # sent to each worker once (not with every task): it names every output of the batch;
+    # pickled here, as one bytes object (Dask serializes a dict item by item: 0.5 s for
+    # 10,000 files, against 10 ms for the bytes)
     shared = None if siblings is None else client.scatter([siblings], broadcast=True,
                                                           hash=False)[0]
 
@@ -606,13 +626,10 @@ def _check_client(client):
                           f"{type(client).__name__}")
 
 
-def iter_clean(client, jobs: list[Job], *, options: CleanOptions = DEFAULTS,
-               in_place: bool = False, override=None, overwrite: bool = False,
-               dry_run: bool = False, files_per_task: int | None = None,
-               on_result: Callable[[FileReport], None] | None = None) -> Iterator[FileReport]:
-    """Clean the planned ``jobs`` (see :func:`pipeline.batch.plan`) on ``client``'s
-    workers; yields one report per job in input order (``on_result`` as each arrives)."""
-    _check_client(client)
+def _clean_work(jobs: list[Job], *, options: CleanOptions, in_place: bool, override,
+                overwrite: bool, dry_run: bool) -> tuple:
+    """What the client prepares for a clean batch (no cluster needed yet): absolute paths,
+    which outputs exist, sizes, the folders to sweep, the pickled sibling map."""
     ov = _abs(override)
     existing = _Existing()
     items, displays, pairs, sizes, folders = [], [], [], [], {}
@@ -633,15 +650,11 @@ def iter_clean(client, jobs: list[Job], *, options: CleanOptions = DEFAULTS,
     common = (options, bool(in_place), ov, bool(overwrite), bool(dry_run))
     siblings = {str(it[0].src): str(it[0].dst) for it in items if it[0].dst is not None} \
         if len(items) > 1 else None   # as batch.run_clean: absolute input -> output
-    return _stream(client, "clean", items, displays, pairs, common, sizes, list(folders),
-                   files_per_task, on_result, siblings)
+    blob = None if siblings is None else pickle.dumps(siblings, protocol=pickle.HIGHEST_PROTOCOL)
+    return ("clean", items, displays, pairs, common, sizes, list(folders), blob)
 
 
-def iter_inspect(client, srcs: Sequence, *, files_per_task: int | None = None,
-                 on_result: Callable[[FileReport], None] | None = None
-                 ) -> Iterator[FileReport]:
-    """Inspect ``srcs`` on ``client``'s workers; one report per file, input order."""
-    _check_client(client)
+def _inspect_work(srcs: Sequence) -> tuple:
     items, displays, pairs, sizes = [], [], [], []
     for s in srcs:
         a = _abs(s)
@@ -650,8 +663,27 @@ def iter_inspect(client, srcs: Sequence, *, files_per_task: int | None = None,
         displays.append(str(s))
         sizes.append(size)
         pairs.append([(str(a), str(s))])
-    return _stream(client, "inspect", items, displays, pairs, None, sizes, [],
-                   files_per_task, on_result)
+    return ("inspect", items, displays, pairs, None, sizes, [], None)
+
+
+def iter_clean(client, jobs: list[Job], *, options: CleanOptions = DEFAULTS,
+               in_place: bool = False, override=None, overwrite: bool = False,
+               dry_run: bool = False, files_per_task: int | None = None,
+               on_result: Callable[[FileReport], None] | None = None) -> Iterator[FileReport]:
+    """Clean the planned ``jobs`` (see :func:`pipeline.batch.plan`) on ``client``'s
+    workers; yields one report per job in input order (``on_result`` as each arrives)."""
+    _check_client(client)
+    work = _clean_work(jobs, options=options, in_place=in_place, override=override,
+                       overwrite=overwrite, dry_run=dry_run)
+    return _stream(client, *work, files_per_task, on_result)
+
+
+def iter_inspect(client, srcs: Sequence, *, files_per_task: int | None = None,
+                 on_result: Callable[[FileReport], None] | None = None
+                 ) -> Iterator[FileReport]:
+    """Inspect ``srcs`` on ``client``'s workers; one report per file, input order."""
+    _check_client(client)
+    return _stream(client, *_inspect_work(srcs), files_per_task, on_result)
 
 
 def run_clean(paths: Sequence, out=None, *, scheduler: str, in_place: bool = False,
@@ -663,13 +695,13 @@ def run_clean(paths: Sequence, out=None, *, scheduler: str, in_place: bool = Fal
     """:func:`pipeline.batch.run_clean` on the Dask scheduler ``scheduler``
     (``tcp://HOST:PORT`` or ``local[:N]``)."""
     batch.check_destinations(paths, out, in_place, override, dry_run)
-    with _prepared(scheduler):
+    with _prepared(scheduler):      # a local:N cluster starts while the batch is prepared
         jobs = planned if planned is not None else \
             batch.plan(paths, out, in_place=in_place or override is not None, glob=glob)
+        work = _clean_work(jobs, options=options, in_place=in_place, override=override,
+                           overwrite=overwrite, dry_run=dry_run)
     with connect(scheduler) as client:
-        return list(iter_clean(client, jobs, options=options, in_place=in_place,
-                               override=override, overwrite=overwrite, dry_run=dry_run,
-                               files_per_task=files_per_task, on_result=on_result))
+        return list(_stream(client, *work, files_per_task, on_result))
 
 
 def run_inspect(paths: Sequence, *, scheduler: str, glob: str | None = None,
@@ -677,7 +709,6 @@ def run_inspect(paths: Sequence, *, scheduler: str, glob: str | None = None,
                 files_per_task: int | None = None) -> list[FileReport]:
     """:func:`pipeline.batch.run_inspect` on the Dask scheduler ``scheduler``."""
     with _prepared(scheduler):
-        srcs = [src for src, _, _ in batch.discover(paths, glob=glob)]
+        work = _inspect_work([src for src, _, _ in batch.discover(paths, glob=glob)])
     with connect(scheduler) as client:
-        return list(iter_inspect(client, srcs, files_per_task=files_per_task,
-                                 on_result=on_result))
+        return list(_stream(client, *work, files_per_task, on_result))

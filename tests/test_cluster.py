@@ -460,6 +460,17 @@ def test_scheduler_option_rules(tmp_path):
     assert r.exit_code == 2 and "local:N" in r.stderr
 
 
+def test_the_pickled_sibling_map_is_unpickled_once_per_batch():
+    import pickle
+    blob = pickle.dumps({"/in/a.usda": "/out/a.usda"})
+    first = cluster._siblings(blob)
+    assert first == {"/in/a.usda": "/out/a.usda"}
+    assert cluster._siblings(blob) is first           # the same scattered bytes: same map
+    other = cluster._siblings(pickle.dumps({"/in/b.usda": "/out/b.usda"}))
+    assert other == {"/in/b.usda": "/out/b.usda"}
+    assert cluster._siblings(None) is None
+
+
 def test_chunks_keep_order_cap_files_and_bytes():
     big = cluster.BYTES_PER_TASK
     sizes = [10] * 50 + [big + 1] + [10] * 5 + [None, big // 2, big // 2, 10]
