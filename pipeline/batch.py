@@ -24,7 +24,8 @@ from .io.atomic import TMP_MARKER
 from .options import CleanOptions, DEFAULTS
 from .report import FileReport
 
-__all__ = ["Job", "discover", "plan", "run_clean", "run_inspect", "default_jobs", "pool_map"]
+__all__ = ["Job", "discover", "plan", "run_clean", "run_inspect", "default_jobs", "pool_map",
+           "pool_executor", "submit_shared"]
 
 
 @dataclass(frozen=True)

@@ -9,10 +9,13 @@ very functions the local pool runs (:func:`pipeline.batch._clean_one`,
   (inputs and output folders) at the same paths, i.e. on shared storage. Reports name the
   paths as the user gave them. A worker that cannot read an input the client saw reports a
   one-line error naming the worker address and the path; the batch goes on.
-* Small files are grouped into tasks of several files (``files_per_task``, automatic by
-  default) so the scheduler's per-task cost stays small next to the work; a file above
-  :data:`BYTES_PER_TASK` is always a task of its own. Reports stream back per task
-  (``on_result`` is called as each file's report arrives) and are yielded in input order.
+* Small files are grouped into tasks of several files (``files_per_task``; automatic by
+  default: guided sizes, see :func:`chunk`) so the scheduler's per-task cost stays small
+  next to the work; a file above :data:`BYTES_PER_TASK` is always a task of its own, and
+  runs first. Reports stream back per task (``on_result`` is called as each file's report
+  arrives) and are yielded in input order.
+* ``local[:N]``: :func:`prepare` starts the LocalCluster while the batch is planned; its
+  workers are forks of a forkserver that imported Dask and the clean path once.
 * A worker killed in the middle of a task: the scheduler runs the task again on another
   worker (Dask reschedules tasks of a lost worker up to ``distributed.scheduler.allowed-
   failures`` times, default 3; ``retries=`` covers a task that raised). Outputs are atomic
