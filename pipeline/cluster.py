@@ -9,10 +9,13 @@ very functions the local pool runs (:func:`pipeline.batch._clean_one`,
   (inputs and output folders) at the same paths, i.e. on shared storage. Reports name the
   paths as the user gave them. A worker that cannot read an input the client saw reports a
   one-line error naming the worker address and the path; the batch goes on.
-* Small files are grouped into tasks of several files (``files_per_task``, automatic by
-  default) so the scheduler's per-task cost stays small next to the work; a file above
-  :data:`BYTES_PER_TASK` is always a task of its own. Reports stream back per task
-  (``on_result`` is called as each file's report arrives) and are yielded in input order.
+* Small files are grouped into tasks of several files (``files_per_task``; automatic by
+  default: guided sizes, see :func:`chunk`) so the scheduler's per-task cost stays small
+  next to the work; a file above :data:`BYTES_PER_TASK` is always a task of its own, and
+  runs first. Reports stream back per task (``on_result`` is called as each file's report
+  arrives) and are yielded in input order.
+* ``local[:N]``: :func:`prepare` starts the LocalCluster while the batch is planned; its
+  workers are forks of a forkserver that imported Dask and the clean path once.
 * A worker killed in the middle of a task: the scheduler runs the task again on another
   worker (Dask reschedules tasks of a lost worker up to ``distributed.scheduler.allowed-
   failures`` times, default 3; ``retries=`` covers a task that raised). Outputs are atomic
@@ -37,9 +40,11 @@ back to back) leaves the .bin, and the rerun reports "output exists" for that fi
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import math
 import os
+import pickle
 import re
 import secrets
 import shutil
@@ -57,13 +62,16 @@ from .options import CleanOptions, DEFAULTS
 from .report import FileReport
 
 __all__ = ["SchedulerError", "parse_scheduler", "connect", "iter_clean", "iter_inspect",
-           "run_clean", "run_inspect", "BYTES_PER_TASK", "MAX_FILES_PER_TASK"]
+           "run_clean", "run_inspect", "prepare", "chunk", "BYTES_PER_TASK",
+           "MAX_FILES_PER_TASK", "TASKS_PER_THREAD"]
 
 EXTRA = "pip install 'rotclean[dask]'"
 #: a file this big is a task of its own; smaller files are grouped up to this many bytes
 BYTES_PER_TASK = 4 << 20
-#: at most this many files in one task (the automatic size also leaves >= 8 tasks a thread)
-MAX_FILES_PER_TASK = 64
+#: at most this many files in one task (automatic sizes, see :func:`chunk`)
+MAX_FILES_PER_TASK = 256
+#: automatic task sizes: each task takes the files left over this many tasks per thread
+TASKS_PER_THREAD = 2
 #: ``retries=`` of every task (a task that raised; worker deaths are the scheduler's
 #: ``allowed-failures``)
 RETRIES = 2
@@ -117,40 +125,184 @@ def parse_scheduler(spec: str) -> tuple[str, object]:
     raise OptionError(f"`scheduler` {spec!r}: expected tcp://HOST:PORT or local[:N]")
 
 
+#: what a worker imports before its first task: the clean and inspect path of every
+#: format (a missing optional dependency is reported per file, as locally)
+CLEAN_PATH = ("pipeline.api", "pipeline.io.gltf", "pipeline.io.usd")
+#: what the forkserver that ``local[:N]`` forks its workers from imports, once for all of
+#: them (``__main__``: the program's main module, which a worker would import otherwise)
+WORKER_MODULES = ("__main__", "distributed", __name__, *CLEAN_PATH)
+
+
+def import_clean_path() -> None:
+    """Import the modules :data:`CLEAN_PATH` (those whose dependency is installed)."""
+    import importlib
+    for name in CLEAN_PATH:
+        with contextlib.suppress(ImportError):
+            importlib.import_module(name)
+
+
 def dask_setup(worker=None) -> None:
-    """Worker preload (``LocalCluster`` workers get it): Ctrl-C is the client's business.
-    Worker processes of a LocalCluster share the terminal's process group; the client
-    cancels what has not started and lets running tasks finish their atomic writes."""
+    """Worker preload (``LocalCluster`` workers get it; ``dask worker --preload
+    pipeline.cluster`` for others): the clean path is imported before the first task, and
+    Ctrl-C is the client's business. Worker processes of a LocalCluster share the
+    terminal's process group; the client cancels what has not started and lets running
+    tasks finish their atomic writes."""
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+    import_clean_path()
+
+
+def _forkserver():
+    """The multiprocessing context ``local[:N]`` starts its workers with: the forkserver
+    (started now, in the background, with :data:`WORKER_MODULES` imported: a worker is
+    then a fork of a process that has the imports done, not a fresh interpreter doing
+    them again), or None where there is none. A forkserver already running (an earlier
+    pool or cluster of this process) is used as it is."""
+    import importlib.util
+    import multiprocessing
+    if ("forkserver" not in multiprocessing.get_all_start_methods()
+            or importlib.util.find_spec("distributed") is None):   # (the extra's error follows)
+        return None
+    from multiprocessing import forkserver
+    ctx = multiprocessing.get_context("forkserver")
+    with _FORKSERVER_LOCK:
+        ctx.set_forkserver_preload(list(WORKER_MODULES))
+        forkserver.ensure_running()
+    return ctx
+
+
+_FORKSERVER_LOCK = threading.Lock()
+
+
+def prepare(spec: str | None) -> None:
+    """Start what ``spec`` needs before the batch is planned, so that the two overlap: for
+    ``local[:N]``, the forkserver its workers fork from, and the LocalCluster itself in a
+    background thread; :func:`connect` with the same ``spec`` takes that cluster (a
+    cluster never taken is closed when the process exits). Nothing for a scheduler
+    address or None, or without the ``dask`` extra (:func:`connect` then says so)."""
+    if spec is None:
+        return
+    kind, arg = parse_scheduler(spec)
+    if kind != "local" or _forkserver() is None:
+        return
+    n = arg or batch.cpus()
+    with _STARTING_LOCK:
+        if n not in _STARTING:
+            _STARTING[n] = _LocalStart(n)
+
+
+class _LocalStart:
+    """``_start_local(n)`` in a background thread (:func:`prepare`)."""
+
+    def __init__(self, n: int):
+        self.n, self.made, self.error = n, None, None
+        self.thread = threading.Thread(target=self._run, name="rotclean-local-cluster",
+                                       daemon=True)
+        self.thread.start()
+        _close_at_exit()
+
+    def _run(self):
+        try:
+            self.made = _start_local(self.n)
+        except BaseException as exc:   # raised by take(), in the thread that connects
+            self.error = exc
+
+    def take(self):
+        self.thread.join()
+        if self.error is not None:
+            raise self.error
+        return self.made
+
+
+_STARTING: dict[int, _LocalStart] = {}
+_STARTING_LOCK = threading.Lock()
+
+
+@functools.lru_cache(maxsize=None)
+def _close_at_exit() -> None:
+    import atexit
+
+    def close_untaken():
+        with _STARTING_LOCK:
+            left = list(_STARTING.values())
+            _STARTING.clear()
+        for start in left:
+            with contextlib.suppress(BaseException):
+                _stop_local(*start.take())
+    atexit.register(close_untaken)
+
+
+def _discard(spec: str) -> None:
+    """Close the cluster :func:`prepare` started for ``spec``, if any (not taken)."""
+    kind, arg = parse_scheduler(spec)
+    if kind == "local":
+        with _STARTING_LOCK:
+            start = _STARTING.pop(arg or batch.cpus(), None)
+        if start is not None:
+            with contextlib.suppress(Exception):
+                _stop_local(*start.take())
+
+
+@contextlib.contextmanager
+def _prepared(spec: str):
+    """:func:`prepare` ``spec`` for a block that plans the batch; if the block fails, a
+    cluster started for it is closed."""
+    prepare(spec)
+    try:
+        yield
+    except BaseException:
+        _discard(spec)
+        raise
+
+
+def _start_local(n: int):
+    """A LocalCluster of ``n`` single-threaded worker processes and a Client of it."""
+    distributed = require_distributed()
+    import dask
+    ctx = _forkserver()
+    preload = [*(dask.config.get("distributed.worker.preload", None) or []), __name__]
+    settings = dict(QUIET_WORKERS)
+    if ctx is not None:
+        settings["distributed.worker.multiprocessing-method"] = "forkserver"
+    with warnings.catch_warnings(), dask.config.set(settings):
+        # (the warning: its HTTP server moving off a busy port 8787)
+        warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
+        cluster = distributed.LocalCluster(
+            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+            silence_logs=logging.ERROR, preload=preload)
+    try:
+        client = distributed.Client(cluster, set_as_default=False)
+    except BaseException:
+        cluster.close()
+        raise
+    return cluster, client
+
+
+def _stop_local(cluster, client) -> None:
+    try:
+        client.close()
+    finally:
+        cluster.close()
 
 
 @contextlib.contextmanager
 def connect(spec: str, *, timeout=None) -> Iterator[object]:
     """A ``distributed.Client`` for ``spec`` (see :func:`parse_scheduler`); ``local[:N]``
     starts a LocalCluster of N single-threaded worker processes (default: the CPUs) for
-    the block. ``timeout`` defaults to Dask's ``distributed.comm.timeouts.connect``."""
-    distributed = require_distributed()
+    the block, or takes the one :func:`prepare` started. ``timeout`` defaults to Dask's
+    ``distributed.comm.timeouts.connect``."""
     kind, arg = parse_scheduler(spec)
     if kind == "local":
-        import dask
         n = arg or batch.cpus()
-        preload = [*(dask.config.get("distributed.worker.preload", None) or []), __name__]
-        with warnings.catch_warnings(), dask.config.set(QUIET_WORKERS):
-            # (the warning: its HTTP server moving off a busy port 8787)
-            warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
-            cluster = distributed.LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                silence_logs=logging.ERROR, preload=preload)
+        with _STARTING_LOCK:
+            start = _STARTING.pop(n, None)
+        cluster, client = start.take() if start is not None else _start_local(n)
         try:
-            client = distributed.Client(cluster, set_as_default=False)
-            try:
-                yield client
-            finally:
-                client.close()
+            yield client
         finally:
-            cluster.close()
+            _stop_local(cluster, client)
         return
+    distributed = require_distributed()
     try:
         kw = {} if timeout is None else {"timeout": timeout}
         client = distributed.Client(arg, set_as_default=False, **kw)
@@ -207,15 +359,31 @@ def _cannot_read(src: str, cause: str, where: str) -> FileReport:
                             f"(workers must see the client's files at the same paths)")
 
 
+_SIBLINGS: tuple = (None, None)   # the last pickled sibling map a task got, and the map
+
+
+def _siblings(blob: bytes | None) -> dict | None:
+    """The batch's sibling map from its pickle, unpickled once per worker process: every
+    task of a batch gets the same scattered bytes object (so the USD writer's normalized
+    copy is also made once, pipeline.io.usd.writer)."""
+    global _SIBLINGS
+    if blob is None or not isinstance(blob, (bytes, bytearray, memoryview)):
+        return blob
+    if _SIBLINGS[0] is not blob:
+        _SIBLINGS = (blob, pickle.loads(blob))
+    return _SIBLINGS[1]
+
+
 def run_task(kind: str, tag: str, items: list, common: tuple,
-             siblings: dict | None = None) -> list[FileReport]:
+             siblings: bytes | None = None) -> list[FileReport]:
     """One task: the files ``items`` through the local pool's per-file function, in order.
     ``kind`` "clean": items ``(Job, fresh, seen)``, common ``(options, in_place, override,
     overwrite, dry_run)``; "inspect": items ``(src, seen)``. ``seen``: the client could
     stat the input; ``fresh``: the output did not exist when the batch started;
     ``siblings``: the batch's input -> output map (outputs refer to each other where their
-    inputs did), as :func:`pipeline.batch.run_clean` passes it."""
+    inputs did), as :func:`pipeline.batch.run_clean` passes it, pickled."""
     where = _worker_address()
+    siblings = _siblings(siblings)
     rerun = None
     out = []
     with _LOCK, atomic.temp_tag(tag):
@@ -274,20 +442,28 @@ class _Existing:
 
 def chunk(sizes: Sequence[int | None], threads: int,
           files_per_task: int | None = None) -> list[list[int]]:
-    """Group file indices (input order) into tasks: at most ``files_per_task`` files
-    (automatic: ``ceil(n / (8 * threads))`` capped at :data:`MAX_FILES_PER_TASK`) and
-    :data:`BYTES_PER_TASK` bytes; a bigger file is a task of its own."""
+    """Group file indices (input order) into tasks of at most :data:`BYTES_PER_TASK` bytes
+    (a bigger file is a task of its own) and at most ``files_per_task`` files.
+
+    Automatic (``files_per_task=None``): guided sizes. Each task takes the files left over
+    ``TASKS_PER_THREAD * threads``, at most :data:`MAX_FILES_PER_TASK`, at least one: a
+    batch is a few hundred-file tasks (each costs the scheduler, the client and the worker
+    about 5 ms whatever its size) that shrink towards the end, so the threads finish
+    together (the last tasks are single files, not a large task on one worker while the
+    others idle)."""
     n = len(sizes)
-    if files_per_task is None:
-        files_per_task = max(1, min(MAX_FILES_PER_TASK, math.ceil(n / (8 * max(1, threads)))))
-    elif files_per_task < 1:
+    if files_per_task is not None and files_per_task < 1:
         raise OptionError(f"Expected `files_per_task` to be at least 1, got {files_per_task}")
-    tasks, cur, nbytes = [], [], 0
+    share = TASKS_PER_THREAD * max(1, threads)
+    tasks, cur, nbytes, cap = [], [], 0, 0
     for i, s in enumerate(sizes):
         s = s or 0
-        if cur and (len(cur) >= files_per_task or nbytes + s > BYTES_PER_TASK):
+        if cur and (len(cur) >= cap or nbytes + s > BYTES_PER_TASK):
             tasks.append(cur)
             cur, nbytes = [], 0
+        if not cur:
+            cap = files_per_task if files_per_task is not None else \
+                max(1, min(MAX_FILES_PER_TASK, math.ceil((n - i) / share)))
         cur.append(i)
         nbytes += s
     if cur:
@@ -366,8 +542,9 @@ def _stop(client, futures) -> None:
 
 
 def _stream(client, kind: str, items: list, displays: list[str], pairs: list, common,
-            sizes, folders, files_per_task, on_result,
-            siblings: dict | None = None) -> Iterator[FileReport]:
+            sizes, folders, siblings: bytes | None, files_per_task,
+            on_result) -> Iterator[FileReport]:
+    """Run the prepared batch (:func:`_clean_work`, :func:`_inspect_work`) on ``client``."""
     import distributed
     from distributed.scheduler import KilledWorker
 
@@ -377,17 +554,22 @@ def _stream(client, kind: str, items: list, displays: list[str], pairs: list, co
     futures: dict[str, object] = {}
     members: dict[str, list[int]] = {}
     seq = 0
-    # sent to each worker once (not with every task): it names every output of the batch
+    # sent to each worker once (not with every task): it names every output of the batch;
+    # pickled here, as one bytes object (Dask serializes a dict item by item: 0.5 s for
+    # 10,000 files, against 10 ms for the bytes)
     shared = None if siblings is None else client.scatter([siblings], broadcast=True,
                                                           hash=False)[0]
 
-    def submit(idx_lists):
+    def submit(idx_lists, priority=0):
         nonlocal seq
+        if not idx_lists:
+            return []
         keys = [f"rotclean-{kind}-{tag}{seq + i}" for i in range(len(idx_lists))]
         seq += len(idx_lists)
         futs = client.map(run_task, [kind] * len(keys), [tag] * len(keys),
                           [[items[i] for i in g] for g in idx_lists], [common] * len(keys),
-                          [shared] * len(keys), key=keys, pure=False, retries=RETRIES)
+                          [shared] * len(keys), key=keys, pure=False, retries=RETRIES,
+                          priority=priority)
         for k, f, g in zip(keys, futs, idx_lists):
             futures[k] = f
             members[k] = g
@@ -397,7 +579,12 @@ def _stream(client, kind: str, items: list, displays: list[str], pairs: list, co
     nxt = 0
     finished = False
     try:
-        ac = distributed.as_completed(submit(groups), loop=client.loop)
+        # files above BYTES_PER_TASK first (the longest tasks), then the groups in input
+        # order: their sizes shrink towards the end (see chunk)
+        large = [len(g) == 1 and (sizes[g[0]] or 0) > BYTES_PER_TASK for g in groups]
+        ac = distributed.as_completed(
+            submit([g for g, b in zip(groups, large) if b], priority=1)
+            + submit([g for g, b in zip(groups, large) if not b]), loop=client.loop)
         for fut in ac:
             idxs = members.pop(fut.key)
             futures.pop(fut.key, None)
@@ -442,13 +629,10 @@ def _check_client(client):
                           f"{type(client).__name__}")
 
 
-def iter_clean(client, jobs: list[Job], *, options: CleanOptions = DEFAULTS,
-               in_place: bool = False, override=None, overwrite: bool = False,
-               dry_run: bool = False, files_per_task: int | None = None,
-               on_result: Callable[[FileReport], None] | None = None) -> Iterator[FileReport]:
-    """Clean the planned ``jobs`` (see :func:`pipeline.batch.plan`) on ``client``'s
-    workers; yields one report per job in input order (``on_result`` as each arrives)."""
-    _check_client(client)
+def _clean_work(jobs: list[Job], *, options: CleanOptions, in_place: bool, override,
+                overwrite: bool, dry_run: bool) -> tuple:
+    """What the client prepares for a clean batch (no cluster needed yet): absolute paths,
+    which outputs exist, sizes, the folders to sweep, the pickled sibling map."""
     ov = _abs(override)
     existing = _Existing()
     items, displays, pairs, sizes, folders = [], [], [], [], {}
@@ -469,15 +653,11 @@ def iter_clean(client, jobs: list[Job], *, options: CleanOptions = DEFAULTS,
     common = (options, bool(in_place), ov, bool(overwrite), bool(dry_run))
     siblings = {str(it[0].src): str(it[0].dst) for it in items if it[0].dst is not None} \
         if len(items) > 1 else None   # as batch.run_clean: absolute input -> output
-    return _stream(client, "clean", items, displays, pairs, common, sizes, list(folders),
-                   files_per_task, on_result, siblings)
+    blob = None if siblings is None else pickle.dumps(siblings, protocol=pickle.HIGHEST_PROTOCOL)
+    return ("clean", items, displays, pairs, common, sizes, list(folders), blob)
 
 
-def iter_inspect(client, srcs: Sequence, *, files_per_task: int | None = None,
-                 on_result: Callable[[FileReport], None] | None = None
-                 ) -> Iterator[FileReport]:
-    """Inspect ``srcs`` on ``client``'s workers; one report per file, input order."""
-    _check_client(client)
+def _inspect_work(srcs: Sequence) -> tuple:
     items, displays, pairs, sizes = [], [], [], []
     for s in srcs:
         a = _abs(s)
@@ -486,8 +666,27 @@ def iter_inspect(client, srcs: Sequence, *, files_per_task: int | None = None,
         displays.append(str(s))
         sizes.append(size)
         pairs.append([(str(a), str(s))])
-    return _stream(client, "inspect", items, displays, pairs, None, sizes, [],
-                   files_per_task, on_result)
+    return ("inspect", items, displays, pairs, None, sizes, [], None)
+
+
+def iter_clean(client, jobs: list[Job], *, options: CleanOptions = DEFAULTS,
+               in_place: bool = False, override=None, overwrite: bool = False,
+               dry_run: bool = False, files_per_task: int | None = None,
+               on_result: Callable[[FileReport], None] | None = None) -> Iterator[FileReport]:
+    """Clean the planned ``jobs`` (see :func:`pipeline.batch.plan`) on ``client``'s
+    workers; yields one report per job in input order (``on_result`` as each arrives)."""
+    _check_client(client)
+    work = _clean_work(jobs, options=options, in_place=in_place, override=override,
+                       overwrite=overwrite, dry_run=dry_run)
+    return _stream(client, *work, files_per_task, on_result)
+
+
+def iter_inspect(client, srcs: Sequence, *, files_per_task: int | None = None,
+                 on_result: Callable[[FileReport], None] | None = None
+                 ) -> Iterator[FileReport]:
+    """Inspect ``srcs`` on ``client``'s workers; one report per file, input order."""
+    _check_client(client)
+    return _stream(client, *_inspect_work(srcs), files_per_task, on_result)
 
 
 def run_clean(paths: Sequence, out=None, *, scheduler: str, in_place: bool = False,
@@ -499,19 +698,20 @@ def run_clean(paths: Sequence, out=None, *, scheduler: str, in_place: bool = Fal
     """:func:`pipeline.batch.run_clean` on the Dask scheduler ``scheduler``
     (``tcp://HOST:PORT`` or ``local[:N]``)."""
     batch.check_destinations(paths, out, in_place, override, dry_run)
-    jobs = planned if planned is not None else \
-        batch.plan(paths, out, in_place=in_place or override is not None, glob=glob)
+    with _prepared(scheduler):      # a local:N cluster starts while the batch is prepared
+        jobs = planned if planned is not None else \
+            batch.plan(paths, out, in_place=in_place or override is not None, glob=glob)
+        work = _clean_work(jobs, options=options, in_place=in_place, override=override,
+                           overwrite=overwrite, dry_run=dry_run)
     with connect(scheduler) as client:
-        return list(iter_clean(client, jobs, options=options, in_place=in_place,
-                               override=override, overwrite=overwrite, dry_run=dry_run,
-                               files_per_task=files_per_task, on_result=on_result))
+        return list(_stream(client, *work, files_per_task, on_result))
 
 
 def run_inspect(paths: Sequence, *, scheduler: str, glob: str | None = None,
                 on_result: Callable[[FileReport], None] | None = None,
                 files_per_task: int | None = None) -> list[FileReport]:
     """:func:`pipeline.batch.run_inspect` on the Dask scheduler ``scheduler``."""
-    srcs = [src for src, _, _ in batch.discover(paths, glob=glob)]
+    with _prepared(scheduler):
+        work = _inspect_work([src for src, _, _ in batch.discover(paths, glob=glob)])
     with connect(scheduler) as client:
-        return list(iter_inspect(client, srcs, files_per_task=files_per_task,
-                                 on_result=on_result))
+        return list(_stream(client, *work, files_per_task, on_result))

@@ -197,6 +197,63 @@ def test_local_cluster_option(generated, tmp_path):
     assert tree_digests(tmp_path / "o1") == tree_digests(tmp_path / "o2")
 
 
+def test_local_workers_have_the_clean_path_imported_before_their_first_task():
+    """local:N workers are forks of a forkserver that imported Dask and the clean path
+    once (cluster.prepare / connect); the preload imports what is missing."""
+    cluster.prepare("local:2")
+    with cluster.connect("local:2") as client:
+        seen = client.run(lambda: ([m for m in cluster.CLEAN_PATH if m in sys.modules],
+                                   os.getppid()))
+    assert len(seen) == 2
+    assert all(mods == list(cluster.CLEAN_PATH) for mods, _ in seen.values())
+    (parent,) = {ppid for _, ppid in seen.values()}
+    cmdline = Path(f"/proc/{parent}/cmdline").read_bytes().replace(b"\0", b" ")
+    assert parent != os.getpid() and b"forkserver" in cmdline, cmdline
+
+
+def _forked_workers() -> set[int]:
+    """Live processes forked by this process's multiprocessing forkserver (local:N workers)."""
+    import psutil
+    out = set()
+    for p in psutil.Process().children(recursive=True):
+        with contextlib.suppress(psutil.Error):
+            parent = p.parent()
+            if (parent is not None and parent.pid != os.getpid() and p.status() != "zombie"
+                    and "forkserver" in " ".join(parent.cmdline())):
+                out.add(p.pid)
+    return out
+
+
+def test_prepare_starts_the_local_cluster_that_connect_takes(tmp_path):
+    """The CLI calls cluster.prepare before planning: the LocalCluster starts meanwhile and
+    connect uses it; a planning failure closes it (no worker processes left)."""
+    before = _forked_workers()
+    cluster.prepare("local:1")
+    started = _wait_for(lambda: _forked_workers() - before, "the prepared worker")
+    with cluster.connect("local:1") as client:
+        (pid,) = client.run(os.getpid).values()
+    assert {pid} == started
+    _wait_for(lambda: not _forked_workers() - before, "the worker to exit")
+    f = flipped_glb(tmp_path / "a.glb")
+    with pytest.raises(OptionError, match="is an input"):
+        cluster.run_clean([f, tmp_path], tmp_path, scheduler="local:1")
+    _wait_for(lambda: not _forked_workers() - before, "the discarded cluster's worker to exit")
+
+
+def test_files_above_the_task_size_run_first_and_reports_keep_input_order(tmp_path,
+                                                                          monkeypatch):
+    files = [flipped_glb(tmp_path / "in" / f"f{i}.glb", seed=i, keys=40) for i in range(6)]
+    files.append(flipped_glb(tmp_path / "in" / "g_large.glb", seed=9, keys=400))
+    monkeypatch.setattr(cluster, "BYTES_PER_TASK", files[-1].stat().st_size - 1)
+    arrived = []
+    with cluster.connect("local:1") as client:
+        reps = list(pipeline.clean_many(files, tmp_path / "out", client=client,
+                                        on_result=arrived.append))
+    assert [r.input for r in reps] == [str(f) for f in files]
+    assert arrived[0].input == str(files[-1])             # the large file's task ran first
+    assert sorted(r.input for r in arrived) == sorted(r.input for r in reps)
+
+
 # ----------------------------------------------------------------------------- faults
 def test_worker_killed_mid_file_is_rerun(dask_procs, generated, tmp_path):
     """kill -9 of the worker while it writes c_HOLD.glb (its temporary file exists, the
@@ -304,8 +361,10 @@ def test_ctrl_c_waits_for_running_tasks_and_cancels_the_rest(dask_procs, tmp_pat
     those tasks finish their writes, nothing else is written, exit 130, no temporaries."""
     dask_procs.ready()
     src = tmp_path / "in"
-    names = [f"f{i:02d}{'_HOLD' if i % 3 == 0 else ''}.glb" for i in range(48)]
-    for i, n in enumerate(names):                # 3 files a task: each task starts with HOLD
+    groups = cluster.chunk([0] * 48, threads=2)  # the automatic tasks: each starts with HOLD
+    starts = {g[0] for g in groups}
+    names = [f"f{i:02d}{'_HOLD' if i in starts else ''}.glb" for i in range(48)]
+    for i, n in enumerate(names):
         flipped_glb(src / n, seed=200 + i, keys=60)
     o1, o2 = tmp_path / "o1", tmp_path / "o2"
     assert run("clean", src, "-o", o1, "-j", "1").exit_code == 0
@@ -330,7 +389,8 @@ def test_ctrl_c_waits_for_running_tasks_and_cancels_the_rest(dask_procs, tmp_pat
     assert err.strip().splitlines()[-1] == "rotclean: error: interrupted"
     ref, got = tree_digests(o1), tree_digests(o2)
     assert set(held()) <= set(got)                  # the held files completed
-    assert len(got) <= 4 * 3 < len(ref)             # at most the tasks on the workers
+    on_workers = sum(len(g) for g in groups[:4])   # running and next, on each worker
+    assert len(got) <= on_workers < len(ref)        # at most the tasks on the workers
     assert all(ref[k] == v for k, v in got.items())
     assert no_temporaries(o2) == []
     _wait_for(lambda: not _our_tasks(dask_procs.client), "a clean scheduler")
@@ -400,6 +460,17 @@ def test_scheduler_option_rules(tmp_path):
     assert r.exit_code == 2 and "local:N" in r.stderr
 
 
+def test_the_pickled_sibling_map_is_unpickled_once_per_batch():
+    import pickle
+    blob = pickle.dumps({"/in/a.usda": "/out/a.usda"})
+    first = cluster._siblings(blob)
+    assert first == {"/in/a.usda": "/out/a.usda"}
+    assert cluster._siblings(blob) is first           # the same scattered bytes: same map
+    other = cluster._siblings(pickle.dumps({"/in/b.usda": "/out/b.usda"}))
+    assert other == {"/in/b.usda": "/out/b.usda"}
+    assert cluster._siblings(None) is None
+
+
 def test_chunks_keep_order_cap_files_and_bytes():
     big = cluster.BYTES_PER_TASK
     sizes = [10] * 50 + [big + 1] + [10] * 5 + [None, big // 2, big // 2, 10]
@@ -410,8 +481,15 @@ def test_chunks_keep_order_cap_files_and_bytes():
         assert all(sum(sizes[i] or 0 for i in g) <= big or len(g) == 1 for g in groups)
         if per is not None:
             assert max(len(g) for g in groups) <= per
-    auto = cluster.chunk([10] * 10_000, threads=2)
-    assert max(len(g) for g in auto) == cluster.MAX_FILES_PER_TASK
-    assert [len(g) for g in cluster.chunk([10] * 40, threads=2)] == [3] * 13 + [1]
+    auto = [len(g) for g in cluster.chunk([10] * 10_000, threads=2)]
+    assert max(auto) == cluster.MAX_FILES_PER_TASK and sum(auto) == 10_000
+    assert auto == sorted(auto, reverse=True) and auto[-4:] == [1] * 4    # guided: shrinking
+    assert len(auto) < 2 * 10_000 / cluster.MAX_FILES_PER_TASK
+    # each task takes the files left over TASKS_PER_THREAD tasks a thread
+    assert [len(g) for g in cluster.chunk([10] * 40, threads=2)] == [10, 8, 6, 4, 3, 3, 2,
+                                                                      1, 1, 1, 1]
+    assert [len(g) for g in cluster.chunk([10] * 40, threads=4)] == [5, 5, 4, 4, 3, 3, 2,
+                                                                      2, 2, 2] + [1] * 8
+    assert cluster.chunk([], threads=2) == [] and cluster.chunk([5], threads=2) == [[0]]
     with pytest.raises(OptionError):
         cluster.chunk([1], threads=1, files_per_task=0)
