@@ -283,6 +283,14 @@ def _check_scheduler(scheduler, jobs) -> None:
     cluster.parse_scheduler(scheduler)  # OptionError -> usage error
 
 
+def _prepare_cluster(scheduler) -> None:
+    """Start a ``local:N`` cluster in the background while the batch is planned (nothing for a
+    local run, which does not import pipeline.cluster at all)."""
+    if scheduler is not None:
+        from . import cluster
+        cluster.prepare(scheduler)
+
+
 def _clean_option_decls() -> dict:
     """One click option per :class:`CleanOptions` field, defaults from ``DEFAULTS``."""
     return {
@@ -388,7 +396,7 @@ def main():
 
 def _run_inspect(paths, glob, jobs, as_json, label, scheduler=None):
     _check_scheduler(scheduler, jobs)
-    cluster.prepare(scheduler)
+    _prepare_cluster(scheduler)
     started = time.perf_counter()
     n = len(batch.discover(paths, glob=glob))
     if n == 0:
@@ -503,7 +511,7 @@ def clean(paths, out, in_place, override, overwrite, dry_run, glob, jobs, schedu
         raise click.UsageError("use only one of -o/--output, --in-place and --override")
     if given == 0 and not dry_run:
         raise click.UsageError("give -o/--output OUT, --in-place or --override LAYER")
-    cluster.prepare(scheduler)      # local:N: its workers start while the batch is planned
+    _prepare_cluster(scheduler)     # local:N: its workers start while the batch is planned
     started = time.perf_counter()
     planned = batch.plan(paths, out, in_place=in_place or override is not None, glob=glob)
     if not planned:
