@@ -267,17 +267,20 @@ class SlerpTrack:
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             for d in range(dmax, 1, -1):
                 L = n - d
-                amb_i = []
+                parts = []
                 for s0 in range(0, L, _BLOCK):
                     s1 = min(s0 + _BLOCK, L)
-                    I, st = self._table_block(G, TM, und, d, s0, s1)
-                    if I is None:
-                        continue
-                    won = I[st == 1]
-                    best[won] = d
-                    und[won] = False
-                    amb_i.append(I[st == 2])
-                amb = np.concatenate(amb_i) if amb_i else np.zeros(0, dtype=np.intp)
+                    got = self._table_block(G, TM, und, d, s0, s1)
+                    if got is not None:
+                        parts.append(got)
+                if not parts:
+                    continue
+                I, c, inv, rate, em, odd = (np.concatenate(x) for x in zip(*parts))
+                st = self._table_level(G, TM, I, d, c, inv, rate, em, odd)
+                won = I[st == 1]
+                best[won] = d
+                und[won] = False
+                amb = I[st == 2]
                 if amb.size:
                     good = self.seg_errors(amb, amb + d) <= self.lim
                     best[amb[good]] = d
@@ -285,21 +288,41 @@ class SlerpTrack:
         return best
 
     def _table_block(self, G, TM, und, d, s0, s1):
-        """Starts ``s0 .. s1 - 1`` of length ``d`` on slices: chord, arc rate and the middle
-        key's error for all, the other keys for the undecided ones whose middle passed.
-        Returns (candidate starts, their status) or (None, None)."""
+        """Starts ``s0 .. s1 - 1`` of length ``d`` on slices: the middle key's distance from
+        the chord's great circle (``1 - alpha^2 - beta^2``, a lower bound of ``E``: no
+        ``atan2``) for all; its full error for the undecided ones it does not rule out; the
+        other keys for those whose middle passed. Returns the candidates' (starts, chord
+        dot, 1 / chord sine, arc rate, middle key's E, odd) for :meth:`_table_level`, or
+        None."""
         c = G[d][s0:s1]
-        sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
-        tiny = sn < _SHORT
-        rate = np.arctan2(sn, c)
-        rate /= TM[d][s0:s1]
-        inv = 1.0 / np.maximum(sn, _SHORT)         # (tiny chords: odd, checked exactly)
+        sn = c * c
+        np.subtract(1.0, sn, out=sn)
+        np.maximum(sn, 0.0, out=sn)
+        np.sqrt(sn, out=sn)
         m = d // 2
         al = G[m][s0:s1]
-        be = G[d - m][s0 + m:s1 + m] - c * al
-        be *= inv
-        dl = np.arctan2(be, al)
-        dl -= TM[m][s0:s1] * rate
+        be = c * al
+        np.subtract(G[d - m][s0 + m:s1 + m], be, out=be)
+        be /= np.maximum(sn, _SHORT)               # (tiny chords: odd, checked exactly)
+        x = al * al
+        np.subtract(1.0, x, out=x)
+        x -= be * be                               # 1 - alpha^2 - beta^2 <= E
+        # ruled out: the great-circle distance alone is over the bound (NaN: kept)
+        keep = x > self.L2hi
+        np.logical_not(keep, out=keep)
+        keep |= sn < _SHORT
+        keep &= und[s0:s1]
+        keep &= c >= 0
+        k = np.flatnonzero(keep)
+        if k.size == 0:
+            return None
+        c, sn, be, al = c[k], sn[k], be[k], al[k]
+        tiny = sn < _SHORT
+        rate = np.arctan2(sn, c)
+        rate /= TM[d][s0:s1][k]
+        inv = 1.0 / np.maximum(sn, _SHORT)
+        dl = np.arctan2(be, al)                    # (the generic screen's order of terms)
+        dl -= TM[m][s0:s1][k] * rate
         dl *= dl
         be *= be
         dl -= be
@@ -309,13 +332,10 @@ class SlerpTrack:
         odd |= tiny
         keep = dl <= self.L2hi
         keep |= odd
-        keep &= und[s0:s1]
-        keep &= c >= 0
-        k = np.flatnonzero(keep)
-        if k.size == 0:
-            return None, None
-        st = self._table_level(G, TM, k + s0, d, c[k], inv[k], rate[k], dl[k], odd[k])
-        return k + s0, st
+        j = np.flatnonzero(keep)
+        if j.size == 0:
+            return None
+        return k[j] + s0, c[j], inv[j], rate[j], dl[j], odd[j]
 
     def _table_level(self, G, TM, I, d, c, inv, rate, em, odd):
         """Screening status (1 pass, 0 fail, 2 ambiguous) of segments ``I -> I + d`` whose
