@@ -490,19 +490,16 @@ class SlerpTrack:
         st[odd] = 2
         k = np.flatnonzero((em <= self.L2hi) & ~odd & (c >= 0))
         if k.size:
-            ms = np.array([m for m in range(1, d) if m != mid], dtype=np.intp)
-            r = ln[k][:, None]
-            emax = em[k]
-            if ms.size:
-                al = gram[r, 0, ms]
-                be = (gram[r, ms, d] - c[k][:, None] * al) * inv[k][:, None]
-                dl = np.arctan2(be, al) - tb[r, ms] * rate[k][:, None]
-                E = 1.0 - al * al - be * be + dl * dl
-                emax = np.maximum(emax, E.max(axis=1))
-                bad = (E > 2.0).any(axis=1) | ~np.isfinite(E).all(axis=1)
-            else:
-                bad = np.zeros(k.shape[0], dtype=bool)
-            fwin = fk[r, np.arange(1, d)].max(axis=1)
+            # every interior key (the middle one again: same value), one advanced index
+            # and slices (whole rows of the window's Gram matrix)
+            rk = ln[k]
+            al = gram[rk, 0, 1:d]
+            be = (gram[rk, 1:d, d] - c[k][:, None] * al) * inv[k][:, None]
+            dl = np.arctan2(be, al) - tb[rk, 1:d] * rate[k][:, None]
+            E = 1.0 - al * al - be * be + dl * dl
+            emax = np.maximum(em[k], E.max(axis=1))
+            bad = (E > 2.0).any(axis=1) | ~np.isfinite(E).all(axis=1)
+            fwin = fk[rk, 1:d].max(axis=1)
             sub = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
             sub[bad] = 2
             st[k] = sub
@@ -571,12 +568,20 @@ class SlerpTrack:
     def key_errors(self, kept):
         """Approximate squared half errors E (N,) at every key, and the segment ends."""
         n = self.n
-        seg = np.clip(np.searchsorted(kept, np.arange(n), side="right") - 1, 0,
-                      kept.shape[0] - 2)
+        nk = kept.shape[0]
+        if nk >= 2 and kept[0] == 0 and kept[-1] == n - 1:      # (as the walk and repair)
+            seg = np.empty(n, dtype=np.intp)
+            seg[:-1] = np.repeat(np.arange(nk - 1), np.diff(kept))
+            seg[-1] = nk - 2
+            free = np.ones(n, dtype=bool)
+            free[kept] = False
+            inner = np.flatnonzero(free)
+        else:
+            seg = np.clip(np.searchsorted(kept, np.arange(n), side="right") - 1, 0, nk - 2)
+            ar = np.arange(n)
+            inner = np.flatnonzero((ar > kept[seg]) & (ar < kept[seg + 1]))
         I, J = kept[seg], kept[seg + 1]
         E = np.zeros(n)
-        ar = np.arange(n)
-        inner = np.flatnonzero((ar > I) & (ar < J))
         if inner.size:
             Q, t = self.Q, self.t
             C = self.columns()
@@ -596,7 +601,9 @@ class SlerpTrack:
                 else:                                         # tabulated by reach_table
                     far = np.flatnonzero(j - i >= Gb.shape[0])
                     near = np.minimum(j - i, Gb.shape[0] - 1)
-                    al, bk = Gb[np.minimum(k - i, near), i], Gb[np.minimum(j - k, near), k]
+                    flat = Gb.reshape(-1)                     # rows by offset: one take
+                    al = flat.take(np.minimum(k - i, near) * n + i)
+                    bk = flat.take(np.minimum(j - k, near) * n + k)
                     if far.size:
                         al[far] = _cdot(C, k[far], i[far])
                         bk[far] = _cdot(C, k[far], j[far])
