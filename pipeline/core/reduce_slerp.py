@@ -24,8 +24,11 @@ The greedy: ends up to ``_TABLE`` intervals from every key at once (exact farthe
 no monotonicity assumed); the starts the walk can reach whose table end is ``_TABLE`` (found
 by closure: key 0, ends of short segments, ends of resolved long ones) are resolved together
 in windows of ends (9-16, 17-32, 33-64: exact farthest in each, the next window looked at
-when the farthest is within ``_SCAN`` of its edge), beyond by galloping + bisection per
-segment. The path is then read off by pointer doubling. No Python loop per key or per kept
+when the farthest is within ``_SCAN`` of its edge; in a window, the middle key screens every
+length at once and each start's longest remaining candidate is checked in full until one
+passes), beyond by galloping + bisection per segment. The table screens each length's
+middle key by its distance from the chord's great circle first (a lower bound of its
+error, no ``atan2``). The path is then read off by pointer doubling. No Python loop per key or per kept
 segment (except segments longer than 64 intervals, which are few by construction).
 
 The final measurement: errors at every key, the interval bound, and exact evaluation of
@@ -43,8 +46,8 @@ from .quat import TINY as _TINY
 _TABLE = 8
 #: ends checked past the farthest passing one (non-interval feasibility)
 _SCAN = 3
-#: windows at least this wide are checked all lengths at once, narrower ones from the top down
-#: (from the top down was faster on the mocap chain at 0.01 and 0.28 deg)
+#: windows at least this wide are checked all lengths at once, narrower ones by each start's
+#: longest candidate (the middle key's screen) first
 _DESCEND = 64
 #: longest segment found by windows (longer ones: galloping + bisection per segment)
 _WINDOW_MAX = 64
@@ -401,9 +404,8 @@ class SlerpTrack:
 
     def _window(self, S, d0, d1):
         """Farthest passing end d in [d0, d1] (-1: none) of each start in ``S``, exact: the
-        keys of each start's window and their Gram matrix (one batched matmul); lengths from
-        ``d1`` down, each over the starts without a passing one yet (middle key first, the
-        other keys for the segments it passes); ambiguous ones checked exactly."""
+        keys of each start's window and their Gram matrix (one batched matmul); then
+        :meth:`_window_top` (or :meth:`_window_all` for wide windows)."""
         n = self.n
         w = np.minimum(S[:, None] + np.arange(d1 + 1), n - 1)           # (L, d1 + 1)
         Qb = self.Q[w]
@@ -412,23 +414,79 @@ class SlerpTrack:
         fk = self.Fkey[w]
         if d1 - d0 >= _DESCEND:
             return self._window_all(S, d0, d1, w, gram, tb)
-        far = np.full(S.shape[0], -1)
-        todo = np.arange(S.shape[0])
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            for d in range(d1, d0 - 1, -1):
-                ln = todo[S[todo] + d <= n - 1]
-                if ln.size == 0:
-                    continue
-                st = self._window_level(gram, tb, fk, ln, d)
-                amb = np.flatnonzero(st == 2)
-                if amb.size:
-                    e = self.seg_errors(S[ln[amb]], S[ln[amb]] + d)
-                    st[amb] = (e <= self.lim).astype(np.int8)
-                far[ln[st == 1]] = d
-                todo = todo[far[todo] < 0]
-                if todo.size == 0:
-                    break
+            return self._window_top(S, d0, d1, gram, tb, fk)
+
+    def _window_top(self, S, d0, d1, gram, tb, fk):
+        """:meth:`_window` by candidates: the middle key of every (start, length) pair at
+        once; then, per start, its longest pair the middle key does not rule out, checked
+        at every interior key (all starts at once, ragged), until one passes or none is
+        left. The ambiguous pairs met on the way (a start goes on below them) are checked
+        exactly at the end, all at once: each start's farthest passing length is the
+        larger of its screened pass and its exactly passing ambiguous lengths."""
+        n = self.n
+        L = S.shape[0]
+        D = np.arange(d0, d1 + 1)
+        nd = D.shape[0]
+        c = gram[:, 0, d0:d1 + 1]                                       # (L, nd)
+        sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
+        tiny = sn < _SHORT
+        rate = np.arctan2(sn, c) / tb[:, d0:d1 + 1]
+        inv = 1.0 / np.where(tiny, 1.0, sn)
+        mid = D // 2
+        al = gram[:, 0, mid]
+        be = (gram[:, mid, D] - c * al) * inv
+        dl = np.arctan2(be, al) - tb[:, mid] * rate
+        em = 1.0 - al * al - be * be + dl * dl
+        odd = tiny | (em > 2.0) | ~np.isfinite(em)
+        cand = (odd | (em <= self.L2hi)) & (c >= 0) & (S[:, None] + D <= n - 1)
+        far = np.full(L, -1)
+        amb_r, amb_d = [], []
+        rows = np.flatnonzero(cand.any(axis=1))
+        while rows.size:
+            top = nd - 1 - np.argmax(cand[rows, ::-1], axis=1)           # longest candidate
+            cand[rows, top] = False
+            st = self._window_pairs(gram, tb, fk, rows, D[top], c[rows, top],
+                                    inv[rows, top], rate[rows, top], em[rows, top],
+                                    odd[rows, top])
+            won = st == 1
+            far[rows[won]] = D[top[won]]
+            amb = st == 2
+            amb_r.append(rows[amb])
+            amb_d.append(D[top[amb]])
+            rows = rows[~won]
+            rows = rows[cand[rows].any(axis=1)]
+        if amb_r:
+            r = np.concatenate(amb_r)
+            if r.size:
+                d = np.concatenate(amb_d)
+                good = self.seg_errors(S[r], S[r] + d) <= self.lim
+                np.maximum.at(far, r[good], d[good])
         return far
+
+    def _window_pairs(self, gram, tb, fk, rows, dd, c, inv, rate, em, odd):
+        """Status (1 pass, 0 fail, 2 ambiguous) of one length ``dd`` per window row
+        ``rows`` whose middle key passed (``em``, ``odd``: its error, for the exact check):
+        every interior key, ragged."""
+        st = np.full(rows.shape[0], 2, dtype=np.int8)
+        k = np.flatnonzero(~odd)
+        if k.size:
+            lens = dd[k] - 1
+            owner, off = _ragged(lens)
+            ro, mo, do = rows[k][owner], off + 1, dd[k][owner]
+            al = gram[ro, 0, mo]
+            be = (gram[ro, mo, do] - c[k][owner] * al) * inv[k][owner]
+            dl = np.arctan2(be, al) - tb[ro, mo] * rate[k][owner]
+            E = 1.0 - al * al - be * be + dl * dl
+            first = np.cumsum(lens) - lens
+            emax = np.maximum(np.maximum.reduceat(E, first), em[k])
+            bad = np.logical_or.reduceat((E > 2.0) | ~np.isfinite(E), first)
+            fwin = np.maximum.reduceat(fk[ro, mo], first)
+            sub = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
+            sub[bad] = 2
+            st[k] = sub
+        st[c < 0] = 0
+        return st
 
     def _window_all(self, S, d0, d1, w, gram, tb):
         """:meth:`_window` for wide windows: every length at once (middle keys first, then
@@ -472,39 +530,6 @@ class SlerpTrack:
             e = self.seg_errors(S[li], S[li] + D[di])
             st[li, di] = (e <= self.lim).astype(np.int8)
         return np.where(st == 1, D, -1).max(axis=1)
-
-    def _window_level(self, gram, tb, fk, ln, d):
-        """Status (1 pass, 0 fail, 2 ambiguous) of length ``d`` for the window rows ``ln``."""
-        c = gram[ln, 0, d]
-        sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
-        tiny = sn < _SHORT
-        rate = np.arctan2(sn, c) / tb[ln, d]
-        inv = 1.0 / np.where(tiny, 1.0, sn)
-        mid = d // 2
-        al = gram[ln, 0, mid]
-        be = (gram[ln, mid, d] - c * al) * inv
-        dl = np.arctan2(be, al) - tb[ln, mid] * rate
-        em = 1.0 - al * al - be * be + dl * dl
-        odd = tiny | (em > 2.0) | ~np.isfinite(em)
-        st = np.zeros(ln.shape[0], dtype=np.int8)
-        st[odd] = 2
-        k = np.flatnonzero((em <= self.L2hi) & ~odd & (c >= 0))
-        if k.size:
-            # every interior key (the middle one again: same value), one advanced index
-            # and slices (whole rows of the window's Gram matrix)
-            rk = ln[k]
-            al = gram[rk, 0, 1:d]
-            be = (gram[rk, 1:d, d] - c[k][:, None] * al) * inv[k][:, None]
-            dl = np.arctan2(be, al) - tb[rk, 1:d] * rate[k][:, None]
-            E = 1.0 - al * al - be * be + dl * dl
-            emax = np.maximum(em[k], E.max(axis=1))
-            bad = (E > 2.0).any(axis=1) | ~np.isfinite(E).all(axis=1)
-            fwin = fk[rk, 1:d].max(axis=1)
-            sub = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
-            sub[bad] = 2
-            st[k] = sub
-        st[c < 0] = 0
-        return st
 
     def _ok1(self, i, j):
         return bool(self.ok(np.array([i]), np.array([j - i]))[0])
