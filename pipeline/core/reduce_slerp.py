@@ -252,8 +252,9 @@ class SlerpTrack:
         C = self.columns()
         # G[m][i] = Q_i . Q_{i+m}, TM[m][i] = t_{i+m} - t_i: rows of two arrays allocated
         # once (few page faults), filled in place
-        Gb = np.empty((dmax + 1, n))
-        Tb = np.empty((dmax + 1, n))
+        buf = _take_buffer(2 * (dmax + 1), n)
+        self._buf = buf
+        Gb, Tb = buf[:dmax + 1], buf[dmax + 1:]
         tmp = np.empty(n)
         G, TM = [None], [None]
         for m in range(1, dmax + 1):
@@ -686,6 +687,31 @@ def _pairs(d0, d1):
     return _PAIRS[key]
 
 
+#: the table's scratch arrays ((2 * (_TABLE + 1), N) float64) of finished tracks, reused by
+#: the next track of the same size: fresh ones cost a page fault per 4 kB (about 2 ms per
+#: 10^5 keys); at most _POOL_KEEP of them, each at most _POOL_MAX elements
+_POOL: list = []
+_POOL_KEEP = 4
+_POOL_MAX = 1 << 22
+
+
+def _take_buffer(rows, n):
+    try:
+        buf = _POOL.pop()                   # (atomic: threads of a stream share the pool)
+    except IndexError:
+        buf = None
+    if buf is None or buf.shape != (rows, n):
+        buf = np.empty((rows, n))
+    return buf
+
+
+def _give_buffer(tr):
+    buf = getattr(tr, "_buf", None)
+    tr._buf = tr._G = None
+    if buf is not None and buf.size <= _POOL_MAX and len(_POOL) < _POOL_KEEP:
+        _POOL.append(buf)
+
+
 def _path(nxt):
     """Keys visited from 0 following ``nxt`` (nxt[i] > i, nxt[-1] = n - 1), by doubling."""
     n = nxt.shape[0]
@@ -726,4 +752,6 @@ def reduce_slerp(t, Q, lim, probes=4):
     slerp track (``n >= 2``; the caller handled constant tracks)."""
     tr = SlerpTrack(t, Q, lim, probes)
     kept = tr.walk()
-    return repair(tr, kept)
+    out = repair(tr, kept)
+    _give_buffer(tr)                        # tr is dropped: its table's arrays are free
+    return out
