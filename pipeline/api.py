@@ -231,7 +231,8 @@ def _clean_streamed(fmt: _io.Format, src: Path, dst, opts: CleanOptions, *,
         reps.append((ch.key, rep))
         return new
     # key reduction is the costly part: _REDUCE_WORKERS channels at once in threads (numpy
-    # releases the GIL); 1 until measured on a quiet machine (on a loaded one, 2 was slower)
+    # releases the GIL); 1: on a quiet 2-core machine (load 0.6) 2 threads cut the wall of
+    # 10 x 10^5 keys by 16% but cost 27% more CPU (same output)
     workers = min(_REDUCE_WORKERS, os.cpu_count() or 1) if opts.reduce_tol is not None else 1
     with _file_context(src):
         report.warnings = list(fmt.stream_file(p, dst, one, overwrite=overwrite, options=opts,
