@@ -24,8 +24,11 @@ The greedy: ends up to ``_TABLE`` intervals from every key at once (exact farthe
 no monotonicity assumed); the starts the walk can reach whose table end is ``_TABLE`` (found
 by closure: key 0, ends of short segments, ends of resolved long ones) are resolved together
 in windows of ends (9-16, 17-32, 33-64: exact farthest in each, the next window looked at
-when the farthest is within ``_SCAN`` of its edge), beyond by galloping + bisection per
-segment. The path is then read off by pointer doubling. No Python loop per key or per kept
+when the farthest is within ``_SCAN`` of its edge; in a window, the middle key screens every
+length at once and each start's longest remaining candidate is checked in full until one
+passes), beyond by galloping + bisection per segment. The table screens each length's
+middle key by its distance from the chord's great circle first (a lower bound of its
+error, no ``atan2``). The path is then read off by pointer doubling. No Python loop per key or per kept
 segment (except segments longer than 64 intervals, which are few by construction).
 
 The final measurement: errors at every key, the interval bound, and exact evaluation of
@@ -43,8 +46,8 @@ from .quat import TINY as _TINY
 _TABLE = 8
 #: ends checked past the farthest passing one (non-interval feasibility)
 _SCAN = 3
-#: windows at least this wide are checked all lengths at once, narrower ones from the top down
-#: (from the top down was faster on the mocap chain at 0.01 and 0.28 deg)
+#: windows at least this wide are checked all lengths at once, narrower ones by each start's
+#: longest candidate (the middle key's screen) first
 _DESCEND = 64
 #: longest segment found by windows (longer ones: galloping + bisection per segment)
 _WINDOW_MAX = 64
@@ -249,8 +252,9 @@ class SlerpTrack:
         C = self.columns()
         # G[m][i] = Q_i . Q_{i+m}, TM[m][i] = t_{i+m} - t_i: rows of two arrays allocated
         # once (few page faults), filled in place
-        Gb = np.empty((dmax + 1, n))
-        Tb = np.empty((dmax + 1, n))
+        buf = _take_buffer(2 * (dmax + 1), n)
+        self._buf = buf
+        Gb, Tb = buf[:dmax + 1], buf[dmax + 1:]
         tmp = np.empty(n)
         G, TM = [None], [None]
         for m in range(1, dmax + 1):
@@ -267,17 +271,20 @@ class SlerpTrack:
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             for d in range(dmax, 1, -1):
                 L = n - d
-                amb_i = []
+                parts = []
                 for s0 in range(0, L, _BLOCK):
                     s1 = min(s0 + _BLOCK, L)
-                    I, st = self._table_block(G, TM, und, d, s0, s1)
-                    if I is None:
-                        continue
-                    won = I[st == 1]
-                    best[won] = d
-                    und[won] = False
-                    amb_i.append(I[st == 2])
-                amb = np.concatenate(amb_i) if amb_i else np.zeros(0, dtype=np.intp)
+                    got = self._table_block(G, TM, und, d, s0, s1)
+                    if got is not None:
+                        parts.append(got)
+                if not parts:
+                    continue
+                I, c, inv, rate, em, odd = (np.concatenate(x) for x in zip(*parts))
+                st = self._table_level(G, TM, I, d, c, inv, rate, em, odd)
+                won = I[st == 1]
+                best[won] = d
+                und[won] = False
+                amb = I[st == 2]
                 if amb.size:
                     good = self.seg_errors(amb, amb + d) <= self.lim
                     best[amb[good]] = d
@@ -285,21 +292,41 @@ class SlerpTrack:
         return best
 
     def _table_block(self, G, TM, und, d, s0, s1):
-        """Starts ``s0 .. s1 - 1`` of length ``d`` on slices: chord, arc rate and the middle
-        key's error for all, the other keys for the undecided ones whose middle passed.
-        Returns (candidate starts, their status) or (None, None)."""
+        """Starts ``s0 .. s1 - 1`` of length ``d`` on slices: the middle key's distance from
+        the chord's great circle (``1 - alpha^2 - beta^2``, a lower bound of ``E``: no
+        ``atan2``) for all; its full error for the undecided ones it does not rule out; the
+        other keys for those whose middle passed. Returns the candidates' (starts, chord
+        dot, 1 / chord sine, arc rate, middle key's E, odd) for :meth:`_table_level`, or
+        None."""
         c = G[d][s0:s1]
-        sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
-        tiny = sn < _SHORT
-        rate = np.arctan2(sn, c)
-        rate /= TM[d][s0:s1]
-        inv = 1.0 / np.maximum(sn, _SHORT)         # (tiny chords: odd, checked exactly)
+        sn = c * c
+        np.subtract(1.0, sn, out=sn)
+        np.maximum(sn, 0.0, out=sn)
+        np.sqrt(sn, out=sn)
         m = d // 2
         al = G[m][s0:s1]
-        be = G[d - m][s0 + m:s1 + m] - c * al
-        be *= inv
-        dl = np.arctan2(be, al)
-        dl -= TM[m][s0:s1] * rate
+        be = c * al
+        np.subtract(G[d - m][s0 + m:s1 + m], be, out=be)
+        be /= np.maximum(sn, _SHORT)               # (tiny chords: odd, checked exactly)
+        x = al * al
+        np.subtract(1.0, x, out=x)
+        x -= be * be                               # 1 - alpha^2 - beta^2 <= E
+        # ruled out: the great-circle distance alone is over the bound (NaN: kept)
+        keep = x > self.L2hi
+        np.logical_not(keep, out=keep)
+        keep |= sn < _SHORT
+        keep &= und[s0:s1]
+        keep &= c >= 0
+        k = np.flatnonzero(keep)
+        if k.size == 0:
+            return None
+        c, sn, be, al = c[k], sn[k], be[k], al[k]
+        tiny = sn < _SHORT
+        rate = np.arctan2(sn, c)
+        rate /= TM[d][s0:s1][k]
+        inv = 1.0 / np.maximum(sn, _SHORT)
+        dl = np.arctan2(be, al)                    # (the generic screen's order of terms)
+        dl -= TM[m][s0:s1][k] * rate
         dl *= dl
         be *= be
         dl -= be
@@ -309,13 +336,10 @@ class SlerpTrack:
         odd |= tiny
         keep = dl <= self.L2hi
         keep |= odd
-        keep &= und[s0:s1]
-        keep &= c >= 0
-        k = np.flatnonzero(keep)
-        if k.size == 0:
-            return None, None
-        st = self._table_level(G, TM, k + s0, d, c[k], inv[k], rate[k], dl[k], odd[k])
-        return k + s0, st
+        j = np.flatnonzero(keep)
+        if j.size == 0:
+            return None
+        return k[j] + s0, c[j], inv[j], rate[j], dl[j], odd[j]
 
     def _table_level(self, G, TM, I, d, c, inv, rate, em, odd):
         """Screening status (1 pass, 0 fail, 2 ambiguous) of segments ``I -> I + d`` whose
@@ -381,9 +405,8 @@ class SlerpTrack:
 
     def _window(self, S, d0, d1):
         """Farthest passing end d in [d0, d1] (-1: none) of each start in ``S``, exact: the
-        keys of each start's window and their Gram matrix (one batched matmul); lengths from
-        ``d1`` down, each over the starts without a passing one yet (middle key first, the
-        other keys for the segments it passes); ambiguous ones checked exactly."""
+        keys of each start's window and their Gram matrix (one batched matmul); then
+        :meth:`_window_top` (or :meth:`_window_all` for wide windows)."""
         n = self.n
         w = np.minimum(S[:, None] + np.arange(d1 + 1), n - 1)           # (L, d1 + 1)
         Qb = self.Q[w]
@@ -392,23 +415,79 @@ class SlerpTrack:
         fk = self.Fkey[w]
         if d1 - d0 >= _DESCEND:
             return self._window_all(S, d0, d1, w, gram, tb)
-        far = np.full(S.shape[0], -1)
-        todo = np.arange(S.shape[0])
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            for d in range(d1, d0 - 1, -1):
-                ln = todo[S[todo] + d <= n - 1]
-                if ln.size == 0:
-                    continue
-                st = self._window_level(gram, tb, fk, ln, d)
-                amb = np.flatnonzero(st == 2)
-                if amb.size:
-                    e = self.seg_errors(S[ln[amb]], S[ln[amb]] + d)
-                    st[amb] = (e <= self.lim).astype(np.int8)
-                far[ln[st == 1]] = d
-                todo = todo[far[todo] < 0]
-                if todo.size == 0:
-                    break
+            return self._window_top(S, d0, d1, gram, tb, fk)
+
+    def _window_top(self, S, d0, d1, gram, tb, fk):
+        """:meth:`_window` by candidates: the middle key of every (start, length) pair at
+        once; then, per start, its longest pair the middle key does not rule out, checked
+        at every interior key (all starts at once, ragged), until one passes or none is
+        left. The ambiguous pairs met on the way (a start goes on below them) are checked
+        exactly at the end, all at once: each start's farthest passing length is the
+        larger of its screened pass and its exactly passing ambiguous lengths."""
+        n = self.n
+        L = S.shape[0]
+        D = np.arange(d0, d1 + 1)
+        nd = D.shape[0]
+        c = gram[:, 0, d0:d1 + 1]                                       # (L, nd)
+        sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
+        tiny = sn < _SHORT
+        rate = np.arctan2(sn, c) / tb[:, d0:d1 + 1]
+        inv = 1.0 / np.where(tiny, 1.0, sn)
+        mid = D // 2
+        al = gram[:, 0, mid]
+        be = (gram[:, mid, D] - c * al) * inv
+        dl = np.arctan2(be, al) - tb[:, mid] * rate
+        em = 1.0 - al * al - be * be + dl * dl
+        odd = tiny | (em > 2.0) | ~np.isfinite(em)
+        cand = (odd | (em <= self.L2hi)) & (c >= 0) & (S[:, None] + D <= n - 1)
+        far = np.full(L, -1)
+        amb_r, amb_d = [], []
+        rows = np.flatnonzero(cand.any(axis=1))
+        while rows.size:
+            top = nd - 1 - np.argmax(cand[rows, ::-1], axis=1)           # longest candidate
+            cand[rows, top] = False
+            st = self._window_pairs(gram, tb, fk, rows, D[top], c[rows, top],
+                                    inv[rows, top], rate[rows, top], em[rows, top],
+                                    odd[rows, top])
+            won = st == 1
+            far[rows[won]] = D[top[won]]
+            amb = st == 2
+            amb_r.append(rows[amb])
+            amb_d.append(D[top[amb]])
+            rows = rows[~won]
+            rows = rows[cand[rows].any(axis=1)]
+        if amb_r:
+            r = np.concatenate(amb_r)
+            if r.size:
+                d = np.concatenate(amb_d)
+                good = self.seg_errors(S[r], S[r] + d) <= self.lim
+                np.maximum.at(far, r[good], d[good])
         return far
+
+    def _window_pairs(self, gram, tb, fk, rows, dd, c, inv, rate, em, odd):
+        """Status (1 pass, 0 fail, 2 ambiguous) of one length ``dd`` per window row
+        ``rows`` whose middle key passed (``em``, ``odd``: its error, for the exact check):
+        every interior key, ragged."""
+        st = np.full(rows.shape[0], 2, dtype=np.int8)
+        k = np.flatnonzero(~odd)
+        if k.size:
+            lens = dd[k] - 1
+            owner, off = _ragged(lens)
+            ro, mo, do = rows[k][owner], off + 1, dd[k][owner]
+            al = gram[ro, 0, mo]
+            be = (gram[ro, mo, do] - c[k][owner] * al) * inv[k][owner]
+            dl = np.arctan2(be, al) - tb[ro, mo] * rate[k][owner]
+            E = 1.0 - al * al - be * be + dl * dl
+            first = np.cumsum(lens) - lens
+            emax = np.maximum(np.maximum.reduceat(E, first), em[k])
+            bad = np.logical_or.reduceat((E > 2.0) | ~np.isfinite(E), first)
+            fwin = np.maximum.reduceat(fk[ro, mo], first)
+            sub = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
+            sub[bad] = 2
+            st[k] = sub
+        st[c < 0] = 0
+        return st
 
     def _window_all(self, S, d0, d1, w, gram, tb):
         """:meth:`_window` for wide windows: every length at once (middle keys first, then
@@ -452,42 +531,6 @@ class SlerpTrack:
             e = self.seg_errors(S[li], S[li] + D[di])
             st[li, di] = (e <= self.lim).astype(np.int8)
         return np.where(st == 1, D, -1).max(axis=1)
-
-    def _window_level(self, gram, tb, fk, ln, d):
-        """Status (1 pass, 0 fail, 2 ambiguous) of length ``d`` for the window rows ``ln``."""
-        c = gram[ln, 0, d]
-        sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
-        tiny = sn < _SHORT
-        rate = np.arctan2(sn, c) / tb[ln, d]
-        inv = 1.0 / np.where(tiny, 1.0, sn)
-        mid = d // 2
-        al = gram[ln, 0, mid]
-        be = (gram[ln, mid, d] - c * al) * inv
-        dl = np.arctan2(be, al) - tb[ln, mid] * rate
-        em = 1.0 - al * al - be * be + dl * dl
-        odd = tiny | (em > 2.0) | ~np.isfinite(em)
-        st = np.zeros(ln.shape[0], dtype=np.int8)
-        st[odd] = 2
-        k = np.flatnonzero((em <= self.L2hi) & ~odd & (c >= 0))
-        if k.size:
-            ms = np.array([m for m in range(1, d) if m != mid], dtype=np.intp)
-            r = ln[k][:, None]
-            emax = em[k]
-            if ms.size:
-                al = gram[r, 0, ms]
-                be = (gram[r, ms, d] - c[k][:, None] * al) * inv[k][:, None]
-                dl = np.arctan2(be, al) - tb[r, ms] * rate[k][:, None]
-                E = 1.0 - al * al - be * be + dl * dl
-                emax = np.maximum(emax, E.max(axis=1))
-                bad = (E > 2.0).any(axis=1) | ~np.isfinite(E).all(axis=1)
-            else:
-                bad = np.zeros(k.shape[0], dtype=bool)
-            fwin = fk[r, np.arange(1, d)].max(axis=1)
-            sub = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
-            sub[bad] = 2
-            st[k] = sub
-        st[c < 0] = 0
-        return st
 
     def _ok1(self, i, j):
         return bool(self.ok(np.array([i]), np.array([j - i]))[0])
@@ -551,12 +594,20 @@ class SlerpTrack:
     def key_errors(self, kept):
         """Approximate squared half errors E (N,) at every key, and the segment ends."""
         n = self.n
-        seg = np.clip(np.searchsorted(kept, np.arange(n), side="right") - 1, 0,
-                      kept.shape[0] - 2)
+        nk = kept.shape[0]
+        if nk >= 2 and kept[0] == 0 and kept[-1] == n - 1:      # (as the walk and repair)
+            seg = np.empty(n, dtype=np.intp)
+            seg[:-1] = np.repeat(np.arange(nk - 1), np.diff(kept))
+            seg[-1] = nk - 2
+            free = np.ones(n, dtype=bool)
+            free[kept] = False
+            inner = np.flatnonzero(free)
+        else:
+            seg = np.clip(np.searchsorted(kept, np.arange(n), side="right") - 1, 0, nk - 2)
+            ar = np.arange(n)
+            inner = np.flatnonzero((ar > kept[seg]) & (ar < kept[seg + 1]))
         I, J = kept[seg], kept[seg + 1]
         E = np.zeros(n)
-        ar = np.arange(n)
-        inner = np.flatnonzero((ar > I) & (ar < J))
         if inner.size:
             Q, t = self.Q, self.t
             C = self.columns()
@@ -576,7 +627,9 @@ class SlerpTrack:
                 else:                                         # tabulated by reach_table
                     far = np.flatnonzero(j - i >= Gb.shape[0])
                     near = np.minimum(j - i, Gb.shape[0] - 1)
-                    al, bk = Gb[np.minimum(k - i, near), i], Gb[np.minimum(j - k, near), k]
+                    flat = Gb.reshape(-1)                     # rows by offset: one take
+                    al = flat.take(np.minimum(k - i, near) * n + i)
+                    bk = flat.take(np.minimum(j - k, near) * n + k)
                     if far.size:
                         al[far] = _cdot(C, k[far], i[far])
                         bk[far] = _cdot(C, k[far], j[far])
@@ -634,6 +687,31 @@ def _pairs(d0, d1):
     return _PAIRS[key]
 
 
+#: the table's scratch arrays ((2 * (_TABLE + 1), N) float64) of finished tracks, reused by
+#: the next track of the same size: fresh ones cost a page fault per 4 kB (about 2 ms per
+#: 10^5 keys); at most _POOL_KEEP of them, each at most _POOL_MAX elements
+_POOL: list = []
+_POOL_KEEP = 4
+_POOL_MAX = 1 << 22
+
+
+def _take_buffer(rows, n):
+    try:
+        buf = _POOL.pop()                   # (atomic: threads of a stream share the pool)
+    except IndexError:
+        buf = None
+    if buf is None or buf.shape != (rows, n):
+        buf = np.empty((rows, n))
+    return buf
+
+
+def _give_buffer(tr):
+    buf = getattr(tr, "_buf", None)
+    tr._buf = tr._G = None
+    if buf is not None and buf.size <= _POOL_MAX and len(_POOL) < _POOL_KEEP:
+        _POOL.append(buf)
+
+
 def _path(nxt):
     """Keys visited from 0 following ``nxt`` (nxt[i] > i, nxt[-1] = n - 1), by doubling."""
     n = nxt.shape[0]
@@ -674,4 +752,6 @@ def reduce_slerp(t, Q, lim, probes=4):
     slerp track (``n >= 2``; the caller handled constant tracks)."""
     tr = SlerpTrack(t, Q, lim, probes)
     kept = tr.walk()
-    return repair(tr, kept)
+    out = repair(tr, kept)
+    _give_buffer(tr)                        # tr is dropped: its table's arrays are free
+    return out
