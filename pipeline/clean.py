@@ -213,13 +213,24 @@ def _sampler_fixes_it(ch: RotationChannel, opts: CleanOptions, scan, report) -> 
 def snap_to_keys(grid: np.ndarray, times: np.ndarray, fps: float) -> np.ndarray:
     """Grid points within rounding of a key time become that key time exactly, so a key
     stored as float32 (e.g. 1/3 s) is not missed by a STEP hold one frame late."""
+    return _snap(grid, times, fps)[0]
+
+
+def _snap(grid: np.ndarray, times: np.ndarray, fps: float):
+    """``(snapped grid, key index)`` of :func:`snap_to_keys`: ``key index`` (intp, one per
+    snapped grid point) is the key whose time the point now is, -1 for a point between keys
+    (the placement the sampler and the cost would otherwise each search again)."""
     # searchsorted(times, grid) by core's line-guess placement (exact; fast on a uniform grid)
     j = np.clip(core.sampling._place(times, grid) if grid.size > 1 and np.all(grid[1:] >= grid[:-1])
                 else np.searchsorted(times, grid), 1, len(times) - 1)
     lo, hi = times[j - 1], times[j]
-    near = np.where(np.abs(grid - lo) <= np.abs(hi - grid), lo, hi)
+    first = np.abs(grid - lo) <= np.abs(hi - grid)
+    near = np.where(first, lo, hi)
     tol = np.minimum(1e-6 * np.maximum(1.0, np.abs(grid)), 0.25 / fps)
-    out = np.where(np.abs(grid - near) <= tol, near, grid)
+    on = np.abs(grid - near) <= tol
+    out = np.where(on, near, grid)
+    at = j - first
+    at[~on] = -1
     # a grid point that snapped onto its neighbour's time (the last regular point onto the end
     # key, whose snapping tolerance is wider than the grid's own) is the same sample: drop it
     dup = (out[1:] == out[:-1]) & (grid[1:] != grid[:-1])
@@ -227,11 +238,14 @@ def snap_to_keys(grid: np.ndarray, times: np.ndarray, fps: float) -> np.ndarray:
         moved = np.flatnonzero(dup)
         moved = np.where(out[moved] != grid[moved], moved, moved + 1)
         out = np.delete(out, moved)
-    return out
+        at = np.delete(at, moved)
+    return out, at
 
 
-def _grid(ch: RotationChannel, opts: CleanOptions, default_fps: float | None) -> np.ndarray:
-    """The uniform resample grid of ``ch`` (first to last key, snapped to key times)."""
+def _grid(ch: RotationChannel, opts: CleanOptions, default_fps: float | None,
+          placed: bool = False):
+    """The uniform resample grid of ``ch`` (first to last key, snapped to key times); with
+    ``placed``, ``(grid, key index)`` (see :func:`_snap`)."""
     fps = opts.fps or default_fps or ch.meta.get("default_fps") or FALLBACK_FPS
     t = ch.times
     n = (float(t[-1]) - float(t[0])) * float(fps)
@@ -239,12 +253,12 @@ def _grid(ch: RotationChannel, opts: CleanOptions, default_fps: float | None) ->
         raise ChannelDataError(f"resampling {float(t[-1]) - float(t[0]):g} s at {fps:g} fps "
                                f"needs {n:.3g} samples (limit {MAX_RESAMPLE_KEYS:.0e}); refused",
                                target=ch.target)
-    grid = snap_to_keys(core.uniform_grid(float(t[0]), float(t[-1]), float(fps)), t, float(fps))
-    if grid.size > 1 and not np.all(np.diff(grid) > 0):
+    grid, at = _snap(core.uniform_grid(float(t[0]), float(t[-1]), float(fps)), t, float(fps))
+    if grid.size > 1 and not np.all(grid[1:] > grid[:-1]):
         raise ChannelDataError(f"key times near {float(t[-1]):g} s are too coarse in float64 "
                                f"(step {np.spacing(float(t[-1])):g} s) to resample at {fps:g} "
                                f"fps; refused", target=ch.target)
-    return grid
+    return (grid, at) if placed else grid
 
 
 def resample_track(ch: RotationChannel, q: np.ndarray, in_t, out_t, opts: CleanOptions,
@@ -268,6 +282,35 @@ def resample_track(ch: RotationChannel, q: np.ndarray, in_t, out_t, opts: CleanO
         raise ChannelDataError(f"resampling gives non-finite values (smallest key step "
                                f"{np.diff(t).min():g} s); refused", target=ch.target)
     return grid, values, interp
+
+
+def _bezier_once(ch: RotationChannel, opts: CleanOptions, report: ChannelReport) -> bool:
+    """Whether a Bezier resample of ``ch`` is one sampler call on the whole track (LINEAR
+    keys, no duplicate pairs): then its keys are checked once, for the sampler and the cost,
+    and the grid's placement among the keys is found once (:func:`_resample_bezier`)."""
+    return (opts.resample == "bezier" and ch.interpolation == LINEAR
+            and not any(p.code == "duplicate_times" for p in report.problems))
+
+
+def _resample_bezier(ch: RotationChannel, q: np.ndarray, opts: CleanOptions,
+                     default_fps: float | None):
+    """:func:`resample_track` of a :func:`_bezier_once` channel, with what the cost reuses:
+    ``(times, values, LINEAR, rows, key_at)``; ``rows`` the checked unit keys (4, N)
+    (:func:`core.bezier_keys`), ``key_at`` the key index of every grid point when each one is
+    a key time (None otherwise). The same samples as :func:`resample_track`."""
+    grid, at = _grid(ch, opts, default_fps, placed=True)
+    t = ch.times
+    n = t.shape[0]
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        keys = core.bezier_keys(t, q)
+        hit = at >= 0
+        all_on = bool(hit.all())
+        hit &= at < n - 1            # the last key is evaluated (u = 1), as the sampler does
+        values = core.sample_bezier_keys(keys, grid, (at, hit))
+    if not np.isfinite(values).all():   # e.g. keys 5e-324 s apart: 1/dt overflows
+        raise ChannelDataError(f"resampling gives non-finite values (smallest key step "
+                               f"{np.diff(t).min():g} s); refused", target=ch.target)
+    return grid, values, LINEAR, keys[1], (at if all_on else None)
 
 
 #: spacing of half floats between 128 and 256 degrees: what a half rotate op stores at +-180
@@ -394,12 +437,18 @@ def fix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
             q, in_t, out_t, changed = _clean_quat(ch, options, report, scan,
                                                   float64=bool(options.resample))
         if options.resample and ch.num_keys > 1:
-            times, values, interp = resample_track(ch, q, in_t, out_t, options, default_fps)
+            rows, key_at = None, None
+            if _bezier_once(ch, options, report):
+                times, values, interp, rows, key_at = _resample_bezier(ch, q, options,
+                                                                       default_fps)
+            else:
+                times, values, interp = resample_track(ch, q, in_t, out_t, options, default_fps)
             if options.fix_flips:  # a grid step can span > 180 deg (fast spin, low fps)
                 values = core.fix_sign_flips(values)
             _report_resample(
                 ch, lambda: playback.quat_resample_cost(ch.times, q, ch.interpolation, times,
-                                                        values, interp, in_t=in_t, out_t=out_t),
+                                                        values, interp, in_t=in_t, out_t=out_t,
+                                                        p=rows, key_at=key_at),
                 times, options, report)
             report.resampled = options.resample
             report.keys_out = int(times.shape[0])

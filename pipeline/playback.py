@@ -168,6 +168,24 @@ def _steps(out_quats):
     return cand[keep] + 1, float(steps[keep].max())
 
 
+def _steps_at(out_quats, steps):
+    """:func:`_steps` of the grid steps ``steps`` (sorted; ``i``: ``i -> i + 1``) only, the
+    others known to turn by less than the limit: the same filter and angles."""
+    if steps.size == 0:
+        return np.empty(0, dtype=np.intp), None
+    a, b = out_quats[steps], out_quats[steps + 1]
+    d = np.abs(np.einsum("ij,ij->i", a, b))
+    n = np.sqrt(np.einsum("ij,ij->i", a, a) * np.einsum("ij,ij->i", b, b))
+    cand = np.flatnonzero(~(d > n * (np.cos(np.radians(UNDERSAMPLED_DEG / 2)) + 1e-9)))
+    if cand.size == 0:
+        return np.empty(0, dtype=np.intp), None
+    ang = np.degrees(core.angle_between(a[cand], b[cand]))
+    keep = ang > UNDERSAMPLED_DEG
+    if not keep.any():
+        return np.empty(0, dtype=np.intp), None
+    return steps[cand[keep]] + 1, float(ang[keep].max())
+
+
 def resample_cost(in_play, out_play, key_times, grid, out_quats) -> ResampleCost:
     """The cost of any resample, from its playbacks: ``in_play(t)`` / ``out_play(t)`` give
     the input's / output's played quaternions at times ``t``; ``out_quats`` are the output's
@@ -265,12 +283,13 @@ def _arcs(a, b, ws, r=None, w=None):
     return r, w
 
 
-def _slerp_dots(v, x, r, w, k, u, ws):
+def _slerp_dots(v, x, r, w, k, u, ws, views=False):
     """``v_i . slerp(x_k, x_{k+1}, u)`` for unit rows ``v`` (4, m) (a view or an array),
     segments ``k`` (m,) and parameters ``u`` (m,), from the slerp basis ``(r, w)`` of
     :func:`_arcs` (``r=None``: computed for each sample's segment):
     ``(v.x_k) cos(u w_k) + (v.r_k) sin(u w_k)``; chunk by chunk, no played quaternion. ``v``
-    may be a callable ``v(i, j)`` giving the rows of samples ``i..j-1``."""
+    may be a callable ``v(i, j)`` giving the rows of samples ``i..j-1``. ``views``: ``k`` is
+    ``0, 1, ..., m - 1`` (sample ``i`` in segment ``i``: slices, no gather)."""
     m = k.shape[0]
     out = np.empty(m)
     for i in range(0, m, _COST_CHUNK):
@@ -278,9 +297,16 @@ def _slerp_dots(v, x, r, w, k, u, ws):
         c = j - i
         ks = k[i:j]
         vi = v(i, j) if callable(v) else v[:, i:j]
-        g = np.take(x, ks, axis=1, mode="clip", out=ws("sd_g", 4, c))
+        if views:
+            g = x[:, i:j]
+        else:
+            g = np.take(x, ks, axis=1, mode="clip", out=ws("sd_g", 4, c))
         d0 = np.einsum("ij,ij->j", vi, g, out=ws("sd_0", c))
-        if r is None:
+        if views:
+            rr = r[:, i:j]
+            h = ws("sd_h", c)
+            h[...] = w[i:j]
+        elif r is None:
             ks1 = ks + 1
             gb = np.take(x, ks1, axis=1, mode="clip", out=ws("sd_b", 4, c))
             rr, h = _arcs(g, gb, ws, r=ws("sd_r", 4, c), w=ws("sd_h", c))
@@ -297,6 +323,34 @@ def _slerp_dots(v, x, r, w, k, u, ws):
     return out
 
 
+def _grid_key_dots(pk, o, r, w, j, u, key_at, steps, ws):
+    """:func:`_slerp_dots` of every key ``pk`` (4, N) with the output's slerp at it, for a grid
+    through the keys (``key_at``, see :func:`quat_resample_cost`): a key on the grid is the
+    grid key (``u = 0``: the dot ``pk . o``, what the slerp gives there), the last key is one
+    slerp at ``u = 1``, and only the keys between grid points are slerped, as strided views
+    when the grid is every ``s`` keys (keys ``s i + r`` are in grid step ``i``)."""
+    n, m = pk.shape[1], o.shape[1]
+    out = np.empty(n)
+    on = key_at[:-1]
+    s = int(steps[0])
+    if (steps == s).all():
+        out[0:n - 1:s] = np.einsum("ij,ij->j", pk[:, 0:n - 1:s], o[:, :-1])
+        seg = np.arange(m - 1)
+        for rr in range(1, s):
+            ks = slice(rr, n - 1, s)
+            out[ks] = _slerp_dots(pk[:, ks], o, r, w, seg, u[ks], ws, views=True)
+    else:
+        out[on] = np.einsum("ij,ij->j", pk[:, on], o[:, :-1])
+        off = np.ones(n, bool)
+        off[on] = False
+        off[-1] = False
+        off = np.flatnonzero(off)
+        if off.size:
+            out[off] = _slerp_dots(pk[:, off], o, r, w, j[off], u[off], ws)
+    out[-1:] = _slerp_dots(pk[:, -1:], o, r, w, j[-1:], u[-1:], ws)
+    return out
+
+
 def _pick(rows, sel, ws, name):
     """``rows[:, sel]``: a view for a slice, a gathered copy into scratch for indices."""
     if isinstance(sel, slice):
@@ -305,7 +359,7 @@ def _pick(rows, sel, ws, name):
 
 
 def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interpolation: str,
-                       *, in_t=None, out_t=None) -> ResampleCost:
+                       *, in_t=None, out_t=None, p=None, key_at=None) -> ResampleCost:
     """:func:`resample_cost` of a quaternion resample: input keys ``(times, q)`` played as
     ``interpolation`` (tangents ``in_t``/``out_t`` for CUBICSPLINE), output keys
     ``(grid, out_quats)`` played as ``out_interpolation`` (LINEAR slerp or STEP hold).
@@ -321,6 +375,13 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
     slerp's dot with ``v`` is ``(v.a) cos(uw) + (v.r) sin(uw)`` with the arc's basis ``r, w``
     computed once per segment), and its angle computed once, from the played quaternions,
     for the times within rounding of it (:class:`_DotPart`).
+
+    What the caller knows already can be given: ``p``, the unit keys component-major (4, N)
+    (any signs, e.g. the sampler's :func:`core.bezier_keys` rows), and ``key_at``, the key
+    index of every grid point when each one is a key time (``grid == times[key_at]``, from
+    the first key to the last): then each key's grid segment needs no search, the keys on
+    the grid need no slerp (``u = 0``) and, for a grid every ``s`` keys, the others are
+    strided views (no gather).
     """
     t = np.asarray(times, dtype=np.float64)
     g = np.asarray(grid, dtype=np.float64)
@@ -333,9 +394,19 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
             lambda x: sample_quats(g, out_quats, x, out_interpolation), t, g, out_quats)
     held = out_interpolation == STEP
     ws = core.sampling._Scratch()
-    o = _unit_rows(out_quats)                        # (4, M)
-    p = _unit_rows(q)                                # (4, N)
+    if p is None:
+        p = _unit_rows(q)                            # (4, N)
     dup = core.find_duplicate_times(t)
+    fast_in = interpolation != STEP and interpolation != CUBICSPLINE and not dup.size and n > 1
+    if key_at is not None:
+        key_at = np.asarray(key_at)
+        steps = np.diff(key_at)
+        if (held or dup.size or key_at.shape[0] != m or key_at[0] != 0 or key_at[-1] != n - 1
+                or not (steps > 0).all() or not np.array_equal(t[key_at], g)):
+            key_at = None                            # not a grid through the keys: search
+        elif fast_in and (steps == 2).all():
+            return _every_other_key_cost(t, p, g, mid, out_quats, ws)
+    o = _unit_rows(out_quats)                        # (4, M)
 
     # the input's playback at its key times: the keys (the later one of a duplicate pair)
     pk = p
@@ -343,9 +414,15 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
         pk = p.copy()
         pk[:, dup - 1] = p[:, dup]
     # the output's there: grid key j at or before each time, slerped toward j + 1 by u
-    j = _right(g, t) - 1
-    hold = np.clip(j, 0, m - 1) if held else None     # the held key: the last one at the end
-    np.clip(j, 0, m - 2, out=j)
+    if key_at is None:
+        j = _right(g, t) - 1
+        hold = np.clip(j, 0, m - 1) if held else None     # the held key: the last one at the end
+        np.clip(j, 0, m - 2, out=j)
+    else:                       # keys key_at[i] .. key_at[i + 1] - 1 are in grid step i
+        hold = None
+        j = np.empty(n, np.intp)
+        j[:-1] = np.repeat(np.arange(m - 1), steps)
+        j[-1] = m - 2
     u = t - g[j]
     u /= g[j + 1] - g[j]
     np.clip(u, 0.0, 1.0, out=u)
@@ -364,7 +441,6 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
         return pk[:, sel], qa
 
     # at the output midpoints: the input's playback (one slerp of its two keys, or sampled)
-    fast_in = interpolation != STEP and interpolation != CUBICSPLINE and not dup.size and n > 1
     if fast_in:
         k = _right(t, mid) - 1
         np.clip(k, 0, n - 2, out=k)
@@ -408,7 +484,9 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
         if held:
             return np.einsum("ij,ij->j", pk, np.take(o, hold, axis=1, mode="clip"))
         r, w = _arcs(o[:, :-1], o[:, 1:], ws)
-        return _slerp_dots(pk, o, r, w, j, u, ws)
+        if key_at is None:
+            return _slerp_dots(pk, o, r, w, j, u, ws)
+        return _grid_key_dots(pk, o, r, w, j, u, key_at, steps, ws)
 
     def mids_dots():
         if not fast_in:
@@ -420,5 +498,141 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
         return _slerp_dots(lambda i, e: mids_out(slice(i, e)), p, None, None, k, uk, ws)
 
     under, smax = _steps(out_quats)
+    return ResampleCost([_DotPart(t, keys_dots, keys_pq), _DotPart(mid, mids_dots, mids_pq)],
+                        under, smax)
+
+
+def _every_other_key_cost(t, p, g, mid, out_quats, ws) -> ResampleCost:
+    """:func:`quat_resample_cost` of LINEAR keys ``(t, p)`` (unit rows (4, N), any signs, no
+    duplicate pair) resampled on the grid ``g = t[::2]`` (a 120 fps track at 60 fps: the
+    output keys are ``out_quats``, the Bezier's values at those keys), with the same figures.
+
+    Every time's dot ``|p.q|`` (the filter of :class:`_DotPart`: only the times within
+    rounding of the largest angle get their angle, from the played quaternions as the
+    general path computes them) follows from three dots per grid step ``i``, of the keys
+    ``A = p[2i]``, ``B = p[2i + 1]``, ``C = p[2i + 2]``: ``A.B``, ``B.C``, ``A.C`` (no gather,
+    no (4, M) temporary). The output's grid keys are ``A`` and ``C`` (up to sign and
+    rounding), so at key ``B`` the output plays ``slerp(A, C, u)`` and
+    ``B.slerp(A, C, u) = (B.A) cos(uw) + (B.r) sin(uw)`` with ``c = |A.C| = cos w``,
+    ``r = (s C - c A) / sin w``; at the grid key ``A`` the output plays ``A`` (dot 1). At the
+    step's midpoint the output plays ``m = (A + s C) / sqrt(2 + 2c)`` and the input one slerp
+    of ``A -> B`` or ``B -> C``, whose dot with ``m`` has the same form. These dots are
+    within a few ulps of the general path's (far inside the filter's margin), and the last
+    key and the last step (the Bezier's end value) are computed as there.
+    """
+    n, m = t.shape[0], g.shape[0]
+    A, B, C = p[:, 0:n - 1:2], p[:, 1::2], p[:, 2::2]
+    cab = np.einsum("ij,ij->j", A, B)
+    cbc = np.einsum("ij,ij->j", B, C)
+    cac = np.einsum("ij,ij->j", A, C)
+
+    def basis(c):
+        """``(s, |c|, sin w, w)`` of the arcs with cosines ``c`` (the sign rule of
+        :func:`_arcs`: ``s = -1`` where ``c < 0``)."""
+        sg = np.where(c < 0.0, -1.0, 1.0)
+        ca = np.abs(c)
+        sn = np.subtract(1.0, ca)
+        sn *= 1.0 + ca
+        np.maximum(sn, 0.0, out=sn)
+        np.sqrt(sn, out=sn)
+        w = np.arctan2(sn, ca)
+        np.maximum(sn, core.quat.TINY, out=sn)
+        return sg, ca, sn, w
+
+    def along(d0, d1, sn, w, u):
+        """``d0 cos(uw) + (d1 / sin w) sin(uw)``."""
+        h = np.multiply(w, u)
+        h *= 0.5
+        cs, si = core.sampling._cos_sin_2x(h)
+        cs *= d0
+        si *= d1
+        si /= sn
+        cs += si
+        return cs
+
+    # the output's grid step i: j and u of every key (u = 0 on the grid, 1 at the last key)
+    dg = g[1:] - g[:-1]
+    u = np.zeros(n)
+    ub = u[1:n - 1:2]
+    np.subtract(t[1::2], g[:-1], out=ub)
+    ub /= dg
+    np.clip(ub, 0.0, 1.0, out=ub)
+    u[-1] = 1.0
+    j = np.arange(n) >> 1
+    j[-1] = m - 2
+    # the input's segment at each midpoint: before or after the key between
+    after = t[1::2] <= mid
+    k = np.arange(0, n - 1, 2) + after
+    uk = mid - t[k]
+    uk /= t[k + 1] - t[k]
+    np.clip(uk, 0.0, 1.0, out=uk)
+
+    sac, cac_a, sn_ac, w_ac = basis(cac)
+
+    def ocols(idx):          # unit output keys (4, len(idx)), as the general path's rows
+        return _unit_rows(out_quats[idx])
+
+    def keys_dots():
+        key = np.ones(n)
+        # at B: d0 = B.A, d1 = B.(s C - c A)
+        d1 = cbc * sac
+        d1 -= cac_a * cab
+        key[1:n - 1:2] = along(cab, d1, sn_ac, w_ac, ub)
+        last = ocols(np.array([m - 2, m - 1]))
+        key[-1] = _slerp_dots(p[:, -1:], last, None, None, np.zeros(1, np.intp),
+                              np.ones(1), ws)[0]
+        return key
+
+    def mids_dots():
+        nm = np.multiply(cac_a, 2.0)
+        nm += 2.0
+        np.sqrt(nm, out=nm)
+        ma = 1.0 + cac_a          # m.A = (1 + s A.C) / |A + s C|
+        ma /= nm
+        mb = cbc * sac            # m.B = (A.B + s C.B) / |A + s C|
+        mb += cab
+        mb /= nm
+        mc = cac * sac            # m.C = (A.C + s) / |A + s C|
+        mc += sac
+        mc /= nm
+        # the segment X -> Y of each midpoint: A -> B, or B -> C after the key between
+        cxy = np.where(after, cbc, cab)
+        mx = np.where(after, mb, ma)
+        my = np.where(after, mc, mb)
+        sxy, cxy_a, sn_xy, w_xy = basis(cxy)
+        d1 = my * sxy
+        d1 -= cxy_a * mx
+        dots = along(mx, d1, sn_xy, w_xy, uk)
+        if m >= 2:           # the last step ends at the Bezier's end value, not at a key
+            e = m - 2
+            ab = ocols(np.array([e, e + 1]))
+            qm = ab[:, :1] + ab[:, 1:] * (-1.0 if float(ab[:, 0] @ ab[:, 1]) < 0.0 else 1.0)
+            qm /= np.sqrt(float(qm[:, 0] @ qm[:, 0]))
+            dots[e] = _slerp_dots(qm, p, None, None, k[e:e + 1], uk[e:e + 1], ws)[0]
+        return dots
+
+    def keys_pq(sel):
+        js, us = j[sel], u[sel]
+        qa = ocols(js)
+        inside = np.flatnonzero(us > 0.0)    # u = 0: the grid key itself (what slerp gives)
+        if inside.size:
+            ji = js[inside]
+            qa[:, inside] = core.slerp_rows(ocols(ji), ocols(ji + 1), us[inside], ws=ws)
+        return p[:, sel], qa
+
+    def mids_pq(sel):
+        a, b = ocols(sel), ocols(sel + 1)
+        sg = np.where(np.einsum("ij,ij->j", a, b) < 0.0, -1.0, 1.0)
+        qm = b * sg
+        qm += a
+        qm /= np.sqrt(np.einsum("ij,ij->j", qm, qm))
+        ks = k[sel]
+        return core.slerp_rows(p[:, ks], p[:, ks + 1], uk[sel], ws=ws), qm
+
+    # grid steps turning by more than UNDERSAMPLED_DEG: the candidates by |A.C| (a wider
+    # margin than _steps' own) and the last step, their angles by _steps on the output
+    cand = np.flatnonzero(~(cac_a > np.cos(np.radians(UNDERSAMPLED_DEG / 2)) + 2e-9))
+    cand = np.union1d(cand, [m - 2])
+    under, smax = _steps_at(out_quats, cand)
     return ResampleCost([_DotPart(t, keys_dots, keys_pq), _DotPart(mid, mids_dots, mids_pq)],
                         under, smax)

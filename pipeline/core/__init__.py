@@ -11,7 +11,8 @@ from .quat import (  # noqa: F401
     angle_between,
 )
 from .sampling import (  # noqa: F401
-    sample_slerp, slerp_rows, sample_bezier, sample_step, sample_cubicspline, uniform_grid,
+    sample_slerp, slerp_rows, sample_bezier, bezier_keys, sample_bezier_keys, sample_step,
+    sample_cubicspline, uniform_grid,
 )
 from .euler import (  # noqa: F401
     quat_from_euler, euler_from_quat, unroll_euler, unwrap_angles, validate_order,

@@ -27,7 +27,8 @@ import numpy as np
 
 from .quat import TINY, as_quats, fix_sign_flips, normalize
 
-__all__ = ["sample_slerp", "slerp_rows", "sample_bezier", "sample_step", "sample_cubicspline",
+__all__ = ["sample_slerp", "slerp_rows", "sample_bezier", "bezier_keys", "sample_bezier_keys",
+           "sample_step", "sample_cubicspline",
            "uniform_grid"]
 
 #: samples per evaluation chunk
@@ -621,12 +622,31 @@ def sample_bezier(times, quats, new_times) -> np.ndarray:
     ``sqrt`` on levels 2 and 3). What bounds it is memory traffic, not the math: about 30
     ufunc passes over (4, m) rows per chunk (bench/core.py prints the split).
     """
-    t, qt = _check_key_quats(times, quats, pad=1)
+    return sample_bezier_keys(bezier_keys(times, quats), new_times)
+
+
+def bezier_keys(times, quats):
+    """The checked keys of :func:`sample_bezier`: ``(times, rows)``, the key times (N,) and
+    the normalized, sign-fixed keys component-major (4, N) (a view into a zero-padded
+    buffer). Computed once, they serve :func:`sample_bezier_keys` and a resample's cost
+    (``pipeline.playback.quat_resample_cost``'s ``p``)."""
+    return _check_key_quats(times, quats, pad=1)
+
+
+def sample_bezier_keys(keys, new_times, on_key=None) -> np.ndarray:
+    """:func:`sample_bezier` of keys checked by :func:`bezier_keys`. ``on_key``: the
+    ``(key index, hit)`` of the samples when the caller has placed them already (``hit``:
+    exactly on a key time other than the last one, ``key index`` that key; other entries
+    unused), the same as the sampler finds itself for sorted ``new_times``."""
+    t, qt = keys
     nt = _check_new_times(new_times)
     n = t.shape[0]
     if n == 1:
         return _constant(qt[:, 0].copy(), nt)
-    on_key = _samples_on_keys(t, nt)
+    if on_key is None:
+        on_key = _samples_on_keys(t, nt)
+    elif not on_key[1].any():
+        on_key = None
     if on_key is not None:
         # samples at a key time are that key (u = 0: every De Casteljau level returns its
         # first point), so only the others need the curve: a 120 fps track resampled at
