@@ -404,9 +404,12 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
         if (held or dup.size or key_at.shape[0] != m or key_at[0] != 0 or key_at[-1] != n - 1
                 or not (steps > 0).all() or not np.array_equal(t[key_at], g)):
             key_at = None                            # not a grid through the keys: search
-        elif fast_in and (steps == 2).all():
+        elif fast_in and m > 2 and (steps[:-1] == 2).all() and steps[-1] <= 2:
+            # (the last step may be one key: an odd count of key steps)
             return _every_other_key_cost(t, p, g, mid, out_quats, ws)
     o = _unit_rows(out_quats)                        # (4, M)
+    if not p.flags.c_contiguous:     # (the sampler's rows are a view: np.take of a strided
+        p = np.ascontiguousarray(p)  # array copies it whole, at every call)
 
     # the input's playback at its key times: the keys (the later one of a duplicate pair)
     pk = p
@@ -504,8 +507,9 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
 
 def _every_other_key_cost(t, p, g, mid, out_quats, ws) -> ResampleCost:
     """:func:`quat_resample_cost` of LINEAR keys ``(t, p)`` (unit rows (4, N), any signs, no
-    duplicate pair) resampled on the grid ``g = t[::2]`` (a 120 fps track at 60 fps: the
-    output keys are ``out_quats``, the Bezier's values at those keys), with the same figures.
+    duplicate pair) resampled on the grid ``g = t[::2]`` (a 120 fps track at 60 fps; the last
+    grid step may be one key step, ``g[-1] = t[-1]``: the output keys are ``out_quats``, the
+    Bezier's values at those keys), with the same figures.
 
     Every time's dot ``|p.q|`` (the filter of :class:`_DotPart`: only the times within
     rounding of the largest angle get their angle, from the played quaternions as the
@@ -521,98 +525,122 @@ def _every_other_key_cost(t, p, g, mid, out_quats, ws) -> ResampleCost:
     key and the last step (the Bezier's end value) are computed as there.
     """
     n, m = t.shape[0], g.shape[0]
-    A, B, C = p[:, 0:n - 1:2], p[:, 1::2], p[:, 2::2]
-    cab = np.einsum("ij,ij->j", A, B)
-    cbc = np.einsum("ij,ij->j", B, C)
-    cac = np.einsum("ij,ij->j", A, C)
+    q2 = (n - 1) // 2           # the steps of two keys (then one of one key if n - 1 is odd)
+    lim = np.cos(np.radians(UNDERSAMPLED_DEG / 2)) + 2e-9
+    key = np.empty(n)           # the dots at the keys: 1 at the grid keys
+    key[0:n - 1:2] = 1.0
+    dots = np.empty(m - 1)      # at the midpoints
+    cand = []                   # grid steps that may turn by more than the limit
+    after_buf = np.empty(min(_COST_CHUNK, q2), bool)
 
-    def basis(c):
+    def basis(c, i):
         """``(s, |c|, sin w, w)`` of the arcs with cosines ``c`` (the sign rule of
-        :func:`_arcs`: ``s = -1`` where ``c < 0``)."""
-        sg = np.where(c < 0.0, -1.0, 1.0)
-        ca = np.abs(c)
-        sn = np.subtract(1.0, ca)
-        sn *= 1.0 + ca
+        :func:`_arcs`: ``s = -1`` where ``c < 0``), into scratch buffers."""
+        q = c.shape[0]
+        sg = np.less(c, 0.0, out=ws("eo_sg" + i, q))
+        sg *= -2.0
+        sg += 1.0
+        ca = np.abs(c, out=ws("eo_ca" + i, q))
+        sn = np.subtract(1.0, ca, out=ws("eo_sn" + i, q))
+        sn *= np.add(1.0, ca, out=ws("eo_t", q))
         np.maximum(sn, 0.0, out=sn)
         np.sqrt(sn, out=sn)
-        w = np.arctan2(sn, ca)
+        w = np.arctan2(sn, ca, out=ws("eo_w" + i, q))
         np.maximum(sn, core.quat.TINY, out=sn)
         return sg, ca, sn, w
 
-    def along(d0, d1, sn, w, u):
-        """``d0 cos(uw) + (d1 / sin w) sin(uw)``."""
-        h = np.multiply(w, u)
+    def along(d0, d1, sn, w, u, out):
+        """``d0 cos(uw) + (d1 / sin w) sin(uw)`` into ``out``."""
+        h = np.multiply(w, u, out=ws("eo_h", u.shape[0]))
         h *= 0.5
-        cs, si = core.sampling._cos_sin_2x(h)
+        cs, si = core.sampling._cos_sin_2x(h, ws("eo_cs", u.shape[0]), h)
         cs *= d0
         si *= d1
         si /= sn
-        cs += si
-        return cs
+        np.add(cs, si, out=out)
 
-    # the output's grid step i: j and u of every key (u = 0 on the grid, 1 at the last key)
-    dg = g[1:] - g[:-1]
-    u = np.zeros(n)
-    ub = u[1:n - 1:2]
-    np.subtract(t[1::2], g[:-1], out=ub)
-    ub /= dg
-    np.clip(ub, 0.0, 1.0, out=ub)
-    u[-1] = 1.0
-    j = np.arange(n) >> 1
-    j[-1] = m - 2
-    # the input's segment at each midpoint: before or after the key between
-    after = t[1::2] <= mid
-    k = np.arange(0, n - 1, 2) + after
-    uk = mid - t[k]
-    uk /= t[k + 1] - t[k]
-    np.clip(uk, 0.0, 1.0, out=uk)
-
-    sac, cac_a, sn_ac, w_ac = basis(cac)
+    for i in range(0, q2, _COST_CHUNK):
+        e = min(i + _COST_CHUNK, q2)
+        c = e - i
+        A, B, C = (p[:, 2 * i + o:2 * e + o:2] for o in range(3))
+        cab = np.einsum("ij,ij->j", A, B, out=ws("eo_ab", c))
+        cbc = np.einsum("ij,ij->j", B, C, out=ws("eo_bc", c))
+        cac = np.einsum("ij,ij->j", A, C, out=ws("eo_ac", c))
+        sac, ca, sn, w = basis(cac, "")
+        bad = np.flatnonzero(~(ca > lim))
+        if bad.size:
+            cand.append(bad + i)
+        # at the key B the output plays slerp(A, C, u): d0 = B.A, d1 = B.(s C - c A)
+        tb = t[2 * i + 1:2 * e + 1:2]
+        ub = np.subtract(tb, g[i:e], out=ws("eo_u", c))
+        ub /= np.subtract(g[i + 1:e + 1], g[i:e], out=ws("eo_dg", c))
+        np.clip(ub, 0.0, 1.0, out=ub)
+        d1 = np.multiply(cbc, sac, out=ws("eo_d1", c))
+        d1 -= np.multiply(ca, cab, out=ws("eo_t", c))
+        along(cab, d1, sn, w, ub, key[2 * i + 1:2 * e + 1:2])
+        # at the midpoint the output plays m = (A + s C) / |A + s C|, |A + s C|^2 = 2 + 2c
+        nm = np.multiply(ca, 2.0, out=ws("eo_nm", c))
+        nm += 2.0
+        np.sqrt(nm, out=nm)
+        mx = np.add(1.0, ca, out=ws("eo_mx", c))        # m.A
+        mx /= nm
+        my = np.multiply(cbc, sac, out=ws("eo_my", c))   # m.B = (A.B + s C.B) / |A + s C|
+        my += cab
+        my /= nm
+        mc = np.multiply(cac, sac, out=ws("eo_mc", c))   # m.C = (A.C + s) / |A + s C|
+        mc += sac
+        mc /= nm
+        # and the input one slerp of X -> Y: A -> B, or B -> C from the key between on
+        mid_c = mid[i:e]
+        after = np.less_equal(tb, mid_c, out=after_buf[:c])
+        np.copyto(cab, cbc, where=after)                 # X.Y
+        np.copyto(mx, my, where=after)                   # m.X
+        np.copyto(my, mc, where=after)                   # m.Y
+        tx, ty = ws("eo_tx", c), ws("eo_ty", c)         # the times of X and Y
+        np.copyto(tx, t[2 * i:2 * e:2])
+        np.copyto(tx, tb, where=after)
+        np.copyto(ty, tb)
+        np.copyto(ty, t[2 * i + 2:2 * e + 2:2], where=after)
+        uk = np.subtract(mid_c, tx, out=ws("eo_u", c))
+        ty -= tx
+        uk /= ty
+        np.clip(uk, 0.0, 1.0, out=uk)
+        sxy, ca, sn, w = basis(cab, "x")
+        d1 = np.multiply(my, sxy, out=ws("eo_d1", c))
+        d1 -= np.multiply(ca, mx, out=ws("eo_t", c))
+        along(mx, d1, sn, w, uk, dots[i:e])
 
     def ocols(idx):          # unit output keys (4, len(idx)), as the general path's rows
         return _unit_rows(out_quats[idx])
 
-    def keys_dots():
-        key = np.ones(n)
-        # at B: d0 = B.A, d1 = B.(s C - c A)
-        d1 = cbc * sac
-        d1 -= cac_a * cab
-        key[1:n - 1:2] = along(cab, d1, sn_ac, w_ac, ub)
-        last = ocols(np.array([m - 2, m - 1]))
-        key[-1] = _slerp_dots(p[:, -1:], last, None, None, np.zeros(1, np.intp),
-                              np.ones(1), ws)[0]
-        return key
+    def mid_kuk(sel):        # input segment k and parameter uk at midpoints sel
+        ks = 2 * sel + (t[2 * sel + 1] <= mid[sel])
+        us = mid[sel] - t[ks]
+        us /= t[ks + 1] - t[ks]
+        np.clip(us, 0.0, 1.0, out=us)
+        return ks, us
 
-    def mids_dots():
-        nm = np.multiply(cac_a, 2.0)
-        nm += 2.0
-        np.sqrt(nm, out=nm)
-        ma = 1.0 + cac_a          # m.A = (1 + s A.C) / |A + s C|
-        ma /= nm
-        mb = cbc * sac            # m.B = (A.B + s C.B) / |A + s C|
-        mb += cab
-        mb /= nm
-        mc = cac * sac            # m.C = (A.C + s) / |A + s C|
-        mc += sac
-        mc /= nm
-        # the segment X -> Y of each midpoint: A -> B, or B -> C after the key between
-        cxy = np.where(after, cbc, cab)
-        mx = np.where(after, mb, ma)
-        my = np.where(after, mc, mb)
-        sxy, cxy_a, sn_xy, w_xy = basis(cxy)
-        d1 = my * sxy
-        d1 -= cxy_a * mx
-        dots = along(mx, d1, sn_xy, w_xy, uk)
-        if m >= 2:           # the last step ends at the Bezier's end value, not at a key
-            e = m - 2
-            ab = ocols(np.array([e, e + 1]))
-            qm = ab[:, :1] + ab[:, 1:] * (-1.0 if float(ab[:, 0] @ ab[:, 1]) < 0.0 else 1.0)
-            qm /= np.sqrt(float(qm[:, 0] @ qm[:, 0]))
-            dots[e] = _slerp_dots(qm, p, None, None, k[e:e + 1], uk[e:e + 1], ws)[0]
-        return dots
+    def key_ju(sel):         # grid step j and parameter u of keys sel (the general path's)
+        js = sel >> 1
+        np.minimum(js, m - 2, out=js)
+        us = t[sel] - g[js]
+        us /= g[js + 1] - g[js]
+        np.clip(us, 0.0, 1.0, out=us)
+        return js, us
+
+    # the last key and the last midpoint (of the last step, of one or two key steps): the
+    # last grid key is the Bezier's end value
+    e = np.array([m - 2])
+    last = ocols(np.array([m - 2, m - 1]))
+    key[-1] = _slerp_dots(p[:, -1:], last, None, None, np.zeros(1, np.intp), np.ones(1), ws)[0]
+    qm = last[:, :1] + last[:, 1:] * (-1.0 if float(last[:, 0] @ last[:, 1]) < 0.0 else 1.0)
+    qm /= np.sqrt(float(qm[:, 0] @ qm[:, 0]))
+    ke, ue = mid_kuk(e)
+    k0 = int(ke[0])         # (a view of the two keys: np.take copies a strided array whole)
+    dots[-1] = _slerp_dots(qm, p[:, k0:k0 + 2], None, None, np.zeros(1, np.intp), ue, ws)[0]
 
     def keys_pq(sel):
-        js, us = j[sel], u[sel]
+        js, us = key_ju(sel)
         qa = ocols(js)
         inside = np.flatnonzero(us > 0.0)    # u = 0: the grid key itself (what slerp gives)
         if inside.size:
@@ -626,13 +654,14 @@ def _every_other_key_cost(t, p, g, mid, out_quats, ws) -> ResampleCost:
         qm = b * sg
         qm += a
         qm /= np.sqrt(np.einsum("ij,ij->j", qm, qm))
-        ks = k[sel]
-        return core.slerp_rows(p[:, ks], p[:, ks + 1], uk[sel], ws=ws), qm
+        ks, us = mid_kuk(sel)
+        return core.slerp_rows(p[:, ks], p[:, ks + 1], us, ws=ws), qm
 
     # grid steps turning by more than UNDERSAMPLED_DEG: the candidates by |A.C| (a wider
     # margin than _steps' own) and the last step, their angles by _steps on the output
-    cand = np.flatnonzero(~(cac_a > np.cos(np.radians(UNDERSAMPLED_DEG / 2)) + 2e-9))
-    cand = np.union1d(cand, [m - 2])
+    cand = np.concatenate(cand) if cand else np.empty(0, np.intp)
+    if not (cand.size and cand[-1] == m - 2):
+        cand = np.append(cand, m - 2)
     under, smax = _steps_at(out_quats, cand)
-    return ResampleCost([_DotPart(t, keys_dots, keys_pq), _DotPart(mid, mids_dots, mids_pq)],
-                        under, smax)
+    return ResampleCost([_DotPart(t, lambda: key, keys_pq),
+                         _DotPart(mid, lambda: dots, mids_pq)], under, smax)

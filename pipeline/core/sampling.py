@@ -654,8 +654,9 @@ def sample_bezier_keys(keys, new_times, on_key=None) -> np.ndarray:
         flat = nt.reshape(-1)
         out = np.empty((flat.shape[0], 4))
         at, hit = on_key
-        # every sample's key (the others overwritten); "clip": no bounds pass (at < N)
-        np.take(qt, at, axis=1, mode="clip", out=out.T)
+        # every sample's key (the others overwritten); "clip": no bounds pass (at < N);
+        # from the padded buffer itself (np.take copies a strided view whole first)
+        np.take(qt.base, at + 1, axis=1, mode="clip", out=out.T)
         if not hit.all():
             rest = ~hit
             out[rest] = _bezier_eval(t, qt, flat[rest])
