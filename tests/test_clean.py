@@ -105,3 +105,54 @@ def test_cli_resampled_usd_spin_passes_check(tmp_path):
     res = run("clean", str(src), "-o", str(dst), "--resample", "slerp", "--fps", "10")
     assert res.exit_code == 0, res.output
     assert run("check", str(dst)).exit_code == 0
+
+
+# --------------------------------------------------------------------------- a Bezier resample checks its keys once
+def _keyed_channel(rng, n, dtype, start=0.0):
+    t = (start + np.arange(n) / 120.0).astype(np.float32).astype(np.float64)
+    q = np.cumsum(rng.normal(size=(n, 4)) * rng.choice([0.02, 0.3]), axis=0) + [0, 0, 0, 1.0]
+    q[rng.random(n) < 0.05] *= -1               # sign flips
+    if rng.random() < 0.5:
+        q *= rng.uniform(0.95, 1.05, (n, 1))     # non-unit keys (the clean normalizes them)
+    else:
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return RotationChannel(target="</A.xformOp:orient>", times=t, values=q.astype(dtype))
+
+
+def test_bezier_resample_with_keys_checked_once_is_the_general_path(rng, monkeypatch):
+    """The Bezier path of fix_channel (keys checked once, the grid placed once, the cost's
+    fast paths for grids through the keys) gives the bytes and report figures of the general
+    path (resample_track, then quat_resample_cost with nothing given): grids on every other
+    key (60 fps, odd and even key counts), every 3 or 4 keys, partly or not on keys."""
+    import importlib
+    clean = importlib.import_module("pipeline.clean")   # (pipeline.clean is also a function)
+    for trial in range(40):
+        dtype = (np.float32, np.float64)[trial % 2]
+        fps = (60.0, 60.0, 30.0, 40.0, 50.0, 37.0, 120.0, 24.0)[trial % 8]
+        ch = _keyed_channel(rng, int(rng.integers(2, 500)), dtype,
+                            start=float(rng.choice([0.0, 0.25, 800.0])))
+        opts = CleanOptions(resample="bezier", fps=fps)
+        new, rep = clean_channel(ch, opts)
+        with monkeypatch.context() as m:
+            m.setattr(clean, "_bezier_once", lambda *a: False)
+            ref, rep_ref = clean_channel(ch, opts)
+        assert np.array_equal(new.times, ref.times), trial
+        assert new.values.dtype == ref.values.dtype
+        assert np.array_equal(new.values, ref.values), trial
+        assert abs(rep.resample_error_deg - rep_ref.resample_error_deg) <= 1e-9, trial
+        assert [(p.code, p.count) for p in rep.problems] == \
+            [(p.code, p.count) for p in rep_ref.problems]
+        assert rep.keys_out == rep_ref.keys_out
+
+
+def test_snap_gives_the_key_of_every_grid_point_on_a_key(rng):
+    from pipeline.clean import _snap, snap_to_keys
+    t = (np.arange(1001) / 120.0).astype(np.float32).astype(np.float64)
+    for fps in (60.0, 50.0, 37.0, 30.0):
+        g = core.uniform_grid(t[0], t[-1], fps)
+        out, at = _snap(g, t, fps)
+        assert np.array_equal(out, snap_to_keys(g, t, fps))
+        on = at >= 0
+        assert np.array_equal(out[on], t[at[on]])
+        assert not np.isin(out[~on], t).any()
+        assert on.all() == (fps in (60.0, 30.0))

@@ -166,3 +166,66 @@ def test_quat_resample_cost_at_rounding_level(rng):
     cost = playback.quat_resample_cost(t2, q2, "LINEAR", g2, core.sample_slerp(t2, q2, g2),
                                        "LINEAR")
     assert cost.error_deg < 1e-9
+
+
+def _keyed_track(rng, n, dtype, start=0.0):
+    """``n`` keys at 120 fps from ``start`` (times rounded to float32, as a glb stores them),
+    smooth motion with sign flips and non-unit keys, values in ``dtype``."""
+    t = (start + np.arange(n) / 120.0).astype(np.float32).astype(np.float64)
+    q = np.cumsum(rng.normal(size=(n, 4)) * rng.choice([0.02, 0.3]), axis=0) + [0, 0, 0, 1.0]
+    q[rng.random(n) < 0.05] *= -1
+    q *= rng.uniform(0.95, 1.05, (n, 1))
+    return t, q.astype(dtype)
+
+
+def test_quat_resample_cost_of_a_grid_through_the_keys_is_the_same(rng):
+    """Given the sampler's rows (``p``) and the grid's keys (``key_at``), the cost takes
+    the every-other-key path (60 fps of 120 fps, odd and even key counts), the strided path
+    (30 and 40 fps) or the searched one (50 fps, key_at refused): the same figures as
+    without them, and as the definition."""
+    from pipeline.clean import _snap
+    for trial in range(60):
+        dtype = (np.float32, np.float64)[trial % 2]
+        n = int(rng.integers(3, 400))
+        t, q = _keyed_track(rng, n, dtype, start=float(rng.choice([0.0, 0.5, 700.0])))
+        fps = float((60.0, 60.0, 30.0, 40.0, 50.0)[trial % 5])
+        grid, at = _snap(core.uniform_grid(t[0], t[-1], fps), t, fps)
+        keys = core.bezier_keys(t, q)
+        hit = (at >= 0) & (at < n - 1)
+        out = core.fix_sign_flips(core.sample_bezier_keys(keys, grid, (at, hit)))
+        key_at = at if (at >= 0).all() else None
+        if fps == 60.0:
+            assert key_at is not None
+        plain = playback.quat_resample_cost(t, q, "LINEAR", grid, out, "LINEAR")
+        fast = playback.quat_resample_cost(t, q, "LINEAR", grid, out, "LINEAR",
+                                           p=keys[1], key_at=key_at)
+        assert abs(fast.error_deg - plain.error_deg) <= 1e-9, trial
+        assert fast.worst_time == plain.worst_time or plain.error_deg < 1e-6
+        assert fast.under.tolist() == plain.under.tolist()
+        assert fast.steps_max_deg == plain.steps_max_deg
+        for lim in (0.5 * plain.error_deg, 0.1 * plain.error_deg):
+            (c1, f1), (c2, f2) = fast.over(lim), plain.over(lim)
+            assert c1 == c2 and f1.tolist() == f2.tolist()
+        te, ang, under, _ = _reference_cost(t, q, "LINEAR", grid, out, "LINEAR")
+        assert abs(fast.error_deg - ang.max()) <= 1e-9
+        assert fast.under.tolist() == under.tolist()
+
+
+def test_every_other_key_cost_finds_undersampled_steps(rng):
+    """A spin of 60 deg per key: 120 deg per grid step at 60 fps, every step undersampled
+    (the candidates by the keys' dots, the angles from the output), as without key_at."""
+    from pipeline.clean import _snap
+    n = 41
+    t = (np.arange(n) / 120.0).astype(np.float32).astype(np.float64)
+    h = np.radians(60.0) * np.arange(n) / 2
+    z = np.zeros(n)
+    q = np.stack([z, z, np.sin(h), np.cos(h)], axis=1)
+    grid, at = _snap(core.uniform_grid(t[0], t[-1], 60.0), t, 60.0)
+    keys = core.bezier_keys(t, q)
+    out = core.fix_sign_flips(core.sample_bezier_keys(keys, grid))
+    plain = playback.quat_resample_cost(t, q, "LINEAR", grid, out, "LINEAR")
+    fast = playback.quat_resample_cost(t, q, "LINEAR", grid, out, "LINEAR", p=keys[1], key_at=at)
+    assert plain.under.size == grid.size - 1
+    assert fast.under.tolist() == plain.under.tolist()
+    assert abs(fast.steps_max_deg - plain.steps_max_deg) <= 1e-9
+    assert abs(fast.error_deg - plain.error_deg) <= 1e-9
