@@ -654,12 +654,25 @@ def sample_bezier_keys(keys, new_times, on_key=None) -> np.ndarray:
         flat = nt.reshape(-1)
         out = np.empty((flat.shape[0], 4))
         at, hit = on_key
-        # every sample's key (the others overwritten); "clip": no bounds pass (at < N);
-        # from the padded buffer itself (np.take copies a strided view whole first)
-        np.take(qt.base, at + 1, axis=1, mode="clip", out=out.T)
-        if not hit.all():
+        m = flat.shape[0]
+        s = int(at[1] - at[0]) if m > 2 else 0
+        if (s > 0 and hit[:-1].all() and at[0] >= 0 and at[0] + s * (m - 2) < n
+                and (at[1:-1] - at[:-2] == s).all()):
+            # every sample but the last on a key, every s keys (a 120 fps track at 60 or
+            # 30 fps): a strided copy of the keys
+            out[:-1].T[...] = qt[:, int(at[0]):int(at[0]) + s * (m - 2) + 1:s]
+            if hit[-1]:
+                out[-1] = qt[:, int(at[-1])]
+                return out.reshape(nt.shape + (4,))
+            rest = np.array([m - 1])
+        else:
+            # every sample's key (the others overwritten); "clip": no bounds pass (at < N);
+            # from the padded buffer itself (np.take copies a strided view whole first)
+            np.take(qt.base, at + 1, axis=1, mode="clip", out=out.T)
+            if hit.all():
+                return out.reshape(nt.shape + (4,))
             rest = ~hit
-            out[rest] = _bezier_eval(t, qt, flat[rest])
+        out[rest] = _bezier_eval(t, qt, flat[rest])
         return out.reshape(nt.shape + (4,))
     return _bezier_eval(t, qt, nt)
 
