@@ -27,6 +27,9 @@ What cleaning does, in order:
 """
 from __future__ import annotations
 
+import threading
+import weakref
+
 import numpy as np
 
 from . import core, playback
@@ -292,20 +295,42 @@ def _bezier_once(ch: RotationChannel, opts: CleanOptions, report: ChannelReport)
             and not any(p.code == "duplicate_times" for p in report.problems))
 
 
+#: the last placed grid, per thread: ``(weakref to the key times, fps, grid, key index)``;
+#: the channels of a glTF animation share one (read-only) input accessor, so its grid is
+#: made and placed once, not once per channel
+_placed = threading.local()
+
+
+def _placed_grid(ch: RotationChannel, opts: CleanOptions, default_fps: float | None):
+    """:func:`_grid` with ``placed=True``, reused while the channels' key times are the same
+    read-only array (glTF channels sharing an input accessor) at the same rate."""
+    t = ch.times
+    fps = opts.fps or default_fps or ch.meta.get("default_fps") or FALLBACK_FPS
+    last = getattr(_placed, "last", None)
+    if last is not None and last[0]() is t and last[1] == fps:
+        return last[2], last[3]
+    grid, at = _grid(ch, opts, default_fps, placed=True)
+    if isinstance(t, np.ndarray) and not t.flags.writeable:
+        grid.setflags(write=False)
+        at.setflags(write=False)
+        _placed.last = (weakref.ref(t), fps, grid, at)
+    return grid, at
+
+
 def _resample_bezier(ch: RotationChannel, q: np.ndarray, opts: CleanOptions,
                      default_fps: float | None):
     """:func:`resample_track` of a :func:`_bezier_once` channel, with what the cost reuses:
     ``(times, values, LINEAR, rows, key_at)``; ``rows`` the checked unit keys (4, N)
     (:func:`core.bezier_keys`), ``key_at`` the key index of every grid point when each one is
     a key time (None otherwise). The same samples as :func:`resample_track`."""
-    grid, at = _grid(ch, opts, default_fps, placed=True)
+    grid, at = _placed_grid(ch, opts, default_fps)
     t = ch.times
     n = t.shape[0]
     with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
         keys = core.bezier_keys(t, q)
         hit = at >= 0
         all_on = bool(hit.all())
-        hit &= at < n - 1            # the last key is evaluated (u = 1), as the sampler does
+        hit &= at < n - 1           # the last key is evaluated (u = 1), as the sampler does
         values = core.sample_bezier_keys(keys, grid, (at, hit))
     if not np.isfinite(values).all():   # e.g. keys 5e-324 s apart: 1/dt overflows
         raise ChannelDataError(f"resampling gives non-finite values (smallest key step "

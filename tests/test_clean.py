@@ -156,3 +156,24 @@ def test_snap_gives_the_key_of_every_grid_point_on_a_key(rng):
         assert np.array_equal(out[on], t[at[on]])
         assert not np.isin(out[~on], t).any()
         assert on.all() == (fps in (60.0, 30.0))
+
+
+def test_channels_sharing_read_only_times_share_their_grid(rng):
+    """glTF channels of one input accessor: the grid is placed once per rate and reused only
+    for that same read-only times array; the results are those of separate grids."""
+    import importlib
+    clean = importlib.import_module("pipeline.clean")
+    a = _keyed_channel(rng, 301, np.float32)
+    t = a.times.copy()
+    t.setflags(write=False)
+    a = a.replace(times=t)
+    b = _keyed_channel(rng, 301, np.float32).replace(times=t)
+    for fps in (60.0, 50.0, 60.0):
+        out_a, _ = clean_channel(a, CleanOptions(resample="bezier", fps=fps))
+        out_b, _ = clean_channel(b, CleanOptions(resample="bezier", fps=fps))
+        assert out_b.times is out_a.times                      # one grid
+        solo, _ = clean_channel(b.replace(times=t.copy()), CleanOptions(resample="bezier", fps=fps))
+        assert solo.times is not out_a.times                   # writable times: its own grid
+        assert np.array_equal(solo.times, out_b.times)
+        assert np.array_equal(solo.values, out_b.values)
+    assert clean._placed.last[1] == 60.0
