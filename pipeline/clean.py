@@ -320,14 +320,14 @@ def _placed_grid(ch: RotationChannel, opts: CleanOptions, default_fps: float | N
 def _resample_bezier(ch: RotationChannel, q: np.ndarray, opts: CleanOptions,
                      default_fps: float | None):
     """:func:`resample_track` of a :func:`_bezier_once` channel, with what the cost reuses:
-    ``(times, values, LINEAR, rows, key_at)``; ``rows`` the checked unit keys (4, N)
-    (:func:`core.bezier_keys`), ``key_at`` the key index of every grid point when each one is
+    ``(times, values, LINEAR, rows, key_at)``; ``rows`` the checked unit keys (4, N) and
+    the dots of consecutive ones (:func:`core.bezier_keys`), ``key_at`` the key index of every grid point when each one is
     a key time (None otherwise). The same samples as :func:`resample_track`."""
     grid, at = _placed_grid(ch, opts, default_fps)
     t = ch.times
     n = t.shape[0]
     with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
-        keys = core.bezier_keys(t, q)
+        keys = core.bezier_keys(t, q, dots=True)
         hit = at >= 0
         all_on = bool(hit.all())
         hit &= at < n - 1           # the last key is evaluated (u = 1), as the sampler does
@@ -335,7 +335,7 @@ def _resample_bezier(ch: RotationChannel, q: np.ndarray, opts: CleanOptions,
     if not np.isfinite(values).all():   # e.g. keys 5e-324 s apart: 1/dt overflows
         raise ChannelDataError(f"resampling gives non-finite values (smallest key step "
                                f"{np.diff(t).min():g} s); refused", target=ch.target)
-    return grid, values, LINEAR, keys[1], (at if all_on else None)
+    return grid, values, LINEAR, keys[1:], (at if all_on else None)
 
 
 #: spacing of half floats between 128 and 256 degrees: what a half rotate op stores at +-180
@@ -473,7 +473,9 @@ def fix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
             _report_resample(
                 ch, lambda: playback.quat_resample_cost(ch.times, q, ch.interpolation, times,
                                                         values, interp, in_t=in_t, out_t=out_t,
-                                                        p=rows, key_at=key_at),
+                                                        p=rows[0] if rows else None,
+                                                        pdots=rows[1] if rows else None,
+                                                        key_at=key_at),
                 times, options, report)
             report.resampled = options.resample
             report.keys_out = int(times.shape[0])

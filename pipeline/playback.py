@@ -359,7 +359,8 @@ def _pick(rows, sel, ws, name):
 
 
 def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interpolation: str,
-                       *, in_t=None, out_t=None, p=None, key_at=None) -> ResampleCost:
+                       *, in_t=None, out_t=None, p=None, key_at=None,
+                       pdots=None) -> ResampleCost:
     """:func:`resample_cost` of a quaternion resample: input keys ``(times, q)`` played as
     ``interpolation`` (tangents ``in_t``/``out_t`` for CUBICSPLINE), output keys
     ``(grid, out_quats)`` played as ``out_interpolation`` (LINEAR slerp or STEP hold).
@@ -381,7 +382,8 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
     index of every grid point when each one is a key time (``grid == times[key_at]``, from
     the first key to the last): then each key's grid segment needs no search, the keys on
     the grid need no slerp (``u = 0``) and, for a grid every ``s`` keys, the others are
-    strided views (no gather).
+    strided views (no gather). ``pdots``: the dots ``p[:, k] . p[:, k + 1]`` (N - 1,) of the
+    rows given (:func:`core.bezier_keys` with ``dots=True``), used on a grid every other key.
     """
     t = np.asarray(times, dtype=np.float64)
     g = np.asarray(grid, dtype=np.float64)
@@ -406,7 +408,7 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
             key_at = None                            # not a grid through the keys: search
         elif fast_in and m > 2 and (steps[:-1] == 2).all() and steps[-1] <= 2:
             # (the last step may be one key: an odd count of key steps)
-            return _every_other_key_cost(t, p, g, mid, out_quats, ws)
+            return _every_other_key_cost(t, p, g, mid, out_quats, ws, pdots)
     o = _unit_rows(out_quats)                        # (4, M)
     if not p.flags.c_contiguous:     # (the sampler's rows are a view: np.take of a strided
         p = np.ascontiguousarray(p)  # array copies it whole, at every call)
@@ -505,7 +507,7 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
                         under, smax)
 
 
-def _every_other_key_cost(t, p, g, mid, out_quats, ws) -> ResampleCost:
+def _every_other_key_cost(t, p, g, mid, out_quats, ws, pdots=None) -> ResampleCost:
     """:func:`quat_resample_cost` of LINEAR keys ``(t, p)`` (unit rows (4, N), any signs, no
     duplicate pair) resampled on the grid ``g = t[::2]`` (a 120 fps track at 60 fps; the last
     grid step may be one key step, ``g[-1] = t[-1]``: the output keys are ``out_quats``, the
@@ -525,6 +527,8 @@ def _every_other_key_cost(t, p, g, mid, out_quats, ws) -> ResampleCost:
     key and the last step (the Bezier's end value) are computed as there.
     """
     n, m = t.shape[0], g.shape[0]
+    if pdots is not None and pdots.shape != (n - 1,):
+        pdots = None
     q2 = (n - 1) // 2           # the steps of two keys (then one of one key if n - 1 is odd)
     lim = np.cos(np.radians(UNDERSAMPLED_DEG / 2)) + 2e-9
     key = np.empty(n)           # the dots at the keys: 1 at the grid keys
@@ -563,8 +567,13 @@ def _every_other_key_cost(t, p, g, mid, out_quats, ws) -> ResampleCost:
         e = min(i + _COST_CHUNK, q2)
         c = e - i
         A, B, C = (p[:, 2 * i + o:2 * e + o:2] for o in range(3))
-        cab = np.einsum("ij,ij->j", A, B, out=ws("eo_ab", c))
-        cbc = np.einsum("ij,ij->j", B, C, out=ws("eo_bc", c))
+        if pdots is None:
+            cab = np.einsum("ij,ij->j", A, B, out=ws("eo_ab", c))
+            cbc = np.einsum("ij,ij->j", B, C, out=ws("eo_bc", c))
+        else:                  # the consecutive keys' dots, known: copies, no dot product
+            cab, cbc = ws("eo_ab", c), ws("eo_bc", c)
+            cab[...] = pdots[2 * i:2 * e:2]
+            cbc[...] = pdots[2 * i + 1:2 * e + 1:2]
         cac = np.einsum("ij,ij->j", A, C, out=ws("eo_ac", c))
         sac, ca, sn, w = basis(cac, "")
         bad = np.flatnonzero(~(ca > lim))

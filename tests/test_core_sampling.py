@@ -492,3 +492,46 @@ def test_slerp_rows_is_sample_slerp_between_two_keys(rng):
     assert_same_rotation(got, sample_slerp(t, q, nt), 1e-13)
     np.testing.assert_array_equal(sampling.slerp_rows(unit[k].T, unit[k + 1].T, 0.0 * u).T,
                                   unit[k])       # u = 0: the first key exactly
+
+
+def test_checked_keys_in_chunks_are_the_whole_track_fix(rng):
+    """The key check (chunks of 8192 keys, the flip parity carried across) gives the bits of
+    one pass over the track: copy, normalize, negate the keys after an odd count of negative
+    dots; its dots are the fixed keys' consecutive dots (to rounding)."""
+    for n in (1, 2, 3, 8192, 8193, 8194, 20000):
+        for dtype in (np.float32, np.float64):
+            t = np.arange(n) / 120.0
+            q = np.cumsum(rng.normal(size=(n, 4)) * 0.3, axis=0) + [0, 0, 0, 1.0]
+            q[rng.random(n) < 0.05] *= -1
+            q = q.astype(dtype)
+            buf = np.zeros((4, n + 2))        # the one-pass check, in the same padded rows
+            ref = buf[:, 1:-1]
+            ref[...] = q.T
+            ref /= np.sqrt(np.einsum("ij,ij->j", ref, ref))
+            if n > 1:
+                par = np.logical_xor.accumulate(np.einsum("ij,ij->j", ref[:, :-1], ref[:, 1:]) < 0)
+                np.negative(ref[:, 1:], out=ref[:, 1:], where=par)
+            tt, qt, d = sampling.bezier_keys(t, q, dots=True)
+            assert np.array_equal(qt, ref)
+            # (einsum may sum a (4, 1) pair in another order: equal to rounding)
+            assert np.allclose(d, np.einsum("ij,ij->j", ref[:, :-1], ref[:, 1:]),
+                               rtol=0, atol=4e-16)
+            assert (d >= 0).all()
+
+
+def test_sample_bezier_keys_on_every_s_th_key_is_sample_bezier(rng):
+    """Samples on every s-th key (the strided copy), with and without the last key, and any
+    grid placed by the caller: the bits of sample_bezier."""
+    n = 301
+    t = (np.arange(n) / 120.0).astype(np.float32).astype(np.float64)
+    q = np.cumsum(rng.normal(size=(n, 4)) * 0.2, axis=0) + [0, 0, 0, 1.0]
+    q[rng.random(n) < 0.05] *= -1
+    keys = sampling.bezier_keys(t, q)
+    for grid in (t[::2], t[::3], np.append(t[::4], t[-1]), t[1:-1:5], t, t[:-1],
+                 np.linspace(t[0], t[-1], 97)):
+        at = np.searchsorted(t, grid)
+        at = np.where(t[np.minimum(at, n - 1)] == grid, at, -1)
+        hit = (at >= 0) & (at < n - 1)
+        ref = sample_bezier(t, q, grid)
+        assert np.array_equal(sampling.sample_bezier_keys(keys, grid, (at, hit)), ref)
+        assert np.array_equal(sampling.sample_bezier_keys(keys, grid), ref)

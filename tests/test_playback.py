@@ -190,7 +190,7 @@ def test_quat_resample_cost_of_a_grid_through_the_keys_is_the_same(rng):
         t, q = _keyed_track(rng, n, dtype, start=float(rng.choice([0.0, 0.5, 700.0])))
         fps = float((60.0, 60.0, 30.0, 40.0, 50.0)[trial % 5])
         grid, at = _snap(core.uniform_grid(t[0], t[-1], fps), t, fps)
-        keys = core.bezier_keys(t, q)
+        keys = core.bezier_keys(t, q, dots=True)
         hit = (at >= 0) & (at < n - 1)
         out = core.fix_sign_flips(core.sample_bezier_keys(keys, grid, (at, hit)))
         key_at = at if (at >= 0).all() else None
@@ -198,7 +198,8 @@ def test_quat_resample_cost_of_a_grid_through_the_keys_is_the_same(rng):
             assert key_at is not None
         plain = playback.quat_resample_cost(t, q, "LINEAR", grid, out, "LINEAR")
         fast = playback.quat_resample_cost(t, q, "LINEAR", grid, out, "LINEAR",
-                                           p=keys[1], key_at=key_at)
+                                           p=keys[1], key_at=key_at,
+                                           pdots=keys[2] if trial % 3 else None)
         assert abs(fast.error_deg - plain.error_deg) <= 1e-9, trial
         assert fast.worst_time == plain.worst_time or plain.error_deg < 1e-6
         assert fast.under.tolist() == plain.under.tolist()

@@ -74,15 +74,23 @@ def _check_values(values, n, name="values") -> np.ndarray:
     return v
 
 
-def _check_key_quats(times, quats, pad=0):
+#: keys per chunk of :func:`_check_key_quats` (its (4, chunk) rows stay in cache through
+#: the copy, the norms, the division, the dots and the sign fix)
+_KEY_CHECK_CHUNK = 1 << 13
+
+
+def _check_key_quats(times, quats, pad=0, dots=False):
     """Validated key times (N,) and the normalized, sign-fixed keys *component-major* (4, N).
 
     Same keys as ``fix_sign_flips(normalize(quats))`` (the rule of :func:`~.quat.fix_sign_flips`:
     key ``i`` is negated when the number of negative dots ``q[j-1] . q[j]``, ``j <= i``, is odd),
-    computed directly on the (4, N) rows the samplers use: one transposing copy, row dots and
-    an in-place negation, no (N, 4) x (N, 1) broadcasts. With ``pad``, the returned rows are a
-    view into a (4, N + 2 pad) array whose ``pad`` columns on each side are zero (neighbours
-    beyond the track's ends). Zero or non-finite keys raise :func:`~.quat.normalize`'s error.
+    computed directly on the (4, N) rows the samplers use: a transposing copy, row dots and
+    a multiply by +-1 (the bits of a negation), chunk by chunk while the rows are in cache,
+    no (N, 4) x (N, 1) broadcasts. With ``pad``, the returned rows are a view into a
+    (4, N + 2 pad) array whose ``pad`` columns on each side are zero (neighbours beyond the
+    track's ends). Zero or non-finite keys raise :func:`~.quat.normalize`'s error. With
+    ``dots``, also the dots of consecutive returned keys (N - 1,) (``|d|`` of the dots that
+    found the flips: the fixed keys' own; None for keys normalized by the reference path).
     """
     t = check_times(times)
     # a stored float32 track is converted by the transposing copy below (no float64 copy)
@@ -94,23 +102,41 @@ def _check_key_quats(times, quats, pad=0):
                          f"got {n} and {q.shape[0]}")
     buf = np.zeros((4, n + 2 * pad))
     qt = buf[:, pad:pad + n]
-    qt[...] = q.T
-    norm = _cm_dot(qt, qt)
-    np.sqrt(norm, out=norm)
-    if not (np.isfinite(norm).all() and (norm > 0).all()):
-        normalize(q)                   # raises the error naming the first bad key, and should
-        qt[...] = fix_sign_flips(normalize(q)).T   # it accept the keys: the reference path
-        return t, qt
-    qt /= norm
-    if n > 1:
-        flip = _cm_dot(qt[:, :-1], qt[:, 1:]) < 0.0
-        np.logical_xor.accumulate(flip, out=flip)
-        # a multiply by +-1 (exact: the bits of a negation), 20x faster than a masked
-        # np.negative over (4, N) rows
-        sg = flip.astype(np.float64)
-        sg *= -2.0
-        sg += 1.0
-        qt[:, 1:] *= sg
+    d = np.empty(max(n - 1, 0))
+    prev = np.empty((4, 1))         # the previous chunk's last key, normalized, before its fix
+    parity = False
+    sg = np.empty(min(_KEY_CHECK_CHUNK, n))
+    for s in range(0, n, _KEY_CHECK_CHUNK):
+        e = min(s + _KEY_CHECK_CHUNK, n)
+        qc = qt[:, s:e]
+        qc[...] = q[s:e].T
+        norm = _cm_dot(qc, qc)
+        np.sqrt(norm, out=norm)
+        if not (np.isfinite(norm).all() and (norm > 0).all()):
+            normalize(q)               # raises the error naming the first bad key, and should
+            qt[...] = fix_sign_flips(normalize(q)).T   # it accept the keys: the reference path
+            return (t, qt, None) if dots else (t, qt)
+        qc /= norm
+        if s:
+            d[s - 1:s] = _cm_dot(prev, qc[:, :1])
+        np.einsum("ij,ij->j", qc[:, :-1], qc[:, 1:], out=d[s:e - 1])
+        prev[:, 0] = qc[:, -1]
+        k0 = 1 if s == 0 else 0        # first key of the chunk with a step before it
+        m = e - s - k0
+        if m:
+            flip = d[s + k0 - 1:e - 1] < 0.0
+            if parity:                 # the parity carried from the previous chunk
+                flip[0] = not flip[0]
+            np.logical_xor.accumulate(flip, out=flip)
+            parity = bool(flip[-1])
+            sgc = sg[:m]
+            np.copyto(sgc, flip)
+            sgc *= -2.0
+            sgc += 1.0
+            qc[:, k0:] *= sgc
+    if dots:
+        np.abs(d, out=d)
+        return t, qt, d
     return t, qt
 
 
@@ -630,12 +656,14 @@ def sample_bezier(times, quats, new_times) -> np.ndarray:
     return sample_bezier_keys(bezier_keys(times, quats), new_times)
 
 
-def bezier_keys(times, quats):
+def bezier_keys(times, quats, dots=False):
     """The checked keys of :func:`sample_bezier`: ``(times, rows)``, the key times (N,) and
     the normalized, sign-fixed keys component-major (4, N) (a view into a zero-padded
-    buffer). Computed once, they serve :func:`sample_bezier_keys` and a resample's cost
-    (``pipeline.playback.quat_resample_cost``'s ``p``)."""
-    return _check_key_quats(times, quats, pad=1)
+    buffer); with ``dots``, ``(times, rows, dots)``, the dots of consecutive rows (N - 1,)
+    (None if the keys were normalized by the reference path). Computed once, they serve
+    :func:`sample_bezier_keys` and a resample's cost (``pipeline.playback.quat_resample_cost``'s
+    ``p`` and ``pdots``)."""
+    return _check_key_quats(times, quats, pad=1, dots=dots)
 
 
 def sample_bezier_keys(keys, new_times, on_key=None) -> np.ndarray:
@@ -643,7 +671,7 @@ def sample_bezier_keys(keys, new_times, on_key=None) -> np.ndarray:
     ``(key index, hit)`` of the samples when the caller has placed them already (``hit``:
     exactly on a key time other than the last one, ``key index`` that key; other entries
     unused), the same as the sampler finds itself for sorted ``new_times``."""
-    t, qt = keys
+    t, qt = keys[:2]
     nt = _check_new_times(new_times)
     n = t.shape[0]
     if n == 1:
