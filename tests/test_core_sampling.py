@@ -495,10 +495,10 @@ def test_slerp_rows_is_sample_slerp_between_two_keys(rng):
 
 
 def test_checked_keys_in_chunks_are_the_whole_track_fix(rng):
-    """The key check (chunks of 8192 keys, the flip parity carried across) gives the bits of
+    """The key check (chunks of 16384 keys, the flip parity carried across) gives the bits of
     one pass over the track: copy, normalize, negate the keys after an odd count of negative
     dots; its dots are the fixed keys' consecutive dots (to rounding)."""
-    for n in (1, 2, 3, 8192, 8193, 8194, 20000):
+    for n in (1, 2, 3, 16384, 16385, 16386, 40000):
         for dtype in (np.float32, np.float64):
             t = np.arange(n) / 120.0
             q = np.cumsum(rng.normal(size=(n, 4)) * 0.3, axis=0) + [0, 0, 0, 1.0]

@@ -76,7 +76,7 @@ def _check_values(values, n, name="values") -> np.ndarray:
 
 #: keys per chunk of :func:`_check_key_quats` (its (4, chunk) rows stay in cache through
 #: the copy, the norms, the division, the dots and the sign fix)
-_KEY_CHECK_CHUNK = 1 << 13
+_KEY_CHECK_CHUNK = 1 << 14
 
 
 def _check_key_quats(times, quats, pad=0, dots=False):
