@@ -27,7 +27,8 @@ import numpy as np
 
 from .quat import TINY, as_quats, fix_sign_flips, normalize
 
-__all__ = ["sample_slerp", "slerp_rows", "sample_bezier", "sample_step", "sample_cubicspline",
+__all__ = ["sample_slerp", "slerp_rows", "sample_bezier", "bezier_keys", "sample_bezier_keys",
+           "sample_step", "sample_cubicspline",
            "uniform_grid"]
 
 #: samples per evaluation chunk
@@ -73,15 +74,23 @@ def _check_values(values, n, name="values") -> np.ndarray:
     return v
 
 
-def _check_key_quats(times, quats, pad=0):
+#: keys per chunk of :func:`_check_key_quats` (its (4, chunk) rows stay in cache through
+#: the copy, the norms, the division, the dots and the sign fix)
+_KEY_CHECK_CHUNK = 1 << 14
+
+
+def _check_key_quats(times, quats, pad=0, dots=False):
     """Validated key times (N,) and the normalized, sign-fixed keys *component-major* (4, N).
 
     Same keys as ``fix_sign_flips(normalize(quats))`` (the rule of :func:`~.quat.fix_sign_flips`:
     key ``i`` is negated when the number of negative dots ``q[j-1] . q[j]``, ``j <= i``, is odd),
-    computed directly on the (4, N) rows the samplers use: one transposing copy, row dots and
-    an in-place negation, no (N, 4) x (N, 1) broadcasts. With ``pad``, the returned rows are a
-    view into a (4, N + 2 pad) array whose ``pad`` columns on each side are zero (neighbours
-    beyond the track's ends). Zero or non-finite keys raise :func:`~.quat.normalize`'s error.
+    computed directly on the (4, N) rows the samplers use: a transposing copy, row dots and
+    a multiply by +-1 (the bits of a negation), chunk by chunk while the rows are in cache,
+    no (N, 4) x (N, 1) broadcasts. With ``pad``, the returned rows are a view into a
+    (4, N + 2 pad) array whose ``pad`` columns on each side are zero (neighbours beyond the
+    track's ends). Zero or non-finite keys raise :func:`~.quat.normalize`'s error. With
+    ``dots``, also the dots of consecutive returned keys (N - 1,) (``|d|`` of the dots that
+    found the flips: the fixed keys' own; None for keys normalized by the reference path).
     """
     t = check_times(times)
     # a stored float32 track is converted by the transposing copy below (no float64 copy)
@@ -93,18 +102,41 @@ def _check_key_quats(times, quats, pad=0):
                          f"got {n} and {q.shape[0]}")
     buf = np.zeros((4, n + 2 * pad))
     qt = buf[:, pad:pad + n]
-    qt[...] = q.T
-    norm = _cm_dot(qt, qt)
-    np.sqrt(norm, out=norm)
-    if not (np.isfinite(norm).all() and (norm > 0).all()):
-        normalize(q)                   # raises the error naming the first bad key, and should
-        qt[...] = fix_sign_flips(normalize(q)).T   # it accept the keys: the reference path
-        return t, qt
-    qt /= norm
-    if n > 1:
-        flip = _cm_dot(qt[:, :-1], qt[:, 1:]) < 0.0
-        np.logical_xor.accumulate(flip, out=flip)
-        np.negative(qt[:, 1:], out=qt[:, 1:], where=flip)
+    d = np.empty(max(n - 1, 0))
+    prev = np.empty((4, 1))         # the previous chunk's last key, normalized, before its fix
+    parity = False
+    sg = np.empty(min(_KEY_CHECK_CHUNK, n))
+    for s in range(0, n, _KEY_CHECK_CHUNK):
+        e = min(s + _KEY_CHECK_CHUNK, n)
+        qc = qt[:, s:e]
+        qc[...] = q[s:e].T
+        norm = _cm_dot(qc, qc)
+        np.sqrt(norm, out=norm)
+        if not (np.isfinite(norm).all() and (norm > 0).all()):
+            normalize(q)               # raises the error naming the first bad key, and should
+            qt[...] = fix_sign_flips(normalize(q)).T   # it accept the keys: the reference path
+            return (t, qt, None) if dots else (t, qt)
+        qc /= norm
+        if s:
+            d[s - 1:s] = _cm_dot(prev, qc[:, :1])
+        np.einsum("ij,ij->j", qc[:, :-1], qc[:, 1:], out=d[s:e - 1])
+        prev[:, 0] = qc[:, -1]
+        k0 = 1 if s == 0 else 0        # first key of the chunk with a step before it
+        m = e - s - k0
+        if m:
+            flip = d[s + k0 - 1:e - 1] < 0.0
+            if parity:                 # the parity carried from the previous chunk
+                flip[0] = not flip[0]
+            np.logical_xor.accumulate(flip, out=flip)
+            parity = bool(flip[-1])
+            sgc = sg[:m]
+            np.copyto(sgc, flip)
+            sgc *= -2.0
+            sgc += 1.0
+            qc[:, k0:] *= sgc
+    if dots:
+        np.abs(d, out=d)
+        return t, qt, d
     return t, qt
 
 
@@ -621,12 +653,33 @@ def sample_bezier(times, quats, new_times) -> np.ndarray:
     ``sqrt`` on levels 2 and 3). What bounds it is memory traffic, not the math: about 30
     ufunc passes over (4, m) rows per chunk (bench/core.py prints the split).
     """
-    t, qt = _check_key_quats(times, quats, pad=1)
+    return sample_bezier_keys(bezier_keys(times, quats), new_times)
+
+
+def bezier_keys(times, quats, dots=False):
+    """The checked keys of :func:`sample_bezier`: ``(times, rows)``, the key times (N,) and
+    the normalized, sign-fixed keys component-major (4, N) (a view into a zero-padded
+    buffer); with ``dots``, ``(times, rows, dots)``, the dots of consecutive rows (N - 1,)
+    (None if the keys were normalized by the reference path). Computed once, they serve
+    :func:`sample_bezier_keys` and a resample's cost (``pipeline.playback.quat_resample_cost``'s
+    ``p`` and ``pdots``)."""
+    return _check_key_quats(times, quats, pad=1, dots=dots)
+
+
+def sample_bezier_keys(keys, new_times, on_key=None) -> np.ndarray:
+    """:func:`sample_bezier` of keys checked by :func:`bezier_keys`. ``on_key``: the
+    ``(key index, hit)`` of the samples when the caller has placed them already (``hit``:
+    exactly on a key time other than the last one, ``key index`` that key; other entries
+    unused), the same as the sampler finds itself for sorted ``new_times``."""
+    t, qt = keys[:2]
     nt = _check_new_times(new_times)
     n = t.shape[0]
     if n == 1:
         return _constant(qt[:, 0].copy(), nt)
-    on_key = _samples_on_keys(t, nt)
+    if on_key is None:
+        on_key = _samples_on_keys(t, nt)
+    elif not on_key[1].any():
+        on_key = None
     if on_key is not None:
         # samples at a key time are that key (u = 0: every De Casteljau level returns its
         # first point), so only the others need the curve: a 120 fps track resampled at
@@ -634,11 +687,25 @@ def sample_bezier(times, quats, new_times) -> np.ndarray:
         flat = nt.reshape(-1)
         out = np.empty((flat.shape[0], 4))
         at, hit = on_key
-        # every sample's key (the others overwritten); "clip": no bounds pass (at < N)
-        np.take(qt, at, axis=1, mode="clip", out=out.T)
-        if not hit.all():
+        m = flat.shape[0]
+        s = int(at[1] - at[0]) if m > 2 else 0
+        if (s > 0 and hit[:-1].all() and at[0] >= 0 and at[0] + s * (m - 2) < n
+                and (at[1:-1] - at[:-2] == s).all()):
+            # every sample but the last on a key, every s keys (a 120 fps track at 60 or
+            # 30 fps): a strided copy of the keys
+            out[:-1].T[...] = qt[:, int(at[0]):int(at[0]) + s * (m - 2) + 1:s]
+            if hit[-1]:
+                out[-1] = qt[:, int(at[-1])]
+                return out.reshape(nt.shape + (4,))
+            rest = np.array([m - 1])
+        else:
+            # every sample's key (the others overwritten); "clip": no bounds pass (at < N);
+            # from the padded buffer itself (np.take copies a strided view whole first)
+            np.take(qt.base, at + 1, axis=1, mode="clip", out=out.T)
+            if hit.all():
+                return out.reshape(nt.shape + (4,))
             rest = ~hit
-            out[rest] = _bezier_eval(t, qt, flat[rest])
+        out[rest] = _bezier_eval(t, qt, flat[rest])
         return out.reshape(nt.shape + (4,))
     return _bezier_eval(t, qt, nt)
 
