@@ -155,17 +155,7 @@ def _steps(out_quats):
     :func:`core.angle_between` (the definition)."""
     if out_quats.shape[0] < 2:
         return np.empty(0, dtype=np.intp), None
-    a, b = out_quats[:-1], out_quats[1:]
-    d = np.abs(np.einsum("ij,ij->i", a, b))
-    n = np.sqrt(np.einsum("ij,ij->i", a, a) * np.einsum("ij,ij->i", b, b))
-    cand = np.flatnonzero(~(d > n * (np.cos(np.radians(UNDERSAMPLED_DEG / 2)) + 1e-9)))
-    if cand.size == 0:
-        return np.empty(0, dtype=np.intp), None
-    steps = np.degrees(core.angle_between(a[cand], b[cand]))
-    keep = steps > UNDERSAMPLED_DEG
-    if not keep.any():
-        return np.empty(0, dtype=np.intp), None
-    return cand[keep] + 1, float(steps[keep].max())
+    return _over_limit(out_quats[:-1], out_quats[1:], None)
 
 
 def _steps_at(out_quats, steps):
@@ -173,7 +163,12 @@ def _steps_at(out_quats, steps):
     others known to turn by less than the limit: the same filter and angles."""
     if steps.size == 0:
         return np.empty(0, dtype=np.intp), None
-    a, b = out_quats[steps], out_quats[steps + 1]
+    return _over_limit(out_quats[steps], out_quats[steps + 1], steps)
+
+
+def _over_limit(a, b, steps):
+    """The steps ``a[i] -> b[i]`` (numbered ``steps[i]``, or ``i`` without) over the limit, as
+    ``(under, steps_max_deg)``."""
     d = np.abs(np.einsum("ij,ij->i", a, b))
     n = np.sqrt(np.einsum("ij,ij->i", a, a) * np.einsum("ij,ij->i", b, b))
     cand = np.flatnonzero(~(d > n * (np.cos(np.radians(UNDERSAMPLED_DEG / 2)) + 1e-9)))
@@ -183,7 +178,8 @@ def _steps_at(out_quats, steps):
     keep = ang > UNDERSAMPLED_DEG
     if not keep.any():
         return np.empty(0, dtype=np.intp), None
-    return steps[cand[keep]] + 1, float(ang[keep].max())
+    idx = cand[keep] if steps is None else steps[cand[keep]]
+    return idx + 1, float(ang[keep].max())
 
 
 def resample_cost(in_play, out_play, key_times, grid, out_quats) -> ResampleCost:

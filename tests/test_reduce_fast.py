@@ -155,10 +155,10 @@ def test_interval_bound_holds_on_random_arcs(rng):
     y0[:h] = x0[:h] * np.cos(th) + nrm * np.sin(th)
     y1[:h] = x1[:h] * np.cos(th) + nrm * np.sin(th)
     f = np.linspace(0, 1, 41)[None, :]
-    xs = rs._slerp_short(x0[:, None], x1[:, None], f)
-    ys = rs._slerp_short(y0[:, None], y1[:, None], f)
-    inner = rs._angle_unit(xs, ys).max(axis=1) / 2       # half angles
-    ends = np.maximum(rs._angle_unit(x0, y0), rs._angle_unit(x1, y1)) / 2
+    xs = rs.slerp_short(x0[:, None], x1[:, None], f)
+    ys = rs.slerp_short(y0[:, None], y1[:, None], f)
+    inner = rs.angle_unit(xs, ys).max(axis=1) / 2       # half angles
+    ends = np.maximum(rs.angle_unit(x0, y0), rs.angle_unit(x1, y1)) / 2
     kap = 0.6 * (a_all + 2 * L) + a_all ** 2 + L ** 2
     assert np.all(inner <= ends * (1 + kap) + 1e-12)
     excess = inner / np.maximum(ends, 1e-300) - 1

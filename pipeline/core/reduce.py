@@ -67,6 +67,7 @@ import numpy as np
 
 from .euler import quat_from_euler, validate_order
 from .quat import TINY as _TINY, as_quats, fix_sign_flips, normalize, quat_log, quat_multiply
+from .reduce_slerp import angle_unit as _angle_unit, dot as _dot, slerp_short as _slerp_short
 from .sampling import check_times, bezier_control_points, sample_cubicspline, sample_slerp, \
     sample_step
 
@@ -106,30 +107,6 @@ class Reduction:
 
 
 # ----------------------------------------------------------------------------- small kernels
-
-def _dot(a, b):
-    return np.einsum("...k,...k->...", a, b)
-
-
-def _angle_unit(r, q):
-    """Rotation angle between unit quaternions ``r`` and ``q`` (broadcast), in [0, pi]:
-    ``2 atan2(|q - (r.q) r|, |r.q|)`` (Gram-Schmidt form: accurate at 0 and near pi)."""
-    c = _dot(r, q)
-    d = q - c[..., None] * r
-    return 2.0 * np.arctan2(np.sqrt(_dot(d, d)), np.abs(c))
-
-
-def _slerp_short(p, q, u):
-    """Shortest-path slerp of unit ``p``, ``q`` (broadcast, (..., 4)) at ``u`` (...,)."""
-    c = _dot(p, q)
-    sg = np.where(c < 0, -1.0, 1.0)
-    q = q * sg[..., None]
-    c = c * sg
-    r = q - c[..., None] * p
-    s = np.sqrt(_dot(r, r))
-    w = np.arctan2(s, c) * u
-    return p * np.cos(w)[..., None] + r * (np.sin(w) / np.maximum(s, _TINY))[..., None]
-
 
 def _hermite(v0, m0, v1, m1, td, s):
     """glTF Hermite (per component, tangents per second, ``td`` the segment duration) at

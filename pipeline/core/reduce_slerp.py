@@ -73,23 +73,27 @@ _SHORT = 1e-6
 _ABS = 4e-15
 
 
-def _dot(a, b):
+def dot(a, b):
+    """Row-wise dot product of (..., 4) arrays (broadcast)."""
     return np.einsum("...k,...k->...", a, b)
 
 
-def _angle_unit(r, q):
-    c = _dot(r, q)
+def angle_unit(r, q):
+    """Rotation angle between unit quaternions ``r`` and ``q`` (broadcast), in [0, pi]:
+    ``2 atan2(|q - (r.q) r|, |r.q|)`` (Gram-Schmidt form: accurate at 0 and near pi)."""
+    c = dot(r, q)
     d = q - c[..., None] * r
-    return 2.0 * np.arctan2(np.sqrt(_dot(d, d)), np.abs(c))
+    return 2.0 * np.arctan2(np.sqrt(dot(d, d)), np.abs(c))
 
 
-def _slerp_short(p, q, u):
-    c = _dot(p, q)
+def slerp_short(p, q, u):
+    """Shortest-path slerp of unit ``p``, ``q`` (broadcast, (..., 4)) at ``u`` (...,)."""
+    c = dot(p, q)
     sg = np.where(c < 0, -1.0, 1.0)
     q = q * sg[..., None]
     c = c * sg
     r = q - c[..., None] * p
-    s = np.sqrt(_dot(r, r))
+    s = np.sqrt(dot(r, r))
     w = np.arctan2(s, c) * u
     return p * np.cos(w)[..., None] + r * (np.sin(w) / np.maximum(s, _TINY))[..., None]
 
@@ -168,15 +172,15 @@ class SlerpTrack:
         owner, off = _ragged(D - 1)
         K = I[owner] + off + 1
         qi, qj = Q[I], Q[J]
-        c = _dot(qi, qj)
+        c = dot(qi, qj)
         sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
         w = np.arctan2(sn, c)
         rate = w / (t[J] - t[I])
         tiny = sn < _SHORT                        # (nearly) equal ends: exact check
         inv = 1.0 / np.where(tiny, 1.0, sn)
         qk = Q[K]
-        al = _dot(qk, qi[owner])
-        be = (_dot(qk, qj[owner]) - c[owner] * al) * inv[owner]
+        al = dot(qk, qi[owner])
+        be = (dot(qk, qj[owner]) - c[owner] * al) * inv[owner]
         dl = np.arctan2(be, al) - (t[K] - t[I][owner]) * rate[owner]
         E = 1.0 - al * al - be * be + dl * dl
         E = np.maximum(E, 0.0)
@@ -214,12 +218,12 @@ class SlerpTrack:
         f = np.arange(self.p1 + 1) / self.p1                      # 0, 1/p1, ..., 1
         T = t[K][:, None] + self.dt[K][:, None] * f
         T[:, -1] = t[K + 1]
-        ref = _slerp_short(Q[K][:, None], Q[K + 1][:, None], f[None, :])
+        ref = slerp_short(Q[K][:, None], Q[K + 1][:, None], f[None, :])
         ref[:, 0] = Q[K]
         ref[:, -1] = Q[K + 1]
         u = (T - t[I][:, None]) / (t[J] - t[I])[:, None]
-        out = _slerp_short(Q[I][:, None], Q[J][:, None], u)
-        return _angle_unit(ref, out)
+        out = slerp_short(Q[I][:, None], Q[J][:, None], u)
+        return angle_unit(ref, out)
 
     def ok(self, I, D):
         """Exact feasibility (bool per segment) after screening."""
@@ -248,7 +252,7 @@ class SlerpTrack:
         dmax = min(_TABLE, n - 1)
         if dmax < 2:
             return best
-        Q, t = self.Q, self.t
+        t = self.t
         C = self.columns()
         # G[m][i] = Q_i . Q_{i+m}, TM[m][i] = t_{i+m} - t_i: rows of two arrays allocated
         # once (few page faults), filled in place
@@ -427,19 +431,8 @@ class SlerpTrack:
         larger of its screened pass and its exactly passing ambiguous lengths."""
         n = self.n
         L = S.shape[0]
-        D = np.arange(d0, d1 + 1)
+        D, c, inv, rate, em, odd = _middle_screen(gram, tb, d0, d1)
         nd = D.shape[0]
-        c = gram[:, 0, d0:d1 + 1]                                       # (L, nd)
-        sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
-        tiny = sn < _SHORT
-        rate = np.arctan2(sn, c) / tb[:, d0:d1 + 1]
-        inv = 1.0 / np.where(tiny, 1.0, sn)
-        mid = D // 2
-        al = gram[:, 0, mid]
-        be = (gram[:, mid, D] - c * al) * inv
-        dl = np.arctan2(be, al) - tb[:, mid] * rate
-        em = 1.0 - al * al - be * be + dl * dl
-        odd = tiny | (em > 2.0) | ~np.isfinite(em)
         cand = (odd | (em <= self.L2hi)) & (c >= 0) & (S[:, None] + D <= n - 1)
         far = np.full(L, -1)
         amb_r, amb_d = [], []
@@ -493,19 +486,8 @@ class SlerpTrack:
         """:meth:`_window` for wide windows: every length at once (middle keys first, then
         the other keys of the (start, length) pairs they pass, ragged)."""
         n = self.n
-        D = np.arange(d0, d1 + 1)
+        D, c, inv, rate, em, odd = _middle_screen(gram, tb, d0, d1)
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            c = gram[:, 0, d0:d1 + 1]                                   # (L, nd)
-            sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
-            tiny = sn < _SHORT
-            rate = np.arctan2(sn, c) / tb[:, d0:d1 + 1]
-            inv = 1.0 / np.where(tiny, 1.0, sn)
-            mid = D // 2
-            al = gram[:, 0, mid]
-            be = (gram[:, mid, D] - c * al) * inv
-            dl = np.arctan2(be, al) - tb[:, mid] * rate
-            em = 1.0 - al * al - be * be + dl * dl
-            odd = tiny | (em > 2.0) | ~np.isfinite(em)
             st = np.zeros(c.shape, dtype=np.int8)
             st[odd] = 2
             li, di = np.nonzero((em <= self.L2hi) & ~odd & (c >= 0))
@@ -639,7 +621,7 @@ class SlerpTrack:
                 if tiny.any():                    # (nearly) equal ends: exact
                     m = np.flatnonzero(tiny)
                     u = (t[k[m]] - t[i[m]]) / (t[j[m]] - t[i[m]])
-                    e[m] = (0.5 * _angle_unit(Q[k[m]], _slerp_short(Q[i[m]], Q[j[m]], u))) ** 2
+                    e[m] = (0.5 * angle_unit(Q[k[m]], slerp_short(Q[i[m]], Q[j[m]], u))) ** 2
                 E[k] = e
         return E, I, J
 
@@ -755,3 +737,24 @@ def reduce_slerp(t, Q, lim, probes=4):
     out = repair(tr, kept)
     _give_buffer(tr)                        # tr is dropped: its table's arrays are free
     return out
+
+
+def _middle_screen(gram, tb, d0, d1):
+    """The middle-key screen of every window length ``d0..d1`` of each start (rows of the
+    Gram matrices ``gram`` and time steps ``tb``): ``(D, c, inv, rate, em, odd)``, the lengths,
+    the end dots, 1/sin of the end angles, the chord's angular rate, the middle key's squared
+    error measure and the windows the screen cannot judge (short chords, non-finite)."""
+    D = np.arange(d0, d1 + 1)
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        c = gram[:, 0, d0:d1 + 1]                                       # (L, nd)
+        sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
+        tiny = sn < _SHORT
+        rate = np.arctan2(sn, c) / tb[:, d0:d1 + 1]
+        inv = 1.0 / np.where(tiny, 1.0, sn)
+        mid = D // 2
+        al = gram[:, 0, mid]
+        be = (gram[:, mid, D] - c * al) * inv
+        dl = np.arctan2(be, al) - tb[:, mid] * rate
+        em = 1.0 - al * al - be * be + dl * dl
+        odd = tiny | (em > 2.0) | ~np.isfinite(em)
+    return D, c, inv, rate, em, odd
