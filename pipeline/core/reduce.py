@@ -67,7 +67,8 @@ import numpy as np
 
 from .euler import quat_from_euler, validate_order
 from .quat import TINY as _TINY, as_quats, fix_sign_flips, normalize, quat_log, quat_multiply
-from .reduce_slerp import angle_unit as _angle_unit, dot as _dot, slerp_short as _slerp_short
+from .reduce_slerp import angle_unit as _angle_unit, dot as _dot, reach as _reach, \
+    slerp_short as _slerp_short
 from .sampling import check_times, bezier_control_points, sample_cubicspline, sample_slerp, \
     sample_step
 
@@ -77,8 +78,6 @@ __all__ = ["Reduction", "reduce_keys", "repair_keys", "cubic_tangents", "playbac
 STEP, LINEAR, CUBICSPLINE = "STEP", "LINEAR", "CUBICSPLINE"
 #: relative slack on ``tol`` for rounding (1e-12 rad at 1 rad is far below any storage)
 _SLACK = 1e-12
-#: ends checked past the first failing one (non-interval feasibility)
-_SCAN = 3
 #: fractions of the bound the cubic greedy is run with (then repaired to the full bound)
 _CUBIC_MARGINS = (1.0, 0.8, 0.6)
 
@@ -585,42 +584,6 @@ def _greedy_cubic(tr, lim):
         kept.append(j)
         i = j
     return kept
-
-
-def _reach(ok, i, n, guess):
-    """Farthest j in (i, n-1] with ok(i, j) found by galloping from the end ``guess`` (up in
-    steps 1, 2, 4, ... while it passes) then bisection; ``i + 1`` when nothing farther passes.
-    Exact when the passing ends form an interval (the usual case)."""
-    lo, hi = i + 1, None
-    if lo >= n - 1:
-        return n - 1
-    j = min(n - 1, max(i + 2, guess))
-    if ok(i, j):
-        lo, step = j, 1
-        while lo < n - 1:
-            j = min(n - 1, lo + step)
-            step *= 2
-            if ok(i, j):
-                lo = j
-            else:
-                hi = j
-                break
-        if hi is None:
-            return lo
-    else:
-        hi = j
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if ok(i, mid):
-            lo = mid
-        else:
-            hi = mid
-    # the passing ends need not be an interval (a key where the motion turns can fail while
-    # a later one passes): look a few ends past the first failure and continue from there
-    for j in range(lo + 2, min(n, lo + 2 + _SCAN)):
-        if ok(i, j):
-            return _reach(ok, i, n, j)
-    return lo
 
 
 def _kept_tangents(tr, kept):

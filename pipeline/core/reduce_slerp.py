@@ -404,7 +404,7 @@ class SlerpTrack:
             i = int(starts[a])
             if i + edge + 1 > n - 1:
                 continue
-            best[a] = self._gallop(i, i + int(best[a])) - i
+            best[a] = reach(self._ok1, i, self.n, i + int(best[a])) - i
         return starts + best
 
     def _window(self, S, d0, d1):
@@ -516,30 +516,6 @@ class SlerpTrack:
 
     def _ok1(self, i, j):
         return bool(self.ok(np.array([i]), np.array([j - i]))[0])
-
-    def _gallop(self, i, lo):
-        n = self.n
-        hi, step = None, 1
-        while lo < n - 1:
-            j = min(n - 1, lo + step)
-            step *= 2
-            if self._ok1(i, j):
-                lo = j
-            else:
-                hi = j
-                break
-        if hi is None:
-            return lo
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            if self._ok1(i, mid):
-                lo = mid
-            else:
-                hi = mid
-        for j in range(lo + 2, min(n, lo + 2 + _SCAN)):
-            if self._ok1(i, j):
-                return self._gallop(i, j)
-        return lo
 
     def walk(self):
         """Kept keys of greedy farthest reach (sorted int array)."""
@@ -758,3 +734,41 @@ def _middle_screen(gram, tb, d0, d1):
         em = 1.0 - al * al - be * be + dl * dl
         odd = tiny | (em > 2.0) | ~np.isfinite(em)
     return D, c, inv, rate, em, odd
+
+
+def reach(ok, i, n, guess):
+    """Farthest j in (i, n-1] with ok(i, j) found by galloping from the end ``guess`` (up in
+    steps 1, 2, 4, ... while it passes) then bisection; ``i + 1`` when nothing farther passes.
+    Exact when the passing ends form an interval (the usual case); a few ends past the first
+    failure are tried too (``_SCAN``). The general reducer's search, and this one's for starts
+    beyond the table."""
+    lo, hi = i + 1, None
+    if lo >= n - 1:
+        return n - 1
+    j = min(n - 1, max(i + 2, guess))
+    if ok(i, j):
+        lo, step = j, 1
+        while lo < n - 1:
+            j = min(n - 1, lo + step)
+            step *= 2
+            if ok(i, j):
+                lo = j
+            else:
+                hi = j
+                break
+        if hi is None:
+            return lo
+    else:
+        hi = j
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if ok(i, mid):
+            lo = mid
+        else:
+            hi = mid
+    # the passing ends need not be an interval (a key where the motion turns can fail while
+    # a later one passes): look a few ends past the first failure and continue from there
+    for j in range(lo + 2, min(n, lo + 2 + _SCAN)):
+        if ok(i, j):
+            return reach(ok, i, n, j)
+    return lo

@@ -209,6 +209,12 @@ def write(asset: Asset, dst, *, overwrite: bool = False, options=DEFAULTS,
         _relocate_asset_paths(out, src_dir, package, str(dst.parent) or ".",
                               _abs_map(siblings))
         copies = _clip_copies(clip_edits, out, dst)
+    _export_all(out, dst, src_real, copies, overwrite=overwrite)
+
+
+def _export_all(out, dst: Path, src_real, copies, *, overwrite: bool) -> None:
+    """Export ``out`` to ``dst`` and each cleaned clip ``copies`` (layer, path, source) next to
+    it, all through one :func:`atomic_outputs` (all renamed into place, or none)."""
     paths = [dst] + [p for _, p, _ in copies]
     with atomic_outputs(paths, overwrite=overwrite) as tmps:
         _export(out, tmps[0], dst, src_real)
@@ -413,11 +419,7 @@ def write_override(asset: Asset, layer_path, *, overwrite: bool = False) -> None
         # an override cannot change what a clip says, but it can point the clip set at
         # cleaned copies of the clips, written next to it
         copies = _clip_copies(clip_edits, out, dst)
-    paths = [dst] + [p for _, p, _ in copies]
-    with atomic_outputs(paths, overwrite=overwrite) as tmps:
-        _export(out, tmps[0], dst, src_real)
-        for (copy, path, real), tmp in zip(copies, tmps[1:]):
-            _export(copy, tmp, path, real)
+    _export_all(out, dst, src_real, copies, overwrite=overwrite)
 
 
 def apply(asset: Asset) -> None:
