@@ -14,7 +14,7 @@ from pathlib import Path
 
 from . import io as _io
 from .asset import Asset
-from .clean import clean_channel, fix_channel, inspect_channel
+from .clean import fix_channel, inspect_channel
 from .core.problems import UNSUPPORTED
 from .errors import FormatError, OptionError, RotcleanError, context
 from .io.paths import check_destination, check_input, check_output_free
@@ -211,32 +211,28 @@ def _file_bytes(path) -> int | None:
         return None
 
 
-#: threads that reduce channels of one streamed glTF at once (``clean_file(reduce=...)``)
-_REDUCE_WORKERS = 1
-
-
 def _clean_streamed(fmt: _io.Format, src: Path, dst, opts: CleanOptions, *,
                     overwrite: bool) -> FileReport:
     """:func:`clean_file` through the format's streaming path (glTF): each channel is decoded,
     cleaned and encoded for the output in turn, so only one is in memory as float64. Same
-    output file and report as read + clean + write."""
+    output file and report as read + clean + write. A big file reduced or resampled where
+    worker processes are allowed (:mod:`pipeline.offload`) has its big channels cleaned in
+    them, several at once."""
+    from . import offload
     with context(path=src):
         p = check_input(src)
     report = FileReport(input=str(src), format=fmt.name)
-
+    workers = offload.workers_for(_file_bytes(p), opts)
     reps = []
 
     def one(ch):
-        new, rep = clean_channel(ch, opts, default_fps=ch.meta.get("default_fps"))
+        new, rep = offload.clean_channel(ch, opts, default_fps=ch.meta.get("default_fps"))
         reps.append((ch.key, rep))
         return new
-    # key reduction is the costly part: _REDUCE_WORKERS channels at once in threads (numpy
-    # releases the GIL); 1: on a quiet 2-core machine (load 0.6) 2 threads cut the wall of
-    # 10 x 10^5 keys by 16% but cost 27% more CPU (same output)
-    workers = min(_REDUCE_WORKERS, os.cpu_count() or 1) if opts.reduce_tol is not None else 1
-    with _file_context(src):
+    with _file_context(src), offload.active(workers):
+        # (one thread more than workers: a channel is decoded while the others are cleaned)
         report.warnings = list(fmt.stream_file(p, dst, one, overwrite=overwrite, options=opts,
-                                               workers=workers))
+                                               workers=workers + 1 if workers > 1 else 1))
     if workers > 1:              # threads finish in any order; channels are in document order
         reps.sort(key=lambda kr: kr[0])
     report.channels.extend(rep for _, rep in reps)

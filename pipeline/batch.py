@@ -287,18 +287,23 @@ def pool_map(fn, items: list[tuple], jobs: int | None,
     pool when ``jobs > 1`` and there is more than one item; results in input order,
     ``on_result`` called as each one finishes. ``shared`` goes to each worker once."""
     n = len(items)
+    # a run in this process may still use the CPUs for one big file (pipeline.offload):
+    # -j N allows N processes, the default all of them
+    inner = cpus() if jobs is None else int(jobs)
     jobs = default_jobs([it[0].src if isinstance(it[0], Job) else it[0] for it in items]) \
         if jobs is None else int(jobs)
     if jobs < 1:
         raise OptionError(f"Expected `jobs` to be at least 1, got {jobs}")
     extra = () if shared is None else (shared,)
     if jobs == 1 or n <= 1:
+        from . import offload
         results = []
-        for it in items:
-            r = fn(*it, *extra)
-            results.append(r)
-            if on_result:
-                on_result(r)
+        with offload.allowed(inner):
+            for it in items:
+                r = fn(*it, *extra)
+                results.append(r)
+                if on_result:
+                    on_result(r)
         return results
     from concurrent.futures import as_completed   # only for a pool
     results: list[FileReport | None] = [None] * n

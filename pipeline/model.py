@@ -128,6 +128,13 @@ class RotationChannel:
     def is_quat(self) -> bool:
         return self.representation == QUAT
 
+    def __reduce__(self):
+        # (meta is a read-only proxy, which does not pickle: sent as a dict; worker processes
+        # receive channels, see pipeline.offload)
+        f = {k.name: getattr(self, k.name) for k in dataclasses.fields(self)}
+        f["meta"] = dict(self.meta)
+        return (_rebuild, (f,))
+
     def replace(self, **changes) -> "RotationChannel":
         """A new channel with the given fields replaced."""
         return dataclasses.replace(self, **changes)
@@ -136,3 +143,10 @@ class RotationChannel:
         o = f" {self.order}" if self.order else ""
         return (f"RotationChannel({self.target}, {self.representation}{o}, "
                 f"{self.interpolation}, {self.num_keys} keys)")
+
+
+def _rebuild(fields: dict) -> RotationChannel:
+    for v in fields.values():          # unpickled arrays are fresh: frozen, they are kept
+        if isinstance(v, np.ndarray):  # as they are (a stored float32 stays float32)
+            v.setflags(write=False)
+    return RotationChannel(**fields)

@@ -166,36 +166,6 @@ def test_interval_bound_holds_on_random_arcs(rng):
     assert (excess / kap).max() > 0.02                   # and the factor is not vacuous
 
 
-def test_streamed_reduce_in_threads_writes_the_same_file(tmp_path, monkeypatch):
-    """``clean_file(..., reduce=)`` of a glb can reduce two channels at once in threads
-    (``api._REDUCE_WORKERS``): the same bytes and the same per-channel reports, in document
-    order, as one at a time."""
-    import os
-    import sys
-    from helpers import ROOT
-    sys.path.insert(0, str(ROOT / "samples"))
-    import synth_gltf
-    src = synth_gltf.mocap_chain(tmp_path / "chain.glb", joints=9, keys=600, rate=0.02, seed=4)
-    from pipeline.io.gltf import stream
-    seen, real = [], stream._results
-
-    def spy(channels, fn, workers):
-        seen.append(workers)
-        return real(channels, fn, workers)
-    monkeypatch.setattr(stream, "_results", spy)
-    got = {}
-    for workers in (1, 2):
-        monkeypatch.setattr(os, "cpu_count", lambda: 2)
-        monkeypatch.setattr(pipeline.api, "_REDUCE_WORKERS", workers)
-        out = tmp_path / f"out{workers}.glb"
-        rep = pipeline.clean_file(src, out, reduce="0.05deg")
-        got[workers] = (out.read_bytes(), [c.to_dict() for c in rep.channels])
-    assert seen == [1, 2] and got[1] == got[2]
-    targets = [c["target"] for c in got[2][1]]
-    assert targets == [c.target for c in pipeline.inspect(src).channels]
-    assert sum(c["keys_out"] for c in got[2][1]) < 9 * 600
-
-
 def test_fast_repair_keys_equals_the_generic_one(rng, monkeypatch):
     """repair_keys (USD joints sharing one time axis) on quaternion LINEAR tracks: the same
     repaired keys and measured error as the generic path, from a far too coarse start."""

@@ -1,0 +1,145 @@
+"""Worker processes for the costly channels of one big file (``clean --reduce`` of a
+streamed glTF).
+
+A batch of many files is spread over processes file by file (:mod:`pipeline.batch`); one big
+file would still run on one core, and reducing 100 channels of 10^5 keys costs seconds. While such a file is cleaned, its big channels are cleaned in worker processes
+(:func:`clean_channel` itself, so the channels and reports are the same as in this process)
+and the others here; results are taken in the channels' order, so the output bytes and the
+report do not depend on the number of workers.
+
+Off unless allowed: the CLI allows as many workers as the run has CPUs (``-j N``: N; ``-j 1``:
+none), an API caller with :func:`allowed`. Inside a batch's or a cluster's worker process
+nothing is offloaded (the batch already uses the CPUs), and a file smaller than
+:data:`MIN_FILE_BYTES` or not reduced runs in this process (the pool's start-up, about 0.2 s,
+would cost more than it saves). Resampling is not offloaded: it costs about 7 ms per 10^5-key
+channel, and sending the channel to a worker and its samples back costs as much (measured:
+``--resample bezier --fps 60`` of 100 such channels took 1.37 s with 2 workers, 1.26 s here). The pool starts at the first big
+channel, from a forkserver (never by forking this process), and lives until the outermost
+:func:`allowed` block ends. A worker that dies (out of memory) is reported as the exception
+it raised; the channel is then cleaned here.
+"""
+from __future__ import annotations
+
+import contextlib
+import threading
+
+__all__ = ["allowed", "workers_for", "active", "clean_channel"]
+
+#: a channel is sent to a worker from this many keys (below it, the transfer is a large
+#: part of the work)
+MIN_KEYS = 20_000
+#: files smaller than this are cleaned in one process
+MIN_FILE_BYTES = 8 << 20
+#: what the forkserver imports once for all workers
+PRELOAD = ("numpy", "pipeline.clean", "pipeline.reduce", "pipeline.core.reduce_slerp")
+
+_LOCK = threading.Lock()
+_allowed = 1          # workers allowed by the innermost allowed() block
+_depth = 0            # nesting of allowed() blocks (the pool ends with the outermost)
+_pool = None          # the ProcessPoolExecutor, started at the first big channel
+_active = 0           # workers of the file being cleaned (active() block), 0: none
+
+
+@contextlib.contextmanager
+def allowed(workers: int):
+    """Within this block a big file may use ``workers`` processes (1: none); the pool is
+    shut down when the outermost block ends."""
+    global _allowed, _depth
+    with _LOCK:
+        before = _allowed
+        _allowed = max(1, int(workers))
+        _depth += 1
+    try:
+        yield
+    finally:
+        with _LOCK:
+            _allowed = before
+            _depth -= 1
+            last = _depth == 0
+        if last:
+            shutdown()
+
+
+def _in_worker() -> bool:
+    """True in a process started by multiprocessing (a batch or cluster worker)."""
+    import multiprocessing
+    return multiprocessing.parent_process() is not None
+
+
+def workers_for(file_bytes: int | None, options) -> int:
+    """Processes to clean a file of ``file_bytes`` with ``options``: 1 (this one) unless
+    the run allows more, the file is big and it is reduced."""
+    if _allowed <= 1 or not file_bytes or file_bytes < MIN_FILE_BYTES:
+        return 1
+    if options.reduce is None:
+        return 1
+    if _in_worker():
+        return 1
+    return _allowed
+
+
+@contextlib.contextmanager
+def active(workers: int):
+    """Channels cleaned in this block by :func:`clean_channel` go to ``workers`` processes
+    (``workers <= 1``: all here)."""
+    global _active
+    before = _active
+    _active = workers if workers > 1 else 0
+    try:
+        yield
+    finally:
+        _active = before
+
+
+def _executor():
+    global _pool
+    with _LOCK:
+        if _pool is None:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+            from .batch import _ignore_sigint
+            methods = multiprocessing.get_all_start_methods()
+            if "forkserver" in methods:
+                from multiprocessing import forkserver
+                ctx = multiprocessing.get_context("forkserver")
+                ctx.set_forkserver_preload(list(PRELOAD))  # (no effect if already running)
+                forkserver.ensure_running()
+            else:
+                ctx = multiprocessing.get_context("spawn")
+            _pool = ProcessPoolExecutor(max_workers=_active, mp_context=ctx,
+                                        initializer=_ignore_sigint)
+        return _pool
+
+
+def shutdown() -> None:
+    """Stop the worker processes (if any)."""
+    global _pool
+    with _LOCK:
+        pool, _pool = _pool, None
+    if pool is not None:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _remote(ch, options, default_fps):
+    """:func:`pipeline.clean.clean_channel` in a worker: ``None`` for an unchanged channel
+    (the caller's own object then stands for it, as ``clean_channel`` returns ``ch``)."""
+    from .clean import clean_channel as clean
+    new, report = clean(ch, options, default_fps=default_fps)
+    return (None if new is ch else new), report
+
+
+def clean_channel(ch, options, *, default_fps=None):
+    """:func:`pipeline.clean.clean_channel`, in a worker process when an :func:`active`
+    block is on and ``ch`` is big; same result either way."""
+    global _active
+    from .clean import clean_channel as clean
+    if not _active or ch.num_keys < MIN_KEYS:
+        return clean(ch, options, default_fps=default_fps)
+    from concurrent.futures.process import BrokenProcessPool
+    try:
+        new, report = _executor().submit(_remote, ch, options, default_fps).result()
+    except BrokenProcessPool:
+        _active = 0              # a worker died: this channel and the next ones here
+        shutdown()
+        return clean(ch, options, default_fps=default_fps)
+    return (ch if new is None else new), report

@@ -1,0 +1,137 @@
+"""Worker processes for the big channels of one file (pipeline.offload): the same output
+bytes and reports as cleaning every channel in this process, whatever the number of workers;
+off for ``-j 1``, in batch workers, for small files and without reduction."""
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+
+import pipeline
+from helpers.cli import json_lines, run
+from helpers.gltf import synth_gltf
+from pipeline import offload
+from pipeline.model import RotationChannel
+from pipeline.options import CleanOptions
+
+OPTIONS = {
+    "reduce": {"reduce": "0.05deg"},
+    "reduce_cubic": {"reduce": "0.05deg", "cubic": True},
+    "reduce_coarse": {"reduce": "1deg", "fix_flips": False},
+}
+
+
+@pytest.fixture
+def small_limits(monkeypatch):
+    """Offload channels of 100 keys and files of any size (the real limits need 20,000 keys
+    and 8 MB)."""
+    monkeypatch.setattr(offload, "MIN_KEYS", 100)
+    monkeypatch.setattr(offload, "MIN_FILE_BYTES", 1)
+
+
+@pytest.fixture
+def chain(tmp_path):
+    (tmp_path / "in").mkdir()
+    return synth_gltf.mocap_chain(tmp_path / "in" / "chain.glb", joints=7, keys=400,
+                                  rate=0.03, seed=11)
+
+
+def _clean(src, dst, opts, workers, used=None):
+    with offload.allowed(workers):
+        rep = pipeline.clean_file(src, dst, options=CleanOptions(**opts))
+        if used is not None:
+            used.append(offload._pool is not None)
+    return rep
+
+
+def _channels(rep):
+    return [c.to_dict() for c in rep.channels]
+
+
+def test_a_pickled_channel_is_the_same_channel():
+    q = np.array([[0, 0, 0, 1], [0, 0, 1, 0]], dtype=np.float32)
+    q.setflags(write=False)
+    ch = RotationChannel("a", np.array([0.0, 1.0]), q, meta={"default_fps": 24.0, "x": (1, 2)},
+                         key=(0, 3))
+    back = pickle.loads(pickle.dumps(ch))
+    assert back.values.dtype == np.float32           # the stored precision travels as is
+    assert np.array_equal(back.values, ch.values) and np.array_equal(back.times, ch.times)
+    assert dict(back.meta) == dict(ch.meta) and back.key == (0, 3)
+    assert not back.values.flags.writeable
+
+
+@pytest.mark.parametrize("opt", sorted(OPTIONS))
+def test_workers_write_the_same_file_and_report(tmp_path, chain, small_limits, opt):
+    one = _clean(chain, tmp_path / "one.glb", OPTIONS[opt], 1)
+    used = []
+    two = _clean(chain, tmp_path / "two.glb", OPTIONS[opt], 2, used)
+    assert used == [True]                            # the channels went to worker processes
+    assert offload._pool is None                     # ... which stop with the block
+    assert (tmp_path / "two.glb").read_bytes() == (tmp_path / "one.glb").read_bytes()
+    assert _channels(two) == _channels(one)
+    assert [w.to_dict() for w in two.warnings] == [w.to_dict() for w in one.warnings]
+
+
+def test_fix_only_and_small_files_stay_in_this_process(tmp_path, chain, monkeypatch):
+    def no_pool():
+        raise AssertionError("a worker pool was started")
+    monkeypatch.setattr(offload, "_executor", no_pool)
+    _clean(chain, tmp_path / "fix.glb", {}, 2)                        # fix only
+    _clean(chain, tmp_path / "red.glb", OPTIONS["reduce"], 2)         # 8 MB limit
+    monkeypatch.setattr(offload, "MIN_FILE_BYTES", 1)
+    _clean(chain, tmp_path / "red2.glb", OPTIONS["reduce"], 2)        # channels < 20,000 keys
+
+
+def test_workers_for_follows_the_rules(monkeypatch):
+    red = CleanOptions(reduce="0.1deg")
+    big = 64 << 20
+    assert offload.workers_for(big, red) == 1                         # not allowed
+    with offload.allowed(3):
+        assert offload.workers_for(big, red) == 3
+        assert offload.workers_for(big, CleanOptions()) == 1          # fix only
+        assert offload.workers_for(big, CleanOptions(resample="slerp", fps=30)) == 1
+        assert offload.workers_for(1 << 20, red) == 1                 # small file
+        assert offload.workers_for(None, red) == 1                    # size unknown
+        with offload.allowed(1):
+            assert offload.workers_for(big, red) == 1                 # -j 1 inside
+        assert offload.workers_for(big, red) == 3
+        monkeypatch.setattr(offload, "_in_worker", lambda: True)
+        assert offload.workers_for(big, red) == 1                     # a batch worker
+
+
+def test_the_cli_uses_workers_unless_j_1(tmp_path, chain, small_limits, monkeypatch):
+    from pipeline import batch
+    monkeypatch.setattr(batch, "cpus", lambda: 2)
+    seen = []
+    real = offload.workers_for
+
+    def spy(size, options):
+        seen.append(real(size, options))
+        return seen[-1]
+    monkeypatch.setattr(offload, "workers_for", spy)
+    r1 = run("clean", chain, "-o", tmp_path / "a.glb", "--reduce", "0.05deg", "--json")
+    r2 = run("clean", chain, "-o", tmp_path / "b.glb", "--reduce", "0.05deg", "--json",
+             "-j", "1")
+    assert r1.exit_code == 0 and r2.exit_code == 0, (r1.stderr, r2.stderr)
+    assert seen == [2, 1]
+    assert (tmp_path / "a.glb").read_bytes() == (tmp_path / "b.glb").read_bytes()
+    a, b = json_lines(r1.stdout)[0], json_lines(r2.stdout)[0]
+    for d in (a, b):
+        d.pop("elapsed", None)
+        d.pop("output", None)
+    assert a == b
+
+
+def _die(ch, options, default_fps):
+    import os
+    os._exit(3)
+
+
+def test_a_dead_worker_leaves_the_channel_to_this_process(tmp_path, chain, small_limits,
+                                                           monkeypatch):
+    one = _clean(chain, tmp_path / "one.glb", OPTIONS["reduce"], 1)
+    monkeypatch.setattr(offload, "_remote", _die)
+    two = _clean(chain, tmp_path / "two.glb", OPTIONS["reduce"], 2)
+    assert (tmp_path / "two.glb").read_bytes() == (tmp_path / "one.glb").read_bytes()
+    assert _channels(two) == _channels(one)
