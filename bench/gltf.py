@@ -54,21 +54,58 @@ DATA = HERE / "_data"
 sys.path.insert(0, str(ROOT / "samples"))
 
 _WRAPPER = r"""
-import resource, subprocess, sys, time, json
+import ctypes, json, os, resource, subprocess, sys, time
+try:   # orphans (a forkserver and its workers) are reparented to this process and reaped
+    ctypes.CDLL(None).prctl(36, 1, 0, 0, 0)       # here: PR_SET_CHILD_SUBREAPER
+except (OSError, AttributeError):
+    pass
+PAGE = os.sysconf("SC_PAGE_SIZE")
+
+def tree_rss(root):
+    kids, rss = {}, {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat", "rb") as f:
+                    st = f.read().rsplit(b")", 1)[1].split()
+            except OSError:
+                continue
+            kids.setdefault(int(st[1]), []).append(int(d))
+            rss[int(d)] = int(st[21]) * PAGE
+    total, todo = 0, [root]
+    while todo:
+        p = todo.pop()
+        total += rss.get(p, 0)
+        todo.extend(kids.get(p, ()))
+    return total
+
 t = time.perf_counter()
-r = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+p = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+peak = 0
+while p.poll() is None:
+    peak = max(peak, tree_rss(p.pid))
+    time.sleep(0.05)
+err = p.stderr.read()
 wall = time.perf_counter() - t
+while True:             # the workers' CPU is counted once their forkserver is reaped
+    try:
+        os.wait()
+    except ChildProcessError:
+        break
 ru = resource.getrusage(resource.RUSAGE_CHILDREN)
-rss = ru.ru_maxrss * 1024
-print(json.dumps({"rc": r.returncode, "wall": wall, "rss": rss, "cpu": ru.ru_utime + ru.ru_stime,
-                  "err": r.stderr.decode(errors="replace")[-400:]}))
+rss = max(ru.ru_maxrss * 1024, peak)
+print(json.dumps({"rc": p.returncode, "wall": wall, "rss": rss, "cpu": ru.ru_utime + ru.ru_stime,
+                  "err": err.decode(errors="replace")[-400:]}))
 """
 
 
 def measure(cmd: list[str]) -> dict:
-    """Wall time (s) and peak RSS (bytes) of ``cmd`` run as the only child of a wrapper
-    (``ru_maxrss`` of the children: Node's or Python's whole process, file-backed pages
-    included)."""
+    """Wall time (s), CPU time (s) and peak memory (bytes) of ``cmd`` run as the only child
+    of a wrapper. CPU: the whole process tree's (worker processes included: the wrapper is
+    the subreaper of orphans and reaps them before reading its children's usage). Memory:
+    the larger of ``ru_maxrss`` of the children (one process: Node's or Python's whole
+    process, file-backed pages included) and the peak of the tree's summed RSS, sampled
+    every 50 ms (several processes)."""
     out = subprocess.run([sys.executable, "-c", _WRAPPER, *cmd], capture_output=True, text=True)
     res = json.loads(out.stdout.strip().splitlines()[-1])
     if res["rc"] != 0:
