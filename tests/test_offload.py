@@ -135,3 +135,30 @@ def test_a_dead_worker_leaves_the_channel_to_this_process(tmp_path, chain, small
     two = _clean(chain, tmp_path / "two.glb", OPTIONS["reduce"], 2)
     assert (tmp_path / "two.glb").read_bytes() == (tmp_path / "one.glb").read_bytes()
     assert _channels(two) == _channels(one)
+
+
+def _poison(path, channel=3, key=5):
+    """Write NaN into one key of one rotation channel of a glb (in place)."""
+    import json
+    import struct
+    data = bytearray(path.read_bytes())
+    jlen = struct.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20:20 + jlen])
+    anim = doc["animations"][0]
+    acc = doc["accessors"][anim["samplers"][anim["channels"][channel]["sampler"]]["output"]]
+    view = doc["bufferViews"][acc["bufferView"]]
+    at = 20 + jlen + 8 + view.get("byteOffset", 0) + acc.get("byteOffset", 0) + 16 * key + 12
+    struct.pack_into("<f", data, at, float("nan"))
+    path.write_bytes(bytes(data))
+
+
+def test_an_error_in_a_worker_reads_as_in_this_process(tmp_path, chain, small_limits):
+    _poison(chain)
+    msgs = []
+    for workers in (1, 2):
+        with pytest.raises(pipeline.errors.ChannelDataError) as exc:
+            _clean(chain, tmp_path / f"{workers}.glb", OPTIONS["reduce"], workers)
+        msgs.append((str(exc.value), exc.value.path, exc.value.target))
+        assert not (tmp_path / f"{workers}.glb").exists()
+    assert msgs[0] == msgs[1]
+    assert "channels[3]" in msgs[0][0] and str(chain) in msgs[0][0]
