@@ -30,8 +30,10 @@ __all__ = ["allowed", "workers_for", "active", "clean_channel"]
 MIN_KEYS = 20_000
 #: files smaller than this are cleaned in one process
 MIN_FILE_BYTES = 8 << 20
-#: what the forkserver imports once for all workers
-PRELOAD = ("numpy", "pipeline.clean", "pipeline.reduce", "pipeline.core.reduce_slerp")
+#: what the forkserver imports once for all workers (``__main__``: the program's main module,
+#: which each worker would import again otherwise)
+PRELOAD = ("__main__", "numpy", "pipeline.clean", "pipeline.reduce",
+           "pipeline.core.reduce_slerp")
 
 _LOCK = threading.Lock()
 _allowed = 1          # workers allowed by the innermost allowed() block
