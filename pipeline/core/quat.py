@@ -131,49 +131,152 @@ def fix_sign_flips(quats) -> np.ndarray:
     (computed on the *input*) is odd; a dot of exactly 0 (or NaN) counts as the same hemisphere.
     Returns a new float64 array (the input is not modified).
 
-    No Python loop per key: the track is streamed in cache-sized chunks (:data:`_CHUNK` keys).
-    Per chunk the keys are copied to the output (a memcpy), the dots are one multiply plus
-    column sums (in the order ``((x + y) + z) + w``), the parity is ``logical_xor.accumulate``
-    (carried from chunk to chunk), and the odd keys are negated in place while the chunk is
-    in cache (:func:`_negate_rows`: a gather of the few odd rows of a mocap track, one
-    contiguous multiply by a +-1 table for a dense chunk; no (m, 1) broadcast, whose inner
-    loop of 4 runs per row). Negation is a multiply by -1.0 (exact), as it always was: the
-    bits are those of ``q * (1 - 2 parity)[:, None]``. The output's pages are faulted in
-    first (one write per 4 kB) rather than between chunks. The only O(N) allocation is the
-    output; temporaries are a few chunk-sized buffers.
+    No Python loop per key: the dots are computed in cache-sized chunks (:data:`_CHUNK` keys,
+    one multiply plus column sums in the order ``((x + y) + z) + w``, the parity of the
+    negative ones carried from chunk to chunk). Negation is a multiply by -1.0 (exact), as it
+    always was: the bits are those of ``q * (1 - 2 parity)[:, None]``. The output is written
+    one of two ways, chosen on the first chunk:
+
+    * few keys to negate (a mocap track): the whole input is copied at once (one memcpy,
+      which glibc streams past the cache for a large array: the fastest write there is) and
+      the odd keys are negated afterwards, gathered over the whole track from the runs between
+      negative dots (no per-key parity array), in one take and one put of 32-byte rows;
+      a chunk with many odd keys is negated in place as it comes (:func:`_negate_rows`);
+    * many (random signs): chunk by chunk, a memcpy of the keys into the output and the odd
+      keys negated in place while the chunk is in cache (:func:`_negate_rows`).
+
+    The output's pages are faulted in first (one write per 4 kB) for long tracks. The only
+    O(N) allocation is the output; temporaries are a few chunk-sized buffers (and the indices
+    of the negated keys when they are few).
     """
     q = as_quats(quats)
     n = q.shape[0]
     out = np.empty((n, 4))
-    if n == 0:
+    if n < 2:
+        out[...] = q
         return out
     if n > 4 * _CHUNK:
         out.reshape(-1)[::512] = 0.0      # fault the output's pages in, one write each
-    out[0] = q[0]
-    c = min(_CHUNK, n)
-    prod = np.empty((c, 4))
-    d = np.empty(c)
-    odd = np.empty(c, dtype=bool)
-    bytes4 = np.empty(c, dtype=np.uint32)
-    table = np.empty((c, 4))
-    parity = False
-    for s in range(1, n, c):
-        e = min(s + c, n)
-        m = e - s
-        oc = out[s:e]
-        np.copyto(oc, q[s:e])
-        pp, dd, nn = prod[:m], d[:m], odd[:m]
-        np.multiply(q[s - 1:e - 1], oc, out=pp)
+    c = min(_CHUNK, n - 1)
+    b = _FlipBuffers(c)
+    e = 1 + c
+    odd = b.negative_steps(q[:e - 1], q[1:e], False)
+    k = int(np.count_nonzero(odd))
+    if _sparse_runs(odd, k, c) is not None:
+        _fix_by_patching(q, out, b, odd, k)
+    else:
+        _fix_by_chunks(q, out, b, odd)
+    return out
+
+
+class _FlipBuffers:
+    """Chunk buffers of :func:`fix_sign_flips` (``c`` rows): products, dots, the negative-dot
+    mask (then parity) and :func:`_negate_rows`'s uint32 and (c, 4) +-1 table."""
+
+    def __init__(self, c: int):
+        self.prod = np.empty((c, 4))
+        self.dot = np.empty(c)
+        self.odd = np.empty(c, dtype=bool)
+        self.bytes4 = np.empty(c, dtype=np.uint32)
+        self.table = np.empty((c, 4))
+
+    def negative_steps(self, prev, cur, parity: bool) -> np.ndarray:
+        """Mask (view of a buffer) of ``prev[j] . cur[j] < 0`` (summed ``((x+y)+z)+w``), its
+        first element xor-ed with ``parity``: the toggles of the chunk's parity."""
+        m = cur.shape[0]
+        pp, dd, nn = self.prod[:m], self.dot[:m], self.odd[:m]
+        np.multiply(prev, cur, out=pp)
         np.add(pp[:, 0], pp[:, 1], out=dd)
         dd += pp[:, 2]
         dd += pp[:, 3]
         np.less(dd, 0.0, out=nn)
-        if parity:  # xor the first step with the parity carried from the previous chunk
+        if parity:
             nn[0] = not nn[0]
-        np.logical_xor.accumulate(nn, out=nn)
-        parity = bool(nn[-1])
-        _negate_rows(oc, nn, bytes4, table)
-    return out
+        return nn
+
+    def negate(self, a, odd) -> None:
+        _negate_rows(a, odd, self.bytes4, self.table)
+
+
+def _sparse_runs(toggles, k: int, m: int):
+    """Positions (ints, even count, chunk-relative) bounding the runs of odd keys
+    ``[p0, p1), [p2, p3), ...`` of a chunk of ``m`` keys with ``k`` parity toggles, or None
+    when they are not few (fewer than 1/:data:`_SPARSE` of the keys, in runs of any length)."""
+    if k * _SPARSE >= m:
+        return None
+    pos = np.flatnonzero(toggles)
+    odd_keys = int(pos[1::2].sum()) - int(pos[0::2].sum()) + (m if k & 1 else 0)
+    if odd_keys * _SPARSE >= m:
+        return None
+    return np.append(pos, m) if k & 1 else pos
+
+
+def _fix_by_patching(q, out, b: _FlipBuffers, odd, k: int) -> None:
+    """Copy ``q`` to ``out`` whole, then negate the odd keys (``odd``: the first chunk's
+    toggles, ``k`` of them): the runs of sparse chunks gathered and negated at the end, dense
+    chunks in place."""
+    n = q.shape[0]
+    np.copyto(out, q)
+    c = b.odd.shape[0]
+    bounds = []
+    parity = False
+    for s in range(1, n, c):
+        e = min(s + c, n)
+        m = e - s
+        if s > 1:
+            odd = b.negative_steps(q[s - 1:e - 1], q[s:e], parity)
+            k = int(np.count_nonzero(odd))
+        parity = bool(k & 1)
+        if k == 0:
+            continue
+        runs = _sparse_runs(odd, k, m)
+        if runs is not None:
+            runs += s
+            bounds.append(runs)
+            continue
+        np.logical_xor.accumulate(odd, out=odd)
+        b.negate(out[s:e], odd)
+    if bounds:
+        edges = np.concatenate(bounds)
+        starts = edges[0::2]
+        lengths = edges[1::2] - starts
+        if int(lengths.max()) == 1:
+            rows = starts
+        else:
+            total = int(lengths.sum())
+            rows = np.arange(total) + np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
+        _negate_gathered(out, q, rows)
+
+
+def _fix_by_chunks(q, out, b: _FlipBuffers, odd) -> None:
+    """Chunk by chunk: memcpy ``q`` into ``out``, negate the odd keys in place (``odd``: the
+    first chunk's toggles)."""
+    n = q.shape[0]
+    out[0] = q[0]
+    c = b.odd.shape[0]
+    parity = False
+    for s in range(1, n, c):
+        e = min(s + c, n)
+        oc = out[s:e]
+        np.copyto(oc, q[s:e])
+        if s > 1:
+            odd = b.negative_steps(q[s - 1:e - 1], oc, parity)
+        np.logical_xor.accumulate(odd, out=odd)
+        parity = bool(odd[-1])
+        b.negate(oc, odd)
+
+
+def _negate_gathered(a, src, rows) -> None:
+    """``a[rows] = src[rows] * -1`` for C-contiguous (N, 4) arrays of one dtype and sorted row
+    indices: one ``take`` and one put of whole rows (through a void view: numpy's fancy
+    indexing of 2-D rows is several times slower)."""
+    vals = np.take(src, rows, axis=0)
+    vals *= a.dtype.type(-1)
+    row = np.dtype((np.void, 4 * a.dtype.itemsize))
+    if a.flags.c_contiguous:
+        a.view(row).reshape(-1)[rows] = vals.view(row).reshape(-1)
+    else:
+        a[rows] = vals
 
 
 def _negate_rows(a, odd, bytes4, table) -> None:
@@ -181,9 +284,10 @@ def _negate_rows(a, odd, bytes4, table) -> None:
     m at most the length of the buffers ``bytes4`` (uint32) and ``table`` (m, 4), ``a``'s dtype.
 
     Nothing for no odd row, one multiply for all; the odd rows gathered when they are fewer
-    than 1/:data:`_SPARSE`; otherwise one contiguous multiply by a (m, 4) table of +-1: the
-    bytes of a uint32 0/1 times 0xFEFEFEFE plus 0x01010101 are four int8 -1/+1, which cast
-    to the table in one call (a (m, 1) broadcast would run an inner loop of 4 per row)."""
+    than 1/:data:`_SPARSE` (:func:`_negate_gathered`); otherwise one contiguous multiply by a
+    (m, 4) table of +-1: the bytes of a uint32 0/1 times 0xFEFEFEFE plus 0x01010101 are four
+    int8 -1/+1, which cast to the table in one call (a (m, 1) broadcast would run an inner
+    loop of 4 per row)."""
     m = a.shape[0]
     k = int(np.count_nonzero(odd))
     if k == 0:
@@ -192,8 +296,7 @@ def _negate_rows(a, odd, bytes4, table) -> None:
     if k == m:
         np.multiply(a, minus, out=a)
     elif k * _SPARSE < m:
-        rows = np.flatnonzero(odd)
-        a[rows] = a[rows] * minus
+        _negate_gathered(a, a, np.flatnonzero(odd))
     else:
         b = bytes4[:m]
         np.copyto(b, odd, casting="unsafe")
@@ -212,8 +315,7 @@ def negate_rows(a, odd) -> None:
     if k == 0:
         return
     if k * _SPARSE < n:      # few odd rows (the usual track): one gather for the whole array
-        rows = np.flatnonzero(odd)
-        a[rows] = a[rows] * a.dtype.type(-1)
+        _negate_gathered(a, a, np.flatnonzero(odd))
         return
     c = min(_CHUNK, n)
     bytes4 = np.empty(c, np.uint32)
