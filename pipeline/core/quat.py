@@ -131,71 +131,82 @@ def fix_sign_flips(quats) -> np.ndarray:
     (computed on the *input*) is odd; a dot of exactly 0 (or NaN) counts as the same hemisphere.
     Returns a new float64 array (the input is not modified).
 
-    No Python loop per key: the dots are computed in cache-sized chunks (:data:`_CHUNK` keys,
-    one multiply plus column sums in the order ``((x + y) + z) + w``, the parity of the
-    negative ones carried from chunk to chunk). Negation is a multiply by -1.0 (exact), as it
-    always was: the bits are those of ``q * (1 - 2 parity)[:, None]``. The output is written
-    one of two ways, chosen on the first chunk:
+    No Python loop per key. The input is copied to the output whole (one memcpy, which glibc
+    streams past the cache for a large array: the fastest write there is; the output's pages
+    are faulted in first, one write per 4 kB, which is cheaper than faulting inside the
+    copy), then the output is fixed in place in cache-sized chunks (:data:`_CHUNK` keys):
+    per chunk the dots are one multiply plus column sums in the order ``((x + y) + z) + w``
+    (the chunk's first dot, taken with a previous key already negated, is the exact negative
+    of the input's), the parity of the negative ones is carried from chunk to chunk, and
 
-    * few keys to negate (a mocap track): the whole input is copied at once (one memcpy,
-      which glibc streams past the cache for a large array: the fastest write there is) and
-      the odd keys are negated afterwards, gathered over the whole track from the runs between
-      negative dots (no per-key parity array), in one take and one put of 32-byte rows;
-      a chunk with many odd keys is negated in place as it comes (:func:`_negate_rows`);
-    * many (random signs): chunk by chunk, a memcpy of the keys into the output and the odd
-      keys negated in place while the chunk is in cache (:func:`_negate_rows`).
+    * a chunk with few keys to negate (a mocap track) only records the runs of odd keys
+      between its negative dots (no per-key parity array): they are negated at the end, in
+      one take and one put of whole rows over the track;
+    * a chunk with many (random signs) is negated in place while it is in cache
+      (:func:`_negate_rows`, parity by ``logical_xor.accumulate``).
 
-    The output's pages are faulted in first (one write per 4 kB) for long tracks. The only
-    O(N) allocation is the output; temporaries are a few chunk-sized buffers (and the indices
-    of the negated keys when they are few).
+    Negation is a multiply by -1.0 (exact), as it always was: the bits are those of
+    ``q * (1 - 2 parity)[:, None]``. The only O(N) allocation is the output; temporaries are
+    a few chunk-sized buffers and the indices of the keys negated at the end.
     """
     q = as_quats(quats)
     n = q.shape[0]
     out = np.empty((n, 4))
-    if n < 2:
-        out[...] = q
-        return out
     if n > 4 * _CHUNK:
         out.reshape(-1)[::512] = 0.0      # fault the output's pages in, one write each
+    np.copyto(out, q)
+    if n < 2:
+        return out
     c = min(_CHUNK, n - 1)
-    b = _FlipBuffers(c)
-    e = 1 + c
-    odd = b.negative_steps(q[:e - 1], q[1:e], False)
-    k = int(np.count_nonzero(odd))
-    if _sparse_runs(odd, k, c) is not None:
-        _fix_by_patching(q, out, b, odd, k)
-    else:
-        _fix_by_chunks(q, out, b, odd)
-    return out
-
-
-class _FlipBuffers:
-    """Chunk buffers of :func:`fix_sign_flips` (``c`` rows): products, dots, the negative-dot
-    mask (then parity) and :func:`_negate_rows`'s uint32 and (c, 4) +-1 table."""
-
-    def __init__(self, c: int):
-        self.prod = np.empty((c, 4))
-        self.dot = np.empty(c)
-        self.odd = np.empty(c, dtype=bool)
-        self.bytes4 = np.empty(c, dtype=np.uint32)
-        self.table = np.empty((c, 4))
-
-    def negative_steps(self, prev, cur, parity: bool) -> np.ndarray:
-        """Mask (view of a buffer) of ``prev[j] . cur[j] < 0`` (summed ``((x+y)+z)+w``), its
-        first element xor-ed with ``parity``: the toggles of the chunk's parity."""
-        m = cur.shape[0]
-        pp, dd, nn = self.prod[:m], self.dot[:m], self.odd[:m]
-        np.multiply(prev, cur, out=pp)
-        np.add(pp[:, 0], pp[:, 1], out=dd)
-        dd += pp[:, 2]
-        dd += pp[:, 3]
+    prod = np.empty((c, 4))
+    dot = np.empty(c)
+    odd = np.empty(c, dtype=bool)
+    bytes4 = np.empty(c, dtype=np.uint32)
+    full = (prod, dot, odd, *prod.T)    # the views of a whole chunk, made once
+    bounds = []
+    parity = negated = False     # parity so far; whether out[s - 1] was negated in place
+    for s in range(1, n, c):
+        e = min(s + c, n)
+        m = e - s
+        oc = out[s:e]
+        if m == c:
+            pp, dd, nn, x, y, z, w = full
+        else:
+            pp, dd, nn = prod[:m], dot[:m], odd[:m]
+            x, y, z, w = pp.T
+        np.multiply(out[s - 1:e - 1], oc, out=pp)
+        np.add(x, y, out=dd)
+        dd += z
+        dd += w
         np.less(dd, 0.0, out=nn)
-        if parity:
+        if negated:      # the dot with the input's key is -dd[0] (exact): negative iff dd[0] > 0
+            nn[0] = dd[0] > 0.0
+        if parity:       # fold the carried parity into the chunk's first toggle
             nn[0] = not nn[0]
-        return nn
-
-    def negate(self, a, odd) -> None:
-        _negate_rows(a, odd, self.bytes4, self.table)
+        k = int(np.count_nonzero(nn))
+        parity = bool(k & 1)
+        negated = False
+        if k == 0:
+            continue
+        runs = _sparse_runs(nn, k, m)
+        if runs is not None:
+            runs += s
+            bounds.append(runs)
+            continue
+        np.logical_xor.accumulate(nn, out=nn)
+        _negate_rows(oc, nn, bytes4, prod)    # the products are dead: their buffer is the table
+        negated = parity
+    if bounds:
+        edges = np.concatenate(bounds)
+        starts = edges[0::2]
+        lengths = edges[1::2] - starts
+        if int(lengths.max()) == 1:
+            rows = starts
+        else:
+            total = int(lengths.sum())
+            rows = np.arange(total) + np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
+        _negate_gathered(out, q, rows)
+    return out
 
 
 def _sparse_runs(toggles, k: int, m: int):
@@ -209,61 +220,6 @@ def _sparse_runs(toggles, k: int, m: int):
     if odd_keys * _SPARSE >= m:
         return None
     return np.append(pos, m) if k & 1 else pos
-
-
-def _fix_by_patching(q, out, b: _FlipBuffers, odd, k: int) -> None:
-    """Copy ``q`` to ``out`` whole, then negate the odd keys (``odd``: the first chunk's
-    toggles, ``k`` of them): the runs of sparse chunks gathered and negated at the end, dense
-    chunks in place."""
-    n = q.shape[0]
-    np.copyto(out, q)
-    c = b.odd.shape[0]
-    bounds = []
-    parity = False
-    for s in range(1, n, c):
-        e = min(s + c, n)
-        m = e - s
-        if s > 1:
-            odd = b.negative_steps(q[s - 1:e - 1], q[s:e], parity)
-            k = int(np.count_nonzero(odd))
-        parity = bool(k & 1)
-        if k == 0:
-            continue
-        runs = _sparse_runs(odd, k, m)
-        if runs is not None:
-            runs += s
-            bounds.append(runs)
-            continue
-        np.logical_xor.accumulate(odd, out=odd)
-        b.negate(out[s:e], odd)
-    if bounds:
-        edges = np.concatenate(bounds)
-        starts = edges[0::2]
-        lengths = edges[1::2] - starts
-        if int(lengths.max()) == 1:
-            rows = starts
-        else:
-            total = int(lengths.sum())
-            rows = np.arange(total) + np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
-        _negate_gathered(out, q, rows)
-
-
-def _fix_by_chunks(q, out, b: _FlipBuffers, odd) -> None:
-    """Chunk by chunk: memcpy ``q`` into ``out``, negate the odd keys in place (``odd``: the
-    first chunk's toggles)."""
-    n = q.shape[0]
-    out[0] = q[0]
-    c = b.odd.shape[0]
-    parity = False
-    for s in range(1, n, c):
-        e = min(s + c, n)
-        oc = out[s:e]
-        np.copyto(oc, q[s:e])
-        if s > 1:
-            odd = b.negative_steps(q[s - 1:e - 1], oc, parity)
-        np.logical_xor.accumulate(odd, out=odd)
-        parity = bool(odd[-1])
-        b.negate(oc, odd)
 
 
 def _negate_gathered(a, src, rows) -> None:
