@@ -209,6 +209,41 @@ def test_fix_random_quats_every_chunk_kind(rng, monkeypatch):
         assert np.array_equal(fix_sign_flips(q), loop_fix(q))
 
 
+@given(seeds, st.integers(2, 40), st.lists(st.sampled_from(["smooth", "random", "run", "tie"]),
+                                           min_size=1, max_size=8),
+       st.sampled_from([np.float64, np.float32]))
+@settings(max_examples=120, deadline=None)
+def test_fix_mixed_chunks_match_the_plain_rule(seed, chunk, blocks, dtype):
+    """Tracks of sparse and dense stretches, long flipped runs and exact ties, cut in small
+    chunks: every mix of chunks fixed in place (dense, some ending on a negated key) and runs
+    gathered at the end gives the bits of the plain full-array rule (and, without ties, of the
+    key-by-key loop)."""
+    rng = np.random.default_rng(seed)
+    parts = []
+    for kind in blocks:
+        m = int(rng.integers(1, 90))
+        if kind == "smooth":
+            p = smooth_track(rng, m)
+            p[rng.random(m) < 0.03] *= -1
+        elif kind == "random":
+            p = random_quats(rng, m)
+        elif kind == "run":
+            p = smooth_track(rng, m) * -1.0
+        else:   # orthogonal keys with signed zeros: dots of exactly +-0
+            p = np.tile([[0.0, 0.0, 0.0, 1.0], [-0.0, 1.0, 0.0, -0.0]], (m, 1))[:m]
+        parts.append(p)
+    q = np.concatenate(parts).astype(dtype)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(quat, "_CHUNK", chunk)
+        out = fix_sign_flips(q)
+    assert np.array_equal(bits(out), bits(previous_fix(q)))
+    q64 = q.astype(np.float64)
+    if np.all(np.einsum("ij,ij->i", q64[1:], q64[:-1]) != 0):
+        # (the loop compares with the already fixed key: at an exact tie after a negated key
+        # it keeps the authored sign where the rule carries the parity)
+        assert np.array_equal(out, loop_fix(q))
+
+
 def test_fix_tie_keeps_sign_and_small_inputs():
     q = np.array([[0, 0, 0, 1.0], [1.0, 0, 0, 0], [0, 0, 0, -1.0]])  # dots 0, then 0
     assert np.array_equal(fix_sign_flips(q), q)
