@@ -466,10 +466,14 @@ def fix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
             if _bezier_once(ch, options, report):
                 times, values, interp, rows, key_at = _resample_bezier(ch, q, options,
                                                                        default_fps)
+                # the sampler's own new float64 array: fixed in place below (no copy)
+                fresh = values.dtype == np.float64 and values.flags.c_contiguous \
+                    and values.flags.writeable
             else:
                 times, values, interp = resample_track(ch, q, in_t, out_t, options, default_fps)
+                fresh = False
             if options.fix_flips:  # a grid step can span > 180 deg (fast spin, low fps)
-                values = core.fix_sign_flips(values)
+                values = core.fix_sign_flips(values, out=values if fresh else None)
             _report_resample(
                 ch, lambda: playback.quat_resample_cost(ch.times, q, ch.interpolation, times,
                                                         values, interp, in_t=in_t, out_t=out_t,

@@ -244,6 +244,25 @@ def test_fix_mixed_chunks_match_the_plain_rule(seed, chunk, blocks, dtype):
         assert np.array_equal(out, loop_fix(q))
 
 
+@pytest.mark.parametrize("flip_rate", [0.0, 0.01, 0.5])
+def test_fix_in_place_and_into_out(rng, monkeypatch, flip_rate):
+    """``out=quats`` fixes in place, ``out=`` another array fills it: the same bits as a new
+    result, every chunk kind; a wrong ``out`` is refused."""
+    monkeypatch.setattr(quat, "_CHUNK", 64)
+    q = awkward_track(rng, 5 * 64 + 17, flip_rate, np.float64)
+    ref = fix_sign_flips(q)
+    into = np.full_like(q, 7.0)
+    assert fix_sign_flips(q, out=into) is into
+    assert np.array_equal(bits(into), bits(ref))
+    same = q.copy()
+    assert fix_sign_flips(same, out=same) is same
+    assert np.array_equal(bits(same), bits(ref))
+    for bad in (np.empty((len(q), 4), np.float32), np.empty((len(q) + 1, 4)),
+                np.empty((4, len(q))).T):
+        with pytest.raises(ValueError, match="out"):
+            fix_sign_flips(q, out=bad)
+
+
 def test_fix_tie_keeps_sign_and_small_inputs():
     q = np.array([[0, 0, 0, 1.0], [1.0, 0, 0, 0], [0, 0, 0, -1.0]])  # dots 0, then 0
     assert np.array_equal(fix_sign_flips(q), q)

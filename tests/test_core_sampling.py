@@ -494,6 +494,26 @@ def test_slerp_rows_is_sample_slerp_between_two_keys(rng):
                                   unit[k])       # u = 0: the first key exactly
 
 
+def test_checked_keys_flip_free_chunks_carry_the_parity(rng, monkeypatch):
+    """Chunks without a negative dot (skipped: nothing to negate) after a chunk ending on a
+    negated key, or on an even parity: the same bits as the one-pass fix."""
+    monkeypatch.setattr(sampling, "_KEY_CHECK_CHUNK", 50)
+    n = 400
+    t = np.arange(n) / 120.0
+    for start, stop in ((30, 49), (30, 130), (50, 100), (99, 101), (0, 0)):
+        q = np.cumsum(rng.normal(size=(n, 4)) * 0.02, axis=0) + [0, 0, 0, 1.0]
+        q[start:stop] *= -1           # one flipped run: two negative dots at most
+        buf = np.zeros((4, n + 2))    # the one-pass check, in the same padded rows
+        ref = buf[:, 1:-1]
+        ref[...] = q.T
+        ref /= np.sqrt(np.einsum("ij,ij->j", ref, ref))
+        par = np.logical_xor.accumulate(np.einsum("ij,ij->j", ref[:, :-1], ref[:, 1:]) < 0)
+        np.negative(ref[:, 1:], out=ref[:, 1:], where=par)
+        _, qt = sampling.bezier_keys(t, q)
+        assert np.array_equal(qt, ref), (start, stop)
+        assert np.all(np.einsum("ij,ij->j", qt[:, :-1], qt[:, 1:]) > 0)
+
+
 def test_checked_keys_in_chunks_are_the_whole_track_fix(rng):
     """The key check (chunks of 16384 keys, the flip parity carried across) gives the bits of
     one pass over the track: copy, normalize, negate the keys after an odd count of negative

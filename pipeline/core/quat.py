@@ -123,7 +123,7 @@ def quat_log(q) -> np.ndarray:
     return v * (np.arctan2(s, q[..., 3]) / np.maximum(s, TINY))[..., None]
 
 
-def fix_sign_flips(quats) -> np.ndarray:
+def fix_sign_flips(quats, out=None) -> np.ndarray:
     """Continuous copy of a quaternion track (N, 4): each key in the hemisphere of the previous.
 
     Only signs change (``q`` and ``-q`` are the same rotation), so every key keeps its rotation.
@@ -148,13 +148,22 @@ def fix_sign_flips(quats) -> np.ndarray:
     Negation is a multiply by -1.0 (exact), as it always was: the bits are those of
     ``q * (1 - 2 parity)[:, None]``. The only O(N) allocation is the output; temporaries are
     a few chunk-sized buffers and the indices of the keys negated at the end.
+
+    ``out``: an optional C-contiguous float64 (N, 4) array for the result, which may be
+    ``quats`` itself (fixed in place: no copy); it must not overlap ``quats`` otherwise.
     """
     q = as_quats(quats)
     n = q.shape[0]
-    out = np.empty((n, 4))
-    if n > 4 * _CHUNK:
-        out.reshape(-1)[::512] = 0.0      # fault the output's pages in, one write each
-    np.copyto(out, q)
+    if out is None:
+        out = np.empty((n, 4))
+        if n > 4 * _CHUNK:
+            out.reshape(-1)[::512] = 0.0      # fault the output's pages in, one write each
+    elif not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.shape == (n, 4)
+              and out.flags.c_contiguous and out.flags.writeable):
+        raise ValueError(f"Expected `out` to be a writeable C-contiguous float64 array of "
+                         f"shape {(n, 4)}")
+    if out is not q:
+        np.copyto(out, q)
     if n < 2:
         return out
     c = min(_CHUNK, n - 1)

@@ -100,19 +100,22 @@ def _check_key_quats(times, quats, pad=0, dots=False):
     if q.shape[0] != n:
         raise ValueError(f"Expected `times` and `quats` to have the same length, "
                          f"got {n} and {q.shape[0]}")
-    buf = np.zeros((4, n + 2 * pad))
+    buf = np.empty((4, n + 2 * pad))
+    buf[:, :pad] = 0.0
+    buf[:, pad + n:] = 0.0
     qt = buf[:, pad:pad + n]
     d = np.empty(max(n - 1, 0))
     prev = np.empty((4, 1))         # the previous chunk's last key, normalized, before its fix
     parity = False
     sg = np.empty(min(_KEY_CHECK_CHUNK, n))
+    fl = np.empty(sg.shape[0], dtype=bool)
     for s in range(0, n, _KEY_CHECK_CHUNK):
         e = min(s + _KEY_CHECK_CHUNK, n)
         qc = qt[:, s:e]
         qc[...] = q[s:e].T
         norm = _cm_dot(qc, qc)
         np.sqrt(norm, out=norm)
-        if not (np.isfinite(norm).all() and (norm > 0).all()):
+        if not (norm.min() > 0.0 and norm.max() < math.inf):    # (NaN fails both)
             normalize(q)               # raises the error naming the first bad key, and should
             qt[...] = fix_sign_flips(normalize(q)).T   # it accept the keys: the reference path
             return (t, qt, None) if dots else (t, qt)
@@ -124,9 +127,13 @@ def _check_key_quats(times, quats, pad=0, dots=False):
         k0 = 1 if s == 0 else 0        # first key of the chunk with a step before it
         m = e - s - k0
         if m:
-            flip = d[s + k0 - 1:e - 1] < 0.0
+            flip = np.less(d[s + k0 - 1:e - 1], 0.0, out=fl[:m])
             if parity:                 # the parity carried from the previous chunk
                 flip[0] = not flip[0]
+            k = int(np.count_nonzero(flip))
+            if not k:                  # no key of the chunk to negate
+                parity = False
+                continue
             np.logical_xor.accumulate(flip, out=flip)
             parity = bool(flip[-1])
             sgc = sg[:m]
