@@ -129,7 +129,7 @@ def fix_sign_flips(quats, out=None) -> np.ndarray:
     Only signs change (``q`` and ``-q`` are the same rotation), so every key keeps its rotation.
     Key ``i`` is negated when the number of negative dots ``q[j-1] . q[j]`` for ``j <= i``
     (computed on the *input*) is odd; a dot of exactly 0 (or NaN) counts as the same hemisphere.
-    Returns a new float64 array (the input is not modified).
+    Returns a new float64 array (the input is not modified), or ``out`` (below).
 
     No Python loop per key. The input is copied to the output whole (one memcpy, which glibc
     streams past the cache for a large array: the fastest write there is; the output's pages
