@@ -123,57 +123,125 @@ def quat_log(q) -> np.ndarray:
     return v * (np.arctan2(s, q[..., 3]) / np.maximum(s, TINY))[..., None]
 
 
-def fix_sign_flips(quats) -> np.ndarray:
+def fix_sign_flips(quats, out=None) -> np.ndarray:
     """Continuous copy of a quaternion track (N, 4): each key in the hemisphere of the previous.
 
     Only signs change (``q`` and ``-q`` are the same rotation), so every key keeps its rotation.
     Key ``i`` is negated when the number of negative dots ``q[j-1] . q[j]`` for ``j <= i``
     (computed on the *input*) is odd; a dot of exactly 0 (or NaN) counts as the same hemisphere.
-    Returns a new float64 array (the input is not modified).
+    Returns a new float64 array (the input is not modified), or ``out`` (below).
 
-    No Python loop per key: the track is streamed in cache-sized chunks (:data:`_CHUNK` keys).
-    Per chunk the keys are copied to the output (a memcpy), the dots are one multiply plus
-    column sums (in the order ``((x + y) + z) + w``), the parity is ``logical_xor.accumulate``
-    (carried from chunk to chunk), and the odd keys are negated in place while the chunk is
-    in cache (:func:`_negate_rows`: a gather of the few odd rows of a mocap track, one
-    contiguous multiply by a +-1 table for a dense chunk; no (m, 1) broadcast, whose inner
-    loop of 4 runs per row). Negation is a multiply by -1.0 (exact), as it always was: the
-    bits are those of ``q * (1 - 2 parity)[:, None]``. The output's pages are faulted in
-    first (one write per 4 kB) rather than between chunks. The only O(N) allocation is the
-    output; temporaries are a few chunk-sized buffers.
+    No Python loop per key. The input is copied to the output whole (one memcpy, which glibc
+    streams past the cache for a large array: the fastest write there is; the output's pages
+    are faulted in first, one write per 4 kB, which is cheaper than faulting inside the
+    copy), then the output is fixed in place in cache-sized chunks (:data:`_CHUNK` keys):
+    per chunk the dots are one multiply plus column sums in the order ``((x + y) + z) + w``
+    (the chunk's first dot, taken with a previous key already negated, is the exact negative
+    of the input's), the parity of the negative ones is carried from chunk to chunk, and
+
+    * a chunk with few keys to negate (a mocap track) only records the runs of odd keys
+      between its negative dots (no per-key parity array): they are negated at the end, in
+      one take and one put of whole rows over the track;
+    * a chunk with many (random signs) is negated in place while it is in cache
+      (:func:`_negate_rows`, parity by ``logical_xor.accumulate``).
+
+    Negation is a multiply by -1.0 (exact), as it always was: the bits are those of
+    ``q * (1 - 2 parity)[:, None]``. The only O(N) allocation is the output; temporaries are
+    a few chunk-sized buffers and the indices of the keys negated at the end.
+
+    ``out``: an optional C-contiguous float64 (N, 4) array for the result, which may be
+    ``quats`` itself (fixed in place: no copy); it must not overlap ``quats`` otherwise.
     """
     q = as_quats(quats)
     n = q.shape[0]
-    out = np.empty((n, 4))
-    if n == 0:
+    if out is None:
+        out = np.empty((n, 4))
+        if n > 4 * _CHUNK:
+            out.reshape(-1)[::512] = 0.0      # fault the output's pages in, one write each
+    elif not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.shape == (n, 4)
+              and out.flags.c_contiguous and out.flags.writeable):
+        raise ValueError(f"Expected `out` to be a writeable C-contiguous float64 array of "
+                         f"shape {(n, 4)}")
+    if out is not q:
+        np.copyto(out, q)
+    if n < 2:
         return out
-    if n > 4 * _CHUNK:
-        out.reshape(-1)[::512] = 0.0      # fault the output's pages in, one write each
-    out[0] = q[0]
-    c = min(_CHUNK, n)
+    c = min(_CHUNK, n - 1)
     prod = np.empty((c, 4))
-    d = np.empty(c)
+    dot = np.empty(c)
     odd = np.empty(c, dtype=bool)
     bytes4 = np.empty(c, dtype=np.uint32)
-    table = np.empty((c, 4))
-    parity = False
+    full = (prod, dot, odd, *prod.T)    # the views of a whole chunk, made once
+    bounds = []
+    parity = negated = False     # parity so far; whether out[s - 1] was negated in place
     for s in range(1, n, c):
         e = min(s + c, n)
         m = e - s
         oc = out[s:e]
-        np.copyto(oc, q[s:e])
-        pp, dd, nn = prod[:m], d[:m], odd[:m]
-        np.multiply(q[s - 1:e - 1], oc, out=pp)
-        np.add(pp[:, 0], pp[:, 1], out=dd)
-        dd += pp[:, 2]
-        dd += pp[:, 3]
+        if m == c:
+            pp, dd, nn, x, y, z, w = full
+        else:
+            pp, dd, nn = prod[:m], dot[:m], odd[:m]
+            x, y, z, w = pp.T
+        np.multiply(out[s - 1:e - 1], oc, out=pp)
+        np.add(x, y, out=dd)
+        dd += z
+        dd += w
         np.less(dd, 0.0, out=nn)
-        if parity:  # xor the first step with the parity carried from the previous chunk
+        if negated:      # the dot with the input's key is -dd[0] (exact): negative iff dd[0] > 0
+            nn[0] = dd[0] > 0.0
+        if parity:       # fold the carried parity into the chunk's first toggle
             nn[0] = not nn[0]
+        k = int(np.count_nonzero(nn))
+        parity = bool(k & 1)
+        negated = False
+        if k == 0:
+            continue
+        runs = _sparse_runs(nn, k, m)
+        if runs is not None:
+            runs += s
+            bounds.append(runs)
+            continue
         np.logical_xor.accumulate(nn, out=nn)
-        parity = bool(nn[-1])
-        _negate_rows(oc, nn, bytes4, table)
+        _negate_rows(oc, nn, bytes4, prod)    # the products are dead: their buffer is the table
+        negated = parity
+    if bounds:
+        edges = np.concatenate(bounds)
+        starts = edges[0::2]
+        lengths = edges[1::2] - starts
+        if int(lengths.max()) == 1:
+            rows = starts
+        else:
+            total = int(lengths.sum())
+            rows = np.arange(total) + np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
+        _negate_gathered(out, q, rows)
     return out
+
+
+def _sparse_runs(toggles, k: int, m: int):
+    """Positions (ints, even count, chunk-relative) bounding the runs of odd keys
+    ``[p0, p1), [p2, p3), ...`` of a chunk of ``m`` keys with ``k`` parity toggles, or None
+    when they are not few (fewer than 1/:data:`_SPARSE` of the keys, in runs of any length)."""
+    if k * _SPARSE >= m:
+        return None
+    pos = np.flatnonzero(toggles)
+    odd_keys = int(pos[1::2].sum()) - int(pos[0::2].sum()) + (m if k & 1 else 0)
+    if odd_keys * _SPARSE >= m:
+        return None
+    return np.append(pos, m) if k & 1 else pos
+
+
+def _negate_gathered(a, src, rows) -> None:
+    """``a[rows] = src[rows] * -1`` for C-contiguous (N, 4) arrays of one dtype and sorted row
+    indices: one ``take`` and one put of whole rows (through a void view: numpy's fancy
+    indexing of 2-D rows is several times slower)."""
+    vals = np.take(src, rows, axis=0)
+    vals *= a.dtype.type(-1)
+    row = np.dtype((np.void, 4 * a.dtype.itemsize))
+    if a.flags.c_contiguous:
+        a.view(row).reshape(-1)[rows] = vals.view(row).reshape(-1)
+    else:
+        a[rows] = vals
 
 
 def _negate_rows(a, odd, bytes4, table) -> None:
@@ -181,9 +249,10 @@ def _negate_rows(a, odd, bytes4, table) -> None:
     m at most the length of the buffers ``bytes4`` (uint32) and ``table`` (m, 4), ``a``'s dtype.
 
     Nothing for no odd row, one multiply for all; the odd rows gathered when they are fewer
-    than 1/:data:`_SPARSE`; otherwise one contiguous multiply by a (m, 4) table of +-1: the
-    bytes of a uint32 0/1 times 0xFEFEFEFE plus 0x01010101 are four int8 -1/+1, which cast
-    to the table in one call (a (m, 1) broadcast would run an inner loop of 4 per row)."""
+    than 1/:data:`_SPARSE` (:func:`_negate_gathered`); otherwise one contiguous multiply by a
+    (m, 4) table of +-1: the bytes of a uint32 0/1 times 0xFEFEFEFE plus 0x01010101 are four
+    int8 -1/+1, which cast to the table in one call (a (m, 1) broadcast would run an inner
+    loop of 4 per row)."""
     m = a.shape[0]
     k = int(np.count_nonzero(odd))
     if k == 0:
@@ -192,8 +261,7 @@ def _negate_rows(a, odd, bytes4, table) -> None:
     if k == m:
         np.multiply(a, minus, out=a)
     elif k * _SPARSE < m:
-        rows = np.flatnonzero(odd)
-        a[rows] = a[rows] * minus
+        _negate_gathered(a, a, np.flatnonzero(odd))
     else:
         b = bytes4[:m]
         np.copyto(b, odd, casting="unsafe")
@@ -212,8 +280,7 @@ def negate_rows(a, odd) -> None:
     if k == 0:
         return
     if k * _SPARSE < n:      # few odd rows (the usual track): one gather for the whole array
-        rows = np.flatnonzero(odd)
-        a[rows] = a[rows] * a.dtype.type(-1)
+        _negate_gathered(a, a, np.flatnonzero(odd))
         return
     c = min(_CHUNK, n)
     bytes4 = np.empty(c, np.uint32)
