@@ -103,6 +103,46 @@ def _cdot(C, a, b):
     return C[0, a] * C[0, b] + C[1, a] * C[1, b] + C[2, a] * C[2, b] + C[3, a] * C[3, b]
 
 
+def _dot4(a, b):
+    """Dot products of component lists ``a``, ``b`` (4 arrays each) in the order of
+    :func:`dot`'s einsum, ``(a0 b0 + a2 b2) + (a1 b1 + a3 b3)`` (bitwise the same)."""
+    s = a[0] * b[0]
+    s += a[2] * b[2]
+    u = a[1] * b[1]
+    u += a[3] * b[3]
+    s += u
+    return s
+
+
+def _slerp_rows(C, a, b, u):
+    """``slerp_short(Q[a], Q[b], u)`` as 4 component arrays of ``u``'s shape (P, M) (or
+    broadcast (P, 1)), from component rows ``C`` (4, N) and index arrays ``a``, ``b`` (M,):
+    the same operations in the same order."""
+    p = [C[k, a] for k in range(4)]
+    q = [C[k, b] for k in range(4)]
+    c = _dot4(p, q)
+    neg = c < 0
+    if neg.any():
+        sg = np.where(neg, -1.0, 1.0)
+        q = [x * sg for x in q]
+        c = c * sg
+    r = []
+    for k in range(4):
+        x = c * p[k]
+        np.subtract(q[k], x, out=x)
+        r.append(x)
+    s = np.sqrt(_dot4(r, r))
+    w = np.arctan2(s, c) * u
+    sw = np.sin(w)
+    np.cos(w, out=w)
+    sw /= np.maximum(s, _TINY)
+    out = []
+    for k in range(4):
+        o = p[k] * w
+        o += r[k] * sw
+        out.append(o)
+    return out
+
 def _ragged(lens):
     """(owner, offset) of every element of consecutive runs of the given lengths."""
     lens = np.asarray(lens, dtype=np.intp)
@@ -213,17 +253,45 @@ class SlerpTrack:
 
     def _interval_errors(self, I, J, K):
         """Exact errors (M, p1 + 1) at the probes of input intervals ``K`` (key K, inner
-        probes, key K + 1) of the playback of segments ``I -> J`` against the input's."""
-        Q, t = self.Q, self.t
-        f = np.arange(self.p1 + 1) / self.p1                      # 0, 1/p1, ..., 1
-        T = t[K][:, None] + self.dt[K][:, None] * f
-        T[:, -1] = t[K + 1]
-        ref = slerp_short(Q[K][:, None], Q[K + 1][:, None], f[None, :])
-        ref[:, 0] = Q[K]
-        ref[:, -1] = Q[K + 1]
-        u = (T - t[I][:, None]) / (t[J] - t[I])[:, None]
-        out = slerp_short(Q[I][:, None], Q[J][:, None], u)
-        return angle_unit(ref, out)
+        probes, key K + 1) of the playback of segments ``I -> J`` against the input's.
+
+        The arithmetic of ``angle_unit(slerp_short(Q_K, Q_K+1, f), slerp_short(Q_I, Q_J,
+        u))`` element by element (same operations in the same order, dots summed as
+        :func:`dot`'s einsum does: ``(x0 + x2) + (x1 + x3)``), on component rows laid out
+        probe-major ((p1 + 1, M): long inner loops, no (M, p1 + 1, 4) temporaries); the
+        transpose is returned."""
+        C, t = self.columns(), self.t
+        p1 = self.p1
+        f = (np.arange(p1 + 1) / p1)[:, None]                    # 0, 1/p1, ..., 1
+        T = t[K] + f * self.dt[K]
+        T[-1] = t[K + 1]
+        tI = t[I]
+        u = T
+        u -= tI
+        u /= t[J] - tI
+        out = _slerp_rows(C, I, J, u)
+        # the input's playback at the inner probes; the keys themselves at both ends
+        inner = _slerp_rows(C, K, K + 1, f[1:-1])
+        ref = []
+        for k in range(4):
+            r = np.empty_like(u)
+            r[1:-1] = inner[k]
+            r[0] = C[k, K]
+            r[-1] = C[k, K + 1]
+            ref.append(r)
+        # angle_unit(ref, out)
+        c = _dot4(ref, out)
+        d = []
+        for k in range(4):
+            x = c * ref[k]
+            np.subtract(out[k], x, out=x)
+            d.append(x)
+        err = _dot4(d, d)
+        np.sqrt(err, out=err)
+        np.abs(c, out=c)
+        np.arctan2(err, c, out=err)
+        err *= 2.0
+        return err.T
 
     def ok(self, I, D):
         """Exact feasibility (bool per segment) after screening."""
