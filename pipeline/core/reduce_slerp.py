@@ -309,11 +309,12 @@ class SlerpTrack:
         """Farthest end within ``_TABLE`` (exact, every d checked) of every key.
 
         Lengths from ``_TABLE`` down, each over the keys not decided yet (a key is decided
-        by its first passing length), so a key costs about one interior key per failing
-        length and all interior keys of its one passing length: the interior keys are
-        screened middle first and a segment is dropped at its first failing key. The dot
-        products ``Q_i . Q_{i+m}`` are tabulated once; the ambiguous segments are checked
-        exactly before the next length."""
+        by its first passing length). Per length: the middle key's distance from the chord's
+        great circle for every start at once on slices (a lower bound of ``E``: no ``atan2``,
+        no division; it rules out most segments), the middle key's full ``E`` for the
+        undecided ones it keeps, then every other interior key of the candidates left (all
+        keys at once: they mostly pass). The dot products ``Q_i . Q_{i+m}`` are tabulated
+        once; the ambiguous segments are checked exactly before the next length."""
         n = self.n
         best = np.ones(n, dtype=np.intp)
         best[-1] = 0
@@ -340,19 +341,67 @@ class SlerpTrack:
         self._G = Gb                            # reused by key_errors
         und = np.ones(n, dtype=bool)            # undecided starts (ends i + 1 always pass)
         und[n - 2:] = False
+        # sliding maxima of the inner-probe factors of keys i + 1 .. i + w
+        F1 = self.Fkey[1:]
+        F2 = np.maximum(F1[:-1], F1[1:])
+        F4 = np.maximum(F2[:-2], F2[2:]) if F2.shape[0] > 2 else F2
+        K1 = 1.0 - self.L2hi
+        s2b, pb, xb = np.empty(n), np.empty(n), np.empty(n)
+        badb = np.empty(n, dtype=bool)
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             for d in range(dmax, 1, -1):
                 L = n - d
-                parts = []
-                for s0 in range(0, L, _BLOCK):
-                    s1 = min(s0 + _BLOCK, L)
-                    got = self._table_block(G, TM, und, d, s0, s1)
-                    if got is not None:
-                        parts.append(got)
-                if not parts:
+                m = d // 2
+                c, al, g2 = G[d][:L], G[m][:L], G[d - m][m:m + L]
+                # 1 - alpha^2 - beta^2 > L2hi, times sin^2 of the chord (no division):
+                # (1 - L2hi - alpha^2) s2 > (Q_m . Q_d - c alpha)^2 rules the segment out
+                s2 = np.multiply(c, c, out=s2b[:L])
+                np.subtract(1.0, s2, out=s2)
+                p = np.multiply(c, al, out=pb[:L])
+                np.subtract(g2, p, out=p)
+                np.multiply(p, p, out=p)
+                x = np.multiply(al, al, out=xb[:L])
+                np.subtract(K1, x, out=x)
+                x *= s2
+                bad = np.greater(x, p, out=badb[:L])
+                cmin, cmax = float(c.min()), float(c.max())
+                if not cmax * cmax < 1.0 - 4.0 * _SHORT * _SHORT:
+                    bad &= ~(np.sqrt(np.maximum(s2, 0.0)) < _SHORT)   # tiny chords: kept
+                if not cmin >= 0.0:
+                    bad |= ~(c >= 0.0)
+                keep = np.greater(und[:L], bad, out=bad)
+                k = np.flatnonzero(keep)
+                if k.size == 0:
                     continue
-                I, c, inv, rate, em, odd = (np.concatenate(x) for x in zip(*parts))
-                st = self._table_level(G, TM, I, d, c, inv, rate, em, odd)
+                cc, alk = c.take(k), al.take(k)
+                sn = cc * cc
+                np.subtract(1.0, sn, out=sn)
+                np.maximum(sn, 0.0, out=sn)
+                np.sqrt(sn, out=sn)
+                tiny = sn < _SHORT
+                be = cc * alk
+                np.subtract(g2.take(k), be, out=be)
+                inv = np.maximum(sn, _SHORT)
+                np.divide(1.0, inv, out=inv)
+                be *= inv
+                rate = np.arctan2(sn, cc)
+                rate /= TM[d].take(k)
+                dl = np.arctan2(be, alk)
+                dl -= TM[m].take(k) * rate
+                dl *= dl
+                be *= be
+                dl -= be
+                alk *= alk
+                dl -= alk
+                dl += 1.0
+                odd = ~(dl <= 2.0)                         # near-antipodal or not finite
+                odd |= tiny
+                j = np.flatnonzero((dl <= self.L2hi) | odd)
+                if j.size == 0:
+                    continue
+                I = k.take(j)
+                st = self._table_level(G, TM, I, d, cc.take(j), inv.take(j), rate.take(j),
+                                       dl.take(j), odd.take(j), (F1, F2, F4))
                 won = I[st == 1]
                 best[won] = d
                 und[won] = False
@@ -363,93 +412,48 @@ class SlerpTrack:
                     und[amb[good]] = False
         return best
 
-    def _table_block(self, G, TM, und, d, s0, s1):
-        """Starts ``s0 .. s1 - 1`` of length ``d`` on slices: the middle key's distance from
-        the chord's great circle (``1 - alpha^2 - beta^2``, a lower bound of ``E``: no
-        ``atan2``) for all; its full error for the undecided ones it does not rule out; the
-        other keys for those whose middle passed. Returns the candidates' (starts, chord
-        dot, 1 / chord sine, arc rate, middle key's E, odd) for :meth:`_table_level`, or
-        None."""
-        c = G[d][s0:s1]
-        sn = c * c
-        np.subtract(1.0, sn, out=sn)
-        np.maximum(sn, 0.0, out=sn)
-        np.sqrt(sn, out=sn)
-        m = d // 2
-        al = G[m][s0:s1]
-        be = c * al
-        np.subtract(G[d - m][s0 + m:s1 + m], be, out=be)
-        be /= np.maximum(sn, _SHORT)               # (tiny chords: odd, checked exactly)
-        x = al * al
-        np.subtract(1.0, x, out=x)
-        x -= be * be                               # 1 - alpha^2 - beta^2 <= E
-        # ruled out: the great-circle distance alone is over the bound (NaN: kept)
-        keep = x > self.L2hi
-        np.logical_not(keep, out=keep)
-        keep |= sn < _SHORT
-        keep &= und[s0:s1]
-        keep &= c >= 0
-        k = np.flatnonzero(keep)
-        if k.size == 0:
-            return None
-        c, sn, be, al = c[k], sn[k], be[k], al[k]
-        tiny = sn < _SHORT
-        rate = np.arctan2(sn, c)
-        rate /= TM[d][s0:s1][k]
-        inv = 1.0 / np.maximum(sn, _SHORT)
-        dl = np.arctan2(be, al)                    # (the generic screen's order of terms)
-        dl -= TM[m][s0:s1][k] * rate
-        dl *= dl
-        be *= be
-        dl -= be
-        dl -= al * al
-        dl += 1.0
-        odd = ~(dl <= 2.0)                         # near-antipodal or not finite
-        odd |= tiny
-        keep = dl <= self.L2hi
-        keep |= odd
-        j = np.flatnonzero(keep)
-        if j.size == 0:
-            return None
-        return k[j] + s0, c[j], inv[j], rate[j], dl[j], odd[j]
-
-    def _table_level(self, G, TM, I, d, c, inv, rate, em, odd):
+    def _table_level(self, G, TM, I, d, c, inv, rate, em, odd, F):
         """Screening status (1 pass, 0 fail, 2 ambiguous) of segments ``I -> I + d`` whose
-        middle key passed (``em``: its error; ``odd``: for the exact check): the other
-        interior keys, nearest the middle first, each over the segments still passing."""
+        middle key passed (``em``: its error; ``odd``: for the exact check; ``F``: sliding
+        maxima of ``Fkey``): every other interior key of all of them at once (they mostly
+        pass). A key over the bound fails the segment; one the screen cannot judge (near
+        antipodal, not finite) makes it ambiguous unless another key fails it."""
         emax = em.copy()
+        fail = np.zeros(I.shape[0], dtype=bool)
         amb = odd.copy()
-        alive = np.flatnonzero(~amb)
         mid = d // 2
-        order = sorted(range(1, d), key=lambda m: (abs(m - mid), m))[1:]
-        for m in order:
-            if alive.size == 0:
-                break
-            idx = I[alive]
-            al = G[m][idx]
-            be = G[d - m][idx + m] - c[alive] * al
-            be *= inv[alive]
+        for m in range(1, d):
+            if m == mid:
+                continue
+            al = G[m].take(I)
+            be = c * al
+            np.subtract(G[d - m][m:].take(I), be, out=be)
+            be *= inv
             dl = np.arctan2(be, al)
-            dl -= TM[m][idx] * rate[alive]
+            dl -= TM[m].take(I) * rate
             dl *= dl
             be *= be
             dl -= be
-            dl -= al * al
+            al *= al
+            dl -= al
             dl += 1.0
-            np.maximum(emax[alive], dl, out=dl)
-            emax[alive] = dl
-            odd = (dl > 2.0) | ~np.isfinite(dl)  # near-antipodal: the exact check says
-            amb[alive[odd]] = True
-            alive = alive[(dl <= self.L2hi)]
-        st = np.zeros(I.shape[0], dtype=np.int8)
-        if alive.size:
-            idx = I[alive]
-            fwin = self.Fkey[idx + 1]
-            for m in range(2, d):
-                fwin = np.maximum(fwin, self.Fkey[idx + m])
-            st[alive] = np.where(emax[alive] * fwin <= self.L2lo, 1, 2)
-        st[amb] = 2
-        st[c < 0] = 0
+            fail |= (dl > self.L2hi) & (dl <= 2.0)
+            amb |= ~(dl <= 2.0)
+            np.maximum(emax, dl, out=emax)
+        # the inner-probe factor: max of Fkey over keys I + 1 .. I + d - 1
+        F1, F2, F4 = F
+        w = d - 1
+        if w == 1:
+            fwin = F1.take(I)
+        elif w in (2, 4):
+            fwin = (F2 if w == 2 else F4).take(I)
+        elif w == 3:
+            fwin = np.maximum(F2.take(I), F2.take(I + 1))
+        else:                                            # 5, 6, 7
+            fwin = np.maximum(F4.take(I), F4.take(I + (w - 4)))
+        st = np.where(emax * fwin <= self.L2lo, 1, 2).astype(np.int8)
+        st[fail] = 0
+        st[odd] = 2                                      # (a tiny chord: not judged here)
         return st
 
     def reach_long(self, starts):
