@@ -143,6 +143,29 @@ def _slerp_rows(C, a, b, u):
         out.append(o)
     return out
 
+def _slide(a, W, S):
+    """Rows ``a[S_r : S_r + W]`` (L, W) of a 1-d array (every window inside ``a``)."""
+    return np.lib.stride_tricks.sliding_window_view(a, W)[S]
+
+
+class _Win:
+    """Dot products of the keys of windows (rows of ``Cw``: 4 component arrays (L, W), key
+    ``m`` of row ``r`` the input key ``S_r + m``): ``r0`` (L, W) with the window's first key,
+    :meth:`pair` any others."""
+
+    def __init__(self, Cw):
+        self.Cw = Cw
+        self.W = Cw[0].shape[1]
+        self.flat = [x.reshape(-1) for x in Cw]
+        self.r0 = _dot4(Cw, [x[:, :1] for x in Cw])
+
+    def pair(self, r, a, b):
+        """Dots of keys ``a`` and ``b`` of rows ``r`` (index arrays, broadcast)."""
+        fa = r * self.W + a
+        fb = r * self.W + b
+        return _dot4([x.take(fa) for x in self.flat], [x.take(fb) for x in self.flat])
+
+
 def _ragged(lens):
     """(owner, offset) of every element of consecutive runs of the given lengths."""
     lens = np.asarray(lens, dtype=np.intp)
@@ -481,16 +504,25 @@ class SlerpTrack:
 
     def _window(self, S, d0, d1):
         """Farthest passing end d in [d0, d1] (-1: none) of each start in ``S``, exact: the
-        keys of each start's window and their Gram matrix (one batched matmul); then
-        :meth:`_window_top` (or :meth:`_window_all` for wide windows)."""
+        keys of each start's window (component rows, :class:`_Win`: the dots with the start
+        at once, the other dots a segment check needs on demand); then :meth:`_window_top`
+        (or :meth:`_window_all` for wide windows)."""
         n = self.n
-        w = np.minimum(S[:, None] + np.arange(d1 + 1), n - 1)           # (L, d1 + 1)
-        Qb = self.Q[w]
-        gram = np.matmul(Qb, Qb.transpose(0, 2, 1))
-        tb = self.t[w] - self.t[S][:, None]
-        fk = self.Fkey[w]
+        W = d1 + 1
+        C, t = self.columns(), self.t
+        if int(S.max()) + d1 <= n - 1:           # windows of consecutive keys: row copies
+            Cw = [_slide(C[k], W, S) for k in range(4)]
+            tw = _slide(t, W, S)
+            fk = _slide(self.Fkey, W, S)
+        else:                                    # (the track's end: last key repeated)
+            w = np.minimum(S[:, None] + np.arange(W), n - 1)            # (L, W)
+            Cw = [C[k][w] for k in range(4)]
+            tw = t[w]
+            fk = self.Fkey[w]
+        tb = tw - t[S][:, None]
+        gram = _Win(Cw)
         if d1 - d0 >= _DESCEND:
-            return self._window_all(S, d0, d1, w, gram, tb)
+            return self._window_all(S, d0, d1, fk, gram, tb)
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             return self._window_top(S, d0, d1, gram, tb, fk)
 
@@ -540,8 +572,8 @@ class SlerpTrack:
             lens = dd[k] - 1
             owner, off = _ragged(lens)
             ro, mo, do = rows[k][owner], off + 1, dd[k][owner]
-            al = gram[ro, 0, mo]
-            be = (gram[ro, mo, do] - c[k][owner] * al) * inv[k][owner]
+            al = gram.r0[ro, mo]
+            be = (gram.pair(ro, mo, do) - c[k][owner] * al) * inv[k][owner]
             dl = np.arctan2(be, al) - tb[ro, mo] * rate[k][owner]
             E = 1.0 - al * al - be * be + dl * dl
             first = np.cumsum(lens) - lens
@@ -554,7 +586,7 @@ class SlerpTrack:
         st[c < 0] = 0
         return st
 
-    def _window_all(self, S, d0, d1, w, gram, tb):
+    def _window_all(self, S, d0, d1, fk, gram, tb):
         """:meth:`_window` for wide windows: every length at once (middle keys first, then
         the other keys of the (start, length) pairs they pass, ragged)."""
         n = self.n
@@ -568,13 +600,13 @@ class SlerpTrack:
                 owner, off = _ragged(lens)
                 lo, do, mo = li[owner], D[di][owner], off + 1
                 cc = c[li, di][owner]
-                al = gram[lo, 0, mo]
-                be = (gram[lo, mo, do] - cc * al) * inv[li, di][owner]
+                al = gram.r0[lo, mo]
+                be = (gram.pair(lo, mo, do) - cc * al) * inv[li, di][owner]
                 dl = np.arctan2(be, al) - tb[lo, mo] * rate[li, di][owner]
                 E = 1.0 - al * al - be * be + dl * dl
                 first = np.cumsum(lens) - lens
                 emax = np.maximum.reduceat(E, first)
-                fwin = np.maximum.reduceat(self.Fkey[w[lo, mo]], first)
+                fwin = np.maximum.reduceat(fk[lo, mo], first)
                 sub = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
                 sub[(emax > 2.0) | ~np.isfinite(emax)] = 2
                 st[li, di] = sub
@@ -794,14 +826,14 @@ def _middle_screen(gram, tb, d0, d1):
     error measure and the windows the screen cannot judge (short chords, non-finite)."""
     D = np.arange(d0, d1 + 1)
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        c = gram[:, 0, d0:d1 + 1]                                       # (L, nd)
+        c = gram.r0[:, d0:d1 + 1]                                       # (L, nd)
         sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
         tiny = sn < _SHORT
         rate = np.arctan2(sn, c) / tb[:, d0:d1 + 1]
         inv = 1.0 / np.where(tiny, 1.0, sn)
         mid = D // 2
-        al = gram[:, 0, mid]
-        be = (gram[:, mid, D] - c * al) * inv
+        al = gram.r0[:, mid]
+        be = (gram.pair(np.arange(c.shape[0])[:, None], mid, D) - c * al) * inv
         dl = np.arctan2(be, al) - tb[:, mid] * rate
         em = 1.0 - al * al - be * be + dl * dl
         odd = tiny | (em > 2.0) | ~np.isfinite(em)
