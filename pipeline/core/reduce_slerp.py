@@ -341,6 +341,8 @@ class SlerpTrack:
         n = self.n
         best = np.ones(n, dtype=np.intp)
         best[-1] = 0
+        # the largest key E of each start's chosen segment (NaN: not known; no interior key: 0)
+        self.segE = np.zeros(n)
         dmax = min(_TABLE, n - 1)
         if dmax < 2:
             return best
@@ -423,16 +425,20 @@ class SlerpTrack:
                 if j.size == 0:
                     continue
                 I = k.take(j)
-                st = self._table_level(G, TM, I, d, cc.take(j), inv.take(j), rate.take(j),
-                                       dl.take(j), odd.take(j), (F1, F2, F4))
-                won = I[st == 1]
+                st, em = self._table_level(G, TM, I, d, cc.take(j), inv.take(j),
+                                           rate.take(j), dl.take(j), odd.take(j), (F1, F2, F4))
+                w = st == 1
+                won = I[w]
                 best[won] = d
                 und[won] = False
-                amb = I[st == 2]
-                if amb.size:
+                self.segE[won] = em[w]
+                w = np.flatnonzero(st == 2)
+                if w.size:
+                    amb = I[w]
                     good = self.seg_errors(amb, amb + d) <= self.lim
                     best[amb[good]] = d
                     und[amb[good]] = False
+                    self.segE[amb[good]] = em[w[good]]
         return best
 
     def _table_level(self, G, TM, I, d, c, inv, rate, em, odd, F):
@@ -440,7 +446,8 @@ class SlerpTrack:
         middle key passed (``em``: its error; ``odd``: for the exact check; ``F``: sliding
         maxima of ``Fkey``): every other interior key of all of them at once (they mostly
         pass). A key over the bound fails the segment; one the screen cannot judge (near
-        antipodal, not finite) makes it ambiguous unless another key fails it."""
+        antipodal, not finite) makes it ambiguous unless another key fails it. Returns
+        (status, largest key E per segment: NaN where the screen could not judge)."""
         emax = em.copy()
         fail = np.zeros(I.shape[0], dtype=bool)
         amb = odd.copy()
@@ -477,22 +484,26 @@ class SlerpTrack:
         st = np.where(emax * fwin <= self.L2lo, 1, 2).astype(np.int8)
         st[fail] = 0
         st[odd] = 2                                      # (a tiny chord: not judged here)
-        return st
+        emax[amb | odd] = np.nan                         # (its E: not a bound there)
+        return st, emax
 
     def reach_long(self, starts):
-        """Farthest ends of ``starts`` (their table end is ``_TABLE``), see the module."""
+        """Farthest ends of ``starts`` (their table end is ``_TABLE``), see the module, and
+        the largest key E of each one's segment (NaN: not known)."""
         n = self.n
         starts = np.asarray(starts, dtype=np.intp)
         best = np.full(starts.shape[0], _TABLE, dtype=np.intp)
+        ebest = self.segE[starts]
         alive = np.arange(starts.shape[0])
         edge = _TABLE
         for d0, d1 in _windows(_TABLE):
             alive = alive[(best[alive] >= edge - _SCAN) & (starts[alive] + d0 <= n - 1)]
             if alive.size == 0:
-                return starts + best
-            far = self._window(starts[alive], d0, d1)
+                return starts + best, ebest
+            far, ef = self._window(starts[alive], d0, d1)
             upd = far > best[alive]
             best[alive[upd]] = far[upd]
+            ebest[alive[upd]] = ef[upd]
             edge = d1
         # beyond the last window: galloping + bisection, one segment at a time
         for a in alive[(best[alive] >= edge - _SCAN)]:
@@ -500,7 +511,8 @@ class SlerpTrack:
             if i + edge + 1 > n - 1:
                 continue
             best[a] = reach(self._ok1, i, self.n, i + int(best[a])) - i
-        return starts + best
+            ebest[a] = np.nan
+        return starts + best, ebest
 
     def _window(self, S, d0, d1):
         """Farthest passing end d in [d0, d1] (-1: none) of each start in ``S``, exact: the
@@ -539,34 +551,47 @@ class SlerpTrack:
         nd = D.shape[0]
         cand = (odd | (em <= self.L2hi)) & (c >= 0) & (S[:, None] + D <= n - 1)
         far = np.full(L, -1)
-        amb_r, amb_d = [], []
+        efar = np.full(L, np.nan)
+        amb_r, amb_d, amb_e = [], [], []
         rows = np.flatnonzero(cand.any(axis=1))
         while rows.size:
             top = nd - 1 - np.argmax(cand[rows, ::-1], axis=1)           # longest candidate
             cand[rows, top] = False
-            st = self._window_pairs(gram, tb, fk, rows, D[top], c[rows, top],
-                                    inv[rows, top], rate[rows, top], em[rows, top],
-                                    odd[rows, top])
+            st, ep = self._window_pairs(gram, tb, fk, rows, D[top], c[rows, top],
+                                        inv[rows, top], rate[rows, top], em[rows, top],
+                                        odd[rows, top])
             won = st == 1
             far[rows[won]] = D[top[won]]
+            efar[rows[won]] = ep[won]
             amb = st == 2
             amb_r.append(rows[amb])
             amb_d.append(D[top[amb]])
+            amb_e.append(ep[amb])
             rows = rows[~won]
             rows = rows[cand[rows].any(axis=1)]
         if amb_r:
             r = np.concatenate(amb_r)
             if r.size:
                 d = np.concatenate(amb_d)
+                e = np.concatenate(amb_e)
                 good = self.seg_errors(S[r], S[r] + d) <= self.lim
-                np.maximum.at(far, r[good], d[good])
-        return far
+                r, d, e = r[good], d[good], e[good]
+                o = np.lexsort((d, r))                     # per row, its largest d last
+                r, d, e = r[o], d[o], e[o]
+                last = np.ones(r.shape[0], dtype=bool)
+                last[:-1] = r[1:] != r[:-1]
+                r, d, e = r[last], d[last], e[last]
+                up = d > far[r]
+                far[r[up]] = d[up]
+                efar[r[up]] = e[up]
+        return far, efar
 
     def _window_pairs(self, gram, tb, fk, rows, dd, c, inv, rate, em, odd):
         """Status (1 pass, 0 fail, 2 ambiguous) of one length ``dd`` per window row
         ``rows`` whose middle key passed (``em``, ``odd``: its error, for the exact check):
-        every interior key, ragged."""
+        every interior key, ragged. Returns (status, largest key E: NaN where unknown)."""
         st = np.full(rows.shape[0], 2, dtype=np.int8)
+        ep = np.full(rows.shape[0], np.nan)
         k = np.flatnonzero(~odd)
         if k.size:
             lens = dd[k] - 1
@@ -583,8 +608,10 @@ class SlerpTrack:
             sub = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
             sub[bad] = 2
             st[k] = sub
+            emax[bad] = np.nan
+            ep[k] = emax
         st[c < 0] = 0
-        return st
+        return st, ep
 
     def _window_all(self, S, d0, d1, fk, gram, tb):
         """:meth:`_window` for wide windows: every length at once (middle keys first, then
@@ -616,7 +643,7 @@ class SlerpTrack:
         if li.size:
             e = self.seg_errors(S[li], S[li] + D[di])
             st[li, di] = (e <= self.lim).astype(np.int8)
-        return np.where(st == 1, D, -1).max(axis=1)
+        return np.where(st == 1, D, -1).max(axis=1), np.full(S.shape[0], np.nan)
 
     def _ok1(self, i, j):
         return bool(self.ok(np.array([i]), np.array([j - i]))[0])
@@ -639,7 +666,7 @@ class SlerpTrack:
         into[0] = True
         todo = np.flatnonzero(long & into)
         while todo.size:
-            nxt[todo] = self.reach_long(todo)
+            nxt[todo], self.segE[todo] = self.reach_long(todo)
             done[todo] = True
             tgt = np.zeros(n, dtype=bool)
             tgt[nxt[todo]] = True
@@ -671,45 +698,109 @@ class SlerpTrack:
         I, J = kept[seg], kept[seg + 1]
         E = np.zeros(n)
         if inner.size:
-            Q, t = self.Q, self.t
-            C = self.columns()
-            a, b = kept[:-1], kept[1:]                 # per kept segment: chord, arc rate
-            cs = _cdot(C, a, b)
-            ss = np.sqrt(np.maximum(1.0 - cs * cs, 0.0))
-            rs = np.arctan2(ss, cs) / (t[b] - t[a])
+            cs, ss, rs = self._chords(kept[:-1], kept[1:])
             for s in range(0, inner.size, _CHUNK):
                 k = inner[s:s + _CHUNK]
                 sg = seg[k]
-                i, j = I[k], J[k]
-                c, sn = cs[sg], ss[sg]
-                tiny = sn < _SHORT
-                Gb = getattr(self, "_G", None)
-                if Gb is None:
-                    al, bk = _cdot(C, k, i), _cdot(C, k, j)
-                else:                                         # tabulated by reach_table
-                    far = np.flatnonzero(j - i >= Gb.shape[0])
-                    near = np.minimum(j - i, Gb.shape[0] - 1)
-                    flat = Gb.reshape(-1)                     # rows by offset: one take
-                    al = flat.take(np.minimum(k - i, near) * n + i)
-                    bk = flat.take(np.minimum(j - k, near) * n + k)
-                    if far.size:
-                        al[far] = _cdot(C, k[far], i[far])
-                        bk[far] = _cdot(C, k[far], j[far])
-                be = (bk - c * al) / np.where(tiny, 1.0, sn)
-                dl = np.arctan2(be, al) - (t[k] - t[i]) * rs[sg]
-                e = np.maximum(1.0 - al * al - be * be + dl * dl, 0.0)
-                if tiny.any():                    # (nearly) equal ends: exact
-                    m = np.flatnonzero(tiny)
-                    u = (t[k[m]] - t[i[m]]) / (t[j[m]] - t[i[m]])
-                    e[m] = (0.5 * angle_unit(Q[k[m]], slerp_short(Q[i[m]], Q[j[m]], u))) ** 2
-                E[k] = e
+                E[k] = self._inner_E(k, I[k], J[k], cs[sg], ss[sg], rs[sg])
         return E, I, J
 
-    def measure(self, kept):
+    def _chords(self, a, b):
+        """Per segment ``a -> b``: the chord's dot, sine and angular rate."""
+        C, t = self.columns(), self.t
+        cs = _cdot(C, a, b)
+        ss = np.sqrt(np.maximum(1.0 - cs * cs, 0.0))
+        rs = np.arctan2(ss, cs) / (t[b] - t[a])
+        return cs, ss, rs
+
+    def _inner_E(self, k, i, j, c, sn, rate):
+        """E at keys ``k`` inside segments ``i -> j`` (chord dot ``c``, sine ``sn``, rate)."""
+        Q, t, n = self.Q, self.t, self.n
+        C = self.columns()
+        tiny = sn < _SHORT
+        Gb = getattr(self, "_G", None)
+        if Gb is None:
+            al, bk = _cdot(C, k, i), _cdot(C, k, j)
+        else:                                         # tabulated by reach_table
+            far = np.flatnonzero(j - i >= Gb.shape[0])
+            near = np.minimum(j - i, Gb.shape[0] - 1)
+            flat = Gb.reshape(-1)                     # rows by offset: one take
+            al = flat.take(np.minimum(k - i, near) * n + i)
+            bk = flat.take(np.minimum(j - k, near) * n + k)
+            if far.size:
+                al[far] = _cdot(C, k[far], i[far])
+                bk[far] = _cdot(C, k[far], j[far])
+        be = (bk - c * al) / np.where(tiny, 1.0, sn)
+        dl = np.arctan2(be, al) - (t[k] - t[i]) * rate
+        e = np.maximum(1.0 - al * al - be * be + dl * dl, 0.0)
+        if tiny.any():                    # (nearly) equal ends: exact
+            m = np.flatnonzero(tiny)
+            u = (t[k[m]] - t[i[m]]) / (t[j[m]] - t[i[m]])
+            e[m] = (0.5 * angle_unit(Q[k[m]], slerp_short(Q[i[m]], Q[j[m]], u))) ** 2
+        return e
+
+    def measure(self, kept, segE=None):
         """(max error, worst probe error per interval of the violating segments) of the
         kept keys: exact at every probe whose interval bound reaches the key maximum or the
         limit. Returns (max_error, bad) with ``bad`` the (interval, probe error, probe index
-        in the interval) triples over the limit."""
+        in the interval) triples over the limit.
+
+        ``segE`` (per kept segment, from the walk: the largest key E the screen met in it,
+        NaN where unknown) bounds each segment's interval bounds from above: the key errors
+        are computed only in the segments that can reach the (lower bound of the) flagging
+        threshold; the flagged intervals, hence the result, are the same."""
+        n = self.n
+        if segE is None or n < 2 or kept.shape[0] < 2 or kept[0] != 0 or kept[-1] != n - 1:
+            return self._measure_all(kept)
+        a, b = kept[:-1], kept[1:]
+        ln = b - a
+        multi = ln > 1
+        if not multi.any():
+            return 0.0, None
+        rel = self.rel
+        Fw = np.maximum.reduceat(self.Fint, a)             # per segment, over its intervals
+        e = np.asarray(segE, dtype=np.float64)
+        ek = e[multi & ~np.isnan(e)]
+        lo = float(ek.max()) * (1.0 - rel) - _ABS if ek.size else 0.0
+        thr_lb = max(0.0, min(self.L2lo, lo * (1.0 - rel) - _ABS))
+        ub = (e * (1.0 + rel) + 2.0 * _ABS) * (1.0 + rel) * Fw
+        sel = np.flatnonzero(multi & ~(ub < thr_lb))        # (NaN: selected)
+        sa, sb = a[sel], b[sel]
+        owner, off = _ragged(ln[sel] - 1)
+        k = sa[owner] + off + 1                             # their inner keys
+        cs, ss, rs = self._chords(sa, sb)
+        E = np.zeros(n)
+        emax = 0.0
+        if k.size:
+            E[k] = ek = self._inner_E(k, sa[owner], sb[owner], cs[owner], ss[owner], rs[owner])
+            emax = max(emax, float(ek.max()))
+        thr = max(0.0, min(self.L2lo, emax * (1.0 - rel) - _ABS))
+        owner, off = _ragged(ln[sel])
+        kk = sa[owner] + off                                # their intervals
+        bound = (np.maximum(E[kk], E[kk + 1]) * (1.0 + rel) + _ABS) * self.Fint[kk]
+        f = np.flatnonzero(~(bound < thr))
+        return self._flagged(kk[f], sa[owner[f]], sb[owner[f]])
+
+    def _flagged(self, flag, I, J):
+        """(max error, bad) of :meth:`measure` from the flagged intervals and their
+        segments' ends."""
+        if flag.size == 0:
+            return 0.0, None
+        errs = np.empty((flag.size, self.p1 + 1))
+        step = _CHUNK // self.p1
+        for s in range(0, flag.size, step):
+            errs[s:s + step] = self._interval_errors(I[s:s + step], J[s:s + step],
+                                                     flag[s:s + step])
+        worst = float(errs.max())
+        over = errs > self.lim
+        bad = None
+        if over.any():
+            rows = np.flatnonzero(over.any(axis=1))
+            bad = (flag[rows], errs[rows])
+        return worst, bad
+
+    def _measure_all(self, kept):
+        """:meth:`measure` from the key errors of every key."""
         E, I, J = self.key_errors(kept)
         if self.n < 2:
             return 0.0, None
@@ -718,19 +809,7 @@ class SlerpTrack:
         emax = float(E.max())
         thr = max(0.0, min(self.L2lo, emax * (1.0 - self.rel) - _ABS))
         flag = np.flatnonzero(multi & ~(bound < thr))
-        if flag.size == 0:
-            return 0.0, None
-        errs = np.empty((flag.size, self.p1 + 1))
-        for s in range(0, flag.size, _CHUNK // self.p1):
-            k = flag[s:s + _CHUNK // self.p1]
-            errs[s:s + k.size] = self._interval_errors(I[k], J[k], k)
-        worst = float(errs.max())
-        over = errs > self.lim
-        bad = None
-        if over.any():
-            rows = np.flatnonzero(over.any(axis=1))
-            bad = (flag[rows], errs[rows])
-        return worst, bad
+        return self._flagged(flag, I[flag], J[flag])
 
 
 _PAIRS = {}
@@ -785,11 +864,13 @@ def _path(nxt):
     return path[:int(np.searchsorted(path, n - 1)) + 1]
 
 
-def repair(tr: SlerpTrack, kept):
+def repair(tr: SlerpTrack, kept, segE=None):
     """Insert keys until the measured error meets the bound (the generic path's rule: in each
-    violating segment the input key nearest to its worst probe). Returns (kept, max_error)."""
+    violating segment the input key nearest to its worst probe). Returns (kept, max_error).
+    ``segE``: the walk's per-segment key maxima of ``kept`` (see :meth:`SlerpTrack.measure`)."""
     while True:
-        worst, bad = tr.measure(kept)
+        worst, bad = tr.measure(kept, segE)
+        segE = None
         if bad is None:
             return kept, worst
         ks, errs = bad
@@ -814,7 +895,8 @@ def reduce_slerp(t, Q, lim, probes=4):
     slerp track (``n >= 2``; the caller handled constant tracks)."""
     tr = SlerpTrack(t, Q, lim, probes)
     kept = tr.walk()
-    out = repair(tr, kept)
+    segE = tr.segE[kept[:-1]] if getattr(tr, "segE", None) is not None else None
+    out = repair(tr, kept, segE)
     _give_buffer(tr)                        # tr is dropped: its table's arrays are free
     return out
 
