@@ -217,9 +217,38 @@ def test_windows_top_down_and_all_at_once_agree(monkeypatch):
     tr = rs.SlerpTrack(t, fix_sign_flips(normalize(q)), 0.02 * DEG)
     S = np.arange(0, 850, 3)
     for d0, d1 in rs._windows(rs._TABLE):
-        top = tr._window(S, d0, d1)
+        top, etop = tr._window(S, d0, d1)
         monkeypatch.setattr(rs, "_DESCEND", 0)
-        every = tr._window(S, d0, d1)
+        every, _ = tr._window(S, d0, d1)
         monkeypatch.setattr(rs, "_DESCEND", 64)
         assert np.array_equal(top, every)
         assert (top > 0).any() and (top < d1).any()       # both outcomes occur
+        # the segment maxima the walk hands to the final measure: the largest key E of
+        # each chosen segment, as the measure computes it
+        r = np.flatnonzero((top > 0) & np.isfinite(etop))
+        assert r.size > 10
+        i, j = S[r], S[r] + top[r]
+        owner, off = rs._ragged(j - i - 1)
+        k = i[owner] + off + 1
+        cs, ss, rate = tr._chords(i, j)
+        e = tr._inner_E(k, i[owner], j[owner], cs[owner], ss[owner], rate[owner])
+        want = np.maximum.reduceat(e, np.cumsum(j - i - 1) - (j - i - 1))
+        assert np.allclose(etop[r], want, rtol=1e-6, atol=1e-14)
+
+
+def test_measure_from_the_walks_segment_maxima_is_the_full_measure():
+    """The final measure restricted by the walk's per-segment key maxima flags the same
+    intervals as the one over every key: the same maximum error, the same violations."""
+    rng = np.random.default_rng(5)
+    for noise, tol in ((1e-5, 0.01 * DEG), (1e-3, 0.3 * DEG)):
+        t, q = _track(rng, 3000, noise, 0.3)
+        tr = rs.SlerpTrack(t, fix_sign_flips(normalize(q)), tol)
+        kept = tr.walk()
+        seg = tr.segE[kept[:-1]]
+        assert np.isfinite(seg).mean() > 0.9
+        assert tr.measure(kept, seg) == tr.measure(kept) and tr.measure(kept)[0] > 0.5 * tol
+        # too few keys (violations), nothing known: the same bad intervals and errors
+        few = kept[::3] if kept[-1] == kept[::3][-1] else np.append(kept[::3], kept[-1])
+        w0, b0 = tr.measure(few)
+        w1, b1 = tr.measure(few, np.full(few.shape[0] - 1, np.nan))
+        assert w0 == w1 > tol and np.array_equal(b0[0], b1[0]) and np.array_equal(b0[1], b1[1])
