@@ -103,6 +103,14 @@ def _cdot(C, a, b):
     return C[0, a] * C[0, b] + C[1, a] * C[1, b] + C[2, a] * C[2, b] + C[3, a] * C[3, b]
 
 
+def consecutive_dots(C):
+    """``Q_k . Q_{k+1}`` (N - 1,) from component rows ``C``, summed ``((x + y) + z) + w``."""
+    c1 = C[0, :-1] * C[0, 1:]
+    for k in (1, 2, 3):
+        c1 += C[k, :-1] * C[k, 1:]
+    return c1
+
+
 def _dot4(a, b):
     """Dot products of component lists ``a``, ``b`` (4 arrays each) in the order of
     :func:`dot`'s einsum, ``(a0 b0 + a2 b2) + (a1 b1 + a3 b3)`` (bitwise the same)."""
@@ -180,9 +188,12 @@ class SlerpTrack:
     """Sign-fixed unit keys ``Q`` (N, 4) at times ``t`` of a slerp track, bound ``lim``
     (radians, rotation angle), ``probes`` points inside each interval."""
 
-    def __init__(self, t, Q, lim, probes=4):
+    def __init__(self, t, Q, lim, probes=4, cols=None, c1=None):
+        """``cols``: ``Q``'s component rows (4, N) if the caller has them; ``c1``: the dots
+        of consecutive keys, summed as below."""
         self.t = t
         self.Q = Q
+        self._cols = cols
         self.n = n = t.shape[0]
         self.p1 = probes + 1
         self.lim = lim
@@ -193,17 +204,29 @@ class SlerpTrack:
         self.L2hi = self.L2 * (1.0 + self.rel) + _ABS
         # per interval arc (half rotation angle) and the inner-probe factor (1 + kappa)^2
         if n > 1:
-            C = self.columns()
-            c1 = C[0, :-1] * C[0, 1:]
-            for k in (1, 2, 3):
-                c1 += C[k, :-1] * C[k, 1:]
+            if c1 is None:
+                c1 = consecutive_dots(self.columns())
             # the arc of each interval (half its rotation angle); only its size matters here
-            a = np.arctan2(np.sqrt(np.maximum(1.0 - c1 * c1, 0.0)), np.abs(c1))
-            kap = 0.6 * (a + 2.0 * L) + a * a + self.L2
-            fi = np.where(a + 2.0 * L <= 0.5, (1.0 + kap) ** 2 * (1.0 + self.rel), np.inf)
-            fk = np.ones(n)
-            fk[1:] = fi
-            fk[:-1] = np.maximum(fk[:-1], fi)
+            s = c1 * c1
+            np.subtract(1.0, s, out=s)
+            np.maximum(s, 0.0, out=s)
+            np.sqrt(s, out=s)
+            a = np.arctan2(s, np.abs(c1), out=s)
+            big = a + 2.0 * L > 0.5
+            # kap = 0.6 (a + 2 L) + a^2 + L^2; fi = (1 + kap)^2 (1 + rel) (inf for big arcs)
+            fi = a * a
+            a += 2.0 * L
+            a *= 0.6
+            fi += a
+            fi += self.L2
+            fi += 1.0
+            fi *= fi
+            fi *= 1.0 + self.rel
+            fi[big] = np.inf
+            fk = np.empty(n)
+            fk[0] = fi[0]
+            fk[-1] = fi[-1]
+            np.maximum(fi[:-1], fi[1:], out=fk[1:-1])
             self.Fint, self.Fkey = fi, fk
             self.dt = np.diff(t)
 
@@ -890,10 +913,11 @@ def repair(tr: SlerpTrack, kept, segE=None):
         kept = np.union1d(kept, np.array(add, dtype=kept.dtype))
 
 
-def reduce_slerp(t, Q, lim, probes=4):
+def reduce_slerp(t, Q, lim, probes=4, cols=None, c1=None):
     """Kept keys and measured max error of greedy farthest reach on a sign-fixed unit
-    slerp track (``n >= 2``; the caller handled constant tracks)."""
-    tr = SlerpTrack(t, Q, lim, probes)
+    slerp track (``n >= 2``; the caller handled constant tracks). ``cols``, ``c1``: see
+    :class:`SlerpTrack`."""
+    tr = SlerpTrack(t, Q, lim, probes, cols, c1)
     kept = tr.walk()
     segE = tr.segE[kept[:-1]] if getattr(tr, "segE", None) is not None else None
     out = repair(tr, kept, segE)
