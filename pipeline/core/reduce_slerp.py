@@ -151,9 +151,13 @@ def _slerp_rows(C, a, b, u):
         out.append(o)
     return out
 
-def _slide(a, W, S):
-    """Rows ``a[S_r : S_r + W]`` (L, W) of a 1-d array (every window inside ``a``)."""
-    return np.lib.stride_tricks.sliding_window_view(a, W)[S]
+def _row_max(r, d, e):
+    """Per distinct row of ``r``: its largest ``d`` and that pair's ``e``."""
+    o = np.lexsort((d, r))                                # per row, its largest d last
+    r, d, e = r[o], d[o], e[o]
+    last = np.ones(r.shape[0], dtype=bool)
+    last[:-1] = r[1:] != r[:-1]
+    return r[last], d[last], e[last]
 
 
 class _Win:
@@ -545,16 +549,13 @@ class SlerpTrack:
         n = self.n
         W = d1 + 1
         C, t = self.columns(), self.t
-        if int(S.max()) + d1 <= n - 1:           # windows of consecutive keys: row copies
-            Cw = [_slide(C[k], W, S) for k in range(4)]
-            tw = _slide(t, W, S)
-            fk = _slide(self.Fkey, W, S)
-        else:                                    # (the track's end: last key repeated)
-            w = np.minimum(S[:, None] + np.arange(W), n - 1)            # (L, W)
-            Cw = [C[k][w] for k in range(4)]
-            tw = t[w]
-            fk = self.Fkey[w]
-        tb = tw - t[S][:, None]
+        w = S[:, None] + np.arange(W)                                    # (L, W)
+        if int(S.max()) + d1 > n - 1:            # (the track's end: last key repeated)
+            np.minimum(w, n - 1, out=w)
+        Cw = [C[k].take(w) for k in range(4)]
+        tb = t.take(w)
+        tb -= tb[:, :1]
+        fk = self.Fkey.take(w)
         gram = _Win(Cw)
         if d1 - d0 >= _DESCEND:
             return self._window_all(S, d0, d1, fk, gram, tb)
@@ -577,7 +578,7 @@ class SlerpTrack:
         efar = np.full(L, np.nan)
         amb_r, amb_d, amb_e = [], [], []
         rows = np.flatnonzero(cand.any(axis=1))
-        while rows.size:
+        if rows.size:
             top = nd - 1 - np.argmax(cand[rows, ::-1], axis=1)           # longest candidate
             cand[rows, top] = False
             st, ep = self._window_pairs(gram, tb, fk, rows, D[top], c[rows, top],
@@ -592,18 +593,28 @@ class SlerpTrack:
             amb_e.append(ep[amb])
             rows = rows[~won]
             rows = rows[cand[rows].any(axis=1)]
+        if rows.size:
+            # the few rows left: all their remaining candidates at once (the farthest truly
+            # passing one is the same as going down one by one)
+            ri, ci = np.nonzero(cand[rows])
+            rr = rows[ri]
+            st, ep = self._window_pairs(gram, tb, fk, rr, D[ci], c[rr, ci], inv[rr, ci],
+                                        rate[rr, ci], em[rr, ci], odd[rr, ci])
+            won = st == 1
+            r, d, e = _row_max(rr[won], D[ci[won]], ep[won])
+            far[r] = d
+            efar[r] = e
+            amb = (st == 2) & (D[ci] > far[rr])
+            amb_r.append(rr[amb])
+            amb_d.append(D[ci[amb]])
+            amb_e.append(ep[amb])
         if amb_r:
             r = np.concatenate(amb_r)
             if r.size:
                 d = np.concatenate(amb_d)
                 e = np.concatenate(amb_e)
                 good = self.seg_errors(S[r], S[r] + d) <= self.lim
-                r, d, e = r[good], d[good], e[good]
-                o = np.lexsort((d, r))                     # per row, its largest d last
-                r, d, e = r[o], d[o], e[o]
-                last = np.ones(r.shape[0], dtype=bool)
-                last[:-1] = r[1:] != r[:-1]
-                r, d, e = r[last], d[last], e[last]
+                r, d, e = _row_max(r[good], d[good], e[good])
                 up = d > far[r]
                 far[r[up]] = d[up]
                 efar[r[up]] = e[up]
