@@ -61,8 +61,8 @@ def _windows(table):
         out.append((lo + 1, min(2 * lo, _WINDOW_MAX)))
         lo = 2 * lo
     return tuple(out)
-#: start keys per block of the table (arrays under 128 kB: cache-sized, no mmap)
-_BLOCK = 15000
+#: keys per block of the table's dot products (the operands of a block fit in the L2 cache)
+_TAB_BLOCK = 16384
 #: elements per chunk of the ragged evaluations (bounds temporaries to a few MB)
 _CHUNK = 1 << 16
 #: relative margin of the screening (rounding of E, E vs theta^2 is added per bound)
@@ -380,16 +380,21 @@ class SlerpTrack:
         buf = _take_buffer(2 * (dmax + 1), n)
         self._buf = buf
         Gb, Tb = buf[:dmax + 1], buf[dmax + 1:]
-        tmp = np.empty(n)
-        G, TM = [None], [None]
-        for m in range(1, dmax + 1):
-            g, u = Gb[m, :n - m], tmp[:n - m]
-            np.multiply(C[0, :-m], C[0, m:], out=g)
-            for k in (1, 2, 3):
-                np.multiply(C[k, :-m], C[k, m:], out=u)
-                g += u
-            G.append(g)
-            TM.append(np.subtract(t[m:], t[:-m], out=Tb[m, :n - m]))
+        tmp = np.empty(min(n, _TAB_BLOCK))
+        G = [None] + [Gb[m, :n - m] for m in range(1, dmax + 1)]
+        # in blocks of keys (the rows' operands stay in cache)
+        for s0 in range(0, n - 1, _TAB_BLOCK):
+            for m in range(1, dmax + 1):
+                s1 = min(s0 + _TAB_BLOCK, n - m)
+                if s1 <= s0:
+                    break
+                g, u = Gb[m, s0:s1], tmp[:s1 - s0]
+                np.multiply(C[0, s0:s1], C[0, s0 + m:s1 + m], out=g)
+                for k in (1, 2, 3):
+                    np.multiply(C[k, s0:s1], C[k, s0 + m:s1 + m], out=u)
+                    g += u
+        TM = [None] + [np.subtract(t[m:], t[:-m], out=Tb[m, :n - m])
+                       for m in range(1, dmax + 1)]
         self._G = Gb                            # reused by key_errors
         und = np.ones(n, dtype=bool)            # undecided starts (ends i + 1 always pass)
         und[n - 2:] = False
