@@ -198,6 +198,7 @@ class SlerpTrack:
         self.t = t
         self.Q = Q
         self._cols = cols
+        self._buf = None
         self.n = n = t.shape[0]
         self.p1 = probes + 1
         self.lim = lim
@@ -210,15 +211,17 @@ class SlerpTrack:
         if n > 1:
             if c1 is None:
                 c1 = consecutive_dots(self.columns())
+            # the per-key arrays of the track: rows of one pooled buffer (few page faults)
+            self._buf = _take_buffer(_ROWS, n)
             # the arc of each interval (half its rotation angle); only its size matters here
-            s = c1 * c1
+            s = np.multiply(c1, c1, out=self._row(_R_SCRATCH, n - 1))
             np.subtract(1.0, s, out=s)
             np.maximum(s, 0.0, out=s)
             np.sqrt(s, out=s)
             a = np.arctan2(s, np.abs(c1), out=s)
             big = a + 2.0 * L > 0.5
             # kap = 0.6 (a + 2 L) + a^2 + L^2; fi = (1 + kap)^2 (1 + rel) (inf for big arcs)
-            fi = a * a
+            fi = np.multiply(a, a, out=self._row(_R_FINT, n - 1))
             a += 2.0 * L
             a *= 0.6
             fi += a
@@ -227,12 +230,17 @@ class SlerpTrack:
             fi *= fi
             fi *= 1.0 + self.rel
             fi[big] = np.inf
-            fk = np.empty(n)
+            fk = self._row(_R_FKEY, n)
             fk[0] = fi[0]
             fk[-1] = fi[-1]
             np.maximum(fi[:-1], fi[1:], out=fk[1:-1])
             self.Fint, self.Fkey = fi, fk
-            self.dt = np.diff(t)
+            self.dt = np.subtract(t[1:], t[:-1], out=self._row(_R_DT, n - 1))
+
+    def _row(self, r, m, dtype=None):
+        """Row ``r`` of the track's buffer, its first ``m`` elements (as ``dtype``)."""
+        row = self._buf[r, :m]
+        return row if dtype is None else row.view(dtype)
 
     # ------------------------------------------------------------------ screening
     def screen(self, I, D):
@@ -366,10 +374,12 @@ class SlerpTrack:
         keys at once: they mostly pass). The dot products ``Q_i . Q_{i+m}`` are tabulated
         once; the ambiguous segments are checked exactly before the next length."""
         n = self.n
-        best = np.ones(n, dtype=np.intp)
+        best = self._row(_R_BEST, n, np.intp)
+        best.fill(1)
         best[-1] = 0
         # the largest key E of each start's chosen segment (NaN: not known; no interior key: 0)
-        self.segE = np.zeros(n)
+        self.segE = self._row(_R_SEGE, n)
+        self.segE.fill(0.0)
         dmax = min(_TABLE, n - 1)
         if dmax < 2:
             return best
@@ -377,10 +387,9 @@ class SlerpTrack:
         C = self.columns()
         # G[m][i] = Q_i . Q_{i+m}, TM[m][i] = t_{i+m} - t_i: rows of two arrays allocated
         # once (few page faults), filled in place
-        buf = _take_buffer(2 * (dmax + 1), n)
-        self._buf = buf
-        Gb, Tb = buf[:dmax + 1], buf[dmax + 1:]
-        tmp = np.empty(min(n, _TAB_BLOCK))
+        buf = self._buf
+        Gb, Tb = buf[:dmax + 1], buf[_R_TM:_R_TM + dmax + 1]
+        tmp = self._row(_R_S2, min(n, _TAB_BLOCK))
         G = [None] + [Gb[m, :n - m] for m in range(1, dmax + 1)]
         # in blocks of keys (the rows' operands stay in cache)
         for s0 in range(0, n - 1, _TAB_BLOCK):
@@ -400,10 +409,11 @@ class SlerpTrack:
         und[n - 2:] = False
         # sliding maxima of the inner-probe factors of keys i + 1 .. i + w
         F1 = self.Fkey[1:]
-        F2 = np.maximum(F1[:-1], F1[1:])
-        F4 = np.maximum(F2[:-2], F2[2:]) if F2.shape[0] > 2 else F2
+        F2 = np.maximum(F1[:-1], F1[1:], out=self._row(_R_F2, n - 2))
+        F4 = np.maximum(F2[:-2], F2[2:], out=self._row(_R_F4, n - 4)) if F2.shape[0] > 2 \
+            else F2
         K1 = 1.0 - self.L2hi
-        s2b, pb, xb = np.empty(n), np.empty(n), np.empty(n)
+        s2b, pb, xb = self._buf[_R_S2], self._buf[_R_P], self._buf[_R_X]
         badb = np.empty(n, dtype=bool)
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             for d in range(dmax, 1, -1):
@@ -693,7 +703,9 @@ class SlerpTrack:
         if n <= 2:
             return np.arange(n)
         r = self.reach_table()
-        nxt = np.arange(n) + r
+        nxt = self._row(_R_NXT, n, np.intp)
+        nxt[:] = np.arange(n)
+        nxt += r
         nxt[-1] = n - 1
         long = (r == _TABLE) & (np.arange(n) + _TABLE < n - 1)
         done = np.zeros(n, dtype=bool)
@@ -710,7 +722,7 @@ class SlerpTrack:
             tgt = np.zeros(n, dtype=bool)
             tgt[nxt[todo]] = True
             todo = np.flatnonzero(long & tgt & ~done)
-        return _path(nxt)
+        return _path(nxt, self._row(_R_S2, n, np.intp), self._row(_R_P, n, np.intp))
 
     # ------------------------------------------------------------------ final check
     def columns(self):
@@ -867,12 +879,17 @@ def _pairs(d0, d1):
     return _PAIRS[key]
 
 
-#: the table's scratch arrays ((2 * (_TABLE + 1), N) float64) of finished tracks, reused by
-#: the next track of the same size: fresh ones cost a page fault per 4 kB (about 2 ms per
-#: 10^5 keys); at most _POOL_KEEP of them, each at most _POOL_MAX elements
+#: the buffers ((_ROWS, N) float64: the table, the per-key arrays, the scratch) of finished
+#: tracks, reused by the next track of the same size: fresh ones cost a page fault per 4 kB
+#: (about 2-3 ms per 10^5 keys); at most _POOL_KEEP of them, each at most _POOL_MAX elements
 _POOL: list = []
 _POOL_KEEP = 4
 _POOL_MAX = 1 << 22
+#: rows of a track's buffer: G (0 .. _TABLE), TM, then one row each
+_R_TM = _TABLE + 1
+(_R_S2, _R_P, _R_X, _R_F2, _R_F4, _R_SEGE, _R_BEST, _R_NXT, _R_FINT, _R_FKEY, _R_DT,
+ _R_SCRATCH) = range(2 * (_TABLE + 1), 2 * (_TABLE + 1) + 12)
+_ROWS = 2 * (_TABLE + 1) + 12
 
 
 def _take_buffer(rows, n):
@@ -887,19 +904,24 @@ def _take_buffer(rows, n):
 
 def _give_buffer(tr):
     buf = getattr(tr, "_buf", None)
-    tr._buf = tr._G = None
+    tr._buf = tr._G = tr.segE = tr.Fint = tr.Fkey = tr.dt = None
     if buf is not None and buf.size <= _POOL_MAX and len(_POOL) < _POOL_KEEP:
         _POOL.append(buf)
 
 
-def _path(nxt):
-    """Keys visited from 0 following ``nxt`` (nxt[i] > i, nxt[-1] = n - 1), by doubling."""
+def _path(nxt, a=None, b=None):
+    """Keys visited from 0 following ``nxt`` (nxt[i] > i, nxt[-1] = n - 1), by doubling
+    (``a``, ``b``: two int scratch arrays of ``nxt``'s size for the jumps, or None)."""
     n = nxt.shape[0]
-    jump = nxt.astype(np.intp)
+    if a is None:
+        a, b = np.empty(n, dtype=np.intp), np.empty(n, dtype=np.intp)
+    jump = a
+    jump[:] = nxt
     path = np.array([0], dtype=np.intp)
     while path[-1] != n - 1:
         path = np.concatenate([path, jump[path]])
-        jump = jump[jump]
+        np.take(jump, jump, out=b, mode="clip")     # (valid indices; unbuffered)
+        jump, b = b, jump
     return path[:int(np.searchsorted(path, n - 1)) + 1]
 
 
@@ -937,7 +959,7 @@ def reduce_slerp(t, Q, lim, probes=4, cols=None, c1=None):
     kept = tr.walk()
     segE = tr.segE[kept[:-1]] if getattr(tr, "segE", None) is not None else None
     out = repair(tr, kept, segE)
-    _give_buffer(tr)                        # tr is dropped: its table's arrays are free
+    _give_buffer(tr)                        # tr is dropped: its buffer is free
     return out
 
 
