@@ -383,7 +383,7 @@ _FAST_MIN = 1e-6
 def _reduce_slerp_fast(times, values, lim, probes) -> Reduction:
     """quaternion LINEAR, local output: :mod:`.reduce_slerp` (same greedy, same exact final
     measurement, segment checks on the keys)."""
-    from .reduce_slerp import _dot4, consecutive_dots, reduce_slerp
+    from .reduce_slerp import reduce_slerp, release, unit_rows
     t = check_times(times)
     q = as_quats(np.asarray(values, dtype=np.float64), "values")
     if q.shape[0] != t.shape[0]:
@@ -392,22 +392,8 @@ def _reduce_slerp_fast(times, values, lim, probes) -> Reduction:
     if n == 1:
         normalize(q)                                  # (its errors for a bad key)
         return Reduction(np.array([0]), 0.0)
-    # fix_sign_flips(normalize(q)) on component rows: the same bits (normalize's einsum sums
-    # (x0 + x2) + (x1 + x3)); the sign fix is the identity when every consecutive dot is
-    # clearly positive (the caller's channel is already sign-fixed)
-    C = np.ascontiguousarray(q.T)
-    nrm = _dot4(C, C)
-    if not (np.isfinite(nrm).all() and nrm.min() > 0):
-        normalize(q)                                  # raises, naming the key
-    np.sqrt(nrm, out=nrm)
-    C /= nrm
-    c1 = consecutive_dots(C)
-    if c1.min() > 1e-6:
-        Q = C.T
-    else:
-        Q = fix_sign_flips(C.T)
-        C = np.ascontiguousarray(Q.T)
-        c1 = consecutive_dots(C)
+    # fix_sign_flips(normalize(q)) on component rows
+    Q, C, c1, buf = unit_rows(q)
     # constant within the bound? the keys' dots with the first key say no for most tracks;
     # before them, a necessary condition: keys within angle h of the first one (the dots'
     # test) are within 2 h of each other, which most tracks fail at their fastest interval
@@ -419,8 +405,9 @@ def _reduce_slerp_fast(times, values, lim, probes) -> Reduction:
         T = probe_times(t, probes)
         e1 = _angle_unit(Q[0], sample_slerp(t, Q, T))
         if float(e1.max()) <= lim:
+            release(buf)
             return Reduction(np.array([0]), float(e1.max()))
-    kept, err = reduce_slerp(t, Q, lim, probes, cols=C, c1=c1)
+    kept, err = reduce_slerp(t, Q, lim, probes, cols=C, c1=c1, buf=buf)
     return Reduction(kept, float(err), bool(err <= lim))
 
 

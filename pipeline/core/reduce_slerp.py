@@ -25,22 +25,26 @@ no monotonicity assumed); the starts the walk can reach whose table end is ``_TA
 by closure: key 0, ends of short segments, ends of resolved long ones) are resolved together
 in windows of ends (9-16, 17-32, 33-64: exact farthest in each, the next window looked at
 when the farthest is within ``_SCAN`` of its edge; in a window, the middle key screens every
-length at once and each start's longest remaining candidate is checked in full until one
-passes), beyond by galloping + bisection per segment. The table screens each length's
-middle key by its distance from the chord's great circle first (a lower bound of its
-error, no ``atan2``). The path is then read off by pointer doubling. No Python loop per key or per kept
-segment (except segments longer than 64 intervals, which are few by construction).
+length at once, each start's longest candidate is checked in full, then all the remaining
+candidates of the starts left at once), beyond by galloping + bisection per segment. The
+table screens each length's middle key by its distance from the chord's great circle first
+(a lower bound of its error, no ``atan2``, no division: on slices of tabulated dots, for
+every start at once). The path is then read off by pointer doubling. No Python loop per key
+or per kept segment (except segments longer than 64 intervals, which are few by
+construction). A track's per-key arrays are rows of one buffer, pooled between tracks.
 
 The final measurement: errors at every key, the interval bound, and exact evaluation of
 every probe of each interval whose bound reaches the largest key error or the limit; so the
 returned maximum is the measured maximum over all probes, and violations are repaired as in
-the generic path.
+the generic path. The walk hands over the largest key error it met in each chosen segment,
+so the key errors are recomputed only in the few segments that can reach that threshold
+(the same intervals are flagged).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .quat import TINY as _TINY
+from .quat import TINY as _TINY, fix_sign_flips, normalize
 
 #: ends tabulated for every key at once
 _TABLE = 8
@@ -192,13 +196,14 @@ class SlerpTrack:
     """Sign-fixed unit keys ``Q`` (N, 4) at times ``t`` of a slerp track, bound ``lim``
     (radians, rotation angle), ``probes`` points inside each interval."""
 
-    def __init__(self, t, Q, lim, probes=4, cols=None, c1=None):
+    def __init__(self, t, Q, lim, probes=4, cols=None, c1=None, buf=None):
         """``cols``: ``Q``'s component rows (4, N) if the caller has them; ``c1``: the dots
-        of consecutive keys, summed as below."""
+        of consecutive keys, summed as below; ``buf``: the track's buffer if the caller
+        took it (:func:`unit_rows`)."""
         self.t = t
         self.Q = Q
         self._cols = cols
-        self._buf = None
+        self._buf = buf
         self.n = n = t.shape[0]
         self.p1 = probes + 1
         self.lim = lim
@@ -212,7 +217,8 @@ class SlerpTrack:
             if c1 is None:
                 c1 = consecutive_dots(self.columns())
             # the per-key arrays of the track: rows of one pooled buffer (few page faults)
-            self._buf = _take_buffer(_ROWS, n)
+            if self._buf is None:
+                self._buf = _take_buffer(_ROWS, n)
             # the arc of each interval (half its rotation angle); only its size matters here
             s = np.multiply(c1, c1, out=self._row(_R_SCRATCH, n - 1))
             np.subtract(1.0, s, out=s)
@@ -315,9 +321,9 @@ class SlerpTrack:
 
         The arithmetic of ``angle_unit(slerp_short(Q_K, Q_K+1, f), slerp_short(Q_I, Q_J,
         u))`` element by element (same operations in the same order, dots summed as
-        :func:`dot`'s einsum does: ``(x0 + x2) + (x1 + x3)``), on component rows laid out
-        probe-major ((p1 + 1, M): long inner loops, no (M, p1 + 1, 4) temporaries); the
-        transpose is returned."""
+        :func:`dot`'s einsum does on SIMD builds: ``(x0 + x2) + (x1 + x3)``), on component
+        rows laid out probe-major ((p1 + 1, M): long inner loops, no (M, p1 + 1, 4)
+        temporaries); the transpose is returned."""
         C, t = self.columns(), self.t
         p1 = self.p1
         f = (np.arange(p1 + 1) / p1)[:, None]                    # 0, 1/p1, ..., 1
@@ -820,7 +826,11 @@ class SlerpTrack:
         owner, off = _ragged(ln[sel] - 1)
         k = sa[owner] + off + 1                             # their inner keys
         cs, ss, rs = self._chords(sa, sb)
-        E = np.zeros(n)
+        if self._buf is not None:
+            E = self._row(_R_F2, n)                         # (free after the table)
+            E.fill(0.0)
+        else:
+            E = np.zeros(n)
         emax = 0.0
         if k.size:
             E[k] = ek = self._inner_E(k, sa[owner], sb[owner], cs[owner], ss[owner], rs[owner])
@@ -889,7 +899,9 @@ _POOL_MAX = 1 << 22
 _R_TM = _TABLE + 1
 (_R_S2, _R_P, _R_X, _R_F2, _R_F4, _R_SEGE, _R_BEST, _R_NXT, _R_FINT, _R_FKEY, _R_DT,
  _R_SCRATCH) = range(2 * (_TABLE + 1), 2 * (_TABLE + 1) + 12)
-_ROWS = 2 * (_TABLE + 1) + 12
+_R_C1 = 2 * (_TABLE + 1) + 12           # the consecutive dots
+_R_C = _R_C1 + 1                         # the unit keys' component rows (4)
+_ROWS = _R_C + 4
 
 
 def _take_buffer(rows, n):
@@ -904,9 +916,53 @@ def _take_buffer(rows, n):
 
 def _give_buffer(tr):
     buf = getattr(tr, "_buf", None)
-    tr._buf = tr._G = tr.segE = tr.Fint = tr.Fkey = tr.dt = None
+    tr._buf = tr._G = tr.segE = tr.Fint = tr.Fkey = tr.dt = tr._cols = None
+    release(buf)
+
+
+def release(buf):
+    """Hand a track's buffer back to the pool (nothing may use it afterwards)."""
     if buf is not None and buf.size <= _POOL_MAX and len(_POOL) < _POOL_KEEP:
         _POOL.append(buf)
+
+
+def unit_rows(q):
+    """``fix_sign_flips(normalize(q))`` of quaternions ``q`` (N >= 2, 4) float64 as
+    ``(Q, C, c1, buf)``: ``Q`` (N, 4) (a view of ``C``), its component rows ``C`` (4, N),
+    the consecutive dots ``c1`` (as :func:`consecutive_dots`) and the pooled buffer holding
+    them (for :class:`SlerpTrack`, or :func:`release`). The squares are summed as
+    ``normalize``'s einsum does on numpy's SIMD builds (``(x0 + x2) + (x1 + x3)``: the same
+    bits); the sign fix is the identity when every consecutive dot is clearly positive (a
+    channel the caller already sign-fixed)."""
+    n = q.shape[0]
+    buf = _take_buffer(_ROWS, n)
+    C = buf[_R_C:_R_C + 4]
+    np.copyto(C, q.T)
+    s, u, v = buf[_R_S2], buf[_R_P], buf[_R_X]
+    np.multiply(C[0], C[0], out=s)                # (x0 + x2) + (x1 + x3), as einsum
+    s += np.multiply(C[2], C[2], out=u)
+    np.multiply(C[1], C[1], out=u)
+    u += np.multiply(C[3], C[3], out=v)
+    s += u
+    if not (np.isfinite(s).all() and s.min() > 0):
+        release(buf)
+        normalize(q)                                  # raises, naming the key
+    np.sqrt(s, out=s)
+    C /= s
+    c1 = buf[_R_C1, :n - 1]
+    _consecutive(C, c1, buf[_R_X, :n - 1])
+    if not c1.min() > 1e-6:
+        np.copyto(C, fix_sign_flips(C.T).T)
+        _consecutive(C, c1, buf[_R_X, :n - 1])
+    return C.T, C, c1, buf
+
+
+def _consecutive(C, out, tmp):
+    """:func:`consecutive_dots` into ``out``."""
+    np.multiply(C[0, :-1], C[0, 1:], out=out)
+    for k in (1, 2, 3):
+        out += np.multiply(C[k, :-1], C[k, 1:], out=tmp)
+    return out
 
 
 def _path(nxt, a=None, b=None):
@@ -951,11 +1007,11 @@ def repair(tr: SlerpTrack, kept, segE=None):
         kept = np.union1d(kept, np.array(add, dtype=kept.dtype))
 
 
-def reduce_slerp(t, Q, lim, probes=4, cols=None, c1=None):
+def reduce_slerp(t, Q, lim, probes=4, cols=None, c1=None, buf=None):
     """Kept keys and measured max error of greedy farthest reach on a sign-fixed unit
-    slerp track (``n >= 2``; the caller handled constant tracks). ``cols``, ``c1``: see
-    :class:`SlerpTrack`."""
-    tr = SlerpTrack(t, Q, lim, probes, cols, c1)
+    slerp track (``n >= 2``; the caller handled constant tracks). ``cols``, ``c1``, ``buf``:
+    see :class:`SlerpTrack` (the buffer is released at the end)."""
+    tr = SlerpTrack(t, Q, lim, probes, cols, c1, buf)
     kept = tr.walk()
     segE = tr.segE[kept[:-1]] if getattr(tr, "segE", None) is not None else None
     out = repair(tr, kept, segE)
