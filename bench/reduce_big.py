@@ -21,6 +21,11 @@ Then the rotation keys each output keeps and its largest rotation playback error
 input (``bench/reduce.py``'s evaluator: every input key time and 4 points inside every input
 interval, plus the output's key times), over the first ``--error-channels`` channels
 (0: all; the error of 100 channels takes a while).
+
+``--cpu N`` measures only the reducer itself, in this process: CPU time of
+``core.reduce_keys`` (the quaternion LINEAR fast path) per channel on the first N channels
+of the big file after ``fix_channel``, against the floor of ``fix_channel`` (the lossless
+clean of the same channel), interleaved, best of ``--repeat``; and the keys it keeps.
 """
 from __future__ import annotations
 
@@ -28,6 +33,7 @@ import argparse
 import math
 import os
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +75,30 @@ def _error(src, out, channels: int) -> float:
     return math.degrees(worst)
 
 
+def _cpu(src, channels: int, tol: str, repeat: int) -> None:
+    """``--cpu``: reduce_keys CPU per channel against fix_channel's, same channels."""
+    import pipeline
+    from pipeline.clean import fix_channel
+    from pipeline.core.reduce import reduce_keys
+    from pipeline.units import parse_angle
+    lim = parse_angle(tol)
+    chs = pipeline.read(src).channels[:channels]
+    red, fix, kept = [math.inf] * len(chs), [math.inf] * len(chs), [0] * len(chs)
+    for _ in range(max(1, repeat)):
+        for i, c in enumerate(chs):
+            t0 = time.process_time()
+            f = fix_channel(c)[0]
+            t1 = time.process_time()
+            r = reduce_keys(f.times, f.values, lim)
+            t2 = time.process_time()
+            fix[i], red[i], kept[i] = min(fix[i], t1 - t0), min(red[i], t2 - t1), r.num_keys
+    n = sum(c.num_keys for c in chs) / len(chs)
+    r, f = 1e3 * sum(red) / len(chs), 1e3 * sum(fix) / len(chs)
+    print(f"reduce_keys --reduce {tol} CPU per channel ({len(chs)} channels of {n:,.0f} keys, "
+          f"best of {repeat}): {r:.1f} ms; fix_channel (floor) {f:.1f} ms; ratio {r / f:.2f}")
+    print(f"  keys kept: {sum(kept):,} ({sum(kept) / (n * len(chs)):.1%})")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--big", action="store_true", help="(accepted for bench/reduce.py --big)")
@@ -78,8 +108,12 @@ def main(argv=None) -> None:
     ap.add_argument("--tol", default="0.01deg")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--error-channels", type=int, default=10)
+    ap.add_argument("--cpu", type=int, default=0, metavar="N",
+                    help="only the reducer's CPU per channel on the first N channels")
     args = ap.parse_args(argv)
     src = gbench.make_input(args.joints, args.keys, args.flips)
+    if args.cpu:
+        return _cpu(src, args.cpu, args.tol, args.repeat)
     size = src.stat().st_size
     out = gbench.DATA / "out"
     out.mkdir(exist_ok=True)
