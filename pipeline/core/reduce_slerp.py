@@ -25,22 +25,26 @@ no monotonicity assumed); the starts the walk can reach whose table end is ``_TA
 by closure: key 0, ends of short segments, ends of resolved long ones) are resolved together
 in windows of ends (9-16, 17-32, 33-64: exact farthest in each, the next window looked at
 when the farthest is within ``_SCAN`` of its edge; in a window, the middle key screens every
-length at once and each start's longest remaining candidate is checked in full until one
-passes), beyond by galloping + bisection per segment. The table screens each length's
-middle key by its distance from the chord's great circle first (a lower bound of its
-error, no ``atan2``). The path is then read off by pointer doubling. No Python loop per key or per kept
-segment (except segments longer than 64 intervals, which are few by construction).
+length at once, each start's longest candidate is checked in full, then all the remaining
+candidates of the starts left at once), beyond by galloping + bisection per segment. The
+table screens each length's middle key by its distance from the chord's great circle first
+(a lower bound of its error, no ``atan2``, no division: on slices of tabulated dots, for
+every start at once). The path is then read off by pointer doubling. No Python loop per key
+or per kept segment (except segments longer than 64 intervals, which are few by
+construction). A track's per-key arrays are rows of one buffer, pooled between tracks.
 
 The final measurement: errors at every key, the interval bound, and exact evaluation of
 every probe of each interval whose bound reaches the largest key error or the limit; so the
 returned maximum is the measured maximum over all probes, and violations are repaired as in
-the generic path.
+the generic path. The walk hands over the largest key error it met in each chosen segment,
+so the key errors are recomputed only in the few segments that can reach that threshold
+(the same intervals are flagged).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .quat import TINY as _TINY
+from .quat import TINY as _TINY, fix_sign_flips, normalize
 
 #: ends tabulated for every key at once
 _TABLE = 8
@@ -61,8 +65,8 @@ def _windows(table):
         out.append((lo + 1, min(2 * lo, _WINDOW_MAX)))
         lo = 2 * lo
     return tuple(out)
-#: start keys per block of the table (arrays under 128 kB: cache-sized, no mmap)
-_BLOCK = 15000
+#: keys per block of the table's dot products (the operands of a block fit in the L2 cache)
+_TAB_BLOCK = 16384
 #: elements per chunk of the ragged evaluations (bounds temporaries to a few MB)
 _CHUNK = 1 << 16
 #: relative margin of the screening (rounding of E, E vs theta^2 is added per bound)
@@ -103,6 +107,81 @@ def _cdot(C, a, b):
     return C[0, a] * C[0, b] + C[1, a] * C[1, b] + C[2, a] * C[2, b] + C[3, a] * C[3, b]
 
 
+def consecutive_dots(C):
+    """``Q_k . Q_{k+1}`` (N - 1,) from component rows ``C``, summed ``((x + y) + z) + w``."""
+    c1 = C[0, :-1] * C[0, 1:]
+    for k in (1, 2, 3):
+        c1 += C[k, :-1] * C[k, 1:]
+    return c1
+
+
+def _dot4(a, b):
+    """Dot products of component lists ``a``, ``b`` (4 arrays each) in the order of
+    :func:`dot`'s einsum, ``(a0 b0 + a2 b2) + (a1 b1 + a3 b3)`` (bitwise the same)."""
+    s = a[0] * b[0]
+    s += a[2] * b[2]
+    u = a[1] * b[1]
+    u += a[3] * b[3]
+    s += u
+    return s
+
+
+def _slerp_rows(C, a, b, u):
+    """``slerp_short(Q[a], Q[b], u)`` as 4 component arrays of ``u``'s shape (P, M) (or
+    broadcast (P, 1)), from component rows ``C`` (4, N) and index arrays ``a``, ``b`` (M,):
+    the same operations in the same order."""
+    p = [C[k, a] for k in range(4)]
+    q = [C[k, b] for k in range(4)]
+    c = _dot4(p, q)
+    neg = c < 0
+    if neg.any():
+        sg = np.where(neg, -1.0, 1.0)
+        q = [x * sg for x in q]
+        c = c * sg
+    r = []
+    for k in range(4):
+        x = c * p[k]
+        np.subtract(q[k], x, out=x)
+        r.append(x)
+    s = np.sqrt(_dot4(r, r))
+    w = np.arctan2(s, c) * u
+    sw = np.sin(w)
+    np.cos(w, out=w)
+    sw /= np.maximum(s, _TINY)
+    out = []
+    for k in range(4):
+        o = p[k] * w
+        o += r[k] * sw
+        out.append(o)
+    return out
+
+def _row_max(r, d, e):
+    """Per distinct row of ``r``: its largest ``d`` and that pair's ``e``."""
+    o = np.lexsort((d, r))                                # per row, its largest d last
+    r, d, e = r[o], d[o], e[o]
+    last = np.ones(r.shape[0], dtype=bool)
+    last[:-1] = r[1:] != r[:-1]
+    return r[last], d[last], e[last]
+
+
+class _Win:
+    """Dot products of the keys of windows (rows of ``Cw``: 4 component arrays (L, W), key
+    ``m`` of row ``r`` the input key ``S_r + m``): ``r0`` (L, W) with the window's first key,
+    :meth:`pair` any others."""
+
+    def __init__(self, Cw):
+        self.Cw = Cw
+        self.W = Cw[0].shape[1]
+        self.flat = [x.reshape(-1) for x in Cw]
+        self.r0 = _dot4(Cw, [x[:, :1] for x in Cw])
+
+    def pair(self, r, a, b):
+        """Dots of keys ``a`` and ``b`` of rows ``r`` (index arrays, broadcast)."""
+        fa = r * self.W + a
+        fb = r * self.W + b
+        return _dot4([x.take(fa) for x in self.flat], [x.take(fb) for x in self.flat])
+
+
 def _ragged(lens):
     """(owner, offset) of every element of consecutive runs of the given lengths."""
     lens = np.asarray(lens, dtype=np.intp)
@@ -117,9 +196,14 @@ class SlerpTrack:
     """Sign-fixed unit keys ``Q`` (N, 4) at times ``t`` of a slerp track, bound ``lim``
     (radians, rotation angle), ``probes`` points inside each interval."""
 
-    def __init__(self, t, Q, lim, probes=4):
+    def __init__(self, t, Q, lim, probes=4, cols=None, c1=None, buf=None):
+        """``cols``: ``Q``'s component rows (4, N) if the caller has them; ``c1``: the dots
+        of consecutive keys, summed as below; ``buf``: the track's buffer if the caller
+        took it (:func:`unit_rows`)."""
         self.t = t
         self.Q = Q
+        self._cols = cols
+        self._buf = buf
         self.n = n = t.shape[0]
         self.p1 = probes + 1
         self.lim = lim
@@ -130,19 +214,39 @@ class SlerpTrack:
         self.L2hi = self.L2 * (1.0 + self.rel) + _ABS
         # per interval arc (half rotation angle) and the inner-probe factor (1 + kappa)^2
         if n > 1:
-            C = self.columns()
-            c1 = C[0, :-1] * C[0, 1:]
-            for k in (1, 2, 3):
-                c1 += C[k, :-1] * C[k, 1:]
+            if c1 is None:
+                c1 = consecutive_dots(self.columns())
+            # the per-key arrays of the track: rows of one pooled buffer (few page faults)
+            if self._buf is None:
+                self._buf = _take_buffer(_ROWS, n)
             # the arc of each interval (half its rotation angle); only its size matters here
-            a = np.arctan2(np.sqrt(np.maximum(1.0 - c1 * c1, 0.0)), np.abs(c1))
-            kap = 0.6 * (a + 2.0 * L) + a * a + self.L2
-            fi = np.where(a + 2.0 * L <= 0.5, (1.0 + kap) ** 2 * (1.0 + self.rel), np.inf)
-            fk = np.ones(n)
-            fk[1:] = fi
-            fk[:-1] = np.maximum(fk[:-1], fi)
+            s = np.multiply(c1, c1, out=self._row(_R_SCRATCH, n - 1))
+            np.subtract(1.0, s, out=s)
+            np.maximum(s, 0.0, out=s)
+            np.sqrt(s, out=s)
+            a = np.arctan2(s, np.abs(c1), out=s)
+            big = a + 2.0 * L > 0.5
+            # kap = 0.6 (a + 2 L) + a^2 + L^2; fi = (1 + kap)^2 (1 + rel) (inf for big arcs)
+            fi = np.multiply(a, a, out=self._row(_R_FINT, n - 1))
+            a += 2.0 * L
+            a *= 0.6
+            fi += a
+            fi += self.L2
+            fi += 1.0
+            fi *= fi
+            fi *= 1.0 + self.rel
+            fi[big] = np.inf
+            fk = self._row(_R_FKEY, n)
+            fk[0] = fi[0]
+            fk[-1] = fi[-1]
+            np.maximum(fi[:-1], fi[1:], out=fk[1:-1])
             self.Fint, self.Fkey = fi, fk
-            self.dt = np.diff(t)
+            self.dt = np.subtract(t[1:], t[:-1], out=self._row(_R_DT, n - 1))
+
+    def _row(self, r, m, dtype=None):
+        """Row ``r`` of the track's buffer, its first ``m`` elements (as ``dtype``)."""
+        row = self._buf[r, :m]
+        return row if dtype is None else row.view(dtype)
 
     # ------------------------------------------------------------------ screening
     def screen(self, I, D):
@@ -213,17 +317,45 @@ class SlerpTrack:
 
     def _interval_errors(self, I, J, K):
         """Exact errors (M, p1 + 1) at the probes of input intervals ``K`` (key K, inner
-        probes, key K + 1) of the playback of segments ``I -> J`` against the input's."""
-        Q, t = self.Q, self.t
-        f = np.arange(self.p1 + 1) / self.p1                      # 0, 1/p1, ..., 1
-        T = t[K][:, None] + self.dt[K][:, None] * f
-        T[:, -1] = t[K + 1]
-        ref = slerp_short(Q[K][:, None], Q[K + 1][:, None], f[None, :])
-        ref[:, 0] = Q[K]
-        ref[:, -1] = Q[K + 1]
-        u = (T - t[I][:, None]) / (t[J] - t[I])[:, None]
-        out = slerp_short(Q[I][:, None], Q[J][:, None], u)
-        return angle_unit(ref, out)
+        probes, key K + 1) of the playback of segments ``I -> J`` against the input's.
+
+        The arithmetic of ``angle_unit(slerp_short(Q_K, Q_K+1, f), slerp_short(Q_I, Q_J,
+        u))`` element by element (same operations in the same order, dots summed as
+        :func:`dot`'s einsum does on SIMD builds: ``(x0 + x2) + (x1 + x3)``), on component
+        rows laid out probe-major ((p1 + 1, M): long inner loops, no (M, p1 + 1, 4)
+        temporaries); the transpose is returned."""
+        C, t = self.columns(), self.t
+        p1 = self.p1
+        f = (np.arange(p1 + 1) / p1)[:, None]                    # 0, 1/p1, ..., 1
+        T = t[K] + f * self.dt[K]
+        T[-1] = t[K + 1]
+        tI = t[I]
+        u = T
+        u -= tI
+        u /= t[J] - tI
+        out = _slerp_rows(C, I, J, u)
+        # the input's playback at the inner probes; the keys themselves at both ends
+        inner = _slerp_rows(C, K, K + 1, f[1:-1])
+        ref = []
+        for k in range(4):
+            r = np.empty_like(u)
+            r[1:-1] = inner[k]
+            r[0] = C[k, K]
+            r[-1] = C[k, K + 1]
+            ref.append(r)
+        # angle_unit(ref, out)
+        c = _dot4(ref, out)
+        d = []
+        for k in range(4):
+            x = c * ref[k]
+            np.subtract(out[k], x, out=x)
+            d.append(x)
+        err = _dot4(d, d)
+        np.sqrt(err, out=err)
+        np.abs(c, out=c)
+        np.arctan2(err, c, out=err)
+        err *= 2.0
+        return err.T
 
     def ok(self, I, D):
         """Exact feasibility (bool per segment) after screening."""
@@ -241,14 +373,19 @@ class SlerpTrack:
         """Farthest end within ``_TABLE`` (exact, every d checked) of every key.
 
         Lengths from ``_TABLE`` down, each over the keys not decided yet (a key is decided
-        by its first passing length), so a key costs about one interior key per failing
-        length and all interior keys of its one passing length: the interior keys are
-        screened middle first and a segment is dropped at its first failing key. The dot
-        products ``Q_i . Q_{i+m}`` are tabulated once; the ambiguous segments are checked
-        exactly before the next length."""
+        by its first passing length). Per length: the middle key's distance from the chord's
+        great circle for every start at once on slices (a lower bound of ``E``: no ``atan2``,
+        no division; it rules out most segments), the middle key's full ``E`` for the
+        undecided ones it keeps, then every other interior key of the candidates left (all
+        keys at once: they mostly pass). The dot products ``Q_i . Q_{i+m}`` are tabulated
+        once; the ambiguous segments are checked exactly before the next length."""
         n = self.n
-        best = np.ones(n, dtype=np.intp)
+        best = self._row(_R_BEST, n, np.intp)
+        best.fill(1)
         best[-1] = 0
+        # the largest key E of each start's chosen segment (NaN: not known; no interior key: 0)
+        self.segE = self._row(_R_SEGE, n)
+        self.segE.fill(0.0)
         dmax = min(_TABLE, n - 1)
         if dmax < 2:
             return best
@@ -256,148 +393,165 @@ class SlerpTrack:
         C = self.columns()
         # G[m][i] = Q_i . Q_{i+m}, TM[m][i] = t_{i+m} - t_i: rows of two arrays allocated
         # once (few page faults), filled in place
-        buf = _take_buffer(2 * (dmax + 1), n)
-        self._buf = buf
-        Gb, Tb = buf[:dmax + 1], buf[dmax + 1:]
-        tmp = np.empty(n)
-        G, TM = [None], [None]
-        for m in range(1, dmax + 1):
-            g, u = Gb[m, :n - m], tmp[:n - m]
-            np.multiply(C[0, :-m], C[0, m:], out=g)
-            for k in (1, 2, 3):
-                np.multiply(C[k, :-m], C[k, m:], out=u)
-                g += u
-            G.append(g)
-            TM.append(np.subtract(t[m:], t[:-m], out=Tb[m, :n - m]))
+        buf = self._buf
+        Gb, Tb = buf[:dmax + 1], buf[_R_TM:_R_TM + dmax + 1]
+        tmp = self._row(_R_S2, min(n, _TAB_BLOCK))
+        G = [None] + [Gb[m, :n - m] for m in range(1, dmax + 1)]
+        # in blocks of keys (the rows' operands stay in cache)
+        for s0 in range(0, n - 1, _TAB_BLOCK):
+            for m in range(1, dmax + 1):
+                s1 = min(s0 + _TAB_BLOCK, n - m)
+                if s1 <= s0:
+                    break
+                g, u = Gb[m, s0:s1], tmp[:s1 - s0]
+                np.multiply(C[0, s0:s1], C[0, s0 + m:s1 + m], out=g)
+                for k in (1, 2, 3):
+                    np.multiply(C[k, s0:s1], C[k, s0 + m:s1 + m], out=u)
+                    g += u
+        TM = [None] + [np.subtract(t[m:], t[:-m], out=Tb[m, :n - m])
+                       for m in range(1, dmax + 1)]
         self._G = Gb                            # reused by key_errors
         und = np.ones(n, dtype=bool)            # undecided starts (ends i + 1 always pass)
         und[n - 2:] = False
+        # sliding maxima of the inner-probe factors of keys i + 1 .. i + w
+        F1 = self.Fkey[1:]
+        F2 = np.maximum(F1[:-1], F1[1:], out=self._row(_R_F2, n - 2))
+        F4 = np.maximum(F2[:-2], F2[2:], out=self._row(_R_F4, n - 4)) if F2.shape[0] > 2 \
+            else F2
+        K1 = 1.0 - self.L2hi
+        s2b, pb, xb = self._buf[_R_S2], self._buf[_R_P], self._buf[_R_X]
+        badb = np.empty(n, dtype=bool)
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             for d in range(dmax, 1, -1):
                 L = n - d
-                parts = []
-                for s0 in range(0, L, _BLOCK):
-                    s1 = min(s0 + _BLOCK, L)
-                    got = self._table_block(G, TM, und, d, s0, s1)
-                    if got is not None:
-                        parts.append(got)
-                if not parts:
+                m = d // 2
+                c, al, g2 = G[d][:L], G[m][:L], G[d - m][m:m + L]
+                # 1 - alpha^2 - beta^2 > L2hi, times sin^2 of the chord (no division):
+                # (1 - L2hi - alpha^2) s2 > (Q_m . Q_d - c alpha)^2 rules the segment out
+                s2 = np.multiply(c, c, out=s2b[:L])
+                np.subtract(1.0, s2, out=s2)
+                p = np.multiply(c, al, out=pb[:L])
+                np.subtract(g2, p, out=p)
+                np.multiply(p, p, out=p)
+                x = np.multiply(al, al, out=xb[:L])
+                np.subtract(K1, x, out=x)
+                x *= s2
+                bad = np.greater(x, p, out=badb[:L])
+                cmin, cmax = float(c.min()), float(c.max())
+                if not cmax * cmax < 1.0 - 4.0 * _SHORT * _SHORT:
+                    bad &= ~(np.sqrt(np.maximum(s2, 0.0)) < _SHORT)   # tiny chords: kept
+                if not cmin >= 0.0:
+                    bad |= ~(c >= 0.0)
+                keep = np.greater(und[:L], bad, out=bad)
+                k = np.flatnonzero(keep)
+                if k.size == 0:
                     continue
-                I, c, inv, rate, em, odd = (np.concatenate(x) for x in zip(*parts))
-                st = self._table_level(G, TM, I, d, c, inv, rate, em, odd)
-                won = I[st == 1]
+                cc, alk = c.take(k), al.take(k)
+                sn = cc * cc
+                np.subtract(1.0, sn, out=sn)
+                np.maximum(sn, 0.0, out=sn)
+                np.sqrt(sn, out=sn)
+                tiny = sn < _SHORT
+                be = cc * alk
+                np.subtract(g2.take(k), be, out=be)
+                inv = np.maximum(sn, _SHORT)
+                np.divide(1.0, inv, out=inv)
+                be *= inv
+                rate = np.arctan2(sn, cc)
+                rate /= TM[d].take(k)
+                dl = np.arctan2(be, alk)
+                dl -= TM[m].take(k) * rate
+                dl *= dl
+                be *= be
+                dl -= be
+                alk *= alk
+                dl -= alk
+                dl += 1.0
+                odd = ~(dl <= 2.0)                         # near-antipodal or not finite
+                odd |= tiny
+                j = np.flatnonzero((dl <= self.L2hi) | odd)
+                if j.size == 0:
+                    continue
+                I = k.take(j)
+                st, em = self._table_level(G, TM, I, d, cc.take(j), inv.take(j),
+                                           rate.take(j), dl.take(j), odd.take(j), (F1, F2, F4))
+                w = st == 1
+                won = I[w]
                 best[won] = d
                 und[won] = False
-                amb = I[st == 2]
-                if amb.size:
+                self.segE[won] = em[w]
+                w = np.flatnonzero(st == 2)
+                if w.size:
+                    amb = I[w]
                     good = self.seg_errors(amb, amb + d) <= self.lim
                     best[amb[good]] = d
                     und[amb[good]] = False
+                    self.segE[amb[good]] = em[w[good]]
         return best
 
-    def _table_block(self, G, TM, und, d, s0, s1):
-        """Starts ``s0 .. s1 - 1`` of length ``d`` on slices: the middle key's distance from
-        the chord's great circle (``1 - alpha^2 - beta^2``, a lower bound of ``E``: no
-        ``atan2``) for all; its full error for the undecided ones it does not rule out; the
-        other keys for those whose middle passed. Returns the candidates' (starts, chord
-        dot, 1 / chord sine, arc rate, middle key's E, odd) for :meth:`_table_level`, or
-        None."""
-        c = G[d][s0:s1]
-        sn = c * c
-        np.subtract(1.0, sn, out=sn)
-        np.maximum(sn, 0.0, out=sn)
-        np.sqrt(sn, out=sn)
-        m = d // 2
-        al = G[m][s0:s1]
-        be = c * al
-        np.subtract(G[d - m][s0 + m:s1 + m], be, out=be)
-        be /= np.maximum(sn, _SHORT)               # (tiny chords: odd, checked exactly)
-        x = al * al
-        np.subtract(1.0, x, out=x)
-        x -= be * be                               # 1 - alpha^2 - beta^2 <= E
-        # ruled out: the great-circle distance alone is over the bound (NaN: kept)
-        keep = x > self.L2hi
-        np.logical_not(keep, out=keep)
-        keep |= sn < _SHORT
-        keep &= und[s0:s1]
-        keep &= c >= 0
-        k = np.flatnonzero(keep)
-        if k.size == 0:
-            return None
-        c, sn, be, al = c[k], sn[k], be[k], al[k]
-        tiny = sn < _SHORT
-        rate = np.arctan2(sn, c)
-        rate /= TM[d][s0:s1][k]
-        inv = 1.0 / np.maximum(sn, _SHORT)
-        dl = np.arctan2(be, al)                    # (the generic screen's order of terms)
-        dl -= TM[m][s0:s1][k] * rate
-        dl *= dl
-        be *= be
-        dl -= be
-        dl -= al * al
-        dl += 1.0
-        odd = ~(dl <= 2.0)                         # near-antipodal or not finite
-        odd |= tiny
-        keep = dl <= self.L2hi
-        keep |= odd
-        j = np.flatnonzero(keep)
-        if j.size == 0:
-            return None
-        return k[j] + s0, c[j], inv[j], rate[j], dl[j], odd[j]
-
-    def _table_level(self, G, TM, I, d, c, inv, rate, em, odd):
+    def _table_level(self, G, TM, I, d, c, inv, rate, em, odd, F):
         """Screening status (1 pass, 0 fail, 2 ambiguous) of segments ``I -> I + d`` whose
-        middle key passed (``em``: its error; ``odd``: for the exact check): the other
-        interior keys, nearest the middle first, each over the segments still passing."""
+        middle key passed (``em``: its error; ``odd``: for the exact check; ``F``: sliding
+        maxima of ``Fkey``): every other interior key of all of them at once (they mostly
+        pass). A key over the bound fails the segment; one the screen cannot judge (near
+        antipodal, not finite) makes it ambiguous unless another key fails it. Returns
+        (status, largest key E per segment: NaN where the screen could not judge)."""
         emax = em.copy()
+        fail = np.zeros(I.shape[0], dtype=bool)
         amb = odd.copy()
-        alive = np.flatnonzero(~amb)
         mid = d // 2
-        order = sorted(range(1, d), key=lambda m: (abs(m - mid), m))[1:]
-        for m in order:
-            if alive.size == 0:
-                break
-            idx = I[alive]
-            al = G[m][idx]
-            be = G[d - m][idx + m] - c[alive] * al
-            be *= inv[alive]
+        for m in range(1, d):
+            if m == mid:
+                continue
+            al = G[m].take(I)
+            be = c * al
+            np.subtract(G[d - m][m:].take(I), be, out=be)
+            be *= inv
             dl = np.arctan2(be, al)
-            dl -= TM[m][idx] * rate[alive]
+            dl -= TM[m].take(I) * rate
             dl *= dl
             be *= be
             dl -= be
-            dl -= al * al
+            al *= al
+            dl -= al
             dl += 1.0
-            np.maximum(emax[alive], dl, out=dl)
-            emax[alive] = dl
-            odd = (dl > 2.0) | ~np.isfinite(dl)  # near-antipodal: the exact check says
-            amb[alive[odd]] = True
-            alive = alive[(dl <= self.L2hi)]
-        st = np.zeros(I.shape[0], dtype=np.int8)
-        if alive.size:
-            idx = I[alive]
-            fwin = self.Fkey[idx + 1]
-            for m in range(2, d):
-                fwin = np.maximum(fwin, self.Fkey[idx + m])
-            st[alive] = np.where(emax[alive] * fwin <= self.L2lo, 1, 2)
-        st[amb] = 2
-        st[c < 0] = 0
-        return st
+            fail |= (dl > self.L2hi) & (dl <= 2.0)
+            amb |= ~(dl <= 2.0)
+            np.maximum(emax, dl, out=emax)
+        # the inner-probe factor: max of Fkey over keys I + 1 .. I + d - 1
+        F1, F2, F4 = F
+        w = d - 1
+        if w == 1:
+            fwin = F1.take(I)
+        elif w in (2, 4):
+            fwin = (F2 if w == 2 else F4).take(I)
+        elif w == 3:
+            fwin = np.maximum(F2.take(I), F2.take(I + 1))
+        else:                                            # 5, 6, 7
+            fwin = np.maximum(F4.take(I), F4.take(I + (w - 4)))
+        st = np.where(emax * fwin <= self.L2lo, 1, 2).astype(np.int8)
+        st[fail] = 0
+        st[odd] = 2                                      # (a tiny chord: not judged here)
+        emax[amb | odd] = np.nan                         # (its E: not a bound there)
+        return st, emax
 
     def reach_long(self, starts):
-        """Farthest ends of ``starts`` (their table end is ``_TABLE``), see the module."""
+        """Farthest ends of ``starts`` (their table end is ``_TABLE``), see the module, and
+        the largest key E of each one's segment (NaN: not known)."""
         n = self.n
         starts = np.asarray(starts, dtype=np.intp)
         best = np.full(starts.shape[0], _TABLE, dtype=np.intp)
+        ebest = self.segE[starts]
         alive = np.arange(starts.shape[0])
         edge = _TABLE
         for d0, d1 in _windows(_TABLE):
             alive = alive[(best[alive] >= edge - _SCAN) & (starts[alive] + d0 <= n - 1)]
             if alive.size == 0:
-                return starts + best
-            far = self._window(starts[alive], d0, d1)
+                return starts + best, ebest
+            far, ef = self._window(starts[alive], d0, d1)
             upd = far > best[alive]
             best[alive[upd]] = far[upd]
+            ebest[alive[upd]] = ef[upd]
             edge = d1
         # beyond the last window: galloping + bisection, one segment at a time
         for a in alive[(best[alive] >= edge - _SCAN)]:
@@ -405,20 +559,27 @@ class SlerpTrack:
             if i + edge + 1 > n - 1:
                 continue
             best[a] = reach(self._ok1, i, self.n, i + int(best[a])) - i
-        return starts + best
+            ebest[a] = np.nan
+        return starts + best, ebest
 
     def _window(self, S, d0, d1):
         """Farthest passing end d in [d0, d1] (-1: none) of each start in ``S``, exact: the
-        keys of each start's window and their Gram matrix (one batched matmul); then
-        :meth:`_window_top` (or :meth:`_window_all` for wide windows)."""
+        keys of each start's window (component rows, :class:`_Win`: the dots with the start
+        at once, the other dots a segment check needs on demand); then :meth:`_window_top`
+        (or :meth:`_window_all` for wide windows)."""
         n = self.n
-        w = np.minimum(S[:, None] + np.arange(d1 + 1), n - 1)           # (L, d1 + 1)
-        Qb = self.Q[w]
-        gram = np.matmul(Qb, Qb.transpose(0, 2, 1))
-        tb = self.t[w] - self.t[S][:, None]
-        fk = self.Fkey[w]
+        W = d1 + 1
+        C, t = self.columns(), self.t
+        w = S[:, None] + np.arange(W)                                    # (L, W)
+        if int(S.max()) + d1 > n - 1:            # (the track's end: last key repeated)
+            np.minimum(w, n - 1, out=w)
+        Cw = [C[k].take(w) for k in range(4)]
+        tb = t.take(w)
+        tb -= tb[:, :1]
+        fk = self.Fkey.take(w)
+        gram = _Win(Cw)
         if d1 - d0 >= _DESCEND:
-            return self._window_all(S, d0, d1, w, gram, tb)
+            return self._window_all(S, d0, d1, fk, gram, tb)
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             return self._window_top(S, d0, d1, gram, tb, fk)
 
@@ -435,41 +596,64 @@ class SlerpTrack:
         nd = D.shape[0]
         cand = (odd | (em <= self.L2hi)) & (c >= 0) & (S[:, None] + D <= n - 1)
         far = np.full(L, -1)
-        amb_r, amb_d = [], []
+        efar = np.full(L, np.nan)
+        amb_r, amb_d, amb_e = [], [], []
         rows = np.flatnonzero(cand.any(axis=1))
-        while rows.size:
+        if rows.size:
             top = nd - 1 - np.argmax(cand[rows, ::-1], axis=1)           # longest candidate
             cand[rows, top] = False
-            st = self._window_pairs(gram, tb, fk, rows, D[top], c[rows, top],
-                                    inv[rows, top], rate[rows, top], em[rows, top],
-                                    odd[rows, top])
+            st, ep = self._window_pairs(gram, tb, fk, rows, D[top], c[rows, top],
+                                        inv[rows, top], rate[rows, top], em[rows, top],
+                                        odd[rows, top])
             won = st == 1
             far[rows[won]] = D[top[won]]
+            efar[rows[won]] = ep[won]
             amb = st == 2
             amb_r.append(rows[amb])
             amb_d.append(D[top[amb]])
+            amb_e.append(ep[amb])
             rows = rows[~won]
             rows = rows[cand[rows].any(axis=1)]
+        if rows.size:
+            # the few rows left: all their remaining candidates at once (the farthest truly
+            # passing one is the same as going down one by one)
+            ri, ci = np.nonzero(cand[rows])
+            rr = rows[ri]
+            st, ep = self._window_pairs(gram, tb, fk, rr, D[ci], c[rr, ci], inv[rr, ci],
+                                        rate[rr, ci], em[rr, ci], odd[rr, ci])
+            won = st == 1
+            r, d, e = _row_max(rr[won], D[ci[won]], ep[won])
+            far[r] = d
+            efar[r] = e
+            amb = (st == 2) & (D[ci] > far[rr])
+            amb_r.append(rr[amb])
+            amb_d.append(D[ci[amb]])
+            amb_e.append(ep[amb])
         if amb_r:
             r = np.concatenate(amb_r)
             if r.size:
                 d = np.concatenate(amb_d)
+                e = np.concatenate(amb_e)
                 good = self.seg_errors(S[r], S[r] + d) <= self.lim
-                np.maximum.at(far, r[good], d[good])
-        return far
+                r, d, e = _row_max(r[good], d[good], e[good])
+                up = d > far[r]
+                far[r[up]] = d[up]
+                efar[r[up]] = e[up]
+        return far, efar
 
     def _window_pairs(self, gram, tb, fk, rows, dd, c, inv, rate, em, odd):
         """Status (1 pass, 0 fail, 2 ambiguous) of one length ``dd`` per window row
         ``rows`` whose middle key passed (``em``, ``odd``: its error, for the exact check):
-        every interior key, ragged."""
+        every interior key, ragged. Returns (status, largest key E: NaN where unknown)."""
         st = np.full(rows.shape[0], 2, dtype=np.int8)
+        ep = np.full(rows.shape[0], np.nan)
         k = np.flatnonzero(~odd)
         if k.size:
             lens = dd[k] - 1
             owner, off = _ragged(lens)
             ro, mo, do = rows[k][owner], off + 1, dd[k][owner]
-            al = gram[ro, 0, mo]
-            be = (gram[ro, mo, do] - c[k][owner] * al) * inv[k][owner]
+            al = gram.r0[ro, mo]
+            be = (gram.pair(ro, mo, do) - c[k][owner] * al) * inv[k][owner]
             dl = np.arctan2(be, al) - tb[ro, mo] * rate[k][owner]
             E = 1.0 - al * al - be * be + dl * dl
             first = np.cumsum(lens) - lens
@@ -479,10 +663,12 @@ class SlerpTrack:
             sub = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
             sub[bad] = 2
             st[k] = sub
+            emax[bad] = np.nan
+            ep[k] = emax
         st[c < 0] = 0
-        return st
+        return st, ep
 
-    def _window_all(self, S, d0, d1, w, gram, tb):
+    def _window_all(self, S, d0, d1, fk, gram, tb):
         """:meth:`_window` for wide windows: every length at once (middle keys first, then
         the other keys of the (start, length) pairs they pass, ragged)."""
         n = self.n
@@ -496,13 +682,13 @@ class SlerpTrack:
                 owner, off = _ragged(lens)
                 lo, do, mo = li[owner], D[di][owner], off + 1
                 cc = c[li, di][owner]
-                al = gram[lo, 0, mo]
-                be = (gram[lo, mo, do] - cc * al) * inv[li, di][owner]
+                al = gram.r0[lo, mo]
+                be = (gram.pair(lo, mo, do) - cc * al) * inv[li, di][owner]
                 dl = np.arctan2(be, al) - tb[lo, mo] * rate[li, di][owner]
                 E = 1.0 - al * al - be * be + dl * dl
                 first = np.cumsum(lens) - lens
                 emax = np.maximum.reduceat(E, first)
-                fwin = np.maximum.reduceat(self.Fkey[w[lo, mo]], first)
+                fwin = np.maximum.reduceat(fk[lo, mo], first)
                 sub = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
                 sub[(emax > 2.0) | ~np.isfinite(emax)] = 2
                 st[li, di] = sub
@@ -512,7 +698,7 @@ class SlerpTrack:
         if li.size:
             e = self.seg_errors(S[li], S[li] + D[di])
             st[li, di] = (e <= self.lim).astype(np.int8)
-        return np.where(st == 1, D, -1).max(axis=1)
+        return np.where(st == 1, D, -1).max(axis=1), np.full(S.shape[0], np.nan)
 
     def _ok1(self, i, j):
         return bool(self.ok(np.array([i]), np.array([j - i]))[0])
@@ -523,7 +709,9 @@ class SlerpTrack:
         if n <= 2:
             return np.arange(n)
         r = self.reach_table()
-        nxt = np.arange(n) + r
+        nxt = self._row(_R_NXT, n, np.intp)
+        nxt[:] = np.arange(n)
+        nxt += r
         nxt[-1] = n - 1
         long = (r == _TABLE) & (np.arange(n) + _TABLE < n - 1)
         done = np.zeros(n, dtype=bool)
@@ -535,12 +723,12 @@ class SlerpTrack:
         into[0] = True
         todo = np.flatnonzero(long & into)
         while todo.size:
-            nxt[todo] = self.reach_long(todo)
+            nxt[todo], self.segE[todo] = self.reach_long(todo)
             done[todo] = True
             tgt = np.zeros(n, dtype=bool)
             tgt[nxt[todo]] = True
             todo = np.flatnonzero(long & tgt & ~done)
-        return _path(nxt)
+        return _path(nxt, self._row(_R_S2, n, np.intp), self._row(_R_P, n, np.intp))
 
     # ------------------------------------------------------------------ final check
     def columns(self):
@@ -567,45 +755,113 @@ class SlerpTrack:
         I, J = kept[seg], kept[seg + 1]
         E = np.zeros(n)
         if inner.size:
-            Q, t = self.Q, self.t
-            C = self.columns()
-            a, b = kept[:-1], kept[1:]                 # per kept segment: chord, arc rate
-            cs = _cdot(C, a, b)
-            ss = np.sqrt(np.maximum(1.0 - cs * cs, 0.0))
-            rs = np.arctan2(ss, cs) / (t[b] - t[a])
+            cs, ss, rs = self._chords(kept[:-1], kept[1:])
             for s in range(0, inner.size, _CHUNK):
                 k = inner[s:s + _CHUNK]
                 sg = seg[k]
-                i, j = I[k], J[k]
-                c, sn = cs[sg], ss[sg]
-                tiny = sn < _SHORT
-                Gb = getattr(self, "_G", None)
-                if Gb is None:
-                    al, bk = _cdot(C, k, i), _cdot(C, k, j)
-                else:                                         # tabulated by reach_table
-                    far = np.flatnonzero(j - i >= Gb.shape[0])
-                    near = np.minimum(j - i, Gb.shape[0] - 1)
-                    flat = Gb.reshape(-1)                     # rows by offset: one take
-                    al = flat.take(np.minimum(k - i, near) * n + i)
-                    bk = flat.take(np.minimum(j - k, near) * n + k)
-                    if far.size:
-                        al[far] = _cdot(C, k[far], i[far])
-                        bk[far] = _cdot(C, k[far], j[far])
-                be = (bk - c * al) / np.where(tiny, 1.0, sn)
-                dl = np.arctan2(be, al) - (t[k] - t[i]) * rs[sg]
-                e = np.maximum(1.0 - al * al - be * be + dl * dl, 0.0)
-                if tiny.any():                    # (nearly) equal ends: exact
-                    m = np.flatnonzero(tiny)
-                    u = (t[k[m]] - t[i[m]]) / (t[j[m]] - t[i[m]])
-                    e[m] = (0.5 * angle_unit(Q[k[m]], slerp_short(Q[i[m]], Q[j[m]], u))) ** 2
-                E[k] = e
+                E[k] = self._inner_E(k, I[k], J[k], cs[sg], ss[sg], rs[sg])
         return E, I, J
 
-    def measure(self, kept):
+    def _chords(self, a, b):
+        """Per segment ``a -> b``: the chord's dot, sine and angular rate."""
+        C, t = self.columns(), self.t
+        cs = _cdot(C, a, b)
+        ss = np.sqrt(np.maximum(1.0 - cs * cs, 0.0))
+        rs = np.arctan2(ss, cs) / (t[b] - t[a])
+        return cs, ss, rs
+
+    def _inner_E(self, k, i, j, c, sn, rate):
+        """E at keys ``k`` inside segments ``i -> j`` (chord dot ``c``, sine ``sn``, rate)."""
+        Q, t, n = self.Q, self.t, self.n
+        C = self.columns()
+        tiny = sn < _SHORT
+        Gb = getattr(self, "_G", None)
+        if Gb is None:
+            al, bk = _cdot(C, k, i), _cdot(C, k, j)
+        else:                                         # tabulated by reach_table
+            far = np.flatnonzero(j - i >= Gb.shape[0])
+            near = np.minimum(j - i, Gb.shape[0] - 1)
+            flat = Gb.reshape(-1)                     # rows by offset: one take
+            al = flat.take(np.minimum(k - i, near) * n + i)
+            bk = flat.take(np.minimum(j - k, near) * n + k)
+            if far.size:
+                al[far] = _cdot(C, k[far], i[far])
+                bk[far] = _cdot(C, k[far], j[far])
+        be = (bk - c * al) / np.where(tiny, 1.0, sn)
+        dl = np.arctan2(be, al) - (t[k] - t[i]) * rate
+        e = np.maximum(1.0 - al * al - be * be + dl * dl, 0.0)
+        if tiny.any():                    # (nearly) equal ends: exact
+            m = np.flatnonzero(tiny)
+            u = (t[k[m]] - t[i[m]]) / (t[j[m]] - t[i[m]])
+            e[m] = (0.5 * angle_unit(Q[k[m]], slerp_short(Q[i[m]], Q[j[m]], u))) ** 2
+        return e
+
+    def measure(self, kept, segE=None):
         """(max error, worst probe error per interval of the violating segments) of the
         kept keys: exact at every probe whose interval bound reaches the key maximum or the
         limit. Returns (max_error, bad) with ``bad`` the (interval, probe error, probe index
-        in the interval) triples over the limit."""
+        in the interval) triples over the limit.
+
+        ``segE`` (per kept segment, from the walk: the largest key E the screen met in it,
+        NaN where unknown) bounds each segment's interval bounds from above: the key errors
+        are computed only in the segments that can reach the (lower bound of the) flagging
+        threshold; the flagged intervals, hence the result, are the same."""
+        n = self.n
+        if segE is None or n < 2 or kept.shape[0] < 2 or kept[0] != 0 or kept[-1] != n - 1:
+            return self._measure_all(kept)
+        a, b = kept[:-1], kept[1:]
+        ln = b - a
+        multi = ln > 1
+        if not multi.any():
+            return 0.0, None
+        rel = self.rel
+        Fw = np.maximum.reduceat(self.Fint, a)             # per segment, over its intervals
+        e = np.asarray(segE, dtype=np.float64)
+        ek = e[multi & ~np.isnan(e)]
+        lo = float(ek.max()) * (1.0 - rel) - _ABS if ek.size else 0.0
+        thr_lb = max(0.0, min(self.L2lo, lo * (1.0 - rel) - _ABS))
+        ub = (e * (1.0 + rel) + 2.0 * _ABS) * (1.0 + rel) * Fw
+        sel = np.flatnonzero(multi & ~(ub < thr_lb))        # (NaN: selected)
+        sa, sb = a[sel], b[sel]
+        owner, off = _ragged(ln[sel] - 1)
+        k = sa[owner] + off + 1                             # their inner keys
+        cs, ss, rs = self._chords(sa, sb)
+        if self._buf is not None:
+            E = self._row(_R_F2, n)                         # (free after the table)
+            E.fill(0.0)
+        else:
+            E = np.zeros(n)
+        emax = 0.0
+        if k.size:
+            E[k] = ek = self._inner_E(k, sa[owner], sb[owner], cs[owner], ss[owner], rs[owner])
+            emax = max(emax, float(ek.max()))
+        thr = max(0.0, min(self.L2lo, emax * (1.0 - rel) - _ABS))
+        owner, off = _ragged(ln[sel])
+        kk = sa[owner] + off                                # their intervals
+        bound = (np.maximum(E[kk], E[kk + 1]) * (1.0 + rel) + _ABS) * self.Fint[kk]
+        f = np.flatnonzero(~(bound < thr))
+        return self._flagged(kk[f], sa[owner[f]], sb[owner[f]])
+
+    def _flagged(self, flag, I, J):
+        """(max error, bad) of :meth:`measure` from the flagged intervals and their
+        segments' ends."""
+        if flag.size == 0:
+            return 0.0, None
+        errs = np.empty((flag.size, self.p1 + 1))
+        step = _CHUNK // self.p1
+        for s in range(0, flag.size, step):
+            errs[s:s + step] = self._interval_errors(I[s:s + step], J[s:s + step],
+                                                     flag[s:s + step])
+        worst = float(errs.max())
+        over = errs > self.lim
+        bad = None
+        if over.any():
+            rows = np.flatnonzero(over.any(axis=1))
+            bad = (flag[rows], errs[rows])
+        return worst, bad
+
+    def _measure_all(self, kept):
+        """:meth:`measure` from the key errors of every key."""
         E, I, J = self.key_errors(kept)
         if self.n < 2:
             return 0.0, None
@@ -614,19 +870,7 @@ class SlerpTrack:
         emax = float(E.max())
         thr = max(0.0, min(self.L2lo, emax * (1.0 - self.rel) - _ABS))
         flag = np.flatnonzero(multi & ~(bound < thr))
-        if flag.size == 0:
-            return 0.0, None
-        errs = np.empty((flag.size, self.p1 + 1))
-        for s in range(0, flag.size, _CHUNK // self.p1):
-            k = flag[s:s + _CHUNK // self.p1]
-            errs[s:s + k.size] = self._interval_errors(I[k], J[k], k)
-        worst = float(errs.max())
-        over = errs > self.lim
-        bad = None
-        if over.any():
-            rows = np.flatnonzero(over.any(axis=1))
-            bad = (flag[rows], errs[rows])
-        return worst, bad
+        return self._flagged(flag, I[flag], J[flag])
 
 
 _PAIRS = {}
@@ -645,12 +889,19 @@ def _pairs(d0, d1):
     return _PAIRS[key]
 
 
-#: the table's scratch arrays ((2 * (_TABLE + 1), N) float64) of finished tracks, reused by
-#: the next track of the same size: fresh ones cost a page fault per 4 kB (about 2 ms per
-#: 10^5 keys); at most _POOL_KEEP of them, each at most _POOL_MAX elements
+#: the buffers ((_ROWS, N) float64: the table, the per-key arrays, the scratch) of finished
+#: tracks, reused by the next track of the same size: fresh ones cost a page fault per 4 kB
+#: (about 2-3 ms per 10^5 keys); at most _POOL_KEEP of them, each at most _POOL_MAX elements
 _POOL: list = []
 _POOL_KEEP = 4
 _POOL_MAX = 1 << 22
+#: rows of a track's buffer: G (0 .. _TABLE), TM, then one row each
+_R_TM = _TABLE + 1
+(_R_S2, _R_P, _R_X, _R_F2, _R_F4, _R_SEGE, _R_BEST, _R_NXT, _R_FINT, _R_FKEY, _R_DT,
+ _R_SCRATCH) = range(2 * (_TABLE + 1), 2 * (_TABLE + 1) + 12)
+_R_C1 = 2 * (_TABLE + 1) + 12           # the consecutive dots
+_R_C = _R_C1 + 1                         # the unit keys' component rows (4)
+_ROWS = _R_C + 4
 
 
 def _take_buffer(rows, n):
@@ -665,27 +916,78 @@ def _take_buffer(rows, n):
 
 def _give_buffer(tr):
     buf = getattr(tr, "_buf", None)
-    tr._buf = tr._G = None
+    tr._buf = tr._G = tr.segE = tr.Fint = tr.Fkey = tr.dt = tr._cols = None
+    release(buf)
+
+
+def release(buf):
+    """Hand a track's buffer back to the pool (nothing may use it afterwards)."""
     if buf is not None and buf.size <= _POOL_MAX and len(_POOL) < _POOL_KEEP:
         _POOL.append(buf)
 
 
-def _path(nxt):
-    """Keys visited from 0 following ``nxt`` (nxt[i] > i, nxt[-1] = n - 1), by doubling."""
+def unit_rows(q):
+    """``fix_sign_flips(normalize(q))`` of quaternions ``q`` (N >= 2, 4) float64 as
+    ``(Q, C, c1, buf)``: ``Q`` (N, 4) (a view of ``C``), its component rows ``C`` (4, N),
+    the consecutive dots ``c1`` (as :func:`consecutive_dots`) and the pooled buffer holding
+    them (for :class:`SlerpTrack`, or :func:`release`). The squares are summed as
+    ``normalize``'s einsum does on numpy's SIMD builds (``(x0 + x2) + (x1 + x3)``: the same
+    bits); the sign fix is the identity when every consecutive dot is clearly positive (a
+    channel the caller already sign-fixed)."""
+    n = q.shape[0]
+    buf = _take_buffer(_ROWS, n)
+    C = buf[_R_C:_R_C + 4]
+    np.copyto(C, q.T)
+    s, u, v = buf[_R_S2], buf[_R_P], buf[_R_X]
+    np.multiply(C[0], C[0], out=s)                # (x0 + x2) + (x1 + x3), as einsum
+    s += np.multiply(C[2], C[2], out=u)
+    np.multiply(C[1], C[1], out=u)
+    u += np.multiply(C[3], C[3], out=v)
+    s += u
+    if not (np.isfinite(s).all() and s.min() > 0):
+        release(buf)
+        normalize(q)                                  # raises, naming the key
+    np.sqrt(s, out=s)
+    C /= s
+    c1 = buf[_R_C1, :n - 1]
+    _consecutive(C, c1, buf[_R_X, :n - 1])
+    if not c1.min() > 1e-6:
+        np.copyto(C, fix_sign_flips(C.T).T)
+        _consecutive(C, c1, buf[_R_X, :n - 1])
+    return C.T, C, c1, buf
+
+
+def _consecutive(C, out, tmp):
+    """:func:`consecutive_dots` into ``out``."""
+    np.multiply(C[0, :-1], C[0, 1:], out=out)
+    for k in (1, 2, 3):
+        out += np.multiply(C[k, :-1], C[k, 1:], out=tmp)
+    return out
+
+
+def _path(nxt, a=None, b=None):
+    """Keys visited from 0 following ``nxt`` (nxt[i] > i, nxt[-1] = n - 1), by doubling
+    (``a``, ``b``: two int scratch arrays of ``nxt``'s size for the jumps, or None)."""
     n = nxt.shape[0]
-    jump = nxt.astype(np.intp)
+    if a is None:
+        a, b = np.empty(n, dtype=np.intp), np.empty(n, dtype=np.intp)
+    jump = a
+    jump[:] = nxt
     path = np.array([0], dtype=np.intp)
     while path[-1] != n - 1:
         path = np.concatenate([path, jump[path]])
-        jump = jump[jump]
+        np.take(jump, jump, out=b, mode="clip")     # (valid indices; unbuffered)
+        jump, b = b, jump
     return path[:int(np.searchsorted(path, n - 1)) + 1]
 
 
-def repair(tr: SlerpTrack, kept):
+def repair(tr: SlerpTrack, kept, segE=None):
     """Insert keys until the measured error meets the bound (the generic path's rule: in each
-    violating segment the input key nearest to its worst probe). Returns (kept, max_error)."""
+    violating segment the input key nearest to its worst probe). Returns (kept, max_error).
+    ``segE``: the walk's per-segment key maxima of ``kept`` (see :meth:`SlerpTrack.measure`)."""
     while True:
-        worst, bad = tr.measure(kept)
+        worst, bad = tr.measure(kept, segE)
+        segE = None
         if bad is None:
             return kept, worst
         ks, errs = bad
@@ -705,13 +1007,15 @@ def repair(tr: SlerpTrack, kept):
         kept = np.union1d(kept, np.array(add, dtype=kept.dtype))
 
 
-def reduce_slerp(t, Q, lim, probes=4):
+def reduce_slerp(t, Q, lim, probes=4, cols=None, c1=None, buf=None):
     """Kept keys and measured max error of greedy farthest reach on a sign-fixed unit
-    slerp track (``n >= 2``; the caller handled constant tracks)."""
-    tr = SlerpTrack(t, Q, lim, probes)
+    slerp track (``n >= 2``; the caller handled constant tracks). ``cols``, ``c1``, ``buf``:
+    see :class:`SlerpTrack` (the buffer is released at the end)."""
+    tr = SlerpTrack(t, Q, lim, probes, cols, c1, buf)
     kept = tr.walk()
-    out = repair(tr, kept)
-    _give_buffer(tr)                        # tr is dropped: its table's arrays are free
+    segE = tr.segE[kept[:-1]] if getattr(tr, "segE", None) is not None else None
+    out = repair(tr, kept, segE)
+    _give_buffer(tr)                        # tr is dropped: its buffer is free
     return out
 
 
@@ -722,14 +1026,14 @@ def _middle_screen(gram, tb, d0, d1):
     error measure and the windows the screen cannot judge (short chords, non-finite)."""
     D = np.arange(d0, d1 + 1)
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        c = gram[:, 0, d0:d1 + 1]                                       # (L, nd)
+        c = gram.r0[:, d0:d1 + 1]                                       # (L, nd)
         sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
         tiny = sn < _SHORT
         rate = np.arctan2(sn, c) / tb[:, d0:d1 + 1]
         inv = 1.0 / np.where(tiny, 1.0, sn)
         mid = D // 2
-        al = gram[:, 0, mid]
-        be = (gram[:, mid, D] - c * al) * inv
+        al = gram.r0[:, mid]
+        be = (gram.pair(np.arange(c.shape[0])[:, None], mid, D) - c * al) * inv
         dl = np.arctan2(be, al) - tb[:, mid] * rate
         em = 1.0 - al * al - be * be + dl * dl
         odd = tiny | (em > 2.0) | ~np.isfinite(em)
