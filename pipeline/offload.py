@@ -99,7 +99,6 @@ def _executor():
         if _pool is None:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
-            from .batch import _ignore_sigint
             methods = multiprocessing.get_all_start_methods()
             if "forkserver" in methods:
                 from multiprocessing import forkserver
@@ -109,8 +108,27 @@ def _executor():
             else:
                 ctx = multiprocessing.get_context("spawn")
             _pool = ProcessPoolExecutor(max_workers=_active, mp_context=ctx,
-                                        initializer=_ignore_sigint)
+                                        initializer=_init_worker)
         return _pool
+
+
+#: glibc malloc settings of a worker (mallopt parameter, value): arrays up to 64 MB come
+#: from the heap and up to 256 MB of free heap is kept, so a track's temporaries reuse the
+#: previous track's pages instead of new zeroed ones (about 1,400 page faults and 4-6 ms of
+#: 40 ms per 10^5-key reduction); a worker's memory stays at its largest channel's need
+_MALLOPT = ((-3, 64 << 20), (-1, 256 << 20))        # M_MMAP_THRESHOLD, M_TRIM_THRESHOLD
+
+
+def _init_worker() -> None:
+    from .batch import _ignore_sigint
+    _ignore_sigint()
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None)
+        for param, value in _MALLOPT:
+            libc.mallopt(param, value)
+    except (OSError, AttributeError):        # not glibc: the defaults
+        pass
 
 
 def shutdown() -> None:
