@@ -2,7 +2,8 @@
 streamed glTF).
 
 A batch of many files is spread over processes file by file (:mod:`pipeline.batch`); one big
-file would still run on one core, and reducing 100 channels of 10^5 keys costs seconds. While such a file is cleaned, its big channels are cleaned in worker processes
+file would still run on one core, and reducing 100 channels of 10^5 keys costs seconds.
+While such a file is cleaned, its big channels are cleaned in worker processes
 (:func:`clean_channel` itself, so the channels and reports are the same as in this process)
 and the others here; results are taken in the channels' order, so the output bytes and the
 report do not depend on the number of workers.
@@ -10,13 +11,15 @@ report do not depend on the number of workers.
 Off unless allowed: the CLI allows as many workers as the run has CPUs (``-j N``: N; ``-j 1``:
 none), an API caller with :func:`allowed`. Inside a batch's or a cluster's worker process
 nothing is offloaded (the batch already uses the CPUs), and a file smaller than
-:data:`MIN_FILE_BYTES` or not reduced runs in this process (the pool's start-up, about 0.2 s,
-would cost more than it saves). Resampling is not offloaded: it costs about 7 ms per 10^5-key
-channel, and sending the channel to a worker and its samples back costs as much (measured:
-``--resample bezier --fps 60`` of 100 such channels took 1.37 s with 2 workers, 1.26 s here). The pool starts at the first big
-channel, from a forkserver (never by forking this process), and lives until the outermost
-:func:`allowed` block ends. A worker that dies (out of memory) is reported as the exception
-it raised; the channel is then cleaned here.
+:data:`MIN_FILE_BYTES` or not reduced runs in this process (the pool's start-up would cost
+more than it saves). Resampling is not offloaded: it costs about 7 ms per 10^5-key channel,
+and sending the channel to a worker and its samples back costs as much (measured:
+``--resample bezier --fps 60`` of 100 such channels took 1.37 s with 2 workers, 1.26 s in
+one process).
+
+The pool starts with the first big file (forked from this process when that is safe, see
+:func:`_context`) and lives until the outermost :func:`allowed` block ends. If a worker dies
+(killed, out of memory), the channel it had and every later one are cleaned here.
 """
 from __future__ import annotations
 
@@ -83,31 +86,60 @@ def workers_for(file_bytes: int | None, options) -> int:
 @contextlib.contextmanager
 def active(workers: int):
     """Channels cleaned in this block by :func:`clean_channel` go to ``workers`` processes
-    (``workers <= 1``: all here)."""
+    (``workers <= 1``: all here). The workers are started now, in the calling thread."""
     global _active
     before = _active
     _active = workers if workers > 1 else 0
     try:
+        if _active:
+            _start()
         yield
     finally:
         _active = before
+
+
+def _noop() -> None:
+    return None
+
+
+def _start() -> None:
+    """Start the pool's processes (a no-op task each way): with ``fork`` they are forked
+    here, while this thread is the only one."""
+    from concurrent.futures.process import BrokenProcessPool
+    try:
+        _executor().submit(_noop).result()
+    except BrokenProcessPool:
+        global _active
+        _active = 0
+
+
+def _context():
+    """How workers start. ``fork`` when it is safe: this process runs no other thread and
+    has not loaded USD (whose libraries keep threads and locks a fork would copy held); the
+    workers then have everything imported at once (a forkserver first imports numpy and
+    the clean path itself, about 0.25 s before the first channel). Else the forkserver
+    (imports :data:`PRELOAD` once), else ``spawn``."""
+    import multiprocessing
+    import sys
+    methods = multiprocessing.get_all_start_methods()
+    if "fork" in methods and threading.active_count() == 1 and not any(
+            m == "pxr" or m.startswith("pxr.") for m in sys.modules):
+        return multiprocessing.get_context("fork")
+    if "forkserver" in methods:
+        from multiprocessing import forkserver
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(list(PRELOAD))  # (no effect if already running)
+        forkserver.ensure_running()
+        return ctx
+    return multiprocessing.get_context("spawn")
 
 
 def _executor():
     global _pool
     with _LOCK:
         if _pool is None:
-            import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
-            methods = multiprocessing.get_all_start_methods()
-            if "forkserver" in methods:
-                from multiprocessing import forkserver
-                ctx = multiprocessing.get_context("forkserver")
-                ctx.set_forkserver_preload(list(PRELOAD))  # (no effect if already running)
-                forkserver.ensure_running()
-            else:
-                ctx = multiprocessing.get_context("spawn")
-            _pool = ProcessPoolExecutor(max_workers=_active, mp_context=ctx,
+            _pool = ProcessPoolExecutor(max_workers=_active, mp_context=_context(),
                                         initializer=_init_worker)
         return _pool
 

@@ -62,7 +62,15 @@ def test_a_pickled_channel_is_the_same_channel():
 
 
 @pytest.mark.parametrize("opt", sorted(OPTIONS))
-def test_workers_write_the_same_file_and_report(tmp_path, chain, small_limits, opt):
+@pytest.mark.parametrize("method", ["fork", "forkserver"])
+def test_workers_write_the_same_file_and_report(tmp_path, chain, small_limits, opt, method,
+                                                monkeypatch):
+    import multiprocessing
+    real = offload._context
+    monkeypatch.setattr(offload, "_context", lambda: (
+        multiprocessing.get_context("fork") if method == "fork" else real()))
+    if method == "forkserver":
+        monkeypatch.setattr(offload.threading, "active_count", lambda: 2)
     one = _clean(chain, tmp_path / "one.glb", OPTIONS[opt], 1)
     used = []
     two = _clean(chain, tmp_path / "two.glb", OPTIONS[opt], 2, used)
@@ -79,8 +87,42 @@ def test_fix_only_and_small_files_stay_in_this_process(tmp_path, chain, monkeypa
     monkeypatch.setattr(offload, "_executor", no_pool)
     _clean(chain, tmp_path / "fix.glb", {}, 2)                        # fix only
     _clean(chain, tmp_path / "red.glb", OPTIONS["reduce"], 2)         # 8 MB limit
+    # a big file whose channels all have fewer than 20,000 keys: the pool starts with the
+    # file, but no channel is sent to it
+    monkeypatch.undo()
     monkeypatch.setattr(offload, "MIN_FILE_BYTES", 1)
-    _clean(chain, tmp_path / "red2.glb", OPTIONS["reduce"], 2)        # channels < 20,000 keys
+    sent = []
+    real = offload._executor
+
+    class Counting:
+        def __init__(self, ex):
+            self.ex = ex
+
+        def submit(self, fn, *args):
+            sent.append(fn)
+            return self.ex.submit(fn, *args)
+    monkeypatch.setattr(offload, "_executor", lambda: Counting(real()))
+    _clean(chain, tmp_path / "red2.glb", OPTIONS["reduce"], 2)
+    assert sent == [offload._noop]
+
+
+def test_workers_are_forked_only_from_a_single_thread_without_usd(monkeypatch):
+    import sys
+    import threading
+    monkeypatch.setattr(offload.threading, "active_count", lambda: 1)
+    assert offload._context().get_start_method() == "fork"
+    monkeypatch.setitem(sys.modules, "pxr.Usd", sys)           # USD loaded: its threads
+    assert offload._context().get_start_method() == "forkserver"
+    monkeypatch.delitem(sys.modules, "pxr.Usd")
+    ev = threading.Event()
+    th = threading.Thread(target=ev.wait)
+    monkeypatch.undo()
+    th.start()
+    try:
+        assert offload._context().get_start_method() == "forkserver"   # another thread
+    finally:
+        ev.set()
+        th.join()
 
 
 def test_workers_for_follows_the_rules(monkeypatch):
