@@ -226,8 +226,8 @@ def _clean_streamed(fmt: _io.Format, src: Path, dst, opts: CleanOptions, *,
 
     reps = []
 
-    def one(ch):
-        new, rep = clean_channel(ch, opts, default_fps=ch.meta.get("default_fps"))
+    def one(ch):   # patch: a fixed channel as its changed keys (the writer keeps the rest)
+        new, rep = clean_channel(ch, opts, default_fps=ch.meta.get("default_fps"), patch=True)
         reps.append((ch.key, rep))
         return new
     # key reduction is the costly part: _REDUCE_WORKERS channels at once in threads (numpy

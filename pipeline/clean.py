@@ -37,7 +37,7 @@ from .core.problems import (REGISTRY, ERROR, SIGN_FLIPS, EULER_JUMPS, NON_UNIT, 
                             PRECISION_LOSS, NOT_RESAMPLED, RESAMPLE_ERROR, UNDERSAMPLED,
                             Problem)
 from .errors import ChannelDataError
-from .model import RotationChannel, EULER, MATRIX, STEP, LINEAR, CUBICSPLINE
+from .model import KeyPatch, RotationChannel, EULER, MATRIX, STEP, LINEAR, CUBICSPLINE
 from .options import CleanOptions, DEFAULTS
 from .report import ChannelReport
 
@@ -196,6 +196,22 @@ def _clean_quat(ch: RotationChannel, opts: CleanOptions, report: ChannelReport, 
             in_t, out_t = in_t * sign, out_t * sign
         report.sign_flips_fixed = int(scan.flips.size)
     return q, in_t, out_t, changed
+
+
+def _clean_quat_patch(ch: RotationChannel, opts: CleanOptions, report: ChannelReport, scan):
+    """What :func:`_clean_quat` and the end of :func:`fix_channel` give a LINEAR/STEP channel
+    (``ch`` itself when nothing changed, the same report), the new channel as a
+    :class:`KeyPatch` of the keys that changed (:func:`core.fix_rows_from_scan`)."""
+    rows, keys, norm_idx = core.fix_rows_from_scan(ch.values, scan, normalize=opts.normalize,
+                                                   fix_flips=opts.fix_flips)
+    if norm_idx.size:
+        report.non_unit_fixed = int(norm_idx.size)
+    if opts.fix_flips and scan.flips.size:
+        report.sign_flips_fixed = int(scan.flips.size)
+    report.samples_changed = int(rows.size)
+    if not rows.size:
+        return ch, report
+    return KeyPatch(ch, rows, keys), report
 
 
 def _sampler_fixes_it(ch: RotationChannel, opts: CleanOptions, scan, report) -> bool:
@@ -419,13 +435,21 @@ def _report_resample(ch: RotationChannel, cost, times, opts: CleanOptions,
 
 
 def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
-                  default_fps: float | None = None) -> tuple[RotationChannel, ChannelReport]:
+                  default_fps: float | None = None,
+                  patch: bool = False) -> tuple[RotationChannel | KeyPatch, ChannelReport]:
     """Clean one channel. Returns ``(channel, report)``; ``channel is ch`` when nothing changed.
 
     With ``options.reduce`` the fixed channel then keeps the fewest keys meeting the bound
     (:func:`pipeline.reduce.reduce_channel`; channels sharing one time axis are reduced
-    together by :func:`pipeline.reduce.reduce_channels`, which ``api.clean`` calls)."""
-    new, report = fix_channel(ch, options, default_fps=default_fps)
+    together by :func:`pipeline.reduce.reduce_channels`, which ``api.clean`` calls).
+
+    ``patch=True``: a changed quaternion channel that is not resampled nor reduced (LINEAR or
+    STEP keys) comes back as a :class:`~pipeline.model.KeyPatch` of ``ch`` (the keys the fix
+    changed), not as a new channel: ``patch.channel()`` is that channel, the report is the
+    same."""
+    if options.reduce is not None:
+        patch = False
+    new, report = fix_channel(ch, options, default_fps=default_fps, patch=patch)
     if options.reduce is not None:
         from .reduce import reduce_channel
         new = reduce_channel(new, report, options)
@@ -433,8 +457,10 @@ def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
 
 
 def fix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
-                default_fps: float | None = None) -> tuple[RotationChannel, ChannelReport]:
-    """Steps 1-4 of the module docstring (no reduction)."""
+                default_fps: float | None = None,
+                patch: bool = False) -> tuple[RotationChannel | KeyPatch, ChannelReport]:
+    """Steps 1-4 of the module docstring (no reduction); ``patch`` as in
+    :func:`clean_channel`."""
     if options.resample and ch.meta.get("fixed_times"):
         if options.spline_to_samples and ch.meta.get("evaluate") is not None:
             return _samples_of_curve(ch, options, default_fps)
@@ -458,6 +484,8 @@ def fix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
             q, in_t, out_t = ch.values, None, None
             if options.fix_flips and scan.flips.size:
                 report.sign_flips_fixed = int(scan.flips.size)
+        elif patch and not options.resample and ch.interpolation != CUBICSPLINE:
+            return _clean_quat_patch(ch, options, report, scan)
         else:
             q, in_t, out_t, changed = _clean_quat(ch, options, report, scan,
                                                   float64=bool(options.resample))

@@ -42,7 +42,7 @@ LINEAR = "LINEAR"
 CUBICSPLINE = "CUBICSPLINE"
 INTERPOLATIONS = (STEP, LINEAR, CUBICSPLINE)
 
-__all__ = ["RotationChannel", "QUAT", "EULER", "MATRIX", "STEP", "LINEAR", "CUBICSPLINE",
+__all__ = ["RotationChannel", "KeyPatch", "QUAT", "EULER", "MATRIX", "STEP", "LINEAR", "CUBICSPLINE",
            "REPRESENTATIONS", "INTERPOLATIONS"]
 
 
@@ -136,3 +136,30 @@ class RotationChannel:
         o = f" {self.order}" if self.order else ""
         return (f"RotationChannel({self.target}, {self.representation}{o}, "
                 f"{self.interpolation}, {self.num_keys} keys)")
+
+
+@dataclass(frozen=True, eq=False)
+class KeyPatch:
+    """A cleaned channel given as the keys that changed: ``source`` with ``values[rows] =
+    keys`` (same times, interpolation and tangents). ``clean_channel(..., patch=True)``
+    returns one for a quaternion fix (normalized keys, sign flips) so that a writer keeping
+    the stored keys (the glTF stream path) needs no new copy of the whole track, nor a
+    comparison of every key to find the changed ones.
+
+    ``rows``: sorted key indices (int64); ``keys``: their new values, ``(len(rows), k)`` in
+    ``source.values``'s dtype."""
+    source: RotationChannel
+    rows: np.ndarray
+    keys: np.ndarray
+
+    def new_values(self) -> np.ndarray:
+        """The new values array (a new, writeable copy of the source's)."""
+        out = np.array(self.source.values)
+        out[self.rows] = self.keys
+        return out
+
+    def channel(self) -> RotationChannel:
+        """The new channel (the one ``clean_channel`` without ``patch`` returns)."""
+        v = self.new_values()
+        v.setflags(write=False)
+        return self.source.replace(values=v)

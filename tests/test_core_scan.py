@@ -14,7 +14,7 @@ from hypothesis import given, settings, strategies as st
 from pipeline import core
 from pipeline.clean import _clean_quat, _clean_quat_separate, _inspect, clean_channel
 from pipeline.core import diagnostics as D
-from pipeline.core.scan import fix_from_scan, scan_quats
+from pipeline.core.scan import fix_from_scan, fix_rows_from_scan, scan_quats
 from pipeline.model import CUBICSPLINE, LINEAR, RotationChannel
 from pipeline.options import CleanOptions
 
@@ -134,6 +134,14 @@ def test_fix_from_scan_gives_the_separate_passes_bytes(rng, dtype, normalize, fi
         changed = neg.copy()
         changed[norm_idx] = True
         np.testing.assert_array_equal(changed, ref_changed)
+        # the same fix as the changed keys only: applied to a copy, the same bytes
+        rows, keys, idx = fix_rows_from_scan(track, s, normalize=normalize, fix_flips=fix_flips)
+        np.testing.assert_array_equal(rows, np.flatnonzero(ref_changed))
+        np.testing.assert_array_equal(idx, norm_idx)
+        assert keys.dtype == track.dtype and keys.shape == (rows.size, 4)
+        patched = track.copy()
+        patched[rows] = keys
+        assert patched.tobytes() == out.tobytes()
 
 
 def _channel(q, interp=LINEAR, rng=None):
@@ -165,6 +173,42 @@ def test_clean_channel_fused_equals_separate_passes(rng, interp, opts):
     new, rep = clean_channel(ch, o)
     assert rep.sign_flips_fixed == (0 if o.fix_flips is False else len(scan.flips))
     assert rep.problems == rep_s.problems
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("interp", [LINEAR, "STEP", CUBICSPLINE])
+@pytest.mark.parametrize("opts", [{}, {"normalize": False}, {"fix_flips": False},
+                                  {"resample": "slerp", "fps": 10}, {"reduce": "0.1deg"}])
+def test_clean_channel_patch_is_the_same_channel_as_its_keys(rng, dtype, interp, opts):
+    """``patch=True`` gives a fix that only changed keys as a KeyPatch: applied, the channel
+    (bytes) and report of the plain clean; resampled, reduced, CUBICSPLINE or unchanged
+    channels come back as plain channels."""
+    from pipeline.model import KeyPatch
+    q = _walk(rng, 5000, flip_rate=0.02)
+    q[100] *= 1.01
+    q[2000] = [0.5, 0.5, 0.5, 0.5]
+    q[2001] = [0.5, -0.5, 0.5, -0.5]      # a 180 degree step: ambiguous
+    q = q.astype(dtype)
+    q.setflags(write=False)               # a reader's stored (read-only) array
+    ch = _channel(q, interp, rng)
+    o = CleanOptions(**opts)
+    ref, rep_ref = clean_channel(ch, o)
+    got, rep = clean_channel(ch, o, patch=True)
+    assert rep.to_dict() == rep_ref.to_dict()
+    if interp == CUBICSPLINE or "resample" in opts or "reduce" in opts:
+        assert not isinstance(got, KeyPatch)
+        np.testing.assert_array_equal(got.values, ref.values)
+        return
+    assert isinstance(got, KeyPatch) and got.source is ch
+    assert got.keys.dtype == ch.values.dtype
+    new = got.channel()
+    assert new.values.tobytes() == ref.values.tobytes() and new.values.dtype == ref.values.dtype
+    np.testing.assert_array_equal(got.rows, np.flatnonzero((ref.values != q).any(axis=1)))
+    assert new.times is ch.times and new.interpolation == ref.interpolation
+    assert not new.values.flags.writeable
+    # nothing to fix: the channel itself, in both
+    again, rep2 = clean_channel(ref, o, patch=True)
+    assert again is ref and rep2.samples_changed == 0
 
 
 def test_diagnose_quats_is_built_from_the_scan(rng):

@@ -22,7 +22,7 @@ from .diagnostics import (  # noqa: F401
     find_non_increasing_times, find_duplicate_times, find_euler_jumps, diagnose_quats, diagnose_euler,
     quat_problems, problem_at,
 )
-from .scan import QuatScan, scan_quats, fix_from_scan, flip_parity  # noqa: F401
+from .scan import QuatScan, scan_quats, fix_from_scan, fix_rows_from_scan, flip_parity  # noqa: F401
 from .problems import Problem  # noqa: F401
 from .euler_auto import (  # noqa: F401
     EULER_FILTER_MODES, euler_filter_mode, classify_euler_steps, unroll_euler_auto,

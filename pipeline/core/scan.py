@@ -28,7 +28,8 @@ import numpy as np
 
 from .quat import negate_rows
 
-__all__ = ["QuatScan", "scan_quats", "fix_from_scan", "flip_parity", "stored_quats"]
+__all__ = ["QuatScan", "scan_quats", "fix_from_scan", "fix_rows_from_scan", "flip_parity",
+           "stored_quats"]
 
 #: |norm - 1| above which a key is non-unit (default of diagnostics.NON_UNIT_TOL)
 _NON_UNIT_TOL = 1e-2
@@ -277,12 +278,45 @@ def fix_from_scan(quats, scan: QuatScan, *, normalize: bool = True,
     if par is not None:   # negation by a multiply by -1 (exact), in place, chunk by chunk
         negate_rows(out, par)
     if norm_idx.size:
-        sub = q[norm_idx].astype(np.float64)
-        sub /= np.max(np.abs(sub), axis=1, keepdims=True)
-        sub /= np.linalg.norm(sub, axis=1, keepdims=True)
-        if par is not None:
-            sub[par[norm_idx]] *= -1
-        out[norm_idx] = sub
+        out[norm_idx] = _normalized(q, norm_idx, par)
     if par is None:
         return out, np.zeros(n, bool), norm_idx
     return out, par, norm_idx
+
+
+def _normalized(q, norm_idx, par):
+    """The fixed keys ``norm_idx`` (float64): normalized, pre-scaled by their largest
+    component, negated where ``par`` (None: nowhere)."""
+    sub = q[norm_idx].astype(np.float64)
+    sub /= np.max(np.abs(sub), axis=1, keepdims=True)
+    sub /= np.linalg.norm(sub, axis=1, keepdims=True)
+    if par is not None:
+        sub[par[norm_idx]] *= -1
+    return sub
+
+
+def fix_rows_from_scan(quats, scan: QuatScan, *, normalize: bool = True,
+                       fix_flips: bool = True):
+    """:func:`fix_from_scan` as the keys it changes: ``(rows, keys, normalized)``, ``rows``
+    the sorted key indices negated or normalized (int64), ``keys`` their new values in
+    ``quats``'s dtype (``(len(rows), 4)``), ``normalized`` as in :func:`fix_from_scan`. So
+    ``values = quats.copy(); values[rows] = keys`` is, bit for bit, the array
+    :func:`fix_from_scan` returns, without a new copy of the whole track (a fix-only clean
+    changes a few keys of a long one)."""
+    q = stored_quats(quats)
+    norm_idx = scan.non_unit if normalize else np.zeros(0, np.int64)
+    par = flip_parity(scan) if (fix_flips and scan.flips.size) else None
+    if par is None:
+        rows = np.asarray(norm_idx, np.int64)
+    elif norm_idx.size:
+        changed = par.copy()
+        changed[norm_idx] = True
+        rows = np.flatnonzero(changed)
+    else:
+        rows = np.flatnonzero(par)
+    keys = q[rows]                         # a copy (fancy indexing)
+    if par is not None and rows.size:
+        keys[par[rows]] *= q.dtype.type(-1)   # exact, as negate_rows
+    if norm_idx.size:
+        keys[np.searchsorted(rows, norm_idx)] = _normalized(q, norm_idx, par)
+    return rows, keys, norm_idx

@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 
 from ...core.problems import Problem
-from ...model import CUBICSPLINE
+from ...model import CUBICSPLINE, KeyPatch
 from ...options import DEFAULTS, CleanOptions
 from .. import by_name
 from ..paths import check_destination
 from . import binary as gb
-from .plan import Payload, change_for, plan_changes, requantize
+from .plan import Payload, _Change, change_for, plan_changes, requantize
 from .reader import FORMAT, GltfAsset, iter_channels, open_gltf
 from .writer import write_plan
 
@@ -23,26 +23,54 @@ _RELEASE_EVERY = 32 << 20
 _PATCH_FRACTION = 8
 
 
+def _change(orig, new, options, src):
+    """The :class:`~.plan._Change` that writes ``new``, the cleaned ``orig``: a channel, or a
+    :class:`KeyPatch` of ``orig`` (``clean_channel(..., patch=True)``), whose output is
+    written from the stored keys and the patch (:func:`_patched`) when it is a FLOAT one,
+    otherwise from ``patch.channel()``."""
+    if isinstance(new, KeyPatch):
+        old = orig.values
+        if (orig.meta.get("component_type") != gb.FLOAT or orig.interpolation == CUBICSPLINE
+                or old.ndim != 2 or old.shape[1] != 4 or new.keys.dtype != old.dtype):
+            new = new.channel()
+        else:
+            payload = Payload(new.new_values, gb.FLOAT, False, old.shape[0], 4)
+            return _Change(orig.interpolation, _patched(orig, new, payload), None)
+    change = change_for(new, orig, options, src)
+    change.output = _patched(orig, new, change.output)
+    return change
+
+
 def _patched(orig, new, payload):
     """``payload`` (the new output data of ``orig``'s channel) as a patch of the stored keys:
     for a FLOAT output handed over as its stored float32 array (``stored_float``) whose new
-    float32 values differ from it in few keys (bitwise: a fix-only clean's sign flips and
-    normalized keys), a payload that rebuilds the new array when written, from the input
-    (memory-mapped) and the changed keys; otherwise ``payload`` encoded now. So a fix-only
-    clean does not hold a new copy of every output until the write (nor fault in its pages):
-    each is rebuilt in turn, written and dropped. The bytes written are the same."""
-    old, vals = orig.values, new.values
+    float32 values differ from it in few keys (a :class:`KeyPatch` ``new`` names them;
+    otherwise they are found bitwise: a fix-only clean's sign flips and normalized keys), a
+    payload that rebuilds the new array when written, from the input (memory-mapped) and the
+    changed keys; otherwise ``payload`` encoded now. So a fix-only clean does not hold a new
+    copy of every output until the write (nor fault in its pages): each is rebuilt in turn,
+    written and dropped. The bytes written are the same."""
+    old = orig.values
+    if isinstance(new, KeyPatch):
+        vals, rows, keys = None, new.rows, new.keys
+        interp, shape, dtype, contiguous = orig.interpolation, old.shape, keys.dtype, True
+    else:
+        vals = new.values
+        interp, shape, dtype = new.interpolation, vals.shape, vals.dtype
+        contiguous = vals.flags.c_contiguous
     if (payload.ctype != gb.FLOAT or payload.build is None or orig.interpolation == CUBICSPLINE
-            or new.interpolation == CUBICSPLINE or old.dtype != np.float32
-            or vals.dtype != np.float32 or vals.shape != old.shape or vals.ndim != 2
-            or vals.shape[1] != 4 or payload.count != old.shape[0]
-            or not (old.flags.c_contiguous and vals.flags.c_contiguous)):
+            or interp == CUBICSPLINE or old.dtype != np.float32
+            or dtype != np.float32 or shape != old.shape or len(shape) != 2
+            or shape[1] != 4 or payload.count != old.shape[0]
+            or not (old.flags.c_contiguous and contiguous)):
         return payload.encode_now()
-    ne = vals.view(np.uint32) != old.view(np.uint32)      # bitwise (NaN, -0.0 included)
-    rows = np.flatnonzero(ne.view(np.uint32).reshape(-1))  # a key's 4 bools as one word
+    if vals is not None:
+        ne = vals.view(np.uint32) != old.view(np.uint32)      # bitwise (NaN, -0.0 included)
+        rows = np.flatnonzero(ne.view(np.uint32).reshape(-1))  # a key's 4 bools as one word
     if rows.size * _PATCH_FRACTION >= old.shape[0]:
         return payload.encode_now()
-    keys = vals[rows]
+    if vals is not None:
+        keys = vals[rows]
 
     def build(old=old, rows=rows, keys=keys):
         out = np.array(old)
@@ -82,7 +110,8 @@ def stream_file(src, dst, fn, *, overwrite: bool = False,
     (``None``: everything but the write, a dry run); returns the file-level warnings.
 
     ``fn(channel) -> channel`` returns the same object when nothing changed (as
-    ``clean_channel`` does). The output is the file ``write(asset, dst)`` gives after
+    ``clean_channel`` does), or a :class:`~pipeline.model.KeyPatch` of it (``clean_channel(...,
+    patch=True)``: the keys that changed). The output is the file ``write(asset, dst)`` gives after
     ``read`` + replacing each channel by ``fn(channel)``, but only one channel is decoded
     (float64) at a time: the input is memory-mapped, each changed channel is encoded into
     its stored component type as soon as ``fn`` returns, and its float64 arrays dropped.
@@ -103,9 +132,7 @@ def stream_file(src, dst, fn, *, overwrite: bool = False,
     for ch, new in _results(channels, fn, workers):
         members.append((ch.key, ch.meta))
         if new is not ch or requantize(ch, options):
-            change = change_for(new, ch, options, src)
-            change.output = _patched(ch, new, change.output)
-            changes[ch.key] = change
+            changes[ch.key] = _change(ch, new, options, src)
         mapped += ch.values.nbytes * (3 if ch.in_tangents is not None else 1)
         ch = new = None
         if mapped >= _RELEASE_EVERY:  # decoded pages are not needed again (kept views are
