@@ -144,6 +144,35 @@ def test_fix_from_scan_gives_the_separate_passes_bytes(rng, dtype, normalize, fi
         assert patched.tobytes() == out.tobytes()
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("flip_rate", [0.001, 0.01, 0.3])
+@pytest.mark.parametrize("ambiguous", [False, True])
+def test_fix_rows_from_scan_is_fix_from_scan_at_the_changed_keys(rng, dtype, flip_rate,
+                                                                ambiguous):
+    """Sparse flip runs (the negated keys as ranges), dense ones and runs cut by ambiguous
+    steps, with non-unit keys inside and outside negated runs: the changed keys, patched into
+    a copy, are fix_from_scan's bytes."""
+    for _ in range(3):
+        q = _walk(rng, 4000, step=0.05, flip_rate=flip_rate)
+        bad = rng.choice(4000, 40, replace=False)
+        q[bad] *= rng.choice([0.9, 1.05, 3.0], size=(40, 1))
+        if ambiguous:
+            q[1500] = [0.5, 0.5, 0.5, 0.5]
+            q[1501] = [0.5, -0.5, 0.5, -0.5]
+        q = q.astype(dtype)
+        s = scan_quats(q, non_unit_tol=1e-3)
+        assert s.non_unit.size >= 30 and s.flips.size and bool(s.ambiguous.size) == ambiguous
+        for normalize, fix_flips in ((True, True), (False, True), (True, False)):
+            out, neg, norm_idx = fix_from_scan(q, s, normalize=normalize, fix_flips=fix_flips)
+            rows, keys, idx = fix_rows_from_scan(q, s, normalize=normalize, fix_flips=fix_flips)
+            changed = neg.copy()
+            changed[norm_idx] = True
+            np.testing.assert_array_equal(rows, np.flatnonzero(changed))
+            patched = q.copy()
+            patched[rows] = keys
+            assert keys.dtype == q.dtype and patched.tobytes() == out.tobytes()
+
+
 def _channel(q, interp=LINEAR, rng=None):
     n = len(q)
     t = np.arange(n) / 30.0

@@ -22,6 +22,7 @@ The results are *identical* to the separate detectors of :mod:`~pipeline.core.di
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,14 +77,36 @@ def stored_quats(quats) -> np.ndarray:
 _CHUNK = 16384
 
 
-def _norms2_and_dots(q):
+#: the screening arrays of the last track, per thread, reused by the next one of the same
+#: dtype when it is not longer (a fresh 100,000-key track's arrays cost as many page faults
+#: as the sums cost arithmetic); kept only up to this many keys
+_KEEP_KEYS = 1 << 21
+_scratch = threading.local()
+
+
+def _screen_arrays(n: int, dt):
+    """``(n2, d, tmp, buf)``: (n,), (n-1,), (n-1,) arrays and an (min(_CHUNK, n), 4) buffer of
+    dtype ``dt``, this thread's reused ones when they are big enough. Their contents are
+    scratch: nothing :func:`scan_quats` returns refers to them."""
+    got = getattr(_scratch, "arrays", None)
+    if got is None or got[0].dtype != dt or got[0].shape[0] < n or got[3].shape[0] < min(_CHUNK, n):
+        got = (np.empty(n, dt), np.empty(n, dt), np.empty(n, dt),
+               np.empty((min(_CHUNK, n), 4), dt))
+        _scratch.arrays = got if n <= _KEEP_KEYS else None
+    m = max(n - 1, 0)
+    return got[0][:n], got[1][:m], got[2][:m], got[3]
+
+
+def _norms2_and_dots(q, n2=None, d=None, buf=None):
     """Squared norms (N,) and raw step dots (N-1,) in ``q``'s dtype, as ``(q*q) @ 1`` and
-    ``(q[:-1]*q[1:]) @ 1`` chunk by chunk (a chunk-sized product buffer, reused)."""
+    ``(q[:-1]*q[1:]) @ 1`` chunk by chunk (a chunk-sized product buffer, reused), into
+    ``n2``, ``d`` and ``buf`` when given."""
     n = q.shape[0]
     ones = np.ones(4, q.dtype)
-    n2 = np.empty(n, q.dtype)
-    d = np.empty(max(n - 1, 0), q.dtype)
-    buf = np.empty((min(_CHUNK, n), 4), q.dtype)
+    if n2 is None:
+        n2 = np.empty(n, q.dtype)
+        d = np.empty(max(n - 1, 0), q.dtype)
+        buf = np.empty((min(_CHUNK, n), 4), q.dtype)
     for s in range(0, n, _CHUNK):
         e = min(s + _CHUNK, n)
         b = buf[:e - s]
@@ -133,8 +156,9 @@ def scan_quats(quats, *, non_unit_tol: float = _NON_UNIT_TOL,
     margin = MARGIN_F32 if dt == np.float32 else MARGIN_F64
     with np.errstate(all="ignore"):
         # screening pass in the stored dtype: squared norms and raw step dots, by chunks
-        nf, d = _norms2_and_dots(q)
-        fast = _all_clearly_unit(q, nf, d, non_unit_tol, ambiguous_tol, margin)
+        nf, d, tmp, buf = _screen_arrays(n, dt)
+        _norms2_and_dots(q, nf, d, buf)
+        fast = _all_clearly_unit(q, nf, d, non_unit_tol, ambiguous_tol, margin, tmp)
         if fast is not None:
             return fast
         nf = np.sqrt(nf, out=nf)
@@ -186,7 +210,7 @@ def scan_quats(quats, *, non_unit_tol: float = _NON_UNIT_TOL,
                     flips.astype(np.int64), non_unit_tol, ambiguous_tol)
 
 
-def _all_clearly_unit(q, n2, d, non_unit_tol, ambiguous_tol, margin):
+def _all_clearly_unit(q, n2, d, non_unit_tol, ambiguous_tol, margin, tmp=None):
     """The usual track: every key clearly unit (``|norm - 1| < tol - 2 margin``, checked by
     the min and max of the squared norms; NaN fails it). Then no key is zero, NaN or
     non-unit, and a step's normalized dot has the sign of its raw dot and at least
@@ -202,8 +226,9 @@ def _all_clearly_unit(q, n2, d, non_unit_tol, ambiguous_tol, margin):
     empty = np.zeros(0, np.int64)
     flips = np.flatnonzero(d <= -thr)
     amb = empty
-    if d.size and not float(np.abs(d).min()) >= thr:
-        near = np.flatnonzero(np.abs(d) < thr)          # steps j: keys j and j+1
+    absd = np.abs(d, out=tmp)
+    if d.size and not float(absd.min()) >= thr:
+        near = np.flatnonzero(absd < thr)          # steps j: keys j and j+1
         amb, flp = _exact_steps(q, near, ambiguous_tol)
         if flp.size:
             flips = sorted_union(flips, flp)
@@ -230,24 +255,36 @@ def _exact_steps(q, steps, ambiguous_tol):
     return steps[amb], steps[flp]
 
 
+def _negated_runs(scan: QuatScan):
+    """The keys the shortest-path fix negates as sorted indices (int64) when there is no
+    ambiguous step and they are few (under 1/8 of the keys): the runs [f0, f1), [f2, f3), ...
+    (and [f_last, n) after an odd count) of a mocap track, one concatenation of ranges;
+    otherwise None."""
+    n = scan.n
+    f = scan.flips
+    if not f.size or scan.ambiguous.size:
+        return None
+    starts = f[0::2]
+    ends = np.append(f[1::2], n) if f.size % 2 else f[1::2]
+    lengths = ends - starts
+    total = int(lengths.sum())
+    if total * 8 >= n:
+        return None
+    offsets = starts - (np.cumsum(lengths) - lengths)
+    return np.arange(total, dtype=np.int64) + np.repeat(offsets, lengths)
+
+
 def flip_parity(scan: QuatScan) -> np.ndarray:
     """Keys (bool, N) that the shortest-path fix negates: the parity of the sign flips since
     the last ambiguous step (the first key of each run between ambiguous steps keeps its
     authored sign, as ``fix_sign_flips`` of each run does)."""
     n = scan.n
     f = scan.flips
-    if f.size and not scan.ambiguous.size:
-        # the negated keys are the runs [f0, f1), [f2, f3), ... (and [f_last, n) after an odd
-        # count): few keys of a mocap track, set as one concatenation of ranges
-        starts = f[0::2]
-        ends = np.append(f[1::2], n) if f.size % 2 else f[1::2]
-        lengths = ends - starts
-        total = int(lengths.sum())
-        if total * 8 < n:
-            par = np.zeros(n, bool)
-            offsets = starts - (np.cumsum(lengths) - lengths)
-            par[np.arange(total) + np.repeat(offsets, lengths)] = True
-            return par
+    rows = _negated_runs(scan)
+    if rows is not None:
+        par = np.zeros(n, bool)
+        par[rows] = True
+        return par
     toggle = np.zeros(n, bool)
     toggle[f] = True
     par = np.logical_xor.accumulate(toggle)
@@ -278,20 +315,20 @@ def fix_from_scan(quats, scan: QuatScan, *, normalize: bool = True,
     if par is not None:   # negation by a multiply by -1 (exact), in place, chunk by chunk
         negate_rows(out, par)
     if norm_idx.size:
-        out[norm_idx] = _normalized(q, norm_idx, par)
+        out[norm_idx] = _normalized(q, norm_idx, par[norm_idx] if par is not None else None)
     if par is None:
         return out, np.zeros(n, bool), norm_idx
     return out, par, norm_idx
 
 
-def _normalized(q, norm_idx, par):
+def _normalized(q, norm_idx, neg):
     """The fixed keys ``norm_idx`` (float64): normalized, pre-scaled by their largest
-    component, negated where ``par`` (None: nowhere)."""
+    component, negated where ``neg`` (bool, one per key of ``norm_idx``; None: nowhere)."""
     sub = q[norm_idx].astype(np.float64)
     sub /= np.max(np.abs(sub), axis=1, keepdims=True)
     sub /= np.linalg.norm(sub, axis=1, keepdims=True)
-    if par is not None:
-        sub[par[norm_idx]] *= -1
+    if neg is not None:
+        sub[neg] *= -1
     return sub
 
 
@@ -305,18 +342,23 @@ def fix_rows_from_scan(quats, scan: QuatScan, *, normalize: bool = True,
     changes a few keys of a long one)."""
     q = stored_quats(quats)
     norm_idx = scan.non_unit if normalize else np.zeros(0, np.int64)
-    par = flip_parity(scan) if (fix_flips and scan.flips.size) else None
-    if par is None:
-        rows = np.asarray(norm_idx, np.int64)
-    elif norm_idx.size:
-        changed = par.copy()
-        changed[norm_idx] = True
-        rows = np.flatnonzero(changed)
-    else:
-        rows = np.flatnonzero(par)
-    keys = q[rows]                         # a copy (fancy indexing)
-    if par is not None and rows.size:
-        keys[par[rows]] *= q.dtype.type(-1)   # exact, as negate_rows
+    neg = np.zeros(0, np.int64)                 # the negated keys
+    if fix_flips and scan.flips.size:
+        neg = _negated_runs(scan)
+        if neg is None:
+            neg = np.flatnonzero(flip_parity(scan))
+    rows = sorted_union(neg, norm_idx) if norm_idx.size else neg
+    keys = np.take(q, rows, axis=0)             # a copy
+    minus = q.dtype.type(-1)
+    if rows is neg:
+        np.multiply(keys, minus, out=keys)      # exact, as negate_rows
+    elif neg.size:
+        at = np.searchsorted(rows, neg)
+        keys[at] = keys[at] * minus
     if norm_idx.size:
-        keys[np.searchsorted(rows, norm_idx)] = _normalized(q, norm_idx, par)
+        was_neg = None
+        if neg.size:
+            k = np.minimum(np.searchsorted(neg, norm_idx), neg.size - 1)
+            was_neg = neg[k] == norm_idx
+        keys[np.searchsorted(rows, norm_idx)] = _normalized(q, norm_idx, was_neg)
     return rows, keys, norm_idx
