@@ -131,9 +131,14 @@ def stream_file(src, dst, fn, *, overwrite: bool = False,
     channels = iter_channels(doc, buffers, src, warnings, cache_size=4, stored_float=True)
     for ch, new in _results(channels, fn, workers):
         members.append((ch.key, ch.meta))
+        # the write reads the stored keys of an unchanged channel or a patch again (so
+        # dropping their pages now would not lower the peak, only fault them in twice)
+        rereads = dst is not None
         if new is not ch or requantize(ch, options):
-            changes[ch.key] = _change(ch, new, options, src)
-        mapped += ch.values.nbytes * (3 if ch.in_tangents is not None else 1)
+            change = changes[ch.key] = _change(ch, new, options, src)
+            rereads = rereads and change.output.build is not None
+        if not rereads:
+            mapped += ch.values.nbytes * (3 if ch.in_tangents is not None else 1)
         ch = new = None
         if mapped >= _RELEASE_EVERY:  # decoded pages are not needed again (kept views are
             mapped = 0                # re-read from the page cache when written)
