@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import fnmatch
 import os
-import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -251,6 +250,7 @@ def _ignore_sigint() -> None:
     arbitrary point could leave a temporary file behind (e.g. between creating it and
     registering it for cleanup); instead the parent cancels the files not yet started and
     waits for the running ones, which finish their atomic write (complete output or none)."""
+    import signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 

@@ -22,8 +22,6 @@ value shown as JSON; integers are JSON integers (``8.0``, ``true`` and ``"8"`` a
 """
 from __future__ import annotations
 
-import base64
-import binascii
 import json
 import mmap
 import os
@@ -108,6 +106,8 @@ def decode_data_uri(uri: str, path, what: str) -> bytes:
     head, sep, payload = uri.partition(",")
     if not sep or not head.endswith(";base64"):
         raise FormatError(f"{what}: data URI is not base64 encoded", path=path)
+    import base64      # here: most files have no data URIs
+    import binascii
     try:
         return base64.b64decode(payload, validate=False)
     except (binascii.Error, ValueError) as exc:

@@ -3,7 +3,6 @@ changed channels, and nothing else. See the package docstring."""
 from __future__ import annotations
 
 import copy
-import hashlib
 import json
 from dataclasses import dataclass
 from typing import Any
@@ -87,6 +86,7 @@ class _Share:
     @staticmethod
     def key(body: dict, payload: Payload) -> tuple:
         arr = np.ascontiguousarray(payload.array())
+        import hashlib   # here: only re-timed channels are shared (hashlib: 3 ms to import)
         return (json.dumps(body, sort_keys=True), hashlib.blake2b(arr.tobytes(),
                                                                   digest_size=16).digest())
 

@@ -2,7 +2,6 @@
 and ``apply`` for an in-memory ``pygltflib.GLTF2``."""
 from __future__ import annotations
 
-import base64
 import copy
 import json
 from pathlib import Path, PurePosixPath
@@ -40,6 +39,7 @@ def apply(asset: GltfAsset, *, options: CleanOptions = DEFAULTS) -> None:
         if uri is None:
             native.set_binary_blob(data)
         elif gb.is_data_uri(uri):
+            import base64
             native.buffers[b].uri = gb.data_uri_prefix(uri) + base64.b64encode(data).decode("ascii")
 
 
@@ -142,6 +142,7 @@ def _file_pieces(asset, plan, dst: Path, *, embed=False):
         elif kind[0] == "data" or embed:
             prefix = kind[1] if kind[0] == "data" else "data:application/octet-stream;base64,"
             data = join_pieces(plan.buffers[i])
+            import base64   # here: most files have no data URIs
             doc["buffers"][i]["uri"] = prefix + base64.b64encode(data).decode("ascii")
         else:
             side.append((kind[1], plan.buffers[i]))
