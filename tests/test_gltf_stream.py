@@ -13,6 +13,7 @@ from helpers.gltf import REAL, assert_valid, copy_sample, make_synth, synth_gltf
 from pipeline.clean import clean_channel
 from pipeline.errors import ChannelDataError, FormatError
 from pipeline.io import gltf
+from pipeline.model import KeyPatch
 from pipeline.options import CleanOptions
 
 INPUTS = [("real", n) for n in sorted(REAL)] + [("synth", n) for n in synth_gltf.SAMPLES]
@@ -182,6 +183,8 @@ def test_stream_fix_only_keeps_float_outputs_as_patches(tmp_path, monkeypatch, r
     def spy(orig, new, payload):
         got = real(orig, new, payload)
         kinds.append("patch" if got.build is not None else "whole")
+        # clean_file hands over the changed keys (no bitwise compare of every key)
+        assert isinstance(new, KeyPatch) and new.source is orig
         return got
     monkeypatch.setattr(stream, "_patched", spy)
     rep = pipeline.clean_file(src, tmp_path / "patched.glb")
