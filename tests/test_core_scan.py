@@ -102,6 +102,16 @@ def test_scan_equals_the_separate_detectors_on_random_tracks(rng, dtype):
     _assert_scan_equal(q, 1e-3)
 
 
+def test_scan_reuses_its_arrays_without_mixing_tracks(rng):
+    """The screening arrays kept for the next track (per thread): longer, shorter, other
+    dtype and non-unit tracks in turn, each scanned as on its own."""
+    tracks = [(_walk(rng, n, flip_rate=0.02) * rng.uniform(0.99, 1.01, (n, 1))).astype(dt)
+              for n, dt in ((30_000, np.float32), (700, np.float32), (30_001, np.float32),
+                            (20_000, np.float64), (30_000, np.float32), (2, np.float64))]
+    for q in tracks + tracks[::-1]:
+        _assert_scan_equal(q, 1e-3)
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.tuples(*[st.floats(-2, 2, width=32)] * 4), min_size=0, max_size=40),
        st.sampled_from([np.float32, np.float64]))

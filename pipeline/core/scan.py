@@ -79,8 +79,8 @@ _CHUNK = 16384
 
 #: the screening arrays of the last track, per thread, reused by the next one of the same
 #: dtype when it is not longer (a fresh 100,000-key track's arrays cost as many page faults
-#: as the sums cost arithmetic); kept only up to this many keys
-_KEEP_KEYS = 1 << 21
+#: as the sums cost arithmetic); kept only while they take at most this many bytes
+_KEEP_BYTES = 16 << 20
 _scratch = threading.local()
 
 
@@ -92,7 +92,7 @@ def _screen_arrays(n: int, dt):
     if got is None or got[0].dtype != dt or got[0].shape[0] < n or got[3].shape[0] < min(_CHUNK, n):
         got = (np.empty(n, dt), np.empty(n, dt), np.empty(n, dt),
                np.empty((min(_CHUNK, n), 4), dt))
-        _scratch.arrays = got if n <= _KEEP_KEYS else None
+        _scratch.arrays = got if 3 * n * np.dtype(dt).itemsize <= _KEEP_BYTES else None
     m = max(n - 1, 0)
     return got[0][:n], got[1][:m], got[2][:m], got[3]
 
