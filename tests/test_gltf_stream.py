@@ -199,3 +199,35 @@ def test_stream_fix_only_keeps_float_outputs_as_patches(tmp_path, monkeypatch, r
     assert _channel_dicts(rep) == _channel_dicts(ref)
     assert len(patched_kinds) == 5
     assert set(patched_kinds) == ({"patch"} if rate < 0.01 else {"whole"})
+
+
+def test_write_chunks_builds_fill_payloads_in_one_buffer_with_the_same_bytes(rng):
+    """plan.write_chunks: payloads with a ``fill`` (the stream's patches) are built in one
+    reused buffer, bigger or smaller or of another dtype than the last, between plain bytes
+    and encoded payloads: the file holds exactly ``join_pieces`` of the same pieces."""
+    import io
+    from pipeline.io.gltf import binary as gb
+    from pipeline.io.gltf.plan import Payload, join_pieces, write_chunks
+
+    def patch(n, ctype=gb.FLOAT, ncomp=4):
+        dtype, norm = gb.DTYPES[ctype], ctype != gb.FLOAT
+        old = (rng.uniform(-0.99, 0.99, size=(n, ncomp)) * (32767 if norm else 1)).astype(dtype)
+        rows = np.sort(rng.choice(n, max(1, n // 10), replace=False))
+        keys = old[rows][::-1].copy()
+
+        def build():           # the values the encoder rounds back to the stored ones
+            out = old.copy()
+            out[rows] = keys
+            return out / 32767.0 if norm else out
+
+        def fill(out):
+            np.copyto(out, old)
+            out[rows] = keys
+        return Payload(build, ctype, norm, n, ncomp, fill=fill)
+    pieces = [b"glTF header", patch(500), patch(2000), b"\0" * 3, patch(30), patch(40, ncomp=1),
+              Payload(None, gb.FLOAT, False, 3, 4, encoded=np.ones((3, 4), np.float32)),
+              patch(700, gb.SHORT), patch(2500)]
+    f = io.BytesIO()
+    write_chunks(f, pieces)
+    assert f.getvalue() == join_pieces(pieces)
+    assert len(f.getvalue()) == sum(p.nbytes if isinstance(p, Payload) else len(p) for p in pieces)

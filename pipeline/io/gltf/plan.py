@@ -33,12 +33,17 @@ def _partition(items, same):
 class Payload:
     """New accessor data in its stored component type: either encoded when written, from
     ``build()`` (float64 values; so a big asset's new outputs never all sit in memory at
-    once), or already encoded (``encoded``, the streaming path)."""
-    __slots__ = ("build", "encoded", "ctype", "norm", "count", "ncomp", "nbytes")
+    once), or already encoded (``encoded``, the streaming path).
 
-    def __init__(self, build, ctype, norm, count, ncomp, *, encoded=None):
+    ``fill(out)``, when given, writes the same encoded data into ``out`` (``(count, ncomp)``
+    of the stored dtype): the writer then builds each such payload in one reused buffer
+    (:func:`write_chunks`) instead of a new array per payload."""
+    __slots__ = ("build", "encoded", "ctype", "norm", "count", "ncomp", "nbytes", "fill")
+
+    def __init__(self, build, ctype, norm, count, ncomp, *, encoded=None, fill=None):
         self.build, self.ctype, self.norm, self.count, self.ncomp = build, ctype, norm, count, ncomp
         self.encoded = encoded
+        self.fill = fill
         self.nbytes = int(count * ncomp * gb.DTYPES[ctype].itemsize)
 
     def array(self) -> np.ndarray:
@@ -155,6 +160,25 @@ def change_for(ch: RotationChannel, orig: RotationChannel, options: CleanOptions
 def chunk(piece):
     """A buffer piece as a bytes-like object (encoding a pending :class:`Payload`)."""
     return memoryview(piece.array()).cast("B") if isinstance(piece, Payload) else piece
+
+
+def write_chunks(f, pieces) -> None:
+    """Write the buffer ``pieces`` to the file ``f`` in order. A :class:`Payload` with a
+    ``fill`` is built in a buffer reused from one such payload to the next (it is written
+    before the next one is built, and never handed out): no new array, nor the page faults of
+    a fresh one, per payload. The bytes are those of ``chunk(piece)``."""
+    scratch = None
+    for p in pieces:
+        if isinstance(p, Payload) and p.fill is not None and p.encoded is None:
+            dtype = gb.DTYPES[p.ctype]
+            size = p.count * p.ncomp
+            if scratch is None or scratch.dtype != dtype or scratch.size < size:
+                scratch = np.empty(size, dtype)
+            out = scratch[:size].reshape(p.count, p.ncomp)
+            p.fill(out)
+            f.write(memoryview(out).cast("B"))
+        else:
+            f.write(chunk(p))
 
 
 def join_pieces(pieces) -> bytes:

@@ -76,7 +76,12 @@ def _patched(orig, new, payload):
         out = np.array(old)
         out[rows] = keys
         return out
-    return Payload(build, payload.ctype, payload.norm, payload.count, payload.ncomp)
+
+    def fill(out, old=old, rows=rows, keys=keys):
+        np.copyto(out, old)
+        out[rows] = keys
+    return Payload(build, payload.ctype, payload.norm, payload.count, payload.ncomp,
+                   fill=fill)
 
 
 def _results(channels, fn, workers: int):

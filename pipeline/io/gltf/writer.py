@@ -14,7 +14,7 @@ from ..atomic import atomic_outputs, oserror
 from ..paths import check_destination
 from . import binary as gb
 from . import jsonstyle, meshopt
-from .plan import Plan, chunk, join_pieces, plan_asset
+from .plan import Plan, chunk, join_pieces, plan_asset, write_chunks
 from .reader import GltfAsset
 
 
@@ -227,7 +227,6 @@ def write_plan(asset: GltfAsset, plan: Plan, dst: Path, *, overwrite: bool) -> N
         for tmp, pieces in zip(tmps, [p for _, p in side] + [main]):
             try:
                 with open(tmp, "wb") as f:
-                    for p in pieces:
-                        f.write(chunk(p))
+                    write_chunks(f, pieces)
             except OSError as exc:
                 raise oserror(exc, dst) from exc
