@@ -201,13 +201,12 @@ def test_stream_fix_only_keeps_float_outputs_as_patches(tmp_path, monkeypatch, r
     assert set(patched_kinds) == ({"patch"} if rate < 0.01 else {"whole"})
 
 
-def test_write_chunks_builds_fill_payloads_in_one_buffer_with_the_same_bytes(rng):
-    """plan.write_chunks: payloads with a ``fill`` (the stream's patches) are built in one
-    reused buffer, bigger or smaller or of another dtype than the last, between plain bytes
-    and encoded payloads: the file holds exactly ``join_pieces`` of the same pieces."""
-    import io
+def _fill_pieces(rng):
+    """Buffer pieces with payloads that have a ``fill`` (the stream's patches), bigger or
+    smaller or of another dtype than the one before, between plain bytes and an encoded
+    payload."""
     from pipeline.io.gltf import binary as gb
-    from pipeline.io.gltf.plan import Payload, join_pieces, write_chunks
+    from pipeline.io.gltf.plan import Payload
 
     def patch(n, ctype=gb.FLOAT, ncomp=4):
         dtype, norm = gb.DTYPES[ctype], ctype != gb.FLOAT
@@ -224,10 +223,44 @@ def test_write_chunks_builds_fill_payloads_in_one_buffer_with_the_same_bytes(rng
             np.copyto(out, old)
             out[rows] = keys
         return Payload(build, ctype, norm, n, ncomp, fill=fill)
-    pieces = [b"glTF header", patch(500), patch(2000), b"\0" * 3, patch(30), patch(40, ncomp=1),
-              Payload(None, gb.FLOAT, False, 3, 4, encoded=np.ones((3, 4), np.float32)),
-              patch(700, gb.SHORT), patch(2500)]
+    return [b"glTF header", patch(500), patch(2000), b"\0" * 3, patch(30), patch(40, ncomp=1),
+            Payload(None, gb.FLOAT, False, 3, 4, encoded=np.ones((3, 4), np.float32)),
+            patch(700, gb.SHORT), patch(2500)]
+
+
+def test_write_chunks_builds_fill_payloads_in_one_buffer_with_the_same_bytes(rng):
+    """plan.write_chunks: payloads with a ``fill`` are built in one reused buffer: the file
+    holds exactly ``join_pieces`` of the same pieces."""
+    import io
+    from pipeline.io.gltf.plan import Payload, join_pieces, write_chunks
+    pieces = _fill_pieces(rng)
     f = io.BytesIO()
     write_chunks(f, pieces)
     assert f.getvalue() == join_pieces(pieces)
     assert len(f.getvalue()) == sum(p.nbytes if isinstance(p, Payload) else len(p) for p in pieces)
+
+
+def test_write_chunks_starts_the_writeback_of_what_it_wrote(tmp_path, rng, monkeypatch):
+    """Every _WRITEBACK_EVERY bytes written to a real file are handed to the OS at once
+    (posix_fadvise DONTNEED: start writing back), in consecutive ranges from where the
+    writes started, after a flush (the bytes are in the file); the file is the same."""
+    import os
+    from pipeline.io.gltf import plan
+    pieces = _fill_pieces(rng)
+    calls = []
+
+    def spy(fd, offset, length, advice):
+        assert advice == os.POSIX_FADV_DONTNEED
+        assert os.fstat(fd).st_size >= offset + length        # flushed before
+        calls.append((offset, length))
+    monkeypatch.setattr(plan, "_WRITEBACK_EVERY", 1000)
+    monkeypatch.setattr(os, "posix_fadvise", spy)
+    out = tmp_path / "o.bin"
+    with open(out, "wb") as f:
+        f.write(b"head")
+        plan.write_chunks(f, pieces)
+    data = out.read_bytes()
+    assert data == b"head" + plan.join_pieces(pieces)
+    assert len(calls) >= 3 and calls[0][0] == 4
+    assert all(a + n == b for (a, n), (b, _) in zip(calls, calls[1:]))
+    assert all(n >= 1000 for _, n in calls) and calls[-1][0] + calls[-1][1] <= len(data)
