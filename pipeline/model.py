@@ -42,8 +42,8 @@ LINEAR = "LINEAR"
 CUBICSPLINE = "CUBICSPLINE"
 INTERPOLATIONS = (STEP, LINEAR, CUBICSPLINE)
 
-__all__ = ["RotationChannel", "KeyPatch", "QUAT", "EULER", "MATRIX", "STEP", "LINEAR", "CUBICSPLINE",
-           "REPRESENTATIONS", "INTERPOLATIONS"]
+__all__ = ["RotationChannel", "KeyPatch", "QUAT", "EULER", "MATRIX", "STEP", "LINEAR",
+           "CUBICSPLINE", "REPRESENTATIONS", "INTERPOLATIONS"]
 
 
 def _owns_readonly(a: np.ndarray) -> bool:
