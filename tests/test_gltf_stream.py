@@ -264,3 +264,37 @@ def test_write_chunks_starts_the_writeback_of_what_it_wrote(tmp_path, rng, monke
     assert len(calls) >= 3 and calls[0][0] == 4
     assert all(a + n == b for (a, n), (b, _) in zip(calls, calls[1:]))
     assert all(n >= 1000 for _, n in calls) and calls[-1][0] + calls[-1][1] <= len(data)
+
+
+def test_stream_fix_of_non_unit_keys_and_180_degree_steps_is_the_api_file(tmp_path, rng):
+    """The KeyPatch path with every kind of change: normalized keys inside and outside
+    negated runs, a kept ~180 degree step (runs fixed on each side), sparse and dense flips,
+    and an untouched channel: the same file and report as read + clean + write."""
+    from pipeline.core import fix_sign_flips
+    base = synth_gltf.mocap_chain(tmp_path / "base.glb", joints=4, keys=2000, rate=0.01,
+                                  seed=5)
+    asset = pipeline.read(base)
+    for i, ch in enumerate(asset.channels):
+        q = np.array(ch.values, dtype=np.float64)
+        if i == 0:
+            q[rng.choice(len(q), 25, replace=False)] *= 1.02          # non-unit keys
+        elif i == 1:
+            q[700] = [0.5, 0.5, 0.5, 0.5]
+            q[701] = [0.5, -0.5, 0.5, -0.5]                           # ambiguous step
+            q[rng.choice(len(q), 10, replace=False)] *= 0.97
+        elif i == 2:
+            q[rng.random(len(q)) < 0.4] *= -1                         # dense flips
+        else:
+            q = fix_sign_flips(q)                                     # nothing to fix
+        asset.channels[i] = ch.replace(values=q)
+    src = tmp_path / "in" / "edited.glb"
+    src.parent.mkdir()
+    pipeline.write(asset, src)
+    ref = _reference(src, tmp_path / "api.glb", CleanOptions())
+    rep = pipeline.clean_file(src, tmp_path / "stream.glb")
+    assert (tmp_path / "stream.glb").read_bytes() == (tmp_path / "api.glb").read_bytes()
+    assert _channel_dicts(rep) == _channel_dicts(ref)
+    by = {c.target: c for c in rep.channels}
+    assert sum(c.non_unit_fixed for c in by.values()) >= 30
+    assert any(p.code == "ambiguous_180" for c in by.values() for p in c.problems)
+    assert sorted(c.samples_changed > 0 for c in by.values()) == [False, True, True, True]
