@@ -215,8 +215,8 @@ def _clean_streamed(fmt: _io.Format, src: Path, dst, opts: CleanOptions, *,
                     overwrite: bool) -> FileReport:
     """:func:`clean_file` through the format's streaming path (glTF): each channel is decoded,
     cleaned and encoded for the output in turn, so only one is in memory as float64. Same
-    output file and report as read + clean + write. A big file reduced or resampled where
-    worker processes are allowed (:mod:`pipeline.offload`) has its big channels cleaned in
+    output file and report as read + clean + write. A big file reduced where worker
+    processes are allowed (:mod:`pipeline.offload`) has its big channels cleaned in
     them, several at once."""
     from . import offload
     with context(path=src):
@@ -225,8 +225,9 @@ def _clean_streamed(fmt: _io.Format, src: Path, dst, opts: CleanOptions, *,
     workers = offload.workers_for(_file_bytes(p), opts)
     reps = []
 
-    def one(ch):
-        new, rep = offload.clean_channel(ch, opts, default_fps=ch.meta.get("default_fps"))
+    def one(ch):   # patch: a fixed channel as its changed keys (the writer keeps the rest)
+        new, rep = offload.clean_channel(ch, opts, default_fps=ch.meta.get("default_fps"),
+                                         patch=True)
         reps.append((ch.key, rep))
         return new
     with _file_context(src), offload.active(workers):

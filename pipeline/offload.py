@@ -172,26 +172,37 @@ def shutdown() -> None:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _remote(ch, options, default_fps):
+def _remote(ch, options, default_fps, patch=False):
     """:func:`pipeline.clean.clean_channel` in a worker: ``None`` for an unchanged channel
-    (the caller's own object then stands for it, as ``clean_channel`` returns ``ch``)."""
+    (the caller's own object then stands for it, as ``clean_channel`` returns ``ch``), and
+    a :class:`~pipeline.model.KeyPatch` as its rows and keys (its source is the caller's)."""
     from .clean import clean_channel as clean
-    new, report = clean(ch, options, default_fps=default_fps)
-    return (None if new is ch else new), report
+    from .model import KeyPatch
+    new, report = clean(ch, options, default_fps=default_fps, patch=patch)
+    if new is ch:
+        return None, report
+    if isinstance(new, KeyPatch):
+        return ("patch", new.rows, new.keys), report
+    return new, report
 
 
-def clean_channel(ch, options, *, default_fps=None):
+def clean_channel(ch, options, *, default_fps=None, patch=False):
     """:func:`pipeline.clean.clean_channel`, in a worker process when an :func:`active`
     block is on and ``ch`` is big; same result either way."""
     global _active
     from .clean import clean_channel as clean
     if not _active or ch.num_keys < MIN_KEYS:
-        return clean(ch, options, default_fps=default_fps)
+        return clean(ch, options, default_fps=default_fps, patch=patch)
     from concurrent.futures.process import BrokenProcessPool
     try:
-        new, report = _executor().submit(_remote, ch, options, default_fps).result()
+        new, report = _executor().submit(_remote, ch, options, default_fps, patch).result()
     except BrokenProcessPool:
         _active = 0              # a worker died: this channel and the next ones here
         shutdown()
-        return clean(ch, options, default_fps=default_fps)
-    return (ch if new is None else new), report
+        return clean(ch, options, default_fps=default_fps, patch=patch)
+    if new is None:
+        return ch, report
+    if isinstance(new, tuple):
+        from .model import KeyPatch
+        return KeyPatch(ch, new[1], new[2]), report
+    return new, report

@@ -13,6 +13,7 @@ from helpers.gltf import REAL, assert_valid, copy_sample, make_synth, synth_gltf
 from pipeline.clean import clean_channel
 from pipeline.errors import ChannelDataError, FormatError
 from pipeline.io import gltf
+from pipeline.model import KeyPatch
 from pipeline.options import CleanOptions
 
 INPUTS = [("real", n) for n in sorted(REAL)] + [("synth", n) for n in synth_gltf.SAMPLES]
@@ -182,6 +183,8 @@ def test_stream_fix_only_keeps_float_outputs_as_patches(tmp_path, monkeypatch, r
     def spy(orig, new, payload):
         got = real(orig, new, payload)
         kinds.append("patch" if got.build is not None else "whole")
+        # clean_file hands over the changed keys (no bitwise compare of every key)
+        assert isinstance(new, KeyPatch) and new.source is orig
         return got
     monkeypatch.setattr(stream, "_patched", spy)
     rep = pipeline.clean_file(src, tmp_path / "patched.glb")
@@ -196,3 +199,102 @@ def test_stream_fix_only_keeps_float_outputs_as_patches(tmp_path, monkeypatch, r
     assert _channel_dicts(rep) == _channel_dicts(ref)
     assert len(patched_kinds) == 5
     assert set(patched_kinds) == ({"patch"} if rate < 0.01 else {"whole"})
+
+
+def _fill_pieces(rng):
+    """Buffer pieces with payloads that have a ``fill`` (the stream's patches), bigger or
+    smaller or of another dtype than the one before, between plain bytes and an encoded
+    payload."""
+    from pipeline.io.gltf import binary as gb
+    from pipeline.io.gltf.plan import Payload
+
+    def patch(n, ctype=gb.FLOAT, ncomp=4):
+        dtype, norm = gb.DTYPES[ctype], ctype != gb.FLOAT
+        old = (rng.uniform(-0.99, 0.99, size=(n, ncomp)) * (32767 if norm else 1)).astype(dtype)
+        rows = np.sort(rng.choice(n, max(1, n // 10), replace=False))
+        keys = old[rows][::-1].copy()
+
+        def build():           # the values the encoder rounds back to the stored ones
+            out = old.copy()
+            out[rows] = keys
+            return out / 32767.0 if norm else out
+
+        def fill(out):
+            np.copyto(out, old)
+            out[rows] = keys
+        return Payload(build, ctype, norm, n, ncomp, fill=fill)
+    return [b"glTF header", patch(500), patch(2000), b"\0" * 3, patch(30), patch(40, ncomp=1),
+            Payload(None, gb.FLOAT, False, 3, 4, encoded=np.ones((3, 4), np.float32)),
+            patch(700, gb.SHORT), patch(2500)]
+
+
+def test_write_chunks_builds_fill_payloads_in_one_buffer_with_the_same_bytes(rng):
+    """plan.write_chunks: payloads with a ``fill`` are built in one reused buffer: the file
+    holds exactly ``join_pieces`` of the same pieces."""
+    import io
+    from pipeline.io.gltf.plan import Payload, join_pieces, write_chunks
+    pieces = _fill_pieces(rng)
+    f = io.BytesIO()
+    write_chunks(f, pieces)
+    assert f.getvalue() == join_pieces(pieces)
+    assert len(f.getvalue()) == sum(p.nbytes if isinstance(p, Payload) else len(p) for p in pieces)
+
+
+def test_write_chunks_starts_the_writeback_of_what_it_wrote(tmp_path, rng, monkeypatch):
+    """Every _WRITEBACK_EVERY bytes written to a real file are handed to the OS at once
+    (posix_fadvise DONTNEED: start writing back), in consecutive ranges from where the
+    writes started, after a flush (the bytes are in the file); the file is the same."""
+    import os
+    from pipeline.io.gltf import plan
+    pieces = _fill_pieces(rng)
+    calls = []
+
+    def spy(fd, offset, length, advice):
+        assert advice == os.POSIX_FADV_DONTNEED
+        assert os.fstat(fd).st_size >= offset + length        # flushed before
+        calls.append((offset, length))
+    monkeypatch.setattr(plan, "_WRITEBACK_EVERY", 1000)
+    monkeypatch.setattr(os, "posix_fadvise", spy)
+    out = tmp_path / "o.bin"
+    with open(out, "wb") as f:
+        f.write(b"head")
+        plan.write_chunks(f, pieces)
+    data = out.read_bytes()
+    assert data == b"head" + plan.join_pieces(pieces)
+    assert len(calls) >= 3 and calls[0][0] == 4
+    assert all(a + n == b for (a, n), (b, _) in zip(calls, calls[1:]))
+    assert all(n >= 1000 for _, n in calls) and calls[-1][0] + calls[-1][1] <= len(data)
+
+
+def test_stream_fix_of_non_unit_keys_and_180_degree_steps_is_the_api_file(tmp_path, rng):
+    """The KeyPatch path with every kind of change: normalized keys inside and outside
+    negated runs, a kept ~180 degree step (runs fixed on each side), sparse and dense flips,
+    and an untouched channel: the same file and report as read + clean + write."""
+    from pipeline.core import fix_sign_flips
+    base = synth_gltf.mocap_chain(tmp_path / "base.glb", joints=4, keys=2000, rate=0.01,
+                                  seed=5)
+    asset = pipeline.read(base)
+    for i, ch in enumerate(asset.channels):
+        q = np.array(ch.values, dtype=np.float64)
+        if i == 0:
+            q[rng.choice(len(q), 25, replace=False)] *= 1.02          # non-unit keys
+        elif i == 1:
+            q[700] = [0.5, 0.5, 0.5, 0.5]
+            q[701] = [0.5, -0.5, 0.5, -0.5]                           # ambiguous step
+            q[rng.choice(len(q), 10, replace=False)] *= 0.97
+        elif i == 2:
+            q[rng.random(len(q)) < 0.4] *= -1                         # dense flips
+        else:
+            q = fix_sign_flips(q)                                     # nothing to fix
+        asset.channels[i] = ch.replace(values=q)
+    src = tmp_path / "in" / "edited.glb"
+    src.parent.mkdir()
+    pipeline.write(asset, src)
+    ref = _reference(src, tmp_path / "api.glb", CleanOptions())
+    rep = pipeline.clean_file(src, tmp_path / "stream.glb")
+    assert (tmp_path / "stream.glb").read_bytes() == (tmp_path / "api.glb").read_bytes()
+    assert _channel_dicts(rep) == _channel_dicts(ref)
+    by = {c.target: c for c in rep.channels}
+    assert sum(c.non_unit_fixed for c in by.values()) >= 30
+    assert any(p.code == "ambiguous_180" for c in by.values() for p in c.problems)
+    assert sorted(c.samples_changed > 0 for c in by.values()) == [False, True, True, True]

@@ -165,7 +165,7 @@ def test_the_cli_uses_workers_unless_j_1(tmp_path, chain, small_limits, monkeypa
     assert a == b
 
 
-def _die(ch, options, default_fps):
+def _die(ch, options, default_fps, patch=False):
     import os
     os._exit(3)
 
@@ -204,3 +204,22 @@ def test_an_error_in_a_worker_reads_as_in_this_process(tmp_path, chain, small_li
         assert not (tmp_path / f"{workers}.glb").exists()
     assert msgs[0] == msgs[1]
     assert "channels[3]" in msgs[0][0] and str(chain) in msgs[0][0]
+
+
+def test_a_fix_patch_from_a_worker_is_the_local_one(chain, small_limits):
+    """(fix-only cleans are not sent to workers, but clean_channel's every result travels)"""
+    from pipeline.model import KeyPatch
+    asset = pipeline.read(chain)
+    ch = asset.channels[2]
+    from pipeline.clean import clean_channel
+    local, rep_l = clean_channel(ch, CleanOptions(), patch=True)
+    assert isinstance(local, KeyPatch) and local.rows.size
+    with offload.allowed(2), offload.active(2):
+        got, rep_w = offload.clean_channel(ch, CleanOptions(), patch=True)
+        same, _ = offload.clean_channel(ch, CleanOptions(fix_flips=False, normalize=False),
+                                        patch=True)
+    assert same is ch                                    # unchanged: the caller's object
+    assert isinstance(got, KeyPatch) and got.source is ch
+    assert np.array_equal(got.rows, local.rows) and np.array_equal(got.keys, local.keys)
+    assert got.keys.dtype == local.keys.dtype
+    assert rep_w.to_dict() == rep_l.to_dict()

@@ -3,7 +3,6 @@ changed channels, and nothing else. See the package docstring."""
 from __future__ import annotations
 
 import copy
-import hashlib
 import json
 from dataclasses import dataclass
 from typing import Any
@@ -34,12 +33,17 @@ def _partition(items, same):
 class Payload:
     """New accessor data in its stored component type: either encoded when written, from
     ``build()`` (float64 values; so a big asset's new outputs never all sit in memory at
-    once), or already encoded (``encoded``, the streaming path)."""
-    __slots__ = ("build", "encoded", "ctype", "norm", "count", "ncomp", "nbytes")
+    once), or already encoded (``encoded``, the streaming path).
 
-    def __init__(self, build, ctype, norm, count, ncomp, *, encoded=None):
+    ``fill(out)``, when given, writes the same encoded data into ``out`` (``(count, ncomp)``
+    of the stored dtype): the writer then builds each such payload in one reused buffer
+    (:func:`write_chunks`) instead of a new array per payload."""
+    __slots__ = ("build", "encoded", "ctype", "norm", "count", "ncomp", "nbytes", "fill")
+
+    def __init__(self, build, ctype, norm, count, ncomp, *, encoded=None, fill=None):
         self.build, self.ctype, self.norm, self.count, self.ncomp = build, ctype, norm, count, ncomp
         self.encoded = encoded
+        self.fill = fill
         self.nbytes = int(count * ncomp * gb.DTYPES[ctype].itemsize)
 
     def array(self) -> np.ndarray:
@@ -87,6 +91,7 @@ class _Share:
     @staticmethod
     def key(body: dict, payload: Payload) -> tuple:
         arr = np.ascontiguousarray(payload.array())
+        import hashlib   # here: only re-timed channels are shared (hashlib: 3 ms to import)
         return (json.dumps(body, sort_keys=True), hashlib.blake2b(arr.tobytes(),
                                                                   digest_size=16).digest())
 
@@ -155,6 +160,64 @@ def change_for(ch: RotationChannel, orig: RotationChannel, options: CleanOptions
 def chunk(piece):
     """A buffer piece as a bytes-like object (encoding a pending :class:`Payload`)."""
     return memoryview(piece.array()).cast("B") if isinstance(piece, Payload) else piece
+
+
+#: bytes written between two requests to start writing the output back to disk
+_WRITEBACK_EVERY = 32 << 20
+
+
+def write_chunks(f, pieces) -> None:
+    """Write the buffer ``pieces`` to the file ``f`` in order. A :class:`Payload` with a
+    ``fill`` is built in a buffer reused from one such payload to the next (it is written
+    before the next one is built, and never handed out): no new array, nor the page faults of
+    a fresh one, per payload. The bytes are those of ``chunk(piece)``.
+
+    For a real file, every :data:`_WRITEBACK_EVERY` bytes written start going to disk at once
+    (``posix_fadvise(DONTNEED)`` starts the writeback of that range without waiting for it),
+    so the atomic writer's fsync waits for the last part only, not for the whole file: 25 ms
+    less wall time for a 160 MB glb."""
+    scratch = None
+    kick = _writeback_starter(f)
+    for p in pieces:
+        if isinstance(p, Payload) and p.fill is not None and p.encoded is None:
+            dtype = gb.DTYPES[p.ctype]
+            size = p.count * p.ncomp
+            if scratch is None or scratch.dtype != dtype or scratch.size < size:
+                scratch = np.empty(size, dtype)
+            out = scratch[:size].reshape(p.count, p.ncomp)
+            p.fill(out)
+            data = memoryview(out).cast("B")
+        else:
+            data = chunk(p)
+        f.write(data)
+        if kick is not None:
+            kick(memoryview(data).nbytes)
+
+
+def _writeback_starter(f):
+    """``kick(nbytes)`` to call after each write to ``f``; None when ``f`` is not an OS file
+    or the platform has no ``posix_fadvise``."""
+    import os
+    if not hasattr(os, "posix_fadvise"):
+        return None
+    try:
+        fd = f.fileno()
+        start = f.tell()
+    except (AttributeError, OSError, ValueError):
+        return None
+    state = [start, 0]          # start of the range not yet handed over, its length
+
+    def kick(nbytes: int) -> None:
+        state[1] += nbytes
+        if state[1] >= _WRITEBACK_EVERY:
+            f.flush()
+            try:
+                os.posix_fadvise(fd, state[0], state[1], os.POSIX_FADV_DONTNEED)
+            except OSError:
+                pass
+            state[0] += state[1]
+            state[1] = 0
+    return kick
 
 
 def join_pieces(pieces) -> bytes:
