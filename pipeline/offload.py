@@ -120,10 +120,8 @@ def _context():
     the clean path itself, about 0.25 s before the first channel). Else the forkserver
     (imports :data:`PRELOAD` once), else ``spawn``."""
     import multiprocessing
-    import sys
     methods = multiprocessing.get_all_start_methods()
-    if "fork" in methods and threading.active_count() == 1 and not any(
-            m == "pxr" or m.startswith("pxr.") for m in sys.modules):
+    if "fork" in methods and threading.active_count() == 1 and not _usd_loaded():
         return multiprocessing.get_context("fork")
     if "forkserver" in methods:
         from multiprocessing import forkserver
@@ -132,6 +130,11 @@ def _context():
         forkserver.ensure_running()
         return ctx
     return multiprocessing.get_context("spawn")
+
+
+def _usd_loaded() -> bool:
+    import sys
+    return any(m == "pxr" or m.startswith("pxr.") for m in list(sys.modules))
 
 
 def _executor():

@@ -62,16 +62,10 @@ def test_a_pickled_channel_is_the_same_channel():
 
 
 @pytest.mark.parametrize("opt", sorted(OPTIONS))
-@pytest.mark.parametrize("method", ["fork", "forkserver"])
-def test_workers_write_the_same_file_and_report(tmp_path, chain, small_limits, opt, method,
+def test_workers_write_the_same_file_and_report(tmp_path, chain, small_limits, opt,
                                                 monkeypatch):
-    import multiprocessing
-    real = offload._context
-    monkeypatch.setattr(offload, "_context", lambda: (
-        multiprocessing.get_context("fork") if method == "fork" else real()))
-    if method == "forkserver":
-        monkeypatch.setattr(offload.threading, "active_count", lambda: 2)
-    one = _clean(chain, tmp_path / "one.glb", OPTIONS[opt], 1)
+    monkeypatch.setattr(offload, "_usd_loaded", lambda: True)   # the forkserver (pytest
+    one = _clean(chain, tmp_path / "one.glb", OPTIONS[opt], 1)  # may hold USD's threads)
     used = []
     two = _clean(chain, tmp_path / "two.glb", OPTIONS[opt], 2, used)
     assert used == [True]                            # the channels went to worker processes
@@ -79,6 +73,36 @@ def test_workers_write_the_same_file_and_report(tmp_path, chain, small_limits, o
     assert (tmp_path / "two.glb").read_bytes() == (tmp_path / "one.glb").read_bytes()
     assert _channels(two) == _channels(one)
     assert [w.to_dict() for w in two.warnings] == [w.to_dict() for w in one.warnings]
+
+
+_FORKED = """
+import json, sys
+import pipeline
+from pipeline import offload
+offload.MIN_KEYS, offload.MIN_FILE_BYTES = 100, 1
+src, out, opts = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+assert offload._context().get_start_method() == "fork"
+reps = []
+for w in (1, 2):
+    with offload.allowed(w):
+        r = pipeline.clean_file(src, f"{out}{w}.glb", **opts)
+        reps.append([c.to_dict() for c in r.channels])
+print(json.dumps(reps[0] == reps[1]))
+"""
+
+
+@pytest.mark.parametrize("opt", ["reduce", "reduce_cubic"])
+def test_forked_workers_write_the_same_file_and_report(tmp_path, chain, opt):
+    """In a fresh process (one thread, no USD) the workers are forked from it."""
+    import json
+    import subprocess
+    import sys
+    from helpers import ROOT
+    r = subprocess.run([sys.executable, "-c", _FORKED, str(chain), str(tmp_path / "out"),
+                        json.dumps(OPTIONS[opt])], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout) is True
+    assert (tmp_path / "out2.glb").read_bytes() == (tmp_path / "out1.glb").read_bytes()
 
 
 def test_fix_only_and_small_files_stay_in_this_process(tmp_path, chain, monkeypatch):
@@ -110,13 +134,17 @@ def test_workers_are_forked_only_from_a_single_thread_without_usd(monkeypatch):
     import sys
     import threading
     monkeypatch.setattr(offload.threading, "active_count", lambda: 1)
+    monkeypatch.setattr(offload, "_usd_loaded", lambda: False)
     assert offload._context().get_start_method() == "fork"
+    monkeypatch.undo()
+    monkeypatch.setattr(offload.threading, "active_count", lambda: 1)
     monkeypatch.setitem(sys.modules, "pxr.Usd", sys)           # USD loaded: its threads
+    assert offload._usd_loaded()
     assert offload._context().get_start_method() == "forkserver"
-    monkeypatch.delitem(sys.modules, "pxr.Usd")
+    monkeypatch.undo()
+    monkeypatch.setattr(offload, "_usd_loaded", lambda: False)
     ev = threading.Event()
     th = threading.Thread(target=ev.wait)
-    monkeypatch.undo()
     th.start()
     try:
         assert offload._context().get_start_method() == "forkserver"   # another thread
