@@ -182,6 +182,20 @@ class _Win:
         return _dot4([x.take(fa) for x in self.flat], [x.take(fb) for x in self.flat])
 
 
+def _key_E(al, be, tm, rate):
+    """The key error measure ``E = 1 - alpha^2 - beta^2 + Delta^2`` (module docstring) with
+    ``Delta = atan2(beta, alpha) - tm * rate``; ``al`` and ``be`` are overwritten."""
+    dl = np.arctan2(be, al)
+    dl -= tm * rate
+    dl *= dl
+    be *= be
+    dl -= be
+    al *= al
+    dl -= al
+    dl += 1.0
+    return dl
+
+
 def _ragged(lens):
     """(owner, offset) of every element of consecutive runs of the given lengths."""
     lens = np.asarray(lens, dtype=np.intp)
@@ -459,14 +473,7 @@ class SlerpTrack:
                 be *= inv
                 rate = np.arctan2(sn, cc)
                 rate /= TM[d].take(k)
-                dl = np.arctan2(be, alk)
-                dl -= TM[m].take(k) * rate
-                dl *= dl
-                be *= be
-                dl -= be
-                alk *= alk
-                dl -= alk
-                dl += 1.0
+                dl = _key_E(alk, be, TM[m].take(k), rate)
                 odd = ~(dl <= 2.0)                         # near-antipodal or not finite
                 odd |= tiny
                 j = np.flatnonzero((dl <= self.L2hi) | odd)
@@ -507,14 +514,7 @@ class SlerpTrack:
             be = c * al
             np.subtract(G[d - m][m:].take(I), be, out=be)
             be *= inv
-            dl = np.arctan2(be, al)
-            dl -= TM[m].take(I) * rate
-            dl *= dl
-            be *= be
-            dl -= be
-            al *= al
-            dl -= al
-            dl += 1.0
+            dl = _key_E(al, be, TM[m].take(I), rate)
             fail |= (dl > self.L2hi) & (dl <= 2.0)
             amb |= ~(dl <= 2.0)
             np.maximum(emax, dl, out=emax)
