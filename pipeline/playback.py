@@ -15,10 +15,13 @@ playbacks at every time: 1.5e7 evaluations for 100 channels of 100,000 keys).
 """
 from __future__ import annotations
 
+import threading
+import weakref
+
 import numpy as np
 
 from . import core
-from .model import CUBICSPLINE, STEP
+from .model import CUBICSPLINE, STEP, _owns_readonly
 
 #: a grid step turning by more than this (degrees) is reported as ``undersampled``
 UNDERSAMPLED_DEG = 90.0
@@ -354,6 +357,79 @@ def _pick(rows, sel, ws, name):
     return np.take(rows, sel, axis=1, mode="clip", out=ws(name, rows.shape[0], sel.shape[0]))
 
 
+class _GridPlan:
+    """What :func:`quat_resample_cost` needs of key times ``t``, a grid ``g`` and the grid's
+    key indices ``key_at`` (or None) alone: the same for every channel sharing them (the
+    channels of a glTF animation share one input accessor, so it is made once, see
+    :func:`_grid_plan`). ``mid``: the grid's midpoints; ``inside``: every midpoint strictly
+    inside its step (else the cost is the definition's); ``dup``: the duplicate pairs;
+    ``key_at``, ``steps``: the key indices and their steps when the grid runs through the
+    keys from the first to the last (else None); ``every_other``: that grid is every other
+    key (the last step may be one key); :meth:`every_other_times` the per-step times of
+    :func:`_every_other_key_cost`."""
+
+    def __init__(self, t, g, key_at):
+        n, m = t.shape[0], g.shape[0]
+        self.mid = mid = 0.5 * (g[1:] + g[:-1])
+        self.inside = bool(m >= 2 and n >= 1 and (mid > g[:-1]).all() and (mid < g[1:]).all())
+        self.key_at = self.steps = None
+        self.every_other = False
+        self._eo = None
+        if not self.inside:
+            return
+        self.dup = dup = core.find_duplicate_times(t)
+        if key_at is None:
+            return
+        steps = np.diff(key_at)
+        if (dup.size or key_at.shape[0] != m or key_at[0] != 0 or key_at[-1] != n - 1
+                or not (steps > 0).all() or not np.array_equal(t[key_at], g)):
+            return
+        self.key_at, self.steps = key_at, steps
+        self.every_other = bool(n > 1 and m > 2 and (steps[:-1] == 2).all() and steps[-1] <= 2)
+
+    def every_other_times(self, t, g):
+        """``(hu, hv, after)`` of the steps of two keys ``A = t[2i]``, ``B = t[2i + 1]``,
+        ``C = t[2i + 2]`` (``g[i] = A``, ``g[i + 1] = C``): ``hu`` half the slerp parameter
+        of ``B`` on the grid step (``(B - A) / (C - A)``, clipped to [0, 1]); ``after``: the
+        step's midpoint ``mid`` is at or after ``B`` (the input plays ``B -> C`` there, else
+        ``A -> B``); ``hv`` half the parameter of ``mid`` from ``B`` toward the other key of
+        that segment (``(mid - B) / (C - B)`` after, ``(B - mid) / (B - A)`` before, clipped)."""
+        if self._eo is None:
+            q2 = (t.shape[0] - 1) // 2
+            ta, tb, tc = t[0:2 * q2:2], t[1:2 * q2 + 1:2], t[2:2 * q2 + 2:2]
+            hu = (tb - g[:q2]) / (g[1:q2 + 1] - g[:q2])
+            np.clip(hu, 0.0, 1.0, out=hu)
+            hu *= 0.5
+            mid = self.mid[:q2]
+            after = tb <= mid
+            hv = np.where(after, (mid - tb) / (tc - tb), (tb - mid) / (tb - ta))
+            np.clip(hv, 0.0, 1.0, out=hv)
+            hv *= 0.5
+            self._eo = (hu, hv, after)
+        return self._eo
+
+
+#: the last grid plan, per thread: ``(weakrefs to t, g, key_at or None, plan)``
+_plans = threading.local()
+
+
+def _grid_plan(times, grid, key_at, t, g) -> _GridPlan:
+    """:class:`_GridPlan` of ``(t, g, key_at)`` (``t``, ``g``: ``times``, ``grid`` as float64
+    arrays), reused while ``times``, ``grid`` and ``key_at`` are the same immutable arrays
+    (glTF channels sharing an input accessor and its placed grid)."""
+    frozen = all(a is None or (isinstance(a, np.ndarray) and _owns_readonly(a))
+                 for a in (times, grid, key_at))
+    last = getattr(_plans, "last", None)
+    if (frozen and last is not None and last[0]() is times and last[1]() is grid
+            and (last[2]() if last[2] is not None else None) is key_at):
+        return last[3]
+    plan = _GridPlan(t, g, key_at)
+    if frozen:
+        _plans.last = (weakref.ref(times), weakref.ref(grid),
+                       None if key_at is None else weakref.ref(key_at), plan)
+    return plan
+
+
 def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interpolation: str,
                        *, in_t=None, out_t=None, p=None, key_at=None,
                        pdots=None) -> ResampleCost:
@@ -384,8 +460,11 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
     t = np.asarray(times, dtype=np.float64)
     g = np.asarray(grid, dtype=np.float64)
     n, m = t.shape[0], g.shape[0]
-    mid = 0.5 * (g[1:] + g[:-1])
-    if m < 2 or n < 1 or not ((mid > g[:-1]).all() and (mid < g[1:]).all()):
+    if key_at is not None:
+        key_at = np.asarray(key_at)
+    plan = _grid_plan(times, grid, key_at, t, g)
+    mid = plan.mid
+    if not plan.inside:
         # no grid interval, or steps of one ulp (no midpoint inside): the definition
         return resample_cost(
             lambda x: sample_quats(t, q, x, interpolation, in_t=in_t, out_t=out_t),
@@ -394,17 +473,15 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
     ws = core.sampling._Scratch()
     if p is None:
         p = _unit_rows(q)                            # (4, N)
-    dup = core.find_duplicate_times(t)
+    dup = plan.dup
     fast_in = interpolation != STEP and interpolation != CUBICSPLINE and not dup.size and n > 1
     if key_at is not None:
-        key_at = np.asarray(key_at)
-        steps = np.diff(key_at)
-        if (held or dup.size or key_at.shape[0] != m or key_at[0] != 0 or key_at[-1] != n - 1
-                or not (steps > 0).all() or not np.array_equal(t[key_at], g)):
+        key_at, steps = plan.key_at, plan.steps
+        if held or key_at is None:
             key_at = None                            # not a grid through the keys: search
-        elif fast_in and m > 2 and (steps[:-1] == 2).all() and steps[-1] <= 2:
+        elif fast_in and plan.every_other:
             # (the last step may be one key: an odd count of key steps)
-            return _every_other_key_cost(t, p, g, mid, out_quats, ws, pdots)
+            return _every_other_key_cost(t, p, g, plan, out_quats, ws, pdots)
     o = _unit_rows(out_quats)                        # (4, M)
     if not p.flags.c_contiguous:     # (the sampler's rows are a view: np.take of a strided
         p = np.ascontiguousarray(p)  # array copies it whole, at every call)
@@ -503,11 +580,12 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
                         under, smax)
 
 
-def _every_other_key_cost(t, p, g, mid, out_quats, ws, pdots=None) -> ResampleCost:
+def _every_other_key_cost(t, p, g, plan, out_quats, ws, pdots=None) -> ResampleCost:
     """:func:`quat_resample_cost` of LINEAR keys ``(t, p)`` (unit rows (4, N), any signs, no
     duplicate pair) resampled on the grid ``g = t[::2]`` (a 120 fps track at 60 fps; the last
     grid step may be one key step, ``g[-1] = t[-1]``: the output keys are ``out_quats``, the
-    Bezier's values at those keys), with the same figures.
+    Bezier's values at those keys), with the same figures; ``plan`` the :class:`_GridPlan`
+    of ``(t, g)`` (its per-step times are the same for every channel of the times).
 
     Every time's dot ``|p.q|`` (the filter of :class:`_DotPart`: only the times within
     rounding of the largest angle get their angle, from the played quaternions as the
@@ -517,12 +595,15 @@ def _every_other_key_cost(t, p, g, mid, out_quats, ws, pdots=None) -> ResampleCo
     rounding), so at key ``B`` the output plays ``slerp(A, C, u)`` and
     ``B.slerp(A, C, u) = (B.A) cos(uw) + (B.r) sin(uw)`` with ``c = |A.C| = cos w``,
     ``r = (s C - c A) / sin w``; at the grid key ``A`` the output plays ``A`` (dot 1). At the
-    step's midpoint the output plays ``m = (A + s C) / sqrt(2 + 2c)`` and the input one slerp
-    of ``A -> B`` or ``B -> C``, whose dot with ``m`` has the same form. These dots are
-    within a few ulps of the general path's (far inside the filter's margin), and the last
-    key and the last step (the Bezier's end value) are computed as there.
+    step's midpoint the output plays ``m = (A + s C) / sqrt(2 + 2c)`` (so ``m.A = m.(s C) =
+    sqrt(2 + 2c) / 2``) and the input one slerp of ``A -> B`` or ``B -> C``: up to sign (the
+    key is ``-|p.q|``) the slerp from ``B`` toward ``Z = A`` or ``s C`` by ``v``, whose dot
+    with ``m`` has the same form, from ``m.B`` and ``m.Z``. These dots are within a few ulps
+    of the general path's (far inside the filter's margin), and the last key and the last
+    step (the Bezier's end value) are computed as there.
     """
     n, m = t.shape[0], g.shape[0]
+    mid = plan.mid
     if pdots is not None and pdots.shape != (n - 1,):
         pdots = None
     q2 = (n - 1) // 2           # the steps of two keys (then one of one key if n - 1 is odd)
@@ -531,29 +612,26 @@ def _every_other_key_cost(t, p, g, mid, out_quats, ws, pdots=None) -> ResampleCo
     key[0:n - 1:2] = 1.0
     dots = np.empty(m - 1)      # at the midpoints
     cand = []                   # grid steps that may turn by more than the limit
-    after_buf = np.empty(min(_COST_CHUNK, q2), bool)
+    hu, hv, after = plan.every_other_times(t, g)
 
-    def basis(c, i):
-        """``(s, |c|, sin w, w)`` of the arcs with cosines ``c`` (the sign rule of
-        :func:`_arcs`: ``s = -1`` where ``c < 0``), into scratch buffers."""
+    def arc(c, i):
+        """``(|c|, 1 + |c|, sin w, w)`` of the arcs with cosines ``c`` (``sin w`` at least
+        TINY), into scratch buffers."""
         q = c.shape[0]
-        sg = np.less(c, 0.0, out=ws("eo_sg" + i, q))
-        sg *= -2.0
-        sg += 1.0
         ca = np.abs(c, out=ws("eo_ca" + i, q))
+        op = np.add(1.0, ca, out=ws("eo_op" + i, q))
         sn = np.subtract(1.0, ca, out=ws("eo_sn" + i, q))
-        sn *= np.add(1.0, ca, out=ws("eo_t", q))
+        sn *= op
         np.maximum(sn, 0.0, out=sn)
         np.sqrt(sn, out=sn)
         w = np.arctan2(sn, ca, out=ws("eo_w" + i, q))
         np.maximum(sn, core.quat.TINY, out=sn)
-        return sg, ca, sn, w
+        return ca, op, sn, w
 
-    def along(d0, d1, sn, w, u, out):
-        """``d0 cos(uw) + (d1 / sin w) sin(uw)`` into ``out``."""
-        h = np.multiply(w, u, out=ws("eo_h", u.shape[0]))
-        h *= 0.5
-        cs, si = core.sampling._cos_sin_2x(h, ws("eo_cs", u.shape[0]), h)
+    def along(d0, d1, sn, w, hu, out):
+        """``d0 cos(2 hu w) + (d1 / sin w) sin(2 hu w)`` into ``out`` (``w`` overwritten)."""
+        h = np.multiply(w, hu, out=w)
+        cs, si = core.sampling._cos_sin_2x(h, ws("eo_cs", h.shape[0]), h)
         cs *= d0
         si *= d1
         si /= sn
@@ -566,54 +644,36 @@ def _every_other_key_cost(t, p, g, mid, out_quats, ws, pdots=None) -> ResampleCo
         if pdots is None:
             cab = np.einsum("ij,ij->j", A, B, out=ws("eo_ab", c))
             cbc = np.einsum("ij,ij->j", B, C, out=ws("eo_bc", c))
-        else:                  # the consecutive keys' dots, known: copies, no dot product
-            cab, cbc = ws("eo_ab", c), ws("eo_bc", c)
-            cab[...] = pdots[2 * i:2 * e:2]
-            cbc[...] = pdots[2 * i + 1:2 * e + 1:2]
+        else:                  # the consecutive keys' dots, known: views, no dot product
+            cab, cbc = pdots[2 * i:2 * e:2], pdots[2 * i + 1:2 * e + 1:2]
         cac = np.einsum("ij,ij->j", A, C, out=ws("eo_ac", c))
-        sac, ca, sn, w = basis(cac, "")
-        bad = np.flatnonzero(~(ca > lim))
-        if bad.size:
-            cand.append(bad + i)
-        # at the key B the output plays slerp(A, C, u): d0 = B.A, d1 = B.(s C - c A)
-        tb = t[2 * i + 1:2 * e + 1:2]
-        ub = np.subtract(tb, g[i:e], out=ws("eo_u", c))
-        ub /= np.subtract(g[i + 1:e + 1], g[i:e], out=ws("eo_dg", c))
-        np.clip(ub, 0.0, 1.0, out=ub)
-        d1 = np.multiply(cbc, sac, out=ws("eo_d1", c))
-        d1 -= np.multiply(ca, cab, out=ws("eo_t", c))
-        along(cab, d1, sn, w, ub, key[2 * i + 1:2 * e + 1:2])
+        ca, op, sn, w = arc(cac, "")
+        if not ca.min() > lim:
+            cand.append(np.flatnonzero(~(ca > lim)) + i)
+        # s: -1 where A.C < 0 (the sign rule of _arcs: +1 at -0.0, made +0.0 by the add)
+        sc = np.add(cac, 0.0, out=ws("eo_sc", c))
+        np.copysign(1.0, sc, out=sc)
+        sc *= cbc                                        # B.(s C)
+        # at the key B the output plays slerp(A, s C, u): d0 = B.A, d1 = B.(s C - c A)
+        d1 = np.multiply(ca, cab, out=ws("eo_d1", c))
+        np.subtract(sc, d1, out=d1)
+        along(cab, d1, sn, w, hu[i:e], key[2 * i + 1:2 * e + 1:2])
         # at the midpoint the output plays m = (A + s C) / |A + s C|, |A + s C|^2 = 2 + 2c
-        nm = np.multiply(ca, 2.0, out=ws("eo_nm", c))
-        nm += 2.0
+        nm = np.multiply(op, 2.0, out=op)
         np.sqrt(nm, out=nm)
-        mx = np.add(1.0, ca, out=ws("eo_mx", c))        # m.A
-        mx /= nm
-        my = np.multiply(cbc, sac, out=ws("eo_my", c))   # m.B = (A.B + s C.B) / |A + s C|
-        my += cab
-        my /= nm
-        mc = np.multiply(cac, sac, out=ws("eo_mc", c))   # m.C = (A.C + s) / |A + s C|
-        mc += sac
-        mc /= nm
-        # and the input one slerp of X -> Y: A -> B, or B -> C from the key between on
-        mid_c = mid[i:e]
-        after = np.less_equal(tb, mid_c, out=after_buf[:c])
-        np.copyto(cab, cbc, where=after)                 # X.Y
-        np.copyto(mx, my, where=after)                   # m.X
-        np.copyto(my, mc, where=after)                   # m.Y
-        tx, ty = ws("eo_tx", c), ws("eo_ty", c)         # the times of X and Y
-        np.copyto(tx, t[2 * i:2 * e:2])
-        np.copyto(tx, tb, where=after)
-        np.copyto(ty, tb)
-        np.copyto(ty, t[2 * i + 2:2 * e + 2:2], where=after)
-        uk = np.subtract(mid_c, tx, out=ws("eo_u", c))
-        ty -= tx
-        uk /= ty
-        np.clip(uk, 0.0, 1.0, out=uk)
-        sxy, ca, sn, w = basis(cab, "x")
-        d1 = np.multiply(my, sxy, out=ws("eo_d1", c))
-        d1 -= np.multiply(ca, mx, out=ws("eo_t", c))
-        along(mx, d1, sn, w, uk, dots[i:e])
+        mb = np.add(cab, sc, out=ws("eo_mb", c))         # m.B
+        mb /= nm
+        nm *= 0.5                                        # m.A = m.(s C)
+        # and the input slerp(B, Z, v) (up to sign): Z = A before B, s C from B on;
+        # d0 = m.B, d1 = m.(z Z) - |B.Z| m.B, z the sign rule of B.Z
+        cz = ws("eo_cz", c)
+        np.copyto(cz, cab)
+        np.copyto(cz, sc, where=after[i:e])
+        cz += 0.0                                        # (-0.0 -> +0.0: z = +1 there)
+        caz, _, snz, wz = arc(cz, "z")
+        dz = np.copysign(nm, cz, out=nm)
+        dz -= np.multiply(caz, mb, out=caz)
+        along(mb, dz, snz, wz, hv[i:e], dots[i:e])
 
     def ocols(idx):          # unit output keys (4, len(idx)), as the general path's rows
         return _unit_rows(out_quats[idx])

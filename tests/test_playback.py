@@ -230,3 +230,92 @@ def test_every_other_key_cost_finds_undersampled_steps(rng):
     assert fast.under.tolist() == plain.under.tolist()
     assert abs(fast.steps_max_deg - plain.steps_max_deg) <= 1e-9
     assert abs(fast.error_deg - plain.error_deg) <= 1e-9
+
+
+def _every_other_track(rng, n, spin):
+    """``n`` keys whose grid keys are every other one (``t[2i] = i / 60``) and the keys
+    between anywhere inside their step (the midpoint before or after them), unit or not,
+    sign-flipped, smooth or spinning up to ~150 deg per key (``A.C < 0`` and ``B.Z < 0``)."""
+    t = np.empty(n)
+    t[0::2] = np.arange((n + 1) // 2) / 60.0
+    t[1::2] = t[0:n - 1:2][: n // 2] + rng.uniform(0.05, 0.95, n // 2) / 60.0
+    q = np.cumsum(rng.normal(size=(n, 4)) * spin, axis=0) + [0, 0, 0, 1.0]
+    q[rng.random(n) < 0.2] *= -1
+    q *= rng.uniform(0.9, 1.1, (n, 1))
+    return t, q
+
+
+def test_every_other_key_cost_is_the_definition_for_any_rows(rng, monkeypatch):
+    """The every-other-key path with rows not sign-fixed (``p`` not given), middle keys
+    anywhere in their grid step (the input's midpoint slerp before and after them) and arcs
+    past 90 degrees (negative dots): the definition's figures."""
+    taken = []
+    real = playback._every_other_key_cost
+    monkeypatch.setattr(playback, "_every_other_key_cost",
+                        lambda *a, **k: taken.append(1) or real(*a, **k))
+    seen = {"before": 0, "after": 0, "obtuse": 0}
+    for trial in range(80):
+        n = int(rng.integers(5, 300))
+        t, q = _every_other_track(rng, n, float(rng.choice([0.02, 0.3, 1.5])))
+        grid = t[::2] if n % 2 else np.append(t[:-1:2], t[-1])
+        key_at = np.append(np.arange(0, n - 1, 2), n - 1)
+        if n % 2:
+            key_at = np.arange(0, n, 2)
+        out = playback.sample_quats(t, q, grid, "LINEAR", method="bezier")
+        if trial % 2:
+            out = core.fix_sign_flips(out)
+        before = len(taken)
+        cost = playback.quat_resample_cost(t, q, "LINEAR", grid, out, "LINEAR", key_at=key_at)
+        assert len(taken) == before + 1, trial
+        te, ang, under, steps = _reference_cost(t, q, "LINEAR", grid, out, "LINEAR")
+        assert abs(cost.error_deg - ang.max()) <= 1e-9, trial
+        assert cost.under.tolist() == under.tolist()
+        order = np.sort(ang)
+        if ang.max() > 1e-6 and (order.size < 2 or order[-1] - order[-2] > 1e-9):
+            assert cost.worst_time == te[np.argmax(ang)]
+        for lim in (0.5 * ang.max(), 0.1 * ang.max(), 1.0):
+            if np.abs(ang - lim).min() > 1e-9:
+                count, first = cost.over(lim)
+                over = np.flatnonzero(ang > lim)
+                assert count == over.size and first.tolist() == te[over[:5]].tolist(), trial
+        mid = 0.5 * (grid[1:] + grid[:-1])[: (n - 1) // 2]
+        after = t[1:2 * mid.size:2] <= mid
+        seen["before"] += int((~after).sum())
+        seen["after"] += int(after.sum())
+        u = q / np.linalg.norm(q, axis=1, keepdims=True)
+        seen["obtuse"] += int((np.einsum("ij,ij->i", u[0:-2:2], u[2::2]) < 0).sum())
+    assert min(seen.values()) > 50, seen
+
+
+def test_the_grid_plan_is_reused_for_immutable_times_only(rng):
+    """Channels sharing immutable key times and grid reuse one plan (the same figures as
+    fresh copies of the arrays); writeable times are planned again at every call (changed
+    times give their own figures)."""
+    from pipeline.clean import _snap
+    t, _ = _keyed_track(rng, 301, np.float64)
+    grid, at = _snap(core.uniform_grid(t[0], t[-1], 60.0), t, 60.0)
+    for a in (t, grid, at):
+        a.setflags(write=False)
+    for trial in range(4):
+        _, q = _keyed_track(rng, 301, (np.float32, np.float64)[trial % 2])
+        keys = core.bezier_keys(t, q, dots=True)
+        out = core.sample_bezier_keys(keys, grid, (at, (at >= 0) & (at < t.size - 1)))
+        shared = playback.quat_resample_cost(t, q, "LINEAR", grid, out, "LINEAR",
+                                             p=keys[1], key_at=at, pdots=keys[2])
+        assert playback._plans.last[0]() is t
+        plan = playback._plans.last[3]
+        fresh = playback.quat_resample_cost(t.copy(), q, "LINEAR", grid.copy(), out, "LINEAR",
+                                            p=keys[1], key_at=at.copy(), pdots=keys[2])
+        assert shared.error_deg == fresh.error_deg and shared.worst_time == fresh.worst_time
+        assert shared.over(0.1 * shared.error_deg)[0] == fresh.over(0.1 * fresh.error_deg)[0]
+        again = playback.quat_resample_cost(t, q, "LINEAR", grid, out, "LINEAR",
+                                            p=keys[1], key_at=at, pdots=keys[2])
+        assert playback._plans.last[3] is plan and again.error_deg == shared.error_deg
+    # writeable times, moved between calls: the middle keys' times change the figures
+    tw, gw = t.copy(), grid.copy()
+    first = playback.quat_resample_cost(tw, q, "LINEAR", gw, out, "LINEAR", key_at=at)
+    tw[1:-1:2] = tw[0:-2:2] + 0.9 * (tw[2::2] - tw[0:-2:2])
+    moved = playback.quat_resample_cost(tw, q, "LINEAR", gw, out, "LINEAR", key_at=at)
+    te, ang, _, _ = _reference_cost(tw, q, "LINEAR", gw, out, "LINEAR")
+    assert abs(moved.error_deg - ang.max()) <= 1e-9
+    assert abs(moved.error_deg - first.error_deg) > 1e-6
