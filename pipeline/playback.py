@@ -124,9 +124,17 @@ class ResampleCost:
         """``(count, first times)``: how many evaluated times play more than ``limit_deg``
         apart, and the earliest ``first`` of them (sorted)."""
         hits = []
-        for part in self._parts:
-            cand = np.flatnonzero(part.key >= part.key_of(limit_deg) - part.margin)
-            hits.append(part.t[cand[part.angles(cand) > limit_deg]])
+        for part in self._parts:     # keys beyond the limit's key by more than their rounding
+            k0 = part.key_of(limit_deg)       # are over it; the angles decide the others
+            key = part.key
+            sure = np.greater(key, k0 + part.margin)
+            band = np.greater_equal(key, k0 - part.margin)
+            band &= ~sure
+            cand = np.flatnonzero(band)
+            idx = np.flatnonzero(sure)
+            if cand.size:
+                idx = np.sort(np.concatenate([idx, cand[part.angles(cand) > limit_deg]]))
+            hits.append(part.t[idx])
         count = sum(h.size for h in hits)
         times = np.sort(np.concatenate(hits)) if hits else np.empty(0)
         return count, times[:first]
