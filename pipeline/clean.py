@@ -333,6 +333,30 @@ def _placed_grid(ch: RotationChannel, opts: CleanOptions, default_fps: float | N
     return grid, at
 
 
+#: reusable :func:`core.bezier_keys` buffers per (key times, thread): ``(id(times), thread
+#: id) -> (rows buffer, dots)``, dropped with the times (see :func:`_key_buffers`)
+_key_bufs: dict = {}
+_key_bufs_lock = threading.Lock()
+
+
+def _key_buffers(t: np.ndarray):
+    """The ``out`` buffers of :func:`core.bezier_keys` for keys at the immutable times ``t``,
+    the same ones for every channel sharing ``t`` in this thread (glTF channels sharing an
+    input accessor: each track's fresh 5 N float64 would be new zeroed pages, about 1,200
+    page faults per 10^5 keys), freed with ``t``; None for writeable times. The keys of the
+    previous channel of ``t`` in this thread are overwritten: callers drop them first."""
+    if not (isinstance(t, np.ndarray) and not t.flags.writeable and t.ndim == 1):
+        return None
+    n = t.shape[0]
+    k = (id(t), threading.get_ident())
+    with _key_bufs_lock:
+        b = _key_bufs.get(k)
+        if b is None:
+            b = _key_bufs[k] = (np.empty((4, n + 2)), np.empty(max(n - 1, 0)))
+            weakref.finalize(t, _key_bufs.pop, k, None)
+    return b
+
+
 def _resample_bezier(ch: RotationChannel, q: np.ndarray, opts: CleanOptions,
                      default_fps: float | None):
     """:func:`resample_track` of a :func:`_bezier_once` channel, with what the cost reuses:
@@ -343,7 +367,7 @@ def _resample_bezier(ch: RotationChannel, q: np.ndarray, opts: CleanOptions,
     t = ch.times
     n = t.shape[0]
     with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
-        keys = core.bezier_keys(t, q, dots=True)
+        keys = core.bezier_keys(t, q, dots=True, out=_key_buffers(t))
         hit = at >= 0
         all_on = bool(hit.all())
         hit &= at < n - 1           # the last key is evaluated (u = 1), as the sampler does

@@ -228,6 +228,18 @@ def _unit_rows(q) -> np.ndarray:
 #: stay in cache and are reused)
 _COST_CHUNK = 1 << 14
 
+_cost_scratch = threading.local()
+
+
+def _scratch():
+    """This thread's scratch buffers of :func:`quat_resample_cost` (chunk-sized temporaries
+    only, nothing a :class:`ResampleCost` keeps): kept across calls, as fresh 128 kB
+    buffers are new pages each call (about 550 page faults per 10^5-key channel)."""
+    ws = getattr(_cost_scratch, "ws", None)
+    if ws is None:
+        ws = _cost_scratch.ws = core.sampling._Scratch()
+    return ws
+
 
 class _DotPart(_ExactPart):
     """A :class:`ResampleCost` part (see :class:`_ExactPart`) of playbacks given two ways:
@@ -478,7 +490,7 @@ def quat_resample_cost(times, q, interpolation: str, grid, out_quats, out_interp
             lambda x: sample_quats(t, q, x, interpolation, in_t=in_t, out_t=out_t),
             lambda x: sample_quats(g, out_quats, x, out_interpolation), t, g, out_quats)
     held = out_interpolation == STEP
-    ws = core.sampling._Scratch()
+    ws = _scratch()
     if p is None:
         p = _unit_rows(q)                            # (4, N)
     dup = plan.dup

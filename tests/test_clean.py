@@ -145,6 +145,35 @@ def test_bezier_resample_with_keys_checked_once_is_the_general_path(rng, monkeyp
         assert rep.keys_out == rep_ref.keys_out
 
 
+
+def test_bezier_channels_sharing_times_reuse_key_buffers(rng):
+    """Channels sharing immutable key times fill one pair of key buffers per thread (the
+    same bytes and figures as with fresh ones), freed with the times; writeable times get
+    fresh buffers."""
+    import gc
+    import importlib
+    clean = importlib.import_module("pipeline.clean")
+    t = (np.arange(401) / 120.0).astype(np.float32).astype(np.float64)
+    t.setflags(write=False)
+    opts = CleanOptions(resample="bezier", fps=60.0)
+    bufs = None
+    for trial in range(4):
+        ch = _keyed_channel(rng, 401, (np.float32, np.float64)[trial % 2]).replace(times=t)
+        new, rep = clean_channel(ch, opts)
+        b = clean._key_buffers(ch.times)
+        assert b is not None and (bufs is None or b is bufs)
+        bufs = b
+        fresh, rep_f = clean_channel(ch.replace(times=t.copy()), opts)   # writeable: new ones
+        assert np.array_equal(new.values, fresh.values) and np.array_equal(new.times, fresh.times)
+        assert rep.resample_error_deg == rep_f.resample_error_deg
+        assert [(p.code, p.count) for p in rep.problems] == \
+            [(p.code, p.count) for p in rep_f.problems]
+    assert clean._key_buffers(t.copy()) is None
+    before = len(clean._key_bufs)
+    del ch, new, fresh, t
+    gc.collect()
+    assert len(clean._key_bufs) == before - 1
+
 def test_snap_gives_the_key_of_every_grid_point_on_a_key(rng):
     from pipeline.clean import _snap, snap_to_keys
     t = (np.arange(1001) / 120.0).astype(np.float32).astype(np.float64)

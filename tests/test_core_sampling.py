@@ -533,6 +533,11 @@ def test_checked_keys_in_chunks_are_the_whole_track_fix(rng):
                 np.negative(ref[:, 1:], out=ref[:, 1:], where=par)
             tt, qt, d = sampling.bezier_keys(t, q, dots=True)
             assert np.array_equal(qt, ref)
+            # into given buffers (stale values in them): the same keys and dots, in them
+            out = (np.full((4, n + 2), np.nan), np.full(max(n - 1, 0), np.nan))
+            _, qo, do = sampling.bezier_keys(t, q, dots=True, out=out)
+            assert qo.base is out[0] and do is out[1]
+            assert np.array_equal(out[0], buf) and np.array_equal(do, d)
             # (einsum may sum a (4, 1) pair in another order: equal to rounding)
             assert np.allclose(d, np.einsum("ij,ij->j", ref[:, :-1], ref[:, 1:]),
                                rtol=0, atol=4e-16)

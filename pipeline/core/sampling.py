@@ -79,7 +79,7 @@ def _check_values(values, n, name="values") -> np.ndarray:
 _KEY_CHECK_CHUNK = 1 << 14
 
 
-def _check_key_quats(times, quats, pad=0, dots=False):
+def _check_key_quats(times, quats, pad=0, dots=False, out=None):
     """Validated key times (N,) and the normalized, sign-fixed keys *component-major* (4, N).
 
     Same keys as ``fix_sign_flips(normalize(quats))`` (the rule of :func:`~.quat.fix_sign_flips`:
@@ -91,6 +91,8 @@ def _check_key_quats(times, quats, pad=0, dots=False):
     track's ends). Zero or non-finite keys raise :func:`~.quat.normalize`'s error. With
     ``dots``, also the dots of consecutive returned keys (N - 1,) (``|d|`` of the dots that
     found the flips: the fixed keys' own; None for keys normalized by the reference path).
+    ``out``: the (4, N + 2 pad) and (N - 1,) float64 arrays to fill (reused by a caller
+    cleaning many tracks: new pages cost page faults), new ones when None.
     """
     t = check_times(times)
     # a stored float32 track is converted by the transposing copy below (no float64 copy)
@@ -100,11 +102,16 @@ def _check_key_quats(times, quats, pad=0, dots=False):
     if q.shape[0] != n:
         raise ValueError(f"Expected `times` and `quats` to have the same length, "
                          f"got {n} and {q.shape[0]}")
-    buf = np.empty((4, n + 2 * pad))
+    if out is None:
+        buf, d = np.empty((4, n + 2 * pad)), np.empty(max(n - 1, 0))
+    else:
+        buf, d = out
+        if buf.shape != (4, n + 2 * pad) or d.shape != (max(n - 1, 0),):
+            raise ValueError(f"Expected `out` arrays of shapes {(4, n + 2 * pad)} and "
+                             f"{(max(n - 1, 0),)}, got {buf.shape} and {d.shape}")
     buf[:, :pad] = 0.0
     buf[:, pad + n:] = 0.0
     qt = buf[:, pad:pad + n]
-    d = np.empty(max(n - 1, 0))
     prev = np.empty((4, 1))         # the previous chunk's last key, normalized, before its fix
     parity = False
     sg = np.empty(min(_KEY_CHECK_CHUNK, n))
@@ -663,14 +670,15 @@ def sample_bezier(times, quats, new_times) -> np.ndarray:
     return sample_bezier_keys(bezier_keys(times, quats), new_times)
 
 
-def bezier_keys(times, quats, dots=False):
+def bezier_keys(times, quats, dots=False, out=None):
     """The checked keys of :func:`sample_bezier`: ``(times, rows)``, the key times (N,) and
     the normalized, sign-fixed keys component-major (4, N) (a view into a zero-padded
     buffer); with ``dots``, ``(times, rows, dots)``, the dots of consecutive rows (N - 1,)
     (None if the keys were normalized by the reference path). Computed once, they serve
     :func:`sample_bezier_keys` and a resample's cost (``pipeline.playback.quat_resample_cost``'s
-    ``p`` and ``pdots``)."""
-    return _check_key_quats(times, quats, pad=1, dots=dots)
+    ``p`` and ``pdots``). ``out``: the buffers to fill, ``(4, N + 2)`` and ``(N - 1,)``
+    float64 (the rows are a view of the first, the dots the second), new ones when None."""
+    return _check_key_quats(times, quats, pad=1, dots=dots, out=out)
 
 
 def sample_bezier_keys(keys, new_times, on_key=None) -> np.ndarray:
