@@ -23,6 +23,10 @@ Floors (issue 15), measured in the same interleaved rounds:
   ``python -c "import numpy, click, pygltflib"``, ``--small-repeat`` interleaved rounds;
   goal <= 1.3x.
 
+``--cpu N`` measures only the Bezier clean itself, in this process: CPU time of
+``clean_channel`` (``--resample bezier --fps 60``) per channel on the first N channels, and of
+its report's cost, against the floor of ``fix_channel`` on the same channels (``bezier_cpu``).
+
 The accuracy of the written Bezier samples (float32) against the float64 evaluation of the
 same curve (``sample_bezier`` on the cleaned keys) is printed for a few channels.
 
@@ -199,6 +203,55 @@ def small_ratio(rc: list[str], path: Path, repeat: int) -> tuple[float, float]:
     return best[0], best[1]
 
 
+def bezier_cpu(src: Path, channels: int, repeat: int) -> None:
+    """``--cpu N``: CPU time per channel of the ``--resample bezier --fps 60`` clean
+    (``clean_channel``) on the first N channels of ``src``, given as the stream path gives
+    them (stored float32 keys, one shared read-only time array), and of its report's cost
+    (``playback.quat_resample_cost``, part of it), against ``fix_channel`` (the lossless clean
+    of the same channel: the floor), interleaved, best of ``repeat`` per channel."""
+    sys.path.insert(0, str(ROOT))
+    import importlib
+    from pipeline import playback
+    from pipeline.io.gltf.reader import iter_channels, open_gltf
+    from pipeline.options import CleanOptions
+    clean = importlib.import_module("pipeline.clean")
+    doc, buffers, _, _ = open_gltf(src, mapped=True)
+    chs = []
+    for c in iter_channels(doc, buffers, src, [], cache_size=4, stored_float=True):
+        chs.append(c)
+        if len(chs) == channels:
+            break
+    opts = CleanOptions(resample="bezier", fps=60.0)
+    real, spent = playback.quat_resample_cost, [0.0]
+
+    def timed(*a, **k):
+        t0 = time.process_time()
+        r = real(*a, **k)
+        spent[0] += time.process_time() - t0
+        return r
+    inf = float("inf")
+    bez, cost, fix = [inf] * len(chs), [inf] * len(chs), [inf] * len(chs)
+    playback.quat_resample_cost = timed
+    try:
+        for _ in range(max(1, repeat)):
+            for i, c in enumerate(chs):
+                t0 = time.process_time()
+                clean.fix_channel(c)
+                t1 = time.process_time()
+                spent[0] = 0.0
+                clean.clean_channel(c, opts)
+                t2 = time.process_time()
+                fix[i], bez[i] = min(fix[i], t1 - t0), min(bez[i], t2 - t1)
+                cost[i] = min(cost[i], spent[0])
+    finally:
+        playback.quat_resample_cost = real
+    n = sum(c.num_keys for c in chs) / len(chs)
+    b, k, f = (1e3 * sum(x) / len(chs) for x in (bez, cost, fix))
+    print(f"bezier 60 fps clean_channel CPU per channel ({len(chs)} channels of {n:,.0f} keys, "
+          f"best of {repeat}): {b:.2f} ms, of which the report's cost (quat_resample_cost) "
+          f"{k:.2f} ms; fix_channel (floor) {f:.2f} ms; ratio {b / f:.2f}")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--joints", type=int, default=100)
@@ -212,8 +265,13 @@ def main(argv=None) -> None:
                     help="the small glTF for the check-vs-imports floor (default: a 10 kB "
                          "real sample in ../shared/assets)")
     ap.add_argument("--small-repeat", type=int, default=10)
+    ap.add_argument("--cpu", type=int, default=0, metavar="N",
+                    help="only the bezier 60 fps clean's CPU per channel on the first N "
+                         "channels, in this process, against fix_channel's (see bezier_cpu)")
     args = ap.parse_args(argv)
     src = make_input(args.joints, args.keys, args.flips)
+    if args.cpu:
+        return bezier_cpu(src, args.cpu, args.repeat)
     size = src.stat().st_size
     out = DATA / "out"
     out.mkdir(exist_ok=True)
