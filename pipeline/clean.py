@@ -333,28 +333,33 @@ def _placed_grid(ch: RotationChannel, opts: CleanOptions, default_fps: float | N
     return grid, at
 
 
-#: reusable :func:`core.bezier_keys` buffers per (key times, thread): ``(id(times), thread
-#: id) -> (rows buffer, dots)``, dropped with the times (see :func:`_key_buffers`)
+#: the last :func:`core.bezier_keys` buffers per thread: ``thread id -> (weakref to the key
+#: times, (rows buffer, dots))``, dropped with the times (see :func:`_key_buffers`)
 _key_bufs: dict = {}
-_key_bufs_lock = threading.Lock()
 
 
 def _key_buffers(t: np.ndarray):
-    """The ``out`` buffers of :func:`core.bezier_keys` for keys at the immutable times ``t``,
-    the same ones for every channel sharing ``t`` in this thread (glTF channels sharing an
-    input accessor: each track's fresh 5 N float64 would be new zeroed pages, about 1,200
-    page faults per 10^5 keys), freed with ``t``; None for writeable times. The keys of the
-    previous channel of ``t`` in this thread are overwritten: callers drop them first."""
+    """The ``out`` buffers of :func:`core.bezier_keys` for keys at the immutable times ``t``:
+    the same ones for the channels sharing ``t`` one after another in this thread (glTF
+    channels sharing an input accessor: each track's fresh 5 N float64 would be new zeroed
+    pages, about 1,200 page faults per 10^5 keys). One pair per thread, for the last times
+    seen, freed with them; None for writeable times. The keys of the previous channel of
+    ``t`` in this thread are overwritten: callers drop them first."""
     if not (isinstance(t, np.ndarray) and not t.flags.writeable and t.ndim == 1):
         return None
+    tid = threading.get_ident()
+    last = _key_bufs.get(tid)
+    if last is not None and last[0]() is t:
+        return last[1]
     n = t.shape[0]
-    k = (id(t), threading.get_ident())
-    with _key_bufs_lock:
-        b = _key_bufs.get(k)
-        if b is None:
-            b = _key_bufs[k] = (np.empty((4, n + 2)), np.empty(max(n - 1, 0)))
-            weakref.finalize(t, _key_bufs.pop, k, None)
-    return b
+    bufs = (np.empty((4, n + 2)), np.empty(max(n - 1, 0)))
+
+    def drop(ref, tid=tid):
+        cur = _key_bufs.get(tid)
+        if cur is not None and cur[0] is ref:
+            _key_bufs.pop(tid, None)
+    _key_bufs[tid] = (weakref.ref(t, drop), bufs)
+    return bufs
 
 
 def _resample_bezier(ch: RotationChannel, q: np.ndarray, opts: CleanOptions,

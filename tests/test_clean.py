@@ -146,33 +146,44 @@ def test_bezier_resample_with_keys_checked_once_is_the_general_path(rng, monkeyp
 
 
 
-def test_bezier_channels_sharing_times_reuse_key_buffers(rng):
-    """Channels sharing immutable key times fill one pair of key buffers per thread (the
-    same bytes and figures as with fresh ones), freed with the times; writeable times get
-    fresh buffers."""
+def test_bezier_channels_sharing_times_reuse_key_buffers(rng, monkeypatch):
+    """Channels sharing immutable key times, cleaned one after another, fill one pair of key
+    buffers (the same bytes and figures as with fresh buffers); other times replace them
+    (one pair per thread), writeable times get none, and they are freed with their times."""
     import gc
     import importlib
+    import threading
     clean = importlib.import_module("pipeline.clean")
     t = (np.arange(401) / 120.0).astype(np.float32).astype(np.float64)
     t.setflags(write=False)
     opts = CleanOptions(resample="bezier", fps=60.0)
-    bufs = None
-    for trial in range(4):
-        ch = _keyed_channel(rng, 401, (np.float32, np.float64)[trial % 2]).replace(times=t)
-        new, rep = clean_channel(ch, opts)
-        b = clean._key_buffers(ch.times)
-        assert b is not None and (bufs is None or b is bufs)
-        bufs = b
-        fresh, rep_f = clean_channel(ch.replace(times=t.copy()), opts)   # writeable: new ones
-        assert np.array_equal(new.values, fresh.values) and np.array_equal(new.times, fresh.times)
-        assert rep.resample_error_deg == rep_f.resample_error_deg
-        assert [(p.code, p.count) for p in rep.problems] == \
-            [(p.code, p.count) for p in rep_f.problems]
+    chs = [_keyed_channel(rng, 401, dtype).replace(times=t)
+           for dtype in (np.float32, np.float64, np.float32, np.float64)]
+    got, seen = [], []
+    for c in chs:
+        got.append(clean_channel(c, opts))
+        seen.append(clean._key_buffers(t))
+    assert seen[0] is not None and all(b is seen[0] for b in seen)
+    with monkeypatch.context() as m:             # fresh buffers for every channel
+        m.setattr(clean, "_key_buffers", lambda times: None)
+        for c, (new, rep) in zip(chs, got):
+            ref, rep_ref = clean_channel(c, opts)
+            assert np.array_equal(new.values, ref.values) and np.array_equal(new.times, ref.times)
+            assert rep.resample_error_deg == rep_ref.resample_error_deg
+            assert [(p.code, p.count) for p in rep.problems] == \
+                [(p.code, p.count) for p in rep_ref.problems]
+    other = t.copy()
+    other.setflags(write=False)
+    assert clean._key_buffers(other) is not seen[0]
+    assert clean._key_buffers(t) is not seen[0]
     assert clean._key_buffers(t.copy()) is None
-    before = len(clean._key_bufs)
-    del ch, new, fresh, t
+    other = np.arange(7.0)
+    other.setflags(write=False)
+    assert clean._key_buffers(other)[0].shape == (4, 9)
+    del other                                    # (diagnostics keep the last times seen)
     gc.collect()
-    assert len(clean._key_bufs) == before - 1
+    assert threading.get_ident() not in clean._key_bufs
+
 
 def test_snap_gives_the_key_of_every_grid_point_on_a_key(rng):
     from pipeline.clean import _snap, snap_to_keys
