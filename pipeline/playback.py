@@ -649,13 +649,20 @@ def _every_other_key_cost(t, p, g, plan, out_quats, ws, pdots=None) -> ResampleC
         return ca, op, sn, w
 
     def along(d0, d1, sn, w, hu, out):
-        """``d0 cos(2 hu w) + (d1 / sin w) sin(2 hu w)`` into ``out`` (``w`` overwritten)."""
-        h = np.multiply(w, hu, out=w)
-        cs, si = core.sampling._cos_sin_2x(h, ws("eo_cs", h.shape[0]), h)
-        cs *= d0
-        si *= d1
-        si /= sn
-        np.add(cs, si, out=out)
+        """``d0 cos(2 hu w) + (d1 / sin w) sin(2 hu w)`` into ``out`` (``w``, ``d1``
+        overwritten): with ``tau = tan(hu w)``, ``k = 2 / (1 + tau^2)``, ``cos = k - 1`` and
+        ``sin = tau k`` (as :func:`core.sampling._cos_sin_2x`), so the sum is
+        ``k (d0 + tau d1 / sin w) - d0`` (two passes fewer)."""
+        tau = np.multiply(w, hu, out=w)
+        np.tan(tau, out=tau)
+        k = np.multiply(tau, tau, out=ws("eo_k", tau.shape[0]))
+        k += 1.0
+        np.divide(2.0, k, out=k)
+        r = np.divide(d1, sn, out=d1)
+        r *= tau
+        r += d0
+        r *= k
+        np.subtract(r, d0, out=out)
 
     for i in range(0, q2, _COST_CHUNK):
         e = min(i + _COST_CHUNK, q2)
