@@ -248,3 +248,23 @@ def test_clean_gltf_hook_renumbers_meshes_in_memory(tmp_path):
     for (n1, v1, f1), (n2, v2, f2) in zip(mesh_arrays(src), mesh_arrays(out), strict=True):
         np.testing.assert_array_equal(v1, v2)
         np.testing.assert_array_equal(f1, f2)
+
+
+def test_accessors_equal_at_the_sampled_elements_are_not_shared():
+    """The share key holds a sample of the data; accessors whose data differ only between the
+    sampled elements get the same key, and are still told apart by the full comparison."""
+    import numpy as np
+    from pipeline.io.gltf import binary as gb
+    from pipeline.io.gltf.plan import Payload, _Share
+    a = np.zeros((1000, 4), np.float32)
+    b = a.copy()
+    b[1, 2] = 0.5                                  # element 6: between two sampled ones
+    pa, pb, pc = (Payload(None, gb.FLOAT, False, 1000, 4, encoded=x) for x in (a, b, a.copy()))
+    body = {"type": "VEC4", "count": 1000}
+    share = _Share()
+    ka, kb, kc = (share.key(body, p) for p in (pa, pb, pc))
+    assert ka == kb == kc
+    share.add(ka, pa, 7)
+    assert share.find(kb, pb) is None              # same key, other data: its own accessor
+    assert share.find(kc, pc) == 7                 # equal data: shared
+    assert share.key({"type": "VEC4", "count": 1000, "name": "x"}, pa) != ka

@@ -65,9 +65,9 @@ def test_a_gltf_run_imports_no_pxr_matplotlib_scipy_trimesh(tmp_path, command):
     lazy = {"pipeline.cluster", "logging", "secrets", "pipeline.lengths", "tempfile", "shutil",
             "random"}
     assert not full & lazy, sorted(full & lazy)
-    # nor what only pool workers (signal), shared re-timed accessors (hashlib: 3 ms to import)
-    # or data URIs (base64; the .gltf sample has one) need
-    rare = {"signal"} | ({"hashlib"} if command != "clean-resample" else set())
+    # nor what only pool workers (signal) or data URIs (base64; the .gltf sample has one)
+    # need, nor hashlib (3 ms to import; shared re-timed accessors are found by a sample)
+    rare = {"signal", "hashlib"}
     if command == "clean":
         rare |= {"base64", "binascii"}
     assert not full & rare, sorted(full & rare)

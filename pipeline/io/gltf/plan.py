@@ -88,12 +88,18 @@ class _Share:
     def __init__(self):
         self._seen: dict[tuple, list[tuple[Payload, int]]] = {}
 
-    @staticmethod
-    def key(body: dict, payload: Payload) -> tuple:
-        arr = np.ascontiguousarray(payload.array())
-        import hashlib   # here: only re-timed channels are shared (hashlib: 3 ms to import)
-        return (json.dumps(body, sort_keys=True), hashlib.blake2b(arr.tobytes(),
-                                                                  digest_size=16).digest())
+    #: elements of an accessor's data in its key (evenly spaced, both ends included)
+    SAMPLES = 64
+
+    @classmethod
+    def key(cls, body: dict, payload: Payload) -> tuple:
+        """The accessor's properties and a sample of its data: equal accessors have equal
+        keys, and :meth:`find` compares the data of accessors with equal keys in full (a
+        hash of the whole data cost 1 ms per 10^5-key output)."""
+        flat = payload.array().reshape(-1)
+        idx = np.linspace(0, flat.shape[0] - 1, min(cls.SAMPLES, flat.shape[0])).astype(np.intp)
+        return (json.dumps(body, sort_keys=True), flat.shape[0], flat.dtype.str,
+                flat[idx].tobytes())
 
     def find(self, key: tuple, payload: Payload) -> int | None:
         for other, index in self._seen.get(key, ()):
