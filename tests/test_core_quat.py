@@ -263,6 +263,35 @@ def test_fix_in_place_and_into_out(rng, monkeypatch, flip_rate):
             fix_sign_flips(q, out=bad)
 
 
+@pytest.mark.parametrize("offset", [0, 1, 2, 3])
+def test_fix_into_out_at_any_alignment(rng, monkeypatch, offset):
+    """``out`` views starting 0-3 doubles into a buffer (chunks then start on a cache line
+    of ``out`` or not): the same bits, every chunk kind."""
+    monkeypatch.setattr(quat, "_CHUNK", 64)
+    for flip_rate in (0.0, 0.01, 0.5):
+        q = awkward_track(rng, 7 * 64 + 5, flip_rate, np.float64)
+        buf = np.full(q.size + 8, 7.0)
+        into = buf[offset:offset + q.size].reshape(q.shape)
+        assert fix_sign_flips(q, out=into) is into
+        assert np.array_equal(bits(into), bits(previous_fix(q)))
+        assert np.all(buf[offset + q.size:] == 7.0) and np.all(buf[:offset] == 7.0)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_fix_output_is_aligned_and_owns_its_memory(rng, dtype):
+    """The new output starts on a cache line; no writeable array shares its memory (its base
+    buffer is read-only), so freezing it makes it immutable for code that walks ``.base``."""
+    q = random_quats(rng, 1000).astype(dtype)
+    out = fix_sign_flips(q)
+    assert out.dtype == np.float64 and out.flags.c_contiguous and out.flags.writeable
+    assert out.ctypes.data % quat._ALIGN == 0
+    assert not np.shares_memory(out, q)
+    b = out.base
+    while isinstance(b, np.ndarray):
+        assert not b.flags.writeable
+        b = b.base
+
+
 def test_fix_tie_keeps_sign_and_small_inputs():
     q = np.array([[0, 0, 0, 1.0], [1.0, 0, 0, 0], [0, 0, 0, -1.0]])  # dots 0, then 0
     assert np.array_equal(fix_sign_flips(q), q)

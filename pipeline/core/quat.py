@@ -22,6 +22,10 @@ __all__ = ["normalize", "fix_sign_flips", "slerp", "quat_dot", "quat_multiply", 
 _CHUNK = 1 << 13
 #: fix_sign_flips gathers the odd-parity rows of a chunk when fewer than 1/_SPARSE of them
 _SPARSE = 8
+#: byte alignment of fix_sign_flips' output and chunk buffers: a cache line (numpy's own
+#: allocations start 16 bytes past one, so that every 64-byte SIMD store of a ufunc spans two
+#: lines: about 4% of the random-signs fix)
+_ALIGN = 64
 #: floor for a sine before dividing by it (0/TINY == 0, x/TINY finite for |x| <= 1)
 TINY = 1e-300
 
@@ -39,6 +43,19 @@ def as_quats(quats, name: str = "quats", *, ndim: int | None = 2) -> np.ndarray:
     elif q.ndim < 1 or q.shape[-1] != 4:
         raise ValueError(f"Expected `{name}` to have shape (..., 4), got {q.shape}")
     return q
+
+
+def _aligned_empty(shape, dtype=np.float64) -> np.ndarray:
+    """An uninitialized C-contiguous array whose data starts on a :data:`_ALIGN` boundary: a
+    view into a buffer ``_ALIGN`` bytes longer, made read-only (the view stays writeable), so
+    that code walking ``.base`` for a writeable owner (``model._owns_readonly``) sees none."""
+    dtype = np.dtype(dtype)
+    size = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    raw = np.empty(size + _ALIGN, np.uint8)
+    off = -raw.ctypes.data % _ALIGN
+    a = raw[off:off + size].view(dtype).reshape(shape)
+    raw.flags.writeable = False
+    return a
 
 
 def quat_dot(p, q) -> np.ndarray:
@@ -134,7 +151,9 @@ def fix_sign_flips(quats, out=None) -> np.ndarray:
     No Python loop per key. The input is copied to the output whole (one memcpy, which glibc
     streams past the cache for a large array: the fastest write there is; the output's pages
     are faulted in first, one write per 4 kB, which is cheaper than faulting inside the
-    copy), then the output is fixed in place in cache-sized chunks (:data:`_CHUNK` keys):
+    copy; a float32 input is converted straight into the output instead), then the output is
+    fixed in place in cache-sized chunks (:data:`_CHUNK` keys, starting on cache lines: the
+    new output and the chunk buffers are :data:`_ALIGN`-aligned, :func:`_aligned_empty`):
     per chunk the dots are one multiply plus column sums in the order ``((x + y) + z) + w``
     (the chunk's first dot, taken with a previous key already negated, is the exact negative
     of the input's), the parity of the negative ones is carried from chunk to chunk, and
@@ -152,30 +171,41 @@ def fix_sign_flips(quats, out=None) -> np.ndarray:
     ``out``: an optional C-contiguous float64 (N, 4) array for the result, which may be
     ``quats`` itself (fixed in place: no copy); it must not overlap ``quats`` otherwise.
     """
-    q = as_quats(quats)
-    n = q.shape[0]
+    if (out is None and isinstance(quats, np.ndarray) and quats.dtype.kind == "f"
+            and quats.dtype != np.float64 and quats.ndim == 2 and quats.shape[1] == 4):
+        q = None     # float32 (a glTF output): converted straight into the output, fixed there
+        n = quats.shape[0]
+    else:
+        q = as_quats(quats)
+        n = q.shape[0]
     if out is None:
-        out = np.empty((n, 4))
+        out = _aligned_empty((n, 4))
         if n > 4 * _CHUNK:
             out.reshape(-1)[::512] = 0.0      # fault the output's pages in, one write each
     elif not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.shape == (n, 4)
               and out.flags.c_contiguous and out.flags.writeable):
         raise ValueError(f"Expected `out` to be a writeable C-contiguous float64 array of "
                          f"shape {(n, 4)}")
-    if out is not q:
+    if q is None:
+        np.copyto(out, quats)
+        q = out
+    elif out is not q:
         np.copyto(out, q)
     if n < 2:
         return out
     c = min(_CHUNK, n - 1)
-    prod = np.empty((c, 4))
-    dot = np.empty(c)
-    odd = np.empty(c, dtype=bool)
-    bytes4 = np.empty(c, dtype=np.uint32)
+    prod = _aligned_empty((c, 4))
+    dot = _aligned_empty(c)
+    odd = _aligned_empty(c, bool)
+    bytes4 = _aligned_empty(c, np.uint32)
     full = (prod, dot, odd, *prod.T)    # the views of a whole chunk, made once
+    # chunks start on a cache line of the output where its rows (32 bytes) allow it
+    base = out.ctypes.data
+    r0 = (base // 32) & 1 if base % 32 == 0 else 0
+    starts = [1, *range(max(c + r0, 2), n, c)]
     bounds = []
     parity = negated = False     # parity so far; whether out[s - 1] was negated in place
-    for s in range(1, n, c):
-        e = min(s + c, n)
+    for s, e in zip(starts, starts[1:] + [n]):
         m = e - s
         oc = out[s:e]
         if m == c:
