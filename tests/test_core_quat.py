@@ -292,6 +292,19 @@ def test_fix_output_is_aligned_and_owns_its_memory(rng, dtype):
         b = b.base
 
 
+def test_odd_signs_is_the_running_parity(rng):
+    """The word-wise running parity of toggles (8 per uint64) equals 1 - 2 xor-accumulate for
+    any length, whatever the bytes past the last key hold."""
+    for m in [*range(1, 40), 255, 256, 1000]:
+        toggles = rng.random(m) < rng.choice([0.02, 0.5, 0.98])
+        buf = np.ones(-(-m // 8) * 8, dtype=bool)      # junk (True) past the last key
+        buf[:m] = toggles
+        words = buf.view("<u8")
+        quat._odd_signs(words, np.empty(len(words), "<u8"), np.empty(len(words), "<u8"))
+        expect = 1 - 2 * np.logical_xor.accumulate(toggles).astype(np.int8)
+        assert np.array_equal(buf.view(np.int8)[:m], expect)
+
+
 def test_fix_tie_keeps_sign_and_small_inputs():
     q = np.array([[0, 0, 0, 1.0], [1.0, 0, 0, 0], [0, 0, 0, -1.0]])  # dots 0, then 0
     assert np.array_equal(fix_sign_flips(q), q)

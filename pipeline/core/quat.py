@@ -161,8 +161,9 @@ def fix_sign_flips(quats, out=None) -> np.ndarray:
     * a chunk with few keys to negate (a mocap track) only records the runs of odd keys
       between its negative dots (no per-key parity array): they are negated at the end, in
       one take and one put of whole rows over the track;
-    * a chunk with many (random signs) is negated in place while it is in cache
-      (:func:`_negate_rows`, parity by ``logical_xor.accumulate``).
+    * a chunk with many (random signs) is negated in place while it is in cache: the
+      running parity as +-1 bytes, 8 keys per uint64 word (:func:`_odd_signs`), four bytes
+      per key cast to a (m, 4) table of +-1.0, one multiply.
 
     Negation is a multiply by -1.0 (exact), as it always was: the bits are those of
     ``q * (1 - 2 parity)[:, None]``. The only O(N) allocation is the output; temporaries are
@@ -196,9 +197,14 @@ def fix_sign_flips(quats, out=None) -> np.ndarray:
     c = min(_CHUNK, n - 1)
     prod = _aligned_empty((c, 4))
     dot = _aligned_empty(c)
-    odd = _aligned_empty(c, bool)
+    odd = _aligned_empty(-(-c // 8) * 8, bool)     # whole uint64 words (see _odd_signs)
     bytes4 = _aligned_empty(c, np.uint32)
-    full = (prod, dot, odd, *prod.T)    # the views of a whole chunk, made once
+    words = odd.view("<u8")     # little-endian words: byte j is key j (see _odd_signs)
+    wtop = np.empty(len(words), "<u8")
+    wacc = np.empty(len(words), "<u8")
+    full = (prod, dot, odd[:c], *prod.T)    # the views of a whole chunk, made once
+    full_dense = (words, wtop, wacc, bytes4, odd.view(np.uint8)[:c],
+                  bytes4.view(np.int8).reshape(c, 4))
     # chunks start on a cache line of the output where its rows (32 bytes) allow it
     base = out.ctypes.data
     r0 = (base // 32) & 1 if base % 32 == 0 else 0
@@ -232,8 +238,19 @@ def fix_sign_flips(quats, out=None) -> np.ndarray:
             runs += s
             bounds.append(runs)
             continue
-        np.logical_xor.accumulate(nn, out=nn)
-        _negate_rows(oc, nn, bytes4, prod)    # the products are dead: their buffer is the table
+        # many toggles: the running parity as +-1 bytes, four per key, cast to a (m, 4) table
+        # in the products' (dead) buffer, one multiply of the chunk in cache
+        if m == c:
+            ww, wt, wa, b4, b1, t8 = full_dense
+        else:
+            nw = -(-m // 8)
+            ww, wt, wa, b4 = words[:nw], wtop[:nw], wacc[:nw], bytes4[:m]
+            b1, t8 = odd.view(np.uint8)[:m], b4.view(np.int8).reshape(m, 4)
+        _odd_signs(ww, wt, wa)
+        np.copyto(b4, b1)            # one byte -> four: 0x01 -> 0x01010101, 0xFF -> 0xFFFFFFFF
+        b4 *= _BYTES4
+        np.copyto(pp, t8)
+        np.multiply(oc, pp, out=oc)
         negated = parity
     if bounds:
         edges = np.concatenate(bounds)
@@ -246,6 +263,31 @@ def fix_sign_flips(quats, out=None) -> np.ndarray:
             rows = np.arange(total) + np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
         _negate_gathered(out, q, rows)
     return out
+
+
+_BYTES8 = np.uint64(0x0101010101010101)
+_BYTES4 = np.uint32(0x01010101)
+
+
+def _odd_signs(words, top, acc) -> None:
+    """In place: the toggles (bool bytes) packed in ``words`` (uint64, little-endian, 8 keys
+    each) become the int8 sign of their running parity, 1 (even) or -1 (odd, 0xFF), for the
+    same result as ``1 - 2 logical_xor.accumulate`` (bytes past the last key may be junk: they
+    only reach later bytes of the last word). ``top``, ``acc``: uint64 buffers as long.
+
+    A multiply by 0x0101...01 puts in every byte the sum of the bytes up to it (at most 8: no
+    carry between bytes), the low bit is its parity within the word; the parity of the words
+    before is an xor-accumulate over the words' last bytes (8 times shorter than a byte-wise
+    ``logical_xor.accumulate``, which runs a scalar loop)."""
+    np.multiply(words, _BYTES8, out=words)
+    np.bitwise_and(words, _BYTES8, out=words)         # parity within the word, per byte
+    np.right_shift(words, 56, out=top)                # the word's own parity
+    np.multiply(top, _BYTES8, out=top)                # ... in every byte
+    np.bitwise_xor.accumulate(top, out=acc)
+    np.bitwise_xor(acc, top, out=acc)                 # parity of the words before
+    np.bitwise_xor(words, acc, out=words)             # running parity: 0 or 1 per byte
+    np.multiply(words, np.uint64(0xFE), out=words)    # 0 or 0xFE (no carry)
+    np.bitwise_or(words, _BYTES8, out=words)          # 0x01 or 0xFF: int8 +1 or -1
 
 
 def _sparse_runs(toggles, k: int, m: int):
