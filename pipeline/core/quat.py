@@ -355,8 +355,8 @@ def negate_rows(a, odd) -> None:
         _negate_gathered(a, a, np.flatnonzero(odd))
         return
     c = min(_CHUNK, n)
-    bytes4 = np.empty(c, np.uint32)
-    table = np.empty((c, 4), a.dtype)
+    bytes4 = _aligned_empty(c, np.uint32)
+    table = _aligned_empty((c, 4), a.dtype)
     for s in range(0, n, c):
         _negate_rows(a[s:s + c], odd[s:s + c], bytes4, table)
 
