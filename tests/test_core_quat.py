@@ -278,10 +278,12 @@ def test_fix_into_out_at_any_alignment(rng, monkeypatch, offset):
 
 
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
-def test_fix_output_is_aligned_and_owns_its_memory(rng, dtype):
-    """The new output starts on a cache line; no writeable array shares its memory (its base
-    buffer is read-only), so freezing it makes it immutable for code that walks ``.base``."""
-    q = random_quats(rng, 1000).astype(dtype)
+def test_fix_output_is_aligned_and_owns_its_memory(rng, monkeypatch, dtype):
+    """A long track's new output starts on a cache line; no writeable array shares its memory
+    (its base buffer is read-only), so freezing it makes it immutable for code that walks
+    ``.base``."""
+    monkeypatch.setattr(quat, "_CHUNK", 64)
+    q = random_quats(rng, 1000).astype(dtype)      # > 4 chunks: the aligned output
     out = fix_sign_flips(q)
     assert out.dtype == np.float64 and out.flags.c_contiguous and out.flags.writeable
     assert out.ctypes.data % quat._ALIGN == 0

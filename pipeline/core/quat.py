@@ -50,12 +50,34 @@ def _aligned_empty(shape, dtype=np.float64) -> np.ndarray:
     view into a buffer ``_ALIGN`` bytes longer, made read-only (the view stays writeable), so
     that code walking ``.base`` for a writeable owner (``model._owns_readonly``) sees none."""
     dtype = np.dtype(dtype)
-    size = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    shape = (shape,) if isinstance(shape, int) else tuple(shape)
+    size = dtype.itemsize
+    for d in shape:
+        size *= d
     raw = np.empty(size + _ALIGN, np.uint8)
     off = -raw.ctypes.data % _ALIGN
     a = raw[off:off + size].view(dtype).reshape(shape)
     raw.flags.writeable = False
     return a
+
+
+def _chunk_buffers(c: int, aligned: bool = True):
+    """fix_sign_flips' buffers for chunks of up to ``c`` keys, cut from one cache-line aligned
+    allocation (or, ``aligned=False``, for a short track, plain ones): products (c, 4) float64,
+    dots (c,) float64, toggles (c rounded up to whole uint64 words, bool) and four bytes per
+    key (c,) uint32."""
+    c8 = -(-c // 8) * 8
+    if not aligned:
+        return np.empty((c, 4)), np.empty(c), np.empty(c8, np.bool_), np.empty(c, np.uint32)
+    sizes = (32 * c, 8 * c, c8, 4 * c)
+    parts = [-(-b // _ALIGN) * _ALIGN for b in sizes]
+    arena = _aligned_empty(sum(parts), np.uint8)
+    out, o = [], 0
+    for b, part, dt in zip(sizes, parts, (np.float64, np.float64, np.bool_, np.uint32)):
+        out.append(arena[o:o + b].view(dt))
+        o += part
+    prod, dot, odd, bytes4 = out
+    return prod.reshape(c, 4), dot, odd, bytes4
 
 
 def quat_dot(p, q) -> np.ndarray:
@@ -180,9 +202,11 @@ def fix_sign_flips(quats, out=None) -> np.ndarray:
         q = as_quats(quats)
         n = q.shape[0]
     if out is None:
-        out = _aligned_empty((n, 4))
         if n > 4 * _CHUNK:
+            out = _aligned_empty((n, 4))
             out.reshape(-1)[::512] = 0.0      # fault the output's pages in, one write each
+        else:    # a short track: per-call costs matter more than aligned stores
+            out = np.empty((n, 4))
     elif not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.shape == (n, 4)
               and out.flags.c_contiguous and out.flags.writeable):
         raise ValueError(f"Expected `out` to be a writeable C-contiguous float64 array of "
@@ -194,21 +218,17 @@ def fix_sign_flips(quats, out=None) -> np.ndarray:
         np.copyto(out, q)
     if n < 2:
         return out
-    c = min(_CHUNK, n - 1)
-    prod = _aligned_empty((c, 4))
-    dot = _aligned_empty(c)
-    odd = _aligned_empty(-(-c // 8) * 8, bool)     # whole uint64 words (see _odd_signs)
-    bytes4 = _aligned_empty(c, np.uint32)
-    words = odd.view("<u8")     # little-endian words: byte j is key j (see _odd_signs)
-    wtop = np.empty(len(words), "<u8")
-    wacc = np.empty(len(words), "<u8")
+    c = min(_CHUNK, n)    # keys per chunk (the first has c - 1, or c after an odd row)
+    prod, dot, odd, bytes4 = _chunk_buffers(c, aligned=n > 4 * _CHUNK)  # odd: whole words
+    words = wtop = wacc = full_dense = None      # made for the first dense chunk
     full = (prod, dot, odd[:c], *prod.T)    # the views of a whole chunk, made once
-    full_dense = (words, wtop, wacc, bytes4, odd.view(np.uint8)[:c],
-                  bytes4.view(np.int8).reshape(c, 4))
-    # chunks start on a cache line of the output where its rows (32 bytes) allow it
-    base = out.ctypes.data
-    r0 = (base // 32) & 1 if base % 32 == 0 else 0
-    starts = [1, *range(max(c + r0, 2), n, c)]
+    starts = [1]
+    if n > c:
+        base = out.ctypes.data
+        if base % 32 == 0:    # rows on 32-byte boundaries: chunks start on cache lines
+            starts += range(c + (base // 32 & 1), n, c)
+        else:
+            starts += range(1 + c, n, c)
     bounds = []
     parity = negated = False     # parity so far; whether out[s - 1] was negated in place
     for s, e in zip(starts, starts[1:] + [n]):
@@ -238,8 +258,19 @@ def fix_sign_flips(quats, out=None) -> np.ndarray:
             runs += s
             bounds.append(runs)
             continue
+        if 2 * m < _CHUNK:     # a short chunk (a short track's): fewer calls
+            np.logical_xor.accumulate(nn, out=nn)
+            _negate_rows(oc, nn, bytes4, prod)   # the products are dead: their buffer, the table
+            negated = parity
+            continue
         # many toggles: the running parity as +-1 bytes, four per key, cast to a (m, 4) table
         # in the products' (dead) buffer, one multiply of the chunk in cache
+        if words is None:
+            words = odd.view("<u8")      # little-endian words: byte j is key j
+            wtop = np.empty(len(words), "<u8")
+            wacc = np.empty(len(words), "<u8")
+            full_dense = (words, wtop, wacc, bytes4, odd.view(np.uint8)[:c],
+                          bytes4.view(np.int8).reshape(c, 4))
         if m == c:
             ww, wt, wa, b4, b1, t8 = full_dense
         else:
@@ -355,8 +386,8 @@ def negate_rows(a, odd) -> None:
         _negate_gathered(a, a, np.flatnonzero(odd))
         return
     c = min(_CHUNK, n)
-    bytes4 = _aligned_empty(c, np.uint32)
-    table = _aligned_empty((c, 4), a.dtype)
+    bytes4 = np.empty(c, np.uint32)
+    table = np.empty((c, 4), a.dtype)
     for s in range(0, n, c):
         _negate_rows(a[s:s + c], odd[s:s + c], bytes4, table)
 
