@@ -174,8 +174,9 @@ def fix_sign_flips(quats, out=None) -> np.ndarray:
     streams past the cache for a large array: the fastest write there is; the output's pages
     are faulted in first, one write per 4 kB, which is cheaper than faulting inside the
     copy; a float32 input is converted straight into the output instead), then the output is
-    fixed in place in cache-sized chunks (:data:`_CHUNK` keys, starting on cache lines: the
-    new output and the chunk buffers are :data:`_ALIGN`-aligned, :func:`_aligned_empty`):
+    fixed in place in cache-sized chunks (:data:`_CHUNK` keys, starting on cache lines where
+    the output's rows allow it: a long track's new output and the chunk buffers are
+    :data:`_ALIGN`-aligned, :func:`_aligned_empty`):
     per chunk the dots are one multiply plus column sums in the order ``((x + y) + z) + w``
     (the chunk's first dot, taken with a previous key already negated, is the exact negative
     of the input's), the parity of the negative ones is carried from chunk to chunk, and
