@@ -22,6 +22,10 @@ __all__ = ["normalize", "fix_sign_flips", "slerp", "quat_dot", "quat_multiply", 
 _CHUNK = 1 << 13
 #: fix_sign_flips gathers the odd-parity rows of a chunk when fewer than 1/_SPARSE of them
 _SPARSE = 8
+#: byte alignment of fix_sign_flips' output and chunk buffers: a cache line (numpy's own
+#: allocations start 16 bytes past one, so that every 64-byte SIMD store of a ufunc spans two
+#: lines: about 4% of the random-signs fix)
+_ALIGN = 64
 #: floor for a sine before dividing by it (0/TINY == 0, x/TINY finite for |x| <= 1)
 TINY = 1e-300
 
@@ -39,6 +43,41 @@ def as_quats(quats, name: str = "quats", *, ndim: int | None = 2) -> np.ndarray:
     elif q.ndim < 1 or q.shape[-1] != 4:
         raise ValueError(f"Expected `{name}` to have shape (..., 4), got {q.shape}")
     return q
+
+
+def _aligned_empty(shape, dtype=np.float64) -> np.ndarray:
+    """An uninitialized C-contiguous array whose data starts on a :data:`_ALIGN` boundary: a
+    view into a buffer ``_ALIGN`` bytes longer, made read-only (the view stays writeable), so
+    that code walking ``.base`` for a writeable owner (``model._owns_readonly``) sees none."""
+    dtype = np.dtype(dtype)
+    shape = (shape,) if isinstance(shape, int) else tuple(shape)
+    size = dtype.itemsize
+    for d in shape:
+        size *= d
+    raw = np.empty(size + _ALIGN, np.uint8)
+    off = -raw.ctypes.data % _ALIGN
+    a = raw[off:off + size].view(dtype).reshape(shape)
+    raw.flags.writeable = False
+    return a
+
+
+def _chunk_buffers(c: int, aligned: bool = True):
+    """fix_sign_flips' buffers for chunks of up to ``c`` keys, cut from one cache-line aligned
+    allocation (or, ``aligned=False``, for a short track, plain ones): products (c, 4) float64,
+    dots (c,) float64, toggles (c rounded up to whole uint64 words, bool) and four bytes per
+    key (c,) uint32."""
+    c8 = -(-c // 8) * 8
+    if not aligned:
+        return np.empty((c, 4)), np.empty(c), np.empty(c8, np.bool_), np.empty(c, np.uint32)
+    sizes = (32 * c, 8 * c, c8, 4 * c)
+    parts = [-(-b // _ALIGN) * _ALIGN for b in sizes]
+    arena = _aligned_empty(sum(parts), np.uint8)
+    out, o = [], 0
+    for b, part, dt in zip(sizes, parts, (np.float64, np.float64, np.bool_, np.uint32)):
+        out.append(arena[o:o + b].view(dt))
+        o += part
+    prod, dot, odd, bytes4 = out
+    return prod.reshape(c, 4), dot, odd, bytes4
 
 
 def quat_dot(p, q) -> np.ndarray:
@@ -134,7 +173,10 @@ def fix_sign_flips(quats, out=None) -> np.ndarray:
     No Python loop per key. The input is copied to the output whole (one memcpy, which glibc
     streams past the cache for a large array: the fastest write there is; the output's pages
     are faulted in first, one write per 4 kB, which is cheaper than faulting inside the
-    copy), then the output is fixed in place in cache-sized chunks (:data:`_CHUNK` keys):
+    copy; a float32 input is converted straight into the output instead), then the output is
+    fixed in place in cache-sized chunks (:data:`_CHUNK` keys, starting on cache lines where
+    the output's rows allow it: a long track's new output and the chunk buffers are
+    :data:`_ALIGN`-aligned, :func:`_aligned_empty`):
     per chunk the dots are one multiply plus column sums in the order ``((x + y) + z) + w``
     (the chunk's first dot, taken with a previous key already negated, is the exact negative
     of the input's), the parity of the negative ones is carried from chunk to chunk, and
@@ -142,8 +184,9 @@ def fix_sign_flips(quats, out=None) -> np.ndarray:
     * a chunk with few keys to negate (a mocap track) only records the runs of odd keys
       between its negative dots (no per-key parity array): they are negated at the end, in
       one take and one put of whole rows over the track;
-    * a chunk with many (random signs) is negated in place while it is in cache
-      (:func:`_negate_rows`, parity by ``logical_xor.accumulate``).
+    * a chunk with many (random signs) is negated in place while it is in cache: the
+      running parity as +-1 bytes, 8 keys per uint64 word (:func:`_odd_signs`), four bytes
+      per key cast to a (m, 4) table of +-1.0, one multiply.
 
     Negation is a multiply by -1.0 (exact), as it always was: the bits are those of
     ``q * (1 - 2 parity)[:, None]``. The only O(N) allocation is the output; temporaries are
@@ -152,30 +195,44 @@ def fix_sign_flips(quats, out=None) -> np.ndarray:
     ``out``: an optional C-contiguous float64 (N, 4) array for the result, which may be
     ``quats`` itself (fixed in place: no copy); it must not overlap ``quats`` otherwise.
     """
-    q = as_quats(quats)
-    n = q.shape[0]
+    if (out is None and isinstance(quats, np.ndarray) and quats.dtype.kind == "f"
+            and quats.dtype != np.float64 and quats.ndim == 2 and quats.shape[1] == 4):
+        q = None     # float32 (a glTF output): converted straight into the output, fixed there
+        n = quats.shape[0]
+    else:
+        q = as_quats(quats)
+        n = q.shape[0]
     if out is None:
-        out = np.empty((n, 4))
         if n > 4 * _CHUNK:
+            out = _aligned_empty((n, 4))
             out.reshape(-1)[::512] = 0.0      # fault the output's pages in, one write each
+        else:    # a short track: per-call costs matter more than aligned stores
+            out = np.empty((n, 4))
     elif not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.shape == (n, 4)
               and out.flags.c_contiguous and out.flags.writeable):
         raise ValueError(f"Expected `out` to be a writeable C-contiguous float64 array of "
                          f"shape {(n, 4)}")
-    if out is not q:
+    if q is None:
+        np.copyto(out, quats)
+        q = out
+    elif out is not q:
         np.copyto(out, q)
     if n < 2:
         return out
-    c = min(_CHUNK, n - 1)
-    prod = np.empty((c, 4))
-    dot = np.empty(c)
-    odd = np.empty(c, dtype=bool)
-    bytes4 = np.empty(c, dtype=np.uint32)
-    full = (prod, dot, odd, *prod.T)    # the views of a whole chunk, made once
+    c = min(_CHUNK, n)    # keys per chunk (the first has c - 1, or c after an odd row)
+    prod, dot, odd, bytes4 = _chunk_buffers(c, aligned=n > 4 * _CHUNK)  # odd: whole words
+    words = wtop = wacc = full_dense = None      # made for the first dense chunk
+    full = (prod, dot, odd[:c], *prod.T)    # the views of a whole chunk, made once
+    starts = [1]
+    if n > c:
+        base = out.ctypes.data
+        if base % 32 == 0:    # rows on 32-byte boundaries: chunks start on cache lines
+            starts += range(c + (base // 32 & 1), n, c)
+        else:
+            starts += range(1 + c, n, c)
     bounds = []
     parity = negated = False     # parity so far; whether out[s - 1] was negated in place
-    for s in range(1, n, c):
-        e = min(s + c, n)
+    for s, e in zip(starts, starts[1:] + [n]):
         m = e - s
         oc = out[s:e]
         if m == c:
@@ -202,8 +259,30 @@ def fix_sign_flips(quats, out=None) -> np.ndarray:
             runs += s
             bounds.append(runs)
             continue
-        np.logical_xor.accumulate(nn, out=nn)
-        _negate_rows(oc, nn, bytes4, prod)    # the products are dead: their buffer is the table
+        if 2 * m < _CHUNK:     # a short chunk (a short track's): fewer calls
+            np.logical_xor.accumulate(nn, out=nn)
+            _negate_rows(oc, nn, bytes4, prod)   # the products are dead: their buffer, the table
+            negated = parity
+            continue
+        # many toggles: the running parity as +-1 bytes, four per key, cast to a (m, 4) table
+        # in the products' (dead) buffer, one multiply of the chunk in cache
+        if words is None:
+            words = odd.view("<u8")      # little-endian words: byte j is key j
+            wtop = np.empty(len(words), "<u8")
+            wacc = np.empty(len(words), "<u8")
+            full_dense = (words, wtop, wacc, bytes4, odd.view(np.uint8)[:c],
+                          bytes4.view(np.int8).reshape(c, 4))
+        if m == c:
+            ww, wt, wa, b4, b1, t8 = full_dense
+        else:
+            nw = -(-m // 8)
+            ww, wt, wa, b4 = words[:nw], wtop[:nw], wacc[:nw], bytes4[:m]
+            b1, t8 = odd.view(np.uint8)[:m], b4.view(np.int8).reshape(m, 4)
+        _odd_signs(ww, wt, wa)
+        np.copyto(b4, b1)            # one byte -> four: 0x01 -> 0x01010101, 0xFF -> 0xFFFFFFFF
+        b4 *= _BYTES4
+        np.copyto(pp, t8)
+        np.multiply(oc, pp, out=oc)
         negated = parity
     if bounds:
         edges = np.concatenate(bounds)
@@ -216,6 +295,31 @@ def fix_sign_flips(quats, out=None) -> np.ndarray:
             rows = np.arange(total) + np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
         _negate_gathered(out, q, rows)
     return out
+
+
+_BYTES8 = np.uint64(0x0101010101010101)
+_BYTES4 = np.uint32(0x01010101)
+
+
+def _odd_signs(words, top, acc) -> None:
+    """In place: the toggles (bool bytes) packed in ``words`` (uint64, little-endian, 8 keys
+    each) become the int8 sign of their running parity, 1 (even) or -1 (odd, 0xFF), for the
+    same result as ``1 - 2 logical_xor.accumulate`` (bytes past the last key may be junk: they
+    only reach later bytes of the last word). ``top``, ``acc``: uint64 buffers as long.
+
+    A multiply by 0x0101...01 puts in every byte the sum of the bytes up to it (at most 8: no
+    carry between bytes), the low bit is its parity within the word; the parity of the words
+    before is an xor-accumulate over the words' last bytes (8 times shorter than a byte-wise
+    ``logical_xor.accumulate``, which runs a scalar loop)."""
+    np.multiply(words, _BYTES8, out=words)
+    np.bitwise_and(words, _BYTES8, out=words)         # parity within the word, per byte
+    np.right_shift(words, 56, out=top)                # the word's own parity
+    np.multiply(top, _BYTES8, out=top)                # ... in every byte
+    np.bitwise_xor.accumulate(top, out=acc)
+    np.bitwise_xor(acc, top, out=acc)                 # parity of the words before
+    np.bitwise_xor(words, acc, out=words)             # running parity: 0 or 1 per byte
+    np.multiply(words, np.uint64(0xFE), out=words)    # 0 or 0xFE (no carry)
+    np.bitwise_or(words, _BYTES8, out=words)          # 0x01 or 0xFF: int8 +1 or -1
 
 
 def _sparse_runs(toggles, k: int, m: int):
