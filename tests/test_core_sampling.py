@@ -560,3 +560,17 @@ def test_sample_bezier_keys_on_every_s_th_key_is_sample_bezier(rng):
         ref = sample_bezier(t, q, grid)
         assert np.array_equal(sampling.sample_bezier_keys(keys, grid, (at, hit)), ref)
         assert np.array_equal(sampling.sample_bezier_keys(keys, grid), ref)
+
+
+def test_padded_times_view_is_the_padded_array():
+    """The Bezier evaluation reads its padded key times through a view (no copy of a long
+    track's times for a few samples): every slice equals the padded array's."""
+    from pipeline.core.sampling import _PaddedTimes, _padded_times
+    t = np.cumsum(np.random.default_rng(3).random(7)) + 0.5
+    view, full = _PaddedTimes(t), _padded_times(t)
+    assert view.shape == full.shape
+    for a in range(0, full.shape[0] + 2):
+        for b in range(a, full.shape[0] + 2):
+            assert np.array_equal(view[a:b], full[a:b]), (a, b)
+    with pytest.raises(IndexError):
+        view[::2]

@@ -547,6 +547,27 @@ def _padded_times(t):
     return np.concatenate([t[:1], t, t[-1:]])
 
 
+class _PaddedTimes:
+    """``_padded_times(t)`` for slices (step 1) without the copy: a view of ``t`` inside,
+    a new array only for a slice that reaches a padded end (evaluating a few samples of a
+    long track, e.g. its last one, reads a few times, not all of them)."""
+    __slots__ = ("t", "shape")
+
+    def __init__(self, t):
+        self.t = t
+        self.shape = (t.shape[0] + 2,)
+
+    def __getitem__(self, sl):
+        a, b, step = sl.indices(self.shape[0])
+        if step != 1:
+            raise IndexError("_PaddedTimes takes slices of step 1")
+        n = self.t.shape[0]
+        if a >= 1 and b <= n + 1:
+            return self.t[a - 1:max(a - 1, b - 1)]
+        idx = np.clip(np.arange(a, max(a, b)) - 1, 0, n - 1)
+        return self.t[idx]
+
+
 def bezier_control_points(times, quats):
     """Outgoing/incoming control points ``(a, b)``, each (N, 4), of :func:`sample_bezier`.
 
@@ -711,17 +732,17 @@ def sample_bezier_keys(keys, new_times, on_key=None) -> np.ndarray:
             out[:-1].T[...] = qt[:, int(at[0]):int(at[0]) + s * (m - 2) + 1:s]
             if hit[-1]:
                 out[-1] = qt[:, int(at[-1])]
-                return out.reshape(nt.shape + (4,))
+                return out if nt.ndim == 1 else out.reshape(nt.shape + (4,))
             rest = np.array([m - 1])
         else:
             # every sample's key (the others overwritten); "clip": no bounds pass (at < N);
             # from the padded buffer itself (np.take copies a strided view whole first)
             np.take(qt.base, at + 1, axis=1, mode="clip", out=out.T)
             if hit.all():
-                return out.reshape(nt.shape + (4,))
+                return out if nt.ndim == 1 else out.reshape(nt.shape + (4,))
             rest = ~hit
         out[rest] = _bezier_eval(t, qt, flat[rest])
-        return out.reshape(nt.shape + (4,))
+        return out if nt.ndim == 1 else out.reshape(nt.shape + (4,))
     return _bezier_eval(t, qt, nt)
 
 
@@ -729,7 +750,7 @@ def _bezier_eval(t, qt, nt):
     """The curve of :func:`sample_bezier` at ``nt`` from its checked keys (``qt``: the padded
     component-major rows of :func:`_check_key_quats`)."""
     qp = qt.base
-    tp = _padded_times(t)
+    tp = _PaddedTimes(t)
 
     ws = _Scratch()
 
