@@ -110,6 +110,24 @@ def _random_track(rng, trial):
     return t, q
 
 
+
+def _assert_cost_is(cost, te, ang, under, steps, trial):
+    """``cost`` (a ResampleCost) says what the reference angles ``ang`` at times ``te`` say:
+    the largest angle, the undersampled steps, and the worst time and the times over a limit
+    wherever rounding cannot decide them."""
+    assert abs(cost.error_deg - ang.max()) <= 1e-9, trial
+    assert cost.under.tolist() == under.tolist()
+    if under.size:
+        assert abs(cost.steps_max_deg - steps.max()) <= 1e-9
+    order = np.sort(ang)
+    if ang.max() > 1e-6 and (order.size < 2 or order[-1] - order[-2] > 1e-9):
+        assert cost.worst_time == te[np.argmax(ang)]
+    for lim in (0.5 * ang.max(), 0.1 * ang.max(), 1.0):
+        if np.abs(ang - lim).min() > 1e-9:
+            count, first = cost.over(lim)
+            over = np.flatnonzero(ang > lim)
+            assert count == over.size and first.tolist() == te[over[:5]].tolist(), trial
+
 def test_quat_resample_cost_is_the_definition(rng):
     """The fast cost (keys are their own playback, midpoints are normalized sums, chords
     instead of quaternion products) equals the definition on random tracks with flips,
@@ -132,20 +150,7 @@ def test_quat_resample_cost_is_the_definition(rng):
         te, ang, under, steps = _reference_cost(t, q, interp, grid, out, out_interp, in_t, out_t)
         cost = playback.quat_resample_cost(t, q, interp, grid, out, out_interp,
                                            in_t=in_t, out_t=out_t)
-        assert abs(cost.error_deg - ang.max()) <= 1e-9, trial
-        assert cost.under.tolist() == under.tolist()
-        if under.size:
-            assert abs(cost.steps_max_deg - steps.max()) <= 1e-9
-        # times over a limit, and the worst time, wherever rounding cannot decide them
-        order = np.sort(ang)
-        if ang.max() > 1e-6 and (order.size < 2 or order[-1] - order[-2] > 1e-9):
-            assert cost.worst_time == te[np.argmax(ang)]
-        for lim in (0.5 * ang.max(), 0.1 * ang.max(), 1.0):
-            if np.abs(ang - lim).min() > 1e-9:
-                count, first = cost.over(lim)
-                over = np.flatnonzero(ang > lim)
-                assert count == over.size
-                assert first.tolist() == te[over[:5]].tolist()
+        _assert_cost_is(cost, te, ang, under, steps, trial)
         checked[interp] += 1
     assert min(checked.values()) >= 60
 
@@ -268,16 +273,7 @@ def test_every_other_key_cost_is_the_definition_for_any_rows(rng, monkeypatch):
         cost = playback.quat_resample_cost(t, q, "LINEAR", grid, out, "LINEAR", key_at=key_at)
         assert len(taken) == before + 1, trial
         te, ang, under, steps = _reference_cost(t, q, "LINEAR", grid, out, "LINEAR")
-        assert abs(cost.error_deg - ang.max()) <= 1e-9, trial
-        assert cost.under.tolist() == under.tolist()
-        order = np.sort(ang)
-        if ang.max() > 1e-6 and (order.size < 2 or order[-1] - order[-2] > 1e-9):
-            assert cost.worst_time == te[np.argmax(ang)]
-        for lim in (0.5 * ang.max(), 0.1 * ang.max(), 1.0):
-            if np.abs(ang - lim).min() > 1e-9:
-                count, first = cost.over(lim)
-                over = np.flatnonzero(ang > lim)
-                assert count == over.size and first.tolist() == te[over[:5]].tolist(), trial
+        _assert_cost_is(cost, te, ang, under, steps, trial)
         mid = 0.5 * (grid[1:] + grid[:-1])[: (n - 1) // 2]
         after = t[1:2 * mid.size:2] <= mid
         seen["before"] += int((~after).sum())
