@@ -162,7 +162,7 @@ def clean_file(src, dst=None, *, in_place: bool = False, override=None, overwrit
     if override is None and fmt.stream and opts.reduce_length is None:
         # (a length tolerance poses every joint together: the Asset path)
         report = _clean_streamed(fmt, src, None if dry_run else (src if in_place else dst),
-                                 opts, overwrite=overwrite or in_place)
+                                 opts, overwrite=overwrite or in_place, file_bytes=bytes_in)
         report.dry_run = dry_run
         report.bytes_in = bytes_in
         report.bytes_out = _file_bytes(report.output) if report.output else None
@@ -212,17 +212,17 @@ def _file_bytes(path) -> int | None:
 
 
 def _clean_streamed(fmt: _io.Format, src: Path, dst, opts: CleanOptions, *,
-                    overwrite: bool) -> FileReport:
+                    overwrite: bool, file_bytes: int | None) -> FileReport:
     """:func:`clean_file` through the format's streaming path (glTF): each channel is decoded,
     cleaned and encoded for the output in turn, so only one is in memory as float64. Same
     output file and report as read + clean + write. A big file reduced where worker
     processes are allowed (:mod:`pipeline.offload`) has its big channels cleaned in
-    them, several at once."""
+    them, several at once (``file_bytes``: the input's size, :func:`_file_bytes`)."""
     from . import offload
     with context(path=src):
         p = check_input(src)
     report = FileReport(input=str(src), format=fmt.name)
-    workers = offload.workers_for(_file_bytes(p), opts)
+    workers = offload.workers_for(file_bytes, opts)
     reps = []
 
     def one(ch):   # patch: a fixed channel as its changed keys (the writer keeps the rest)

@@ -31,6 +31,7 @@ import numpy as np
 
 from .core.euler import quat_from_euler
 from .core.quat import normalize
+from .core.reduce_slerp import bisect_reach
 from .core.sampling import sample_cubicspline, sample_slerp, sample_step
 from .core.skin import (angle_budgets, chain_depth, descendants_mask, quat_to_matrix,
                         trs_matrices, world_matrices)
@@ -1012,13 +1013,7 @@ def _reduce_shared(asset, rig: Rig, L: float, start: dict | None) -> tuple[list,
             while good + step < n and ok(i, good + step):
                 good += step
                 step *= 2
-            lo, hi = good, min(good + step, n)
-            while hi - lo > 1:
-                mid = (lo + hi) // 2
-                if ok(i, mid):
-                    lo = mid
-                else:
-                    hi = mid
+            lo = bisect_reach(ok, i, good, min(good + step, n))
             kept.append(lo)
             i = lo
         for k in keys:

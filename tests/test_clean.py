@@ -217,3 +217,20 @@ def test_channels_sharing_read_only_times_share_their_grid(rng):
         assert np.array_equal(solo.times, out_b.times)
         assert np.array_equal(solo.values, out_b.values)
     assert clean._placed.last[1] == 60.0
+
+
+def test_a_read_only_view_of_writeable_times_is_not_cached():
+    """The per-thread caches of shared key times (the placed grid, the Bezier key buffers)
+    take only times no writeable array can change: a read-only view of a writeable array
+    may change under them."""
+    import importlib
+    clean = importlib.import_module("pipeline.clean")
+    base = np.arange(50) / 24.0
+    view = base[:]
+    view.setflags(write=False)
+    assert clean._key_buffers(view) is None
+    ch = RotationChannel("v", view, np.tile([0.0, 0.0, 0.0, 1.0], (50, 1)))
+    assert ch.times is not view                  # (a channel copies such times itself)
+    frozen = base.copy()
+    frozen.setflags(write=False)
+    assert clean._key_buffers(frozen) is not None

@@ -1064,15 +1064,22 @@ def reach(ok, i, n, guess):
             return lo
     else:
         hi = j
+    lo = bisect_reach(ok, i, lo, hi)
+    # the passing ends need not be an interval (a key where the motion turns can fail while
+    # a later one passes): look a few ends past the first failure and continue from there
+    for j in range(lo + 2, min(n, lo + 2 + _SCAN)):
+        if ok(i, j):
+            return reach(ok, i, n, j)
+    return lo
+
+
+def bisect_reach(ok, i, lo, hi):
+    """The farthest end in ``[lo, hi)`` with ``ok(i, end)`` by bisection, given that ``lo``
+    passes and ``hi`` fails (exact when the passing ends form an interval)."""
     while hi - lo > 1:
         mid = (lo + hi) // 2
         if ok(i, mid):
             lo = mid
         else:
             hi = mid
-    # the passing ends need not be an interval (a key where the motion turns can fail while
-    # a later one passes): look a few ends past the first failure and continue from there
-    for j in range(lo + 2, min(n, lo + 2 + _SCAN)):
-        if ok(i, j):
-            return reach(ok, i, n, j)
     return lo

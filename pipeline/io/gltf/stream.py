@@ -52,8 +52,8 @@ def _patched(orig, new, payload):
     written and dropped. The bytes written are the same."""
     old = orig.values
     if isinstance(new, KeyPatch):
-        vals, rows, keys = None, new.rows, new.keys
-        interp, shape, dtype, contiguous = orig.interpolation, old.shape, keys.dtype, True
+        vals, rows = None, new.rows
+        interp, shape, dtype, contiguous = orig.interpolation, old.shape, new.keys.dtype, True
     else:
         vals = new.values
         interp, shape, dtype = new.interpolation, vals.shape, vals.dtype
@@ -69,17 +69,16 @@ def _patched(orig, new, payload):
         rows = np.flatnonzero(ne.view(np.uint32).reshape(-1))  # a key's 4 bools as one word
     if rows.size * _PATCH_FRACTION >= old.shape[0]:
         return payload.encode_now()
-    if vals is not None:
-        keys = vals[rows]
+    keys = new.keys if vals is None else vals[rows]
 
-    def build(old=old, rows=rows, keys=keys):
-        out = np.array(old)
+    def fill(out, old=old, rows=rows, keys=keys):      # (holds the keys, not the channel:
+        np.copyto(out, old)                             # each channel is freed in turn)
         out[rows] = keys
+
+    def build():
+        out = np.empty_like(old)
+        fill(out)
         return out
-
-    def fill(out, old=old, rows=rows, keys=keys):
-        np.copyto(out, old)
-        out[rows] = keys
     return Payload(build, payload.ctype, payload.norm, payload.count, payload.ncomp,
                    fill=fill)
 
