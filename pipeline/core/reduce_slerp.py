@@ -382,6 +382,55 @@ class SlerpTrack:
             st[amb] = (e <= self.lim).astype(np.int8)
         return st == 1
 
+    def probe_status(self, I, d, c, inv, rate, al, bk, ekey):
+        """Status (1 pass, 0 fail, 2 exact check needed) of segments ``I -> I + d`` (chord
+        dot ``c``, 1/sine ``inv``, angular rate ``rate``, (A,); no tiny chord) from ``E`` at
+        their inner probes: the input's probe at fraction ``f`` of interval ``K`` is ``W0 Q_K
+        + W1 Q_K+1`` (slerp weights), so its dots with the segment's ends are the same
+        combination of the keys' dots (module docstring). ``al``, ``bk`` (d + 1, A): the dots
+        of keys ``I + m`` with ``Q_I`` and ``Q_I+d``; ``ekey`` (A,): the largest key E per
+        segment (NaN: not known; a key within the rounding margin needs the exact check).
+        Pass: every key's and probe's ``E`` below the lower margin; fail: a probe's over the
+        upper one (and ``E <= 2``: the small-angle regime, as for keys)."""
+        t, p1 = self.t, self.p1
+        K = I + np.arange(d)[:, None]                                  # intervals (d, A)
+        Gb = getattr(self, "_G", None)
+        c1 = Gb[1].take(K) if Gb is not None else _cdot(self.columns(), K, K + 1)
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            s = np.multiply(c1, c1)
+            np.subtract(1.0, s, out=s)
+            np.maximum(s, 0.0, out=s)
+            np.sqrt(s, out=s)
+            a = np.arctan2(s, c1, out=s)
+            # S[k - 1] = sin(k a / p1), k = 1 .. p1; W1 = sin(f a) / sin a, W0 = sin((1-f) a)
+            # / sin a at f = k / p1 (k = 1 .. p1 - 1): W0 is W1 reversed
+            S = np.multiply((np.arange(1, p1 + 1) / p1)[:, None, None], a)
+            np.sin(S, out=S)
+            sa = S[-1]
+            flat = sa == 0.0
+            if flat.any():                                   # equal keys: weights f, 1 - f
+                S[:, flat] = (np.arange(1, p1 + 1) / p1)[:, None]
+                sa = S[-1]
+            S /= sa
+            W1, W0 = S[:-1], S[-2::-1]
+            aq = W0 * al[:-1]
+            aq += W1 * al[1:]
+            be = W0 * bk[:-1]
+            be += W1 * bk[1:]
+            be -= c * aq
+            be *= inv
+            # time from I of each probe, times the chord's rate
+            tq = (np.arange(1, p1) / p1)[:, None, None] * self.dt.take(K)
+            tq += t.take(K) - t.take(I)
+            tq *= rate
+            E = _key_E(aq, be, tq, 1.0).reshape(-1, I.shape[0])
+            emax = E.max(axis=0)
+            fail = ((E > self.L2hi + _ABS) & (E <= 2.0)).any(axis=0)
+        st = np.full(I.shape[0], 2, dtype=np.int8)
+        st[(emax <= self.L2lo - _ABS) & (ekey <= self.L2lo)] = 1
+        st[fail] = 0
+        return st
+
     # ------------------------------------------------------------------ greedy
     def reach_table(self):
         """Farthest end within ``_TABLE`` (exact, every d checked) of every key.
@@ -490,11 +539,34 @@ class SlerpTrack:
                 w = np.flatnonzero(st == 2)
                 if w.size:
                     amb = I[w]
-                    good = self.seg_errors(amb, amb + d) <= self.lim
+                    good = self._table_exact(G, amb, d, cc.take(j).take(w), inv.take(j).take(w),
+                                             rate.take(j).take(w), em.take(w),
+                                             odd.take(j).take(w))
                     best[amb[good]] = d
                     und[amb[good]] = False
                     self.segE[amb[good]] = em[w[good]]
         return best
+
+    def _table_exact(self, G, I, d, c, inv, rate, em, odd):
+        """Feasibility of the table's ambiguous segments ``I -> I + d``: :meth:`probe_status`
+        (keys' dots from the table ``G``), the exact check for the rest and the odd ones."""
+        n = self.n
+        st = np.full(I.shape[0], 2, dtype=np.int8)
+        k = np.flatnonzero(~odd)
+        if k.size:
+            Ik = I.take(k)
+            m = np.arange(d + 1)[:, None]
+            flat = self._G.reshape(-1)
+            al = flat.take(m * n + Ik)                      # Q_{I+m} . Q_I   (d + 1, A)
+            bk = flat.take((d - m) * n + m + Ik)            # Q_{I+m} . Q_{I+d}
+            al[0] = 1.0
+            bk[d] = 1.0
+            st[k] = self.probe_status(Ik, d, c.take(k), inv.take(k), rate.take(k), al, bk,
+                                      em.take(k))
+        r = np.flatnonzero(st == 2)
+        if r.size:
+            st[r] = self.seg_errors(I.take(r), I.take(r) + d) <= self.lim
+        return st == 1
 
     def _table_level(self, G, TM, I, d, c, inv, rate, em, odd, F):
         """Screening status (1 pass, 0 fail, 2 ambiguous) of segments ``I -> I + d`` whose
