@@ -65,8 +65,11 @@ def _windows(table):
         out.append((lo + 1, min(2 * lo, _WINDOW_MAX)))
         lo = 2 * lo
     return tuple(out)
-#: keys per block of the table's dot products (the operands of a block fit in the L2 cache)
-_TAB_BLOCK = 16384
+#: starts per block of the table's dot products and screens (a block's (8, B) operands fit
+#: in the L2 cache)
+_SCREEN_BLOCK = 4096
+#: tracks shorter than this: the table's dots and screens row by row
+_SCREEN_MIN = 2048
 #: elements per chunk of the ragged evaluations (bounds temporaries to a few MB)
 _CHUNK = 1 << 16
 #: relative margin of the screening (rounding of E, E vs theta^2 is added per bound)
@@ -437,11 +440,13 @@ class SlerpTrack:
 
         Lengths from ``_TABLE`` down, each over the keys not decided yet (a key is decided
         by its first passing length). Per length: the middle key's distance from the chord's
-        great circle for every start at once on slices (a lower bound of ``E``: no ``atan2``,
-        no division; it rules out most segments), the middle key's full ``E`` for the
+        great circle for every start at once (a lower bound of ``E``: no ``atan2``, no
+        division; it rules out most segments), the middle key's full ``E`` for the
         undecided ones it keeps, then every other interior key of the candidates left (all
         keys at once: they mostly pass). The dot products ``Q_i . Q_{i+m}`` are tabulated
-        once; the ambiguous segments are checked exactly before the next length."""
+        once, and the distance screens of every length with them, in blocks of starts (the
+        operands stay in cache: :meth:`_table_screen`); the ambiguous segments are checked
+        (:meth:`_table_exact`) before the next length."""
         n = self.n
         best = self._row(_R_BEST, n, np.intp)
         best.fill(1)
@@ -453,26 +458,9 @@ class SlerpTrack:
         if dmax < 2:
             return best
         t = self.t
-        C = self.columns()
-        # G[m][i] = Q_i . Q_{i+m}, TM[m][i] = t_{i+m} - t_i: rows of two arrays allocated
-        # once (few page faults), filled in place
-        buf = self._buf
-        Gb, Tb = buf[:dmax + 1], buf[_R_TM:_R_TM + dmax + 1]
-        tmp = self._row(_R_S2, min(n, _TAB_BLOCK))
+        Gb = self._buf[:dmax + 1]
         G = [None] + [Gb[m, :n - m] for m in range(1, dmax + 1)]
-        # in blocks of keys (the rows' operands stay in cache)
-        for s0 in range(0, n - 1, _TAB_BLOCK):
-            for m in range(1, dmax + 1):
-                s1 = min(s0 + _TAB_BLOCK, n - m)
-                if s1 <= s0:
-                    break
-                g, u = Gb[m, s0:s1], tmp[:s1 - s0]
-                np.multiply(C[0, s0:s1], C[0, s0 + m:s1 + m], out=g)
-                for k in (1, 2, 3):
-                    np.multiply(C[k, s0:s1], C[k, s0 + m:s1 + m], out=u)
-                    g += u
-        TM = [None] + [np.subtract(t[m:], t[:-m], out=Tb[m, :n - m])
-                       for m in range(1, dmax + 1)]
+        bad = self._table_screen(dmax)                # bad[d - 2, i]: ruled out by the screen
         self._G = Gb                            # reused by key_errors
         und = np.ones(n, dtype=bool)            # undecided starts (ends i + 1 always pass)
         und[n - 2:] = False
@@ -481,31 +469,12 @@ class SlerpTrack:
         F2 = np.maximum(F1[:-1], F1[1:], out=self._row(_R_F2, n - 2))
         F4 = np.maximum(F2[:-2], F2[2:], out=self._row(_R_F4, n - 4)) if F2.shape[0] > 2 \
             else F2
-        K1 = 1.0 - self.L2hi
-        s2b, pb, xb = self._buf[_R_S2], self._buf[_R_P], self._buf[_R_X]
-        badb = np.empty(n, dtype=bool)
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             for d in range(dmax, 1, -1):
                 L = n - d
                 m = d // 2
                 c, al, g2 = G[d][:L], G[m][:L], G[d - m][m:m + L]
-                # 1 - alpha^2 - beta^2 > L2hi, times sin^2 of the chord (no division):
-                # (1 - L2hi - alpha^2) s2 > (Q_m . Q_d - c alpha)^2 rules the segment out
-                s2 = np.multiply(c, c, out=s2b[:L])
-                np.subtract(1.0, s2, out=s2)
-                p = np.multiply(c, al, out=pb[:L])
-                np.subtract(g2, p, out=p)
-                np.multiply(p, p, out=p)
-                x = np.multiply(al, al, out=xb[:L])
-                np.subtract(K1, x, out=x)
-                x *= s2
-                bad = np.greater(x, p, out=badb[:L])
-                cmin, cmax = float(c.min()), float(c.max())
-                if not cmax * cmax < 1.0 - 4.0 * _SHORT * _SHORT:
-                    bad &= ~(np.sqrt(np.maximum(s2, 0.0)) < _SHORT)   # tiny chords: kept
-                if not cmin >= 0.0:
-                    bad |= ~(c >= 0.0)
-                keep = np.greater(und[:L], bad, out=bad)
+                keep = np.greater(und[:L], bad[d - 2, :L], out=bad[d - 2, :L])
                 k = np.flatnonzero(keep)
                 if k.size == 0:
                     continue
@@ -521,16 +490,19 @@ class SlerpTrack:
                 np.divide(1.0, inv, out=inv)
                 be *= inv
                 rate = np.arctan2(sn, cc)
-                rate /= TM[d].take(k)
-                dl = _key_E(alk, be, TM[m].take(k), rate)
+                tk = t.take(k)
+                rate /= t.take(k + d) - tk
+                dl = _key_E(alk, be, t.take(k + m) - tk, rate)
                 odd = ~(dl <= 2.0)                         # near-antipodal or not finite
                 odd |= tiny
-                j = np.flatnonzero((dl <= self.L2hi) | odd)
+                j = (dl <= self.L2hi) | odd
+                j &= cc >= 0.0                             # (ruled out: not the shortest path)
+                j = np.flatnonzero(j)
                 if j.size == 0:
                     continue
                 I = k.take(j)
-                st, em = self._table_level(G, TM, I, d, cc.take(j), inv.take(j),
-                                           rate.take(j), dl.take(j), odd.take(j), (F1, F2, F4))
+                st, em = self._table_level(G, I, d, cc.take(j), inv.take(j), rate.take(j),
+                                           dl.take(j), odd.take(j), (F1, F2, F4))
                 w = st == 1
                 won = I[w]
                 best[won] = d
@@ -546,6 +518,96 @@ class SlerpTrack:
                     und[amb[good]] = False
                     self.segE[amb[good]] = em[w[good]]
         return best
+
+    def _table_screen(self, dmax):
+        """Tabulate ``G[m][i] = Q_i . Q_{i+m}`` (rows 1 .. dmax of the buffer, summed ``((x
+        + y) + z) + w``) and screen every length ``d = 2 .. dmax`` of every start by its
+        middle key ``m = d // 2``: ``(1 - L2hi - alpha^2) s2 > (Q_m . Q_d - c alpha)^2``
+        (``1 - alpha^2 - beta^2 > L2hi`` times ``sin^2`` of the chord: no division) rules the
+        segment out; tiny chords are kept (:meth:`_screen_fix`). In blocks of
+        starts, all lengths of a block at once (2-D slices of sliding views: the block's
+        operands stay in cache). Returns ``bad`` (dmax - 1, n) bool (a view of the buffer's
+        rows ``_R_TM ..``: scratch during the table)."""
+        n = self.n
+        C = self.columns()
+        buf = self._buf
+        Gb = buf[:dmax + 1]
+        nd = dmax - 1
+        bad = buf[_R_TM].view(bool)[:nd * n].reshape(nd, n)
+        K1 = 1.0 - self.L2hi
+        D = np.arange(2, dmax + 1)
+        M = D // 2
+        # starts [0, nf): every row's operands inside the track (the 2-D blocks); a block's
+        # screen lags its dots by dmax starts (it needs the dots of keys i .. i + dmax)
+        nf = n - dmax if dmax == _TABLE and n >= _SCREEN_MIN else 0
+        B = min(_SCREEN_BLOCK, n // dmax - dmax)
+        Bs = B + dmax
+        scr = buf[_R_TM + 1:_R_TM + 4]               # scratch rows, (dmax, Bs) each
+        tmp, s2b, pb = (scr[r, :dmax * Bs].reshape(dmax, Bs) for r in range(3))
+        x4b = tmp[:4]
+        xb = tmp[4:6]
+        if nf > 0:                                   # W[k, m - 1, i] = C[k, i + m]
+            W = np.lib.stride_tricks.sliding_window_view(C, dmax + 1, axis=1)[:, :, 1:]
+            W = W.transpose(0, 2, 1)
+        with np.errstate(invalid="ignore", over="ignore"):
+            # the last starts (their rows end inside the block): row by row (first: the blocks' last screens need them)
+            for m in range(1, dmax + 1):
+                if nf < n - m:
+                    g = Gb[m, nf:n - m]
+                    np.multiply(C[0, nf:n - m], C[0, nf + m:], out=g)
+                    for k in (1, 2, 3):
+                        g += C[k, nf:n - m] * C[k, nf + m:]
+            r0, fix = 0, []
+            for s0 in range(0, nf, B):
+                s1 = min(s0 + B, nf)
+                w = s1 - s0
+                np.einsum("ki,kmi->mi", C[:, s0:s1], W[:, :, s0:s1], out=Gb[1:, s0:s1])
+                r1 = s1 if s1 == nf else s1 - dmax            # the starts screened now
+                w = r1 - r0
+                if w <= 0:
+                    continue
+                # s2 = 1 - c^2 of every length; 1 - L2hi - alpha^2 of the middle keys 1 .. 4
+                c = Gb[2:, r0:r1]
+                s2 = np.multiply(c, c, out=s2b[:nd, :w])
+                np.subtract(1.0, s2, out=s2)
+                if not s2.min() >= 4.0 * _SHORT * _SHORT:
+                    fix.append((r0, r1))                      # (sqrt(s2) < _SHORT there)
+                x4 = np.multiply(Gb[1:5, r0:r1], Gb[1:5, r0:r1], out=x4b[:, :w])
+                np.subtract(K1, x4, out=x4)
+                # lengths 2m, 2m + 1 share their middle key m: (Q_m . Q_d - c alpha)^2
+                for m in range(1, 5):
+                    h = min(2, dmax + 1 - 2 * m)
+                    r = 2 * m - 2
+                    p = np.multiply(Gb[2 * m:2 * m + h, r0:r1], Gb[m, r0:r1], out=pb[:h, :w])
+                    np.subtract(Gb[m:m + h, r0 + m:r1 + m], p, out=p)
+                    np.multiply(p, p, out=p)
+                    x = np.multiply(s2[r:r + h], x4[m - 1], out=xb[:h, :w])
+                    np.greater(x, p, out=bad[r:r + h, r0:r1])
+                r0 = r1
+            for r0, r1 in fix:
+                self._screen_fix(bad[:, r0:r1], Gb[2:, r0:r1])
+            for d in range(2, dmax + 1):
+                L = n - d
+                if nf >= L:
+                    continue
+                m = d // 2
+                c, al, g2 = Gb[d, nf:L], Gb[m, nf:L], Gb[d - m, nf + m:m + L]
+                s2 = 1.0 - c * c
+                p = g2 - c * al
+                p *= p
+                x = K1 - al * al
+                x *= s2
+                np.greater(x, p, out=bad[d - 2, nf:L])
+                self._screen_fix(bad[d - 2:d - 1, nf:L], c[None])
+        return bad
+
+    @staticmethod
+    def _screen_fix(bad, c):
+        """The screen's exception on ``bad`` (rows of lengths, ``c`` their chords' dots):
+        tiny chords kept (the exact check judges them; a no-op unless some ``1 - c^2 <
+        4 _SHORT^2``: callers skip it then). (Segments with ``c < 0`` are ruled out with the
+        middle key's ``E``.)"""
+        bad &= ~(np.sqrt(np.maximum(1.0 - c * c, 0.0)) < _SHORT)       # tiny chords: kept
 
     def _table_exact(self, G, I, d, c, inv, rate, em, odd):
         """Feasibility of the table's ambiguous segments ``I -> I + d``: :meth:`probe_status`
@@ -568,28 +630,48 @@ class SlerpTrack:
             st[r] = self.seg_errors(I.take(r), I.take(r) + d) <= self.lim
         return st == 1
 
-    def _table_level(self, G, TM, I, d, c, inv, rate, em, odd, F):
+    def _table_level(self, G, I, d, c, inv, rate, em, odd, F):
         """Screening status (1 pass, 0 fail, 2 ambiguous) of segments ``I -> I + d`` whose
         middle key passed (``em``: its error; ``odd``: for the exact check; ``F``: sliding
         maxima of ``Fkey``): every other interior key of all of them at once (they mostly
         pass). A key over the bound fails the segment; one the screen cannot judge (near
         antipodal, not finite) makes it ambiguous unless another key fails it. Returns
-        (status, largest key E per segment: NaN where the screen could not judge)."""
-        emax = em.copy()
-        fail = np.zeros(I.shape[0], dtype=bool)
-        amb = odd.copy()
+        (status, largest key E per segment: NaN where the screen could not judge).
+
+        Only the largest ``E - 1`` over the keys is kept per key (``+ 1`` is monotone: the
+        same largest ``E``); the few segments where it exceeds 1 or is not finite (a key the
+        screen cannot judge, :meth:`_table_odd`) are judged key by key again."""
+        t = self.t
         mid = d // 2
+        tI = t.take(I)
+        emax = None
         for m in range(1, d):
             if m == mid:
                 continue
             al = G[m].take(I)
-            be = c * al
-            np.subtract(G[d - m][m:].take(I), be, out=be)
+            be = G[d - m][m:].take(I)
+            x = c * al
+            be -= x
             be *= inv
-            dl = _key_E(al, be, TM[m].take(I), rate)
-            fail |= (dl > self.L2hi) & (dl <= 2.0)
-            amb |= ~(dl <= 2.0)
-            np.maximum(emax, dl, out=emax)
+            dl = np.arctan2(be, al)
+            tm = t[m:].take(I)
+            tm -= tI
+            tm *= rate
+            dl -= tm
+            dl *= dl
+            be *= be
+            dl -= be
+            al *= al
+            dl -= al
+            if emax is None:
+                emax = dl
+            else:
+                np.maximum(emax, dl, out=emax)
+        if emax is None:
+            emax = em.copy()
+        else:
+            emax += 1.0
+            np.maximum(emax, em, out=emax)
         # the inner-probe factor: max of Fkey over keys I + 1 .. I + d - 1
         F1, F2, F4 = F
         w = d - 1
@@ -601,7 +683,37 @@ class SlerpTrack:
             fwin = np.maximum(F2.take(I), F2.take(I + 1))
         else:                                            # 5, 6, 7
             fwin = np.maximum(F4.take(I), F4.take(I + (w - 4)))
-        st = np.where(emax * fwin <= self.L2lo, 1, 2).astype(np.int8)
+        fwin *= emax
+        st = np.where(fwin <= self.L2lo, np.int8(1), np.int8(2))
+        st[emax > self.L2hi] = 0
+        bad = ~(emax <= 2.0)
+        bad |= odd
+        if bad.any():
+            r = np.flatnonzero(bad)
+            st[r], emax[r] = self._table_odd(G, I.take(r), d, c.take(r), inv.take(r),
+                                             rate.take(r), em.take(r), odd.take(r))
+        return st, emax
+
+    def _table_odd(self, G, I, d, c, inv, rate, em, odd):
+        """:meth:`_table_level`'s status and key maximum (NaN: not judged) of segments with
+        a key the screen cannot judge: a key over the bound fails the segment, otherwise
+        it is ambiguous."""
+        t = self.t
+        emax = em.copy()
+        fail = np.zeros(I.shape[0], dtype=bool)
+        amb = odd.copy()
+        for m in range(1, d):
+            if m == d // 2:
+                continue
+            al = G[m].take(I)
+            be = c * al
+            np.subtract(G[d - m][m:].take(I), be, out=be)
+            be *= inv
+            dl = _key_E(al, be, t[m:].take(I) - t.take(I), rate)
+            fail |= (dl > self.L2hi) & (dl <= 2.0)
+            amb |= ~(dl <= 2.0)
+            np.maximum(emax, dl, out=emax)
+        st = np.full(I.shape[0], 2, dtype=np.int8)
         st[fail] = 0
         st[odd] = 2                                      # (a tiny chord: not judged here)
         emax[amb | odd] = np.nan                         # (its E: not a bound there)
