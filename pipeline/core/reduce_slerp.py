@@ -385,20 +385,40 @@ class SlerpTrack:
             st[amb] = (e <= self.lim).astype(np.int8)
         return st == 1
 
-    def probe_status(self, I, d, c, inv, rate, al, bk, ekey):
-        """Status (1 pass, 0 fail, 2 exact check needed) of segments ``I -> I + d`` (chord
-        dot ``c``, 1/sine ``inv``, angular rate ``rate``, (A,); no tiny chord) from ``E`` at
-        their inner probes: the input's probe at fraction ``f`` of interval ``K`` is ``W0 Q_K
-        + W1 Q_K+1`` (slerp weights), so its dots with the segment's ends are the same
-        combination of the keys' dots (module docstring). ``al``, ``bk`` (d + 1, A): the dots
-        of keys ``I + m`` with ``Q_I`` and ``Q_I+d``; ``ekey`` (A,): the largest key E per
+    def probe_status(self, I, J, c, inv, rate, ekey):
+        """Status (1 pass, 0 fail, 2 exact check needed) of segments ``I -> J`` (chord dot
+        ``c``, 1/sine ``inv``, angular rate ``rate``; no tiny chord) from ``E`` at their
+        inner probes: the input's probe at fraction ``f`` of interval ``K`` is ``W0 Q_K +
+        W1 Q_K+1`` (slerp weights), so its dots with the segment's ends are the same
+        combination of the keys' dots (module docstring). ``ekey``: the largest key E per
         segment (NaN: not known; a key within the rounding margin needs the exact check).
         Pass: every key's and probe's ``E`` below the lower margin; fail: a probe's over the
-        upper one (and ``E <= 2``: the small-angle regime, as for keys)."""
-        t, p1 = self.t, self.p1
-        K = I + np.arange(d)[:, None]                                  # intervals (d, A)
+        upper one (and ``E <= 2``: the small-angle regime, as for keys). The keys' dots
+        come from the table (:meth:`reach_table`) for segments it covers."""
+        t, p1, n = self.t, self.p1, self.n
+        D = J - I
+        owner, off = _ragged(D)
+        Io = I.take(owner)
+        K = Io + off                                                   # intervals (M,)
+        Do = D.take(owner)
         Gb = getattr(self, "_G", None)
-        c1 = Gb[1].take(K) if Gb is not None else _cdot(self.columns(), K, K + 1)
+        if Gb is not None and D.max() < Gb.shape[0]:
+            flat = Gb.reshape(-1)
+            a0 = flat.take(off * n + Io)                  # Q_K . Q_I     (off 0: row 0, set)
+            a0[off == 0] = 1.0
+            a1 = flat.take((off + 1) * n + Io)            # Q_K+1 . Q_I
+            b0 = flat.take((Do - off) * n + K)            # Q_K . Q_J
+            last = off == Do - 1
+            b1 = flat.take((Do - off - 1) * n + K + 1)    # Q_K+1 . Q_J   (last: row 0, set)
+            b1[last] = 1.0
+            c1 = Gb[1].take(K)
+        else:
+            C = self.columns()
+            Jo = J.take(owner)
+            a0, a1 = _cdot(C, K, Io), _cdot(C, K + 1, Io)
+            b0, b1 = _cdot(C, K, Jo), _cdot(C, K + 1, Jo)
+            c1 = _cdot(C, K, K + 1)
+        co, io, ro = c.take(owner), inv.take(owner), rate.take(owner)
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             s = np.multiply(c1, c1)
             np.subtract(1.0, s, out=s)
@@ -407,28 +427,31 @@ class SlerpTrack:
             a = np.arctan2(s, c1, out=s)
             # S[k - 1] = sin(k a / p1), k = 1 .. p1; W1 = sin(f a) / sin a, W0 = sin((1-f) a)
             # / sin a at f = k / p1 (k = 1 .. p1 - 1): W0 is W1 reversed
-            S = np.multiply((np.arange(1, p1 + 1) / p1)[:, None, None], a)
+            fr = (np.arange(1, p1 + 1) / p1)[:, None]
+            S = np.multiply(fr, a)
             np.sin(S, out=S)
             sa = S[-1]
             flat = sa == 0.0
             if flat.any():                                   # equal keys: weights f, 1 - f
-                S[:, flat] = (np.arange(1, p1 + 1) / p1)[:, None]
+                S[:, flat] = fr
                 sa = S[-1]
             S /= sa
             W1, W0 = S[:-1], S[-2::-1]
-            aq = W0 * al[:-1]
-            aq += W1 * al[1:]
-            be = W0 * bk[:-1]
-            be += W1 * bk[1:]
-            be -= c * aq
-            be *= inv
+            aq = W0 * a0
+            aq += W1 * a1
+            be = W0 * b0
+            be += W1 * b1
+            be -= co * aq
+            be *= io
             # time from I of each probe, times the chord's rate
-            tq = (np.arange(1, p1) / p1)[:, None, None] * self.dt.take(K)
-            tq += t.take(K) - t.take(I)
-            tq *= rate
-            E = _key_E(aq, be, tq, 1.0).reshape(-1, I.shape[0])
-            emax = E.max(axis=0)
-            fail = ((E > self.L2hi + _ABS) & (E <= 2.0)).any(axis=0)
+            tq = fr[:-1] * self.dt.take(K)
+            tq += t.take(K) - t.take(Io)
+            tq *= ro
+            E = _key_E(aq, be, tq, 1.0)
+            first = np.cumsum(D) - D
+            emax = np.maximum.reduceat(E.max(axis=0), first)
+            fail = np.logical_or.reduceat(((E > self.L2hi + _ABS) & (E <= 2.0)).any(axis=0),
+                                          first)
         st = np.full(I.shape[0], 2, dtype=np.int8)
         st[(emax <= self.L2lo - _ABS) & (ekey <= self.L2lo)] = 1
         st[fail] = 0
@@ -469,6 +492,7 @@ class SlerpTrack:
         F2 = np.maximum(F1[:-1], F1[1:], out=self._row(_R_F2, n - 2))
         F4 = np.maximum(F2[:-2], F2[2:], out=self._row(_R_F4, n - 4)) if F2.shape[0] > 2 \
             else F2
+        amb = []
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             for d in range(dmax, 1, -1):
                 L = n - d
@@ -509,14 +533,19 @@ class SlerpTrack:
                 und[won] = False
                 self.segE[won] = em[w]
                 w = np.flatnonzero(st == 2)
-                if w.size:
-                    amb = I[w]
-                    good = self._table_exact(G, amb, d, cc.take(j).take(w), inv.take(j).take(w),
-                                             rate.take(j).take(w), em.take(w),
-                                             odd.take(j).take(w))
-                    best[amb[good]] = d
-                    und[amb[good]] = False
-                    self.segE[amb[good]] = em[w[good]]
+                if w.size:                      # (the start stays undecided: lower lengths)
+                    jw = j.take(w)
+                    amb.append((I.take(w), np.full(w.size, d), cc.take(jw), inv.take(jw),
+                                rate.take(jw), em.take(w), odd.take(jw)))
+        if amb:
+            # the ambiguous segments of every length at once: a start's farthest end is the
+            # longest of its screened pass and its ambiguous lengths that pass
+            I, D, c, inv, rate, em, odd = (np.concatenate(x) for x in zip(*amb))
+            good = self._table_exact(I, D, c, inv, rate, em, odd)
+            r, d, e = _row_max(I[good], D[good], em[good])
+            up = d > best[r]
+            best[r[up]] = d[up]
+            self.segE[r[up]] = e[up]
         return best
 
     def _table_screen(self, dmax):
@@ -609,25 +638,18 @@ class SlerpTrack:
         middle key's ``E``.)"""
         bad &= ~(np.sqrt(np.maximum(1.0 - c * c, 0.0)) < _SHORT)       # tiny chords: kept
 
-    def _table_exact(self, G, I, d, c, inv, rate, em, odd):
-        """Feasibility of the table's ambiguous segments ``I -> I + d``: :meth:`probe_status`
-        (keys' dots from the table ``G``), the exact check for the rest and the odd ones."""
-        n = self.n
+    def _table_exact(self, I, D, c, inv, rate, em, odd):
+        """Feasibility of the table's ambiguous segments ``I -> I + D``:
+        :meth:`probe_status`, the exact check for the rest and the odd ones."""
         st = np.full(I.shape[0], 2, dtype=np.int8)
         k = np.flatnonzero(~odd)
         if k.size:
             Ik = I.take(k)
-            m = np.arange(d + 1)[:, None]
-            flat = self._G.reshape(-1)
-            al = flat.take(m * n + Ik)                      # Q_{I+m} . Q_I   (d + 1, A)
-            bk = flat.take((d - m) * n + m + Ik)            # Q_{I+m} . Q_{I+d}
-            al[0] = 1.0
-            bk[d] = 1.0
-            st[k] = self.probe_status(Ik, d, c.take(k), inv.take(k), rate.take(k), al, bk,
-                                      em.take(k))
+            st[k] = self.probe_status(Ik, Ik + D.take(k), c.take(k), inv.take(k),
+                                      rate.take(k), em.take(k))
         r = np.flatnonzero(st == 2)
         if r.size:
-            st[r] = self.seg_errors(I.take(r), I.take(r) + d) <= self.lim
+            st[r] = self.seg_errors(I.take(r), I.take(r) + D.take(r)) <= self.lim
         return st == 1
 
     def _table_level(self, G, I, d, c, inv, rate, em, odd, F):
@@ -645,7 +667,9 @@ class SlerpTrack:
         mid = d // 2
         tI = t.take(I)
         emax = None
-        for m in range(1, d):
+        # keys m and d - m read the same two rows of the table: one after the other (the
+        # rows' lines are still in cache)
+        for m in sorted(range(1, d), key=lambda m: (min(m, d - m), m)):
             if m == mid:
                 continue
             al = G[m].take(I)
