@@ -222,3 +222,83 @@ def test_measure_from_the_walks_segment_maxima_is_the_full_measure():
         w0, b0 = tr.measure(few)
         w1, b1 = tr.measure(few, np.full(few.shape[0] - 1, np.nan))
         assert w0 == w1 > tol and np.array_equal(b0[0], b1[0]) and np.array_equal(b0[1], b1[1])
+
+
+def _bulging_segments(rng, m):
+    """A track of ``m`` 4-key groups: a segment's ends on a great circle, its two inner keys
+    pushed off it the same way (the input's arc between them bulges further out in the
+    middle: its inner probes are worse than its keys)."""
+    A = normalize(rng.normal(size=(m, 4)))
+    T = rng.normal(size=(m, 4))
+    T = normalize(T - np.einsum("ij,ij->i", T, A)[:, None] * A)
+    N = rng.normal(size=(m, 4))
+    for b in (A, T):
+        N -= np.einsum("ij,ij->i", N, b)[:, None] * b
+    N = normalize(N)
+    w = rng.uniform(0.3, 0.9, m)[:, None]                 # the chord's angle on S3
+    dl = rng.uniform(1e-4, 1e-3, m)[:, None]
+    keys = [A] + [normalize(A * np.cos(f * w) + T * np.sin(f * w) + dl * N)
+                  for f in (1 / 3, 2 / 3)] + [A * np.cos(w) + T * np.sin(w)]
+    q = np.stack(keys, 1).reshape(-1, 4)
+    t = (np.arange(4 * m) + np.repeat(np.arange(m), 4)).astype(np.float64) / 30.0
+    return t, fix_sign_flips(q)
+
+
+def _probe_args(tr, t, Q, i, d):
+    """probe_status's chord arguments and the key maxima (as the table hands them over)."""
+    c = np.einsum("ij,ij->i", Q[i], Q[i + d])
+    sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
+    rate = np.arctan2(sn, c) / (t[i + d] - t[i])
+    lens = d - 1
+    own, off = rs._ragged(lens)
+    k = i[own] + off + 1
+    ek = tr._inner_E(k, i[own], (i + d)[own], c[own], sn[own], rate[own])
+    return c, 1.0 / sn, rate, np.maximum.reduceat(ek, np.cumsum(lens) - lens)
+
+
+@pytest.mark.parametrize("table", [True, False])
+def test_probe_screen_is_sound(rng, table):
+    """probe_status (E at the inner probes, from the keys' dots): every segment it passes
+    meets the bound at every probe (exact kernels), every one it fails does not; it
+    decides segments whose keys pass but whose inner probes do not (bulging arcs: the bound
+    between their key and probe maxima, then just over their error), and the random
+    segments of random tracks near the bound, leaving few to the exact check; with and
+    without the table's dots."""
+    t, Q = _bulging_segments(rng, 300)
+    i = np.arange(300) * 4
+    d = np.full(300, 3)
+    tr1 = rs.SlerpTrack(t, Q, 1.0)
+    exact = tr1.seg_errors(i, i + d)
+    c, inv, rate, ekey = _probe_args(tr1, t, Q, i, d)
+    keyang = 2.0 * np.sqrt(ekey)
+    assert np.all(exact > keyang * (1 + 1e-4))            # the probes are worse
+    for s in rng.choice(300, 8, replace=False):
+        for lim in (0.5 * (exact[s] + keyang[s]), exact[s] * (1 + 1e-5)):
+            tr = rs.SlerpTrack(t, Q, lim)
+            if table:
+                tr.reach_table()
+            st = tr.probe_status(i, i + d, c, inv, rate, ekey)
+            assert np.all(exact[st == 1] <= lim) and np.all(exact[st == 0] > lim)
+            assert st[s] == (1 if lim > exact[s] else 0)      # the probes decided it
+    nnear = namb = 0
+    for noise, speed, n in ((1e-5, 0.5, 500), (1e-4, 1.0, 400), (3e-5, 2.0, 500)):
+        t, q = _track(rng, n, noise, speed)
+        Q = fix_sign_flips(normalize(q))
+        i = rng.integers(0, n - 40, 3000)
+        d = np.where(rng.random(3000) < 0.8, rng.integers(2, rs._TABLE + 1, 3000),
+                     rng.integers(9, 30, 3000))
+        tr1 = rs.SlerpTrack(t, Q, 1.0)
+        exact = tr1.seg_errors(i, i + d)
+        c, inv, rate, ekey = _probe_args(tr1, t, Q, i, d)
+        ok = (c >= 0) & (inv <= 1e6)
+        i, d, exact, c, inv, rate, ekey = (x[ok] for x in (i, d, exact, c, inv, rate, ekey))
+        for lim in np.quantile(exact[exact < 0.02], [0.3, 0.6, 0.9]):
+            tr = rs.SlerpTrack(t, Q, lim)
+            if table:
+                tr.reach_table()
+            st = tr.probe_status(i, i + d, c, inv, rate, ekey)
+            assert np.all(exact[st == 1] <= lim) and np.all(exact[st == 0] > lim)
+            near = np.abs(exact / lim - 1) < 3e-2
+            namb += (st[near] == 2).sum()
+            nnear += near.sum()
+    assert nnear > 100 and namb <= 0.05 * nnear           # (a quantile is some error)

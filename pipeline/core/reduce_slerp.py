@@ -18,10 +18,19 @@ input intervals are only evaluated where a bound says they could matter:
   ``kappa_k = 0.6 (a_k + 2 L) + a_k^2 + L^2`` (``a_k`` the interval's arc, ``L`` the half
   bound). Segments whose keys pass with that factor pass; the few within it of the bound
   (and any near the rounding margin) are evaluated exactly at every probe, with the generic
-  kernels.
+  kernels;
+* (the table's segments within that factor) ``E`` at the inner probes themselves: the
+  input's probe at fraction ``f`` of interval ``K`` is ``W0 Q_K + W1 Q_K+1`` (slerp weights
+  ``sin((1 - f) a) / sin a``, ``sin(f a) / sin a``), so its ``alpha`` and its dot with the
+  segment's end are the same combination of the keys' (tabulated) dots, and ``E`` holds at
+  that point as at a key (:meth:`SlerpTrack.probe_status`; the weights' rounding moves the
+  point by a few ulps: one more ``_ABS`` of margin). Only the segments within the rounding
+  margin of the bound at a probe are left to the exact evaluation.
 
 The greedy: ends up to ``_TABLE`` intervals from every key at once (exact farthest within it,
-no monotonicity assumed); the starts the walk can reach whose table end is ``_TABLE`` (found
+no monotonicity assumed; the dots and the middle-key screens of every length in blocks of
+starts, the ambiguous segments of every length checked at the end, a start staying
+undecided below them); the starts the walk can reach whose table end is ``_TABLE`` (found
 by closure: key 0, ends of short segments, ends of resolved long ones) are resolved together
 in windows of ends (9-16, 17-32, 33-64: exact farthest in each, the next window looked at
 when the farthest is within ``_SCAN`` of its edge; in a window, the middle key screens every
@@ -392,8 +401,9 @@ class SlerpTrack:
         W1 Q_K+1`` (slerp weights), so its dots with the segment's ends are the same
         combination of the keys' dots (module docstring). ``ekey``: the largest key E per
         segment (NaN: not known; a key within the rounding margin needs the exact check).
-        Pass: every key's and probe's ``E`` below the lower margin; fail: a probe's over the
-        upper one (and ``E <= 2``: the small-angle regime, as for keys). The keys' dots
+        Pass: every key's and probe's ``E`` below the lower margin; fail: a key's or a
+        probe's over the upper one (and ``E <= 2``: the small-angle regime, as for keys).
+        The keys' dots
         come from the table (:meth:`reach_table`) for segments it covers."""
         t, p1, n = self.t, self.p1, self.n
         D = J - I
@@ -454,7 +464,7 @@ class SlerpTrack:
                                           first)
         st = np.full(I.shape[0], 2, dtype=np.int8)
         st[(emax <= self.L2lo - _ABS) & (ekey <= self.L2lo)] = 1
-        st[fail] = 0
+        st[fail | ((ekey > self.L2hi) & (ekey <= 2.0))] = 0
         return st
 
     # ------------------------------------------------------------------ greedy
