@@ -302,3 +302,28 @@ def test_probe_screen_is_sound(rng, table):
             namb += (st[near] == 2).sum()
             nnear += near.sum()
     assert nnear > 100 and namb <= 0.05 * nnear           # (a quantile is some error)
+
+
+def test_table_blocks_agree_with_rows_and_exact(rng, monkeypatch):
+    """The table's dots and screens in blocks of starts (long tracks) give the same farthest
+    ends and key maxima as row by row, and the exact farthest end at the blocks' edges and
+    the track's end."""
+    monkeypatch.setattr(rs, "_SCREEN_BLOCK", 1000)
+    t, q = _track(rng, 5200, 1e-6, 0.3)
+    Q = fix_sign_flips(normalize(q))
+    tol = 0.05 * DEG
+    tr = rs.SlerpTrack(t, Q, tol)
+    best = tr.reach_table().copy()
+    segE = tr.segE.copy()
+    with monkeypatch.context() as m:
+        m.setattr(rs, "_SCREEN_MIN", np.inf)
+        tr2 = rs.SlerpTrack(t, Q, tol)
+        assert np.array_equal(tr2.reach_table(), best)
+        assert np.array_equal(tr2.segE, segE, equal_nan=True)
+    assert len(set(best[:-9].tolist())) == rs._TABLE           # every length occurs
+    edges = np.concatenate([np.arange(1000, 5200, 1000)[:, None] + np.arange(-12, 4),
+                            np.arange(5200 - 12, 5199)[None]], axis=None)
+    for k in edges:
+        ok = [d for d in range(2, rs._TABLE + 1)
+              if k + d <= 5199 and tr.ok(np.array([k]), np.array([d]))[0]]
+        assert best[k] == (max(ok) if ok else 1), k

@@ -76,7 +76,7 @@ def _windows(table):
     return tuple(out)
 #: starts per block of the table's dot products and screens (a block's (8, B) operands fit
 #: in the L2 cache)
-_SCREEN_BLOCK = 4096
+_SCREEN_BLOCK = 8192
 #: tracks shorter than this: the table's dots and screens row by row
 _SCREEN_MIN = 2048
 #: elements per chunk of the ragged evaluations (bounds temporaries to a few MB)
