@@ -312,9 +312,15 @@ def test_table_blocks_agree_with_rows_and_exact(rng, monkeypatch):
     t, q = _track(rng, 5200, 1e-6, 0.3)
     Q = fix_sign_flips(normalize(q))
     tol = 0.05 * DEG
+    for other in range(2):            # pooled buffers holding another track's table
+        t0, q0 = _track(rng, 5200, 1e-6, 0.3)
+        tr0 = rs.SlerpTrack(t0, fix_sign_flips(normalize(q0)), tol)
+        tr0.reach_table()
+        rs._give_buffer(tr0)
     tr = rs.SlerpTrack(t, Q, tol)
     best = tr.reach_table().copy()
     segE = tr.segE.copy()
+    rs._give_buffer(tr)
     with monkeypatch.context() as m:
         m.setattr(rs, "_SCREEN_MIN", np.inf)
         tr2 = rs.SlerpTrack(t, Q, tol)
@@ -325,5 +331,5 @@ def test_table_blocks_agree_with_rows_and_exact(rng, monkeypatch):
                             np.arange(5200 - 12, 5199)[None]], axis=None)
     for k in edges:
         ok = [d for d in range(2, rs._TABLE + 1)
-              if k + d <= 5199 and tr.ok(np.array([k]), np.array([d]))[0]]
+              if k + d <= 5199 and tr2.ok(np.array([k]), np.array([d]))[0]]
         assert best[k] == (max(ok) if ok else 1), k
