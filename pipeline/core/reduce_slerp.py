@@ -497,11 +497,8 @@ class SlerpTrack:
         self._G = Gb                            # reused by key_errors
         und = np.ones(n, dtype=bool)            # undecided starts (ends i + 1 always pass)
         und[n - 2:] = False
-        # sliding maxima of the inner-probe factors of keys i + 1 .. i + w
-        F1 = self.Fkey[1:]
-        F2 = np.maximum(F1[:-1], F1[1:], out=self._row(_R_F2, n - 2))
-        F4 = np.maximum(F2[:-2], F2[2:], out=self._row(_R_F4, n - 4)) if F2.shape[0] > 2 \
-            else F2
+        # the largest inner-probe factor (Fint) of the track
+        Fmax = float(self.Fint.max())
         amb = []
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             for d in range(dmax, 1, -1):
@@ -536,7 +533,7 @@ class SlerpTrack:
                     continue
                 I = k.take(j)
                 st, em = self._table_level(G, I, d, cc.take(j), inv.take(j), rate.take(j),
-                                           dl.take(j), odd.take(j), (F1, F2, F4))
+                                           dl.take(j), odd.take(j), Fmax)
                 w = st == 1
                 won = I[w]
                 best[won] = d
@@ -664,8 +661,8 @@ class SlerpTrack:
 
     def _table_level(self, G, I, d, c, inv, rate, em, odd, F):
         """Screening status (1 pass, 0 fail, 2 ambiguous) of segments ``I -> I + d`` whose
-        middle key passed (``em``: its error; ``odd``: for the exact check; ``F``: sliding
-        maxima of ``Fkey``): every other interior key of all of them at once (they mostly
+        middle key passed (``em``: its error; ``odd``: for the exact check; ``F``: the
+        track's largest ``Fint``): every other interior key of all of them at once (they mostly
         pass). A key over the bound fails the segment; one the screen cannot judge (near
         antipodal, not finite) makes it ambiguous unless another key fails it. Returns
         (status, largest key E per segment: NaN where the screen could not judge).
@@ -706,19 +703,16 @@ class SlerpTrack:
         else:
             emax += 1.0
             np.maximum(emax, em, out=emax)
-        # the inner-probe factor: max of Fkey over keys I + 1 .. I + d - 1
-        F1, F2, F4 = F
-        w = d - 1
-        if w == 1:
-            fwin = F1.take(I)
-        elif w in (2, 4):
-            fwin = (F2 if w == 2 else F4).take(I)
-        elif w == 3:
-            fwin = np.maximum(F2.take(I), F2.take(I + 1))
-        else:                                            # 5, 6, 7
-            fwin = np.maximum(F4.take(I), F4.take(I + (w - 4)))
-        fwin *= emax
-        st = np.where(fwin <= self.L2lo, np.int8(1), np.int8(2))
+        # the inner-probe factor, the max of Fint over the segment's intervals: its largest
+        # value over the track first (it decides the most; for the rest, near the bound, the
+        # segment's own)
+        st = np.where(emax * F <= self.L2lo, np.int8(1), np.int8(2))
+        r = np.flatnonzero((st == 2) & (emax <= self.L2lo))
+        if r.size:
+            Ir = I.take(r)
+            fwin = self.Fint.take(Ir[:, None] + np.arange(d)).max(axis=1)
+            fwin *= emax.take(r)
+            st[r[fwin <= self.L2lo]] = 1
         st[emax > self.L2hi] = 0
         bad = ~(emax <= 2.0)
         bad |= odd
