@@ -499,7 +499,7 @@ class SlerpTrack:
         und[n - 2:] = False
         # the largest inner-probe factor (Fint) of the track
         Fmax = float(self.Fint.max())
-        amb = []
+        amb, wins = [], []
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             for d in range(dmax, 1, -1):
                 L = n - d
@@ -536,14 +536,17 @@ class SlerpTrack:
                                            dl.take(j), odd.take(j), Fmax)
                 w = st == 1
                 won = I[w]
-                best[won] = d
                 und[won] = False
-                self.segE[won] = em[w]
+                wins.append((won, d, em[w]))
                 w = np.flatnonzero(st == 2)
                 if w.size:                      # (the start stays undecided: lower lengths)
                     jw = j.take(w)
                     amb.append((I.take(w), np.full(w.size, d), cc.take(jw), inv.take(jw),
                                 rate.take(jw), em.take(w), odd.take(jw)))
+        if wins:                                # (one pass over best and segE)
+            won = np.concatenate([w for w, d, e in wins])
+            best[won] = np.repeat([d for w, d, e in wins], [w.size for w, d, e in wins])
+            self.segE[won] = np.concatenate([e for w, d, e in wins])
         if amb:
             # the ambiguous segments of every length at once: a start's farthest end is the
             # longest of its screened pass and its ambiguous lengths that pass
