@@ -579,17 +579,19 @@ class SlerpTrack:
         # starts [0, nf): every row's operands inside the track (the 2-D blocks); a block's
         # screen lags its dots by dmax starts (it needs the dots of keys i .. i + dmax)
         nf = n - dmax if dmax == _TABLE and n >= _SCREEN_MIN else 0
-        B = min(_SCREEN_BLOCK, n // dmax - dmax)
-        Bs = B + dmax
-        scr = buf[_R_TM + 1:_R_TM + 4]               # scratch rows, (dmax, Bs) each
-        tmp, s2b, pb = (scr[r, :dmax * Bs].reshape(dmax, Bs) for r in range(3))
-        x4b = tmp[:4]
-        xb = tmp[4:6]
-        if nf > 0:                                   # W[k, m - 1, i] = C[k, i + m]
+        B = max(1, min(_SCREEN_BLOCK, n // dmax - dmax))      # (n >= _SCREEN_MIN: >= 248)
+        if nf > 0:
+            Bs = B + dmax
+            scr = buf[_R_TM + 1:_R_TM + 4]           # scratch rows, (dmax, Bs) each
+            tmp, s2b, pb = (scr[r, :dmax * Bs].reshape(dmax, Bs) for r in range(3))
+            x4b = tmp[:4]
+            xb = tmp[4:6]
+            # W[k, m - 1, i] = C[k, i + m]
             W = np.lib.stride_tricks.sliding_window_view(C, dmax + 1, axis=1)[:, :, 1:]
             W = W.transpose(0, 2, 1)
         with np.errstate(invalid="ignore", over="ignore"):
-            # the last starts (their rows end inside the block): row by row (first: the blocks' last screens need them)
+            # the last starts (their rows end inside the blocks): row by row, first (the
+            # blocks' last screens read them)
             for m in range(1, dmax + 1):
                 if nf < n - m:
                     g = Gb[m, nf:n - m]
