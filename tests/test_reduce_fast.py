@@ -333,3 +333,16 @@ def test_table_blocks_agree_with_rows_and_exact(rng, monkeypatch):
         ok = [d for d in range(2, rs._TABLE + 1)
               if k + d <= 5199 and tr2.ok(np.array([k]), np.array([d]))[0]]
         assert best[k] == (max(ok) if ok else 1), k
+
+
+def test_table_of_short_tracks_is_exact(rng):
+    """Tracks of a few keys (fewer than the table's lengths, shorter than a screen block):
+    every start's farthest end is the exact one."""
+    for n in (3, 5, 9, 10, 17, 40, 130):
+        t, q = _track(rng, n, 1e-6, 0.3)
+        tr = rs.SlerpTrack(t, fix_sign_flips(normalize(q)), 0.05 * DEG)
+        best = tr.reach_table()
+        for k in range(n - 2):
+            ok = [d for d in range(2, min(rs._TABLE, n - 1 - k) + 1)
+                  if tr.ok(np.array([k]), np.array([d]))[0]]
+            assert best[k] == (max(ok) if ok else 1), (n, k)
