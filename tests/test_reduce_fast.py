@@ -338,7 +338,7 @@ def test_table_blocks_agree_with_rows_and_exact(rng, monkeypatch):
 def test_table_of_short_tracks_is_exact(rng):
     """Tracks of a few keys (fewer than the table's lengths, shorter than a screen block):
     every start's farthest end is the exact one."""
-    for n in (3, 5, 9, 10, 17, 40, 130):
+    for n in (3, 5, 9, 10, 17, 40, 64, 130):
         t, q = _track(rng, n, 1e-6, 0.3)
         tr = rs.SlerpTrack(t, fix_sign_flips(normalize(q)), 0.05 * DEG)
         best = tr.reach_table()
