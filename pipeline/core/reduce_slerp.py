@@ -16,7 +16,8 @@ input intervals are only evaluated where a bound says they could matter:
   1 / cos(a/2)``, ``|dW/da| <= 0.14 a`` for arcs ``a <= 0.5`` rad, ``|a - b| <= 2 theta``)
   the error inside is at most ``(1 + kappa_k)`` times the larger error at its two keys, with
   ``kappa_k = 0.6 (a_k + 2 L) + a_k^2 + L^2`` (``a_k`` the interval's arc, ``L`` the half
-  bound). Segments whose keys pass with that factor pass; the few within it of the bound
+  bound). Segments whose keys pass with that factor (the table: the track's largest first,
+  the segment's own for the few near the bound) pass; the few within it of the bound
   (and any near the rounding margin) are evaluated exactly at every probe, with the generic
   kernels;
 * (the table's segments within that factor) ``E`` at the inner probes themselves: the
