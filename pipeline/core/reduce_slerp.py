@@ -560,8 +560,9 @@ class SlerpTrack:
         return best
 
     def _table_screen(self, dmax):
-        """Tabulate ``G[m][i] = Q_i . Q_{i+m}`` (rows 1 .. dmax of the buffer, summed ``((x
-        + y) + z) + w``) and screen every length ``d = 2 .. dmax`` of every start by its
+        """Tabulate ``G[m][i] = Q_i . Q_{i+m}`` (rows 1 .. dmax of the buffer; an einsum
+        over the components, on numpy 2.4 the same bits as ``((x + y) + z) + w``: nothing
+        depends on those bits beyond the screens' rounding margins) and screen every length ``d = 2 .. dmax`` of every start by its
         middle key ``m = d // 2``: ``(1 - L2hi - alpha^2) s2 > (Q_m . Q_d - c alpha)^2``
         (``1 - alpha^2 - beta^2 > L2hi`` times ``sin^2`` of the chord: no division) rules the
         segment out; tiny chords are kept (:meth:`_screen_fix`). In blocks of
