@@ -79,10 +79,11 @@ def _apply(ch: RotationChannel, r: Reduction, cubic: bool) -> RotationChannel:
                           in_tangents=_ro(r.tangents[0]), out_tangents=_ro(r.tangents[1]))
     if k.shape[0] == ch.num_keys:
         return ch
-    tin = _ro(ch.in_tangents[k]) if ch.in_tangents is not None else None
-    tout = _ro(ch.out_tangents[k]) if ch.out_tangents is not None else None
-    return ch.replace(times=_ro(ch.times[k]), values=_ro(ch.values[k]), in_tangents=tin,
-                      out_tangents=tout)
+    # (np.take of rows: the same array as ch.values[k], several times faster on (N, 4))
+    tin = _ro(np.take(ch.in_tangents, k, axis=0)) if ch.in_tangents is not None else None
+    tout = _ro(np.take(ch.out_tangents, k, axis=0)) if ch.out_tangents is not None else None
+    return ch.replace(times=_ro(ch.times[k]), values=_ro(np.take(ch.values, k, axis=0)),
+                      in_tangents=tin, out_tangents=tout)
 
 
 def _record(report: ChannelReport, new: RotationChannel, r: Reduction) -> None:

@@ -385,12 +385,16 @@ def _reduce_slerp_fast(times, values, lim, probes) -> Reduction:
     measurement, segment checks on the keys)."""
     from .reduce_slerp import reduce_slerp, release, unit_rows
     t = check_times(times)
-    q = as_quats(np.asarray(values, dtype=np.float64), "values")
+    q = np.asarray(values)
+    if q.dtype != np.float32:             # (float32: converted exactly by unit_rows)
+        q = as_quats(np.asarray(q, dtype=np.float64), "values")
+    elif q.ndim != 2 or q.shape[1] != 4:
+        raise ValueError(f"Expected `values` to have shape (N, 4), got {q.shape}")
     if q.shape[0] != t.shape[0]:
         raise ValueError(f"Expected {t.shape[0]} values, got {q.shape[0]}")
     n = t.shape[0]
     if n == 1:
-        normalize(q)                                  # (its errors for a bad key)
+        normalize(np.asarray(q, dtype=np.float64))    # (its errors for a bad key)
         return Reduction(np.array([0]), 0.0)
     # fix_sign_flips(normalize(q)) on component rows
     Q, C, c1, buf = unit_rows(q)

@@ -196,6 +196,17 @@ def _key_E(al, be, tm, rate):
     return dl
 
 
+def _range_max(x, a, b):
+    """``x[a_i:b_i].max()`` for sorted disjoint ranges (``a_i < b_i <= a_{i+1}``, ``b_i <=
+    len(x)``): one ``reduceat`` over the ends of the ranges and the gaps between them."""
+    idx = np.empty(2 * a.shape[0], dtype=np.intp)
+    idx[0::2] = a
+    idx[1::2] = b
+    if idx[-1] == x.shape[0]:                 # (the last range ends with x)
+        idx = idx[:-1]
+    return np.maximum.reduceat(x, idx)[0::2]
+
+
 def _ragged(lens):
     """(owner, offset) of every element of consecutive runs of the given lengths."""
     lens = np.asarray(lens, dtype=np.intp)
@@ -233,27 +244,39 @@ class SlerpTrack:
             # the per-key arrays of the track: rows of one pooled buffer (few page faults)
             if self._buf is None:
                 self._buf = _take_buffer(_ROWS, n)
-            # the arc of each interval (half its rotation angle); only its size matters here
-            s = np.multiply(c1, c1, out=self._row(_R_SCRATCH, n - 1))
-            np.subtract(1.0, s, out=s)
-            np.maximum(s, 0.0, out=s)
-            np.sqrt(s, out=s)
-            a = np.arctan2(s, np.abs(c1), out=s)
-            big = a + 2.0 * L > 0.5
-            # kap = 0.6 (a + 2 L) + a^2 + L^2; fi = (1 + kap)^2 (1 + rel) (inf for big arcs)
-            fi = np.multiply(a, a, out=self._row(_R_FINT, n - 1))
-            a += 2.0 * L
-            a *= 0.6
-            fi += a
-            fi += self.L2
-            fi += 1.0
-            fi *= fi
-            fi *= 1.0 + self.rel
-            fi[big] = np.inf
+            fi = self._row(_R_FINT, n - 1)
             fk = self._row(_R_FKEY, n)
+            B = min(n - 1, _TAB_BLOCK)
+            sb, bb = self._row(_R_SCRATCH, B), np.empty(B, dtype=bool)
+            k1 = 1.0 + self.rel
+            for s0 in range(0, n - 1, B):            # (blocks: the operands stay in L2)
+                s1 = min(s0 + B, n - 1)
+                m = s1 - s0
+                c, f = c1[s0:s1], fi[s0:s1]
+                # the arc of each interval (half its rotation angle); only its size matters
+                s = np.multiply(c, c, out=sb[:m])
+                np.subtract(1.0, s, out=s)
+                np.maximum(s, 0.0, out=s)
+                np.sqrt(s, out=s)
+                a = np.arctan2(s, np.abs(c, out=f), out=s)
+                # kap = 0.6 (a + 2 L) + a^2 + L^2; fi = (1 + kap)^2 (1 + rel) (inf for big
+                # arcs: a + 2 L > 0.5)
+                np.multiply(a, a, out=f)
+                a += 2.0 * L
+                big = np.greater(a, 0.5, out=bb[:m])
+                a *= 0.6
+                f += a
+                f += self.L2
+                f += 1.0
+                f *= f
+                f *= k1
+                if big.any():
+                    f[big] = np.inf
+                # Fkey: the larger factor of the key's two intervals
+                lo = max(s0, 1)
+                np.maximum(fi[lo - 1:s1 - 1], fi[lo:s1], out=fk[lo:s1])
             fk[0] = fi[0]
             fk[-1] = fi[-1]
-            np.maximum(fi[:-1], fi[1:], out=fk[1:-1])
             self.Fint, self.Fkey = fi, fk
             self.dt = np.subtract(t[1:], t[:-1], out=self._row(_R_DT, n - 1))
 
@@ -815,13 +838,21 @@ class SlerpTrack:
         if not multi.any():
             return 0.0, None
         rel = self.rel
-        Fw = np.maximum.reduceat(self.Fint, a)             # per segment, over its intervals
         e = np.asarray(segE, dtype=np.float64)
         ek = e[multi & ~np.isnan(e)]
         lo = float(ek.max()) * (1.0 - rel) - _ABS if ek.size else 0.0
         thr_lb = max(0.0, min(self.L2lo, lo * (1.0 - rel) - _ABS))
-        ub = (e * (1.0 + rel) + 2.0 * _ABS) * (1.0 + rel) * Fw
-        sel = np.flatnonzero(multi & ~(ub < thr_lb))        # (NaN: selected)
+        # ub = eu Fw, Fw the largest factor over the segment's intervals; the track's
+        # largest factor first (eu Fmax >= eu Fw: rounding is monotone), so Fw is only
+        # needed for the few segments that test keeps (the same selection)
+        eu = e * (1.0 + rel)
+        eu += 2.0 * _ABS
+        eu *= 1.0 + rel
+        cand = multi & ~(eu * float(self.Fint.max()) < thr_lb)     # (NaN: kept)
+        sel = np.flatnonzero(cand)
+        if sel.size:
+            Fw = _range_max(self.Fint, a[sel], b[sel])
+            sel = sel[~(eu[sel] * Fw < thr_lb)]                   # (NaN: selected)
         sa, sb = a[sel], b[sel]
         owner, off = _ragged(ln[sel] - 1)
         k = sa[owner] + off + 1                             # their inner keys
@@ -926,32 +957,58 @@ def release(buf):
         _POOL.append(buf)
 
 
-def unit_rows(q):
-    """``fix_sign_flips(normalize(q))`` of quaternions ``q`` (N >= 2, 4) float64 as
-    ``(Q, C, c1, buf)``: ``Q`` (N, 4) (a view of ``C``), its component rows ``C`` (4, N),
-    the consecutive dots ``c1`` (as :func:`consecutive_dots`) and the pooled buffer holding
-    them (for :class:`SlerpTrack`, or :func:`release`). The squares are summed as
-    ``normalize``'s einsum does on numpy's SIMD builds (``(x0 + x2) + (x1 + x3)``: the same
-    bits); the sign fix is the identity when every consecutive dot is clearly positive (a
-    channel the caller already sign-fixed)."""
+def unit_rows(q, neg=None):
+    """``fix_sign_flips(normalize(q))`` of quaternions ``q`` (N >= 2, 4) float64 or float32
+    (converted exactly) as ``(Q, C, c1, buf)``: ``Q`` (N, 4) (a view of ``C``), its component
+    rows ``C`` (4, N), the consecutive dots ``c1`` (as :func:`consecutive_dots`) and the
+    pooled buffer holding them (for :class:`SlerpTrack`, or :func:`release`). The squares are
+    summed as ``normalize``'s einsum does on numpy's SIMD builds (``(x0 + x2) + (x1 + x3)``:
+    the same bits); the sign fix is the identity when every consecutive dot is clearly
+    positive (a channel the caller already sign-fixed).
+
+    ``neg`` (bool (N,), or None): keys to negate first (the caller's sign fix, not applied to
+    ``q`` yet): the result is that of ``q`` with those rows negated, bit for bit (a key is
+    divided by its norm with the sign of the fix: ``x / -s == -(x / s)`` exactly).
+
+    In blocks of :data:`_TAB_BLOCK` keys (the copy, the norms, the division and the dots of
+    a block stay in the L2 cache)."""
     n = q.shape[0]
     buf = _take_buffer(_ROWS, n)
     C = buf[_R_C:_R_C + 4]
-    np.copyto(C, q.T)
-    s, u, v = buf[_R_S2], buf[_R_P], buf[_R_X]
-    np.multiply(C[0], C[0], out=s)                # (x0 + x2) + (x1 + x3), as einsum
-    s += np.multiply(C[2], C[2], out=u)
-    np.multiply(C[1], C[1], out=u)
-    u += np.multiply(C[3], C[3], out=v)
-    s += u
-    if not (np.isfinite(s).all() and s.min() > 0):
-        release(buf)
-        normalize(q)                                  # raises, naming the key
-    np.sqrt(s, out=s)
-    C /= s
     c1 = buf[_R_C1, :n - 1]
-    _consecutive(C, c1, buf[_R_X, :n - 1])
-    if not c1.min() > 1e-6:
+    B = min(n, _TAB_BLOCK)
+    u, v = buf[_R_P, :B], buf[_R_X, :B]
+    bad = False
+    cmin = np.inf
+    for s0 in range(0, n, B):
+        s1 = min(s0 + B, n)
+        m = s1 - s0
+        Cb = C[:, s0:s1]
+        np.copyto(Cb, q[s0:s1].T)
+        s = buf[_R_S2, s0:s1]
+        np.multiply(Cb[0], Cb[0], out=s)               # (x0 + x2) + (x1 + x3), as einsum
+        s += np.multiply(Cb[2], Cb[2], out=u[:m])
+        np.multiply(Cb[1], Cb[1], out=u[:m])
+        u[:m] += np.multiply(Cb[3], Cb[3], out=v[:m])
+        s += u[:m]
+        # finite and > 0 (a NaN makes the min NaN, an inf the max inf)
+        if not (s.min() > 0 and s.max() < np.inf):
+            bad = True
+            break
+        np.sqrt(s, out=s)
+        if neg is not None:
+            np.negative(s, out=s, where=neg[s0:s1])
+        Cb /= s
+        # the dots of keys k, k + 1 for k + 1 in this block (key s0 - 1 is done)
+        a0 = max(s0 - 1, 0)
+        d = c1[a0:s1 - 1]
+        if d.size:
+            _consecutive(C[:, a0:s1], d, v[:d.size])
+            cmin = min(cmin, float(d.min()))
+    if bad:
+        release(buf)
+        normalize(np.asarray(q, dtype=np.float64))    # raises, naming the key
+    if not cmin > 1e-6:
         np.copyto(C, fix_sign_flips(C.T).T)
         _consecutive(C, c1, buf[_R_X, :n - 1])
     return C.T, C, c1, buf
@@ -974,9 +1031,11 @@ def _path(nxt, a=None, b=None):
     jump = a
     jump[:] = nxt
     path = np.array([0], dtype=np.intp)
-    while path[-1] != n - 1:
-        path = np.concatenate([path, jump[path]])
-        np.take(jump, jump, out=b, mode="clip")     # (valid indices; unbuffered)
+    while True:
+        path = np.concatenate([path, jump.take(path)])
+        if path[-1] == n - 1:                       # (the next jump is not needed)
+            break
+        np.take(jump, jump, out=b, mode="wrap")     # (valid indices; unbuffered)
         jump, b = b, jump
     return path[:int(np.searchsorted(path, n - 1)) + 1]
 
