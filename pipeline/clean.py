@@ -478,12 +478,12 @@ def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
     changed), not as a new channel: ``patch.channel()`` is that channel, the report is the
     same."""
     if options.reduce is not None:
-        patch = False
-    new, report = fix_channel(ch, options, default_fps=default_fps, patch=patch)
-    if options.reduce is not None:
-        from .reduce import reduce_channel
-        new = reduce_channel(new, report, options)
-    return new, report
+        # the fix as its changed keys: a sign fix is handed to the reduction as the negated
+        # rows (only the kept keys are built), anything else as the fixed channel
+        from .reduce import reduce_fixed
+        new, report = fix_channel(ch, options, default_fps=default_fps, patch=True)
+        return reduce_fixed(new, report, options), report
+    return fix_channel(ch, options, default_fps=default_fps, patch=patch)
 
 
 def fix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,

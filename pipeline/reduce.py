@@ -20,11 +20,11 @@ import numpy as np
 
 from .core.reduce import Reduction, reduce_keys, repair_keys
 from .core.problems import NOT_RESAMPLED, Problem
-from .model import CUBICSPLINE, EULER, LINEAR, QUAT, STEP, RotationChannel
+from .model import CUBICSPLINE, EULER, LINEAR, QUAT, STEP, KeyPatch, RotationChannel
 from .options import CleanOptions
 from .report import ChannelReport
 
-__all__ = ["reduce_channel", "reduce_channels"]
+__all__ = ["reduce_channel", "reduce_channels", "reduce_fixed"]
 
 
 def not_reducible(ch: RotationChannel) -> str:
@@ -112,6 +112,41 @@ def reduce_channel(ch: RotationChannel, report: ChannelReport,
     new = _apply(ch, r, cubic)
     _record(report, new, r)
     return new
+
+
+def reduce_fixed(new: RotationChannel | KeyPatch, report: ChannelReport,
+                 options: CleanOptions) -> RotationChannel:
+    """:func:`reduce_channel` of what ``fix_channel(..., patch=True)`` returned: the same
+    channel and report as ``reduce_channel(new.channel(), report, options)`` for a
+    :class:`KeyPatch` ``new``. When the patch only negates keys (a sign fix, no key
+    normalized) of a LINEAR quaternion channel reduced in its own interpolation, the
+    reduction takes the negated rows from the patch (:func:`reduce_keys`'s ``negate``) and
+    only the kept keys are built: no fixed copy of the whole track."""
+    if not isinstance(new, KeyPatch):
+        return reduce_channel(new, report, options)
+    src = new.source
+    tol = options.reduce_tol
+    if (tol is None or options.cubic or report.non_unit_fixed or not src.is_quat
+            or src.interpolation != LINEAR or src.num_keys < 2 or src.in_tangents is not None
+            or src.out_tangents is not None or new.keys.dtype != src.values.dtype
+            or not_reducible(src)):
+        return reduce_channel(new.channel(), report, options)
+    r = reduce_keys(src.times, src.values, tol, negate=new.rows, **_model(src))
+    k = r.indices
+    if k.shape[0] == src.num_keys:
+        out = new.channel()
+    else:
+        v = np.take(src.values, k, axis=0).astype(np.float64)
+        # the kept keys among the negated ones (both sorted)
+        rows = new.rows
+        at = np.searchsorted(k, rows)
+        inside = at < k.shape[0]
+        at = at[inside]
+        at = at[k[at] == rows[inside]]
+        v[at] *= -1.0                                   # (exact, as the fix's negation)
+        out = src.replace(times=_ro(src.times[k]), values=_ro(v))
+    _record(report, out, r)
+    return out
 
 
 def reduce_channels(channels: list[RotationChannel], reports: list[ChannelReport],

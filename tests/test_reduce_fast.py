@@ -222,3 +222,78 @@ def test_measure_from_the_walks_segment_maxima_is_the_full_measure():
         w0, b0 = tr.measure(few)
         w1, b1 = tr.measure(few, np.full(few.shape[0] - 1, np.nan))
         assert w0 == w1 > tol and np.array_equal(b0[0], b1[0]) and np.array_equal(b0[1], b1[1])
+
+
+def test_unit_rows_in_blocks_from_float32_and_negated_rows(rng):
+    """unit_rows (blocks of _TAB_BLOCK keys) is fix_sign_flips(normalize(q)) bit for bit, from
+    float64 or float32 values, and with ``neg`` that of the values with those rows negated."""
+    n = 2 * rs._TAB_BLOCK + 123
+    t, q = _track(rng, n, 1e-4, 0.5, flips=0.0)
+    q *= rng.uniform(0.999, 1.001, (n, 1))                     # not unit
+    for v in (q, q.astype(np.float32)):
+        neg = np.sort(rng.choice(n, 500, replace=False))
+        v2 = np.array(v, dtype=np.float64)
+        v2[neg] *= -1.0
+        want = fix_sign_flips(normalize(v2))
+        Q, C, c1, buf = rs.unit_rows(v, neg)
+        assert np.array_equal(Q, want)
+        assert np.array_equal(c1, rs.consecutive_dots(np.ascontiguousarray(want.T)))
+        rs.release(buf)
+        Q, C, c1, buf = rs.unit_rows(v2)                     # (flips: the sign fix runs)
+        assert np.array_equal(Q, want)
+        rs.release(buf)
+    bad = q.copy()
+    bad[n - 5] = np.nan                                        # in the last block
+    with pytest.raises(ValueError, match=f"index {n - 5}"):
+        rs.unit_rows(bad)
+
+
+def test_track_factors_in_blocks(rng):
+    """SlerpTrack's per-interval factors (computed in blocks) are the whole-array formula's."""
+    n = 2 * rs._TAB_BLOCK + 77
+    t, q = _track(rng, n, 1e-3, 3.0)
+    q[1000:1010] = quat_from_euler(rng.uniform(-3, 3, (10, 3)), "xyz")     # big arcs: inf
+    Q = fix_sign_flips(normalize(q))
+    tol = 0.05 * DEG
+    tr = rs.SlerpTrack(t, Q, tol)
+    c1 = rs.consecutive_dots(np.ascontiguousarray(Q.T))
+    L = 0.5 * tol
+    a = np.arctan2(np.sqrt(np.maximum(1.0 - c1 * c1, 0.0)), np.abs(c1))
+    fi = (1.0 + (0.6 * (a + 2.0 * L) + a * a + L * L)) ** 2 * (1.0 + tr.rel)
+    fi[a + 2.0 * L > 0.5] = np.inf
+    assert np.isinf(fi).sum() >= 5
+    np.testing.assert_allclose(tr.Fint, fi, rtol=1e-15)
+    want = np.concatenate([fi[:1], np.maximum(fi[:-1], fi[1:]), fi[-1:]])
+    np.testing.assert_allclose(tr.Fkey, want, rtol=1e-15)
+    assert np.array_equal(tr.dt, np.diff(t))
+
+
+def test_range_max(rng):
+    x = rng.random(1000)
+    cut = np.unique(np.concatenate([[0, 1000], rng.choice(np.arange(1, 1000), 80)]))
+    a, b = cut[:-1], cut[1:]
+    pick = rng.random(a.shape[0]) < 0.5
+    pick[-1] = True                                            # a range ending with x
+    got = rs._range_max(x, a[pick], b[pick])
+    assert np.array_equal(got, [x[i:j].max() for i, j in zip(a[pick], b[pick])])
+
+
+def test_reduce_keys_negate_is_the_negated_values(rng, monkeypatch):
+    """``negate``: the reduction of the values with those rows negated, bit for bit, on the
+    slerp path and the generic one."""
+    t, q = _track(rng, 3000, 1e-4, 0.5, flips=0.0)
+    neg = np.flatnonzero(rng.random(3000) < 0.05)
+    q2 = q.copy()
+    q2[neg] *= -1.0
+    for v, v2 in ((q, q2), (q.astype(np.float32), q2.astype(np.float32))):
+        for tol in (0.01 * DEG, 0.5 * DEG):
+            a = reduce_keys(t, v, tol, negate=neg)
+            b = reduce_keys(t, v2, tol)
+            assert np.array_equal(a.indices, b.indices) and a.max_error == b.max_error
+    ref = _reference(monkeypatch, t, q2, 0.1 * DEG)
+    with monkeypatch.context() as m:
+        m.setattr(red, "_FAST_MIN", np.inf)
+        got = reduce_keys(t, q, 0.1 * DEG, negate=neg[::-1])         # (any order)
+    assert np.array_equal(got.indices, ref.indices) and got.max_error == ref.max_error
+    with pytest.raises(ValueError, match="negate"):
+        reduce_keys(t, q, 0.1 * DEG, negate=[3000])

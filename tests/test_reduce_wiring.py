@@ -306,3 +306,37 @@ def test_reduce_channels_groups_repair_the_union(rng):
         assert e <= 0.2 * DEG * (1 + 1e-9)
     assert out[4].num_keys == reduce_keys(t, q, 0.2 * DEG).num_keys   # not in the group
     assert max(r.keys_needed for r in reps[:4]) <= out[0].num_keys < 150
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_clean_channel_reduce_from_the_fix_patch_is_reduce_of_the_fixed_channel(rng, dtype):
+    """clean_channel with ``reduce`` hands a sign fix to the reduction as negated rows
+    (reduce_fixed): the same channel and report as reducing the fixed channel; a fix that
+    normalizes keys, or none, goes the usual way."""
+    from pipeline.clean import clean_channel
+    from pipeline.model import KeyPatch
+    from pipeline.reduce import reduce_channel
+    n = 2000
+    t = np.cumsum(rng.uniform(0.01, 0.04, n))
+    e = np.stack([np.sin(t), np.cos(0.7 * t) * 0.5, np.sin(1.3 * t + 1)], 1)
+    q = pipeline.core.quat_from_euler(e + rng.normal(0, 1e-4, e.shape), "xyz")
+    q[rng.random(n) < 0.05] *= -1.0                        # sign flips
+    for nonunit in (False, True):
+        v = q.copy()
+        if nonunit:
+            v[7] *= 1.5
+        v = v.astype(dtype)
+        v.setflags(write=False)
+        ch = RotationChannel("x", t, v)
+        for tol in ("0.01deg", "0.5deg", "1e-9deg"):
+            opts = CleanOptions(reduce=tol)
+            got, rep = clean_channel(ch, opts)
+            fixed, ref_rep = fix_channel(ch, opts)
+            want = reduce_channel(fixed, ref_rep, opts)
+            assert isinstance(fix_channel(ch, opts, patch=True)[0], KeyPatch)
+            assert rep.to_dict() == ref_rep.to_dict() and rep.sign_flips_fixed > 0
+            assert got.values.dtype == want.values.dtype
+            assert got.times.tobytes() == want.times.tobytes()
+            assert got.values.tobytes() == want.values.tobytes()          # bit for bit
+            assert rep.keys_out == got.num_keys
+            assert got.interpolation == want.interpolation and dict(got.meta) == dict(want.meta)

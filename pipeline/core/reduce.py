@@ -314,7 +314,7 @@ class _Track:
 
 def reduce_keys(times, values, tol, *, interpolation=LINEAR, representation="quat",
                 order=None, in_tangents=None, out_tangents=None, cubic=False,
-                probes=4, lookahead=1) -> Reduction:
+                probes=4, lookahead=1, negate=None) -> Reduction:
     """Fewest keys whose playback stays within ``tol`` radians of the input's (see module).
 
     ``values``: quaternions (N, 4) xyzw (any sign; the playback is sign-fixed like players)
@@ -322,6 +322,11 @@ def reduce_keys(times, values, tol, *, interpolation=LINEAR, representation="qua
     ``interpolation``: the input's (and, unless ``cubic``, the output's) interpolation.
     Returns a :class:`Reduction` with the kept indices (always the first key; the last key
     too unless the track is within ``tol`` of its first key everywhere: then one key).
+
+    ``negate``: key indices (quaternions) whose values are negated first, a sign fix the
+    caller has not applied to ``values`` (the clean's, kept as a
+    :class:`~pipeline.model.KeyPatch`): the result is that of the negated values, bit for
+    bit, without a negated copy of the track on the slerp path.
     """
     tol = float(tol)
     if not (tol >= 0 and np.isfinite(tol)):
@@ -329,9 +334,17 @@ def reduce_keys(times, values, tol, *, interpolation=LINEAR, representation="qua
     if int(probes) < 4:
         raise ValueError(f"Expected `probes` >= 4, got {probes!r}")
     lim = tol * (1.0 + _SLACK) + 1e-15
+    if negate is not None:
+        negate = _negated_keys(negate, np.shape(values)[0], representation)
     if (representation == "quat" and interpolation == LINEAR and not cubic
             and int(lookahead) <= 1 and lim >= _FAST_MIN):
-        return _reduce_slerp_fast(times, values, lim, int(probes))
+        return _reduce_slerp_fast(times, values, lim, int(probes), negate)
+    if negate is not None and negate.size:
+        if interpolation == CUBICSPLINE:
+            raise ValueError("Expected no `negate` for CUBICSPLINE keys (their tangents "
+                             "change sign with them)")
+        values = np.array(values, dtype=np.float64)
+        values[negate] *= -1.0
     tr = _Track(times, values, interpolation, representation, order, in_tangents,
                 out_tangents, bool(cubic), int(probes))
     n = tr.n
@@ -380,9 +393,21 @@ def reduce_keys(times, values, tol, *, interpolation=LINEAR, representation="qua
 _FAST_MIN = 1e-6
 
 
-def _reduce_slerp_fast(times, values, lim, probes) -> Reduction:
+def _negated_keys(negate, n, representation):
+    """``reduce_keys``'s ``negate`` as sorted distinct indices (intp) in ``[0, n)``."""
+    neg = np.asarray(negate, dtype=np.intp).reshape(-1)
+    if representation != "quat":
+        raise ValueError("Expected `negate` for quaternion values only")
+    if neg.size and (int(neg.min()) < 0 or int(neg.max()) >= n):
+        raise ValueError(f"Expected `negate` indices in [0, {n}), got {neg.min()}..{neg.max()}")
+    if neg.size > 1 and not (neg[1:] > neg[:-1]).all():
+        neg = np.unique(neg)
+    return neg
+
+
+def _reduce_slerp_fast(times, values, lim, probes, negate=None) -> Reduction:
     """quaternion LINEAR, local output: :mod:`.reduce_slerp` (same greedy, same exact final
-    measurement, segment checks on the keys)."""
+    measurement, segment checks on the keys); ``negate``: see :func:`reduce_keys`."""
     from .reduce_slerp import reduce_slerp, release, unit_rows
     t = check_times(times)
     q = np.asarray(values)
@@ -397,7 +422,7 @@ def _reduce_slerp_fast(times, values, lim, probes) -> Reduction:
         normalize(np.asarray(q, dtype=np.float64))    # (its errors for a bad key)
         return Reduction(np.array([0]), 0.0)
     # fix_sign_flips(normalize(q)) on component rows
-    Q, C, c1, buf = unit_rows(q)
+    Q, C, c1, buf = unit_rows(q, negate if negate is not None and negate.size else None)
     # constant within the bound? the keys' dots with the first key say no for most tracks;
     # before them, a necessary condition: keys within angle h of the first one (the dots'
     # test) are within 2 h of each other, which most tracks fail at their fastest interval

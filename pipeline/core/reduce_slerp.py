@@ -966,9 +966,9 @@ def unit_rows(q, neg=None):
     the same bits); the sign fix is the identity when every consecutive dot is clearly
     positive (a channel the caller already sign-fixed).
 
-    ``neg`` (bool (N,), or None): keys to negate first (the caller's sign fix, not applied to
-    ``q`` yet): the result is that of ``q`` with those rows negated, bit for bit (a key is
-    divided by its norm with the sign of the fix: ``x / -s == -(x / s)`` exactly).
+    ``neg`` (sorted distinct key indices, or None): keys to negate first (the caller's sign
+    fix, not applied to ``q`` yet): the result is that of ``q`` with those rows negated, bit
+    for bit (such a key is divided by its negated norm: ``x / -s == -(x / s)`` exactly).
 
     In blocks of :data:`_TAB_BLOCK` keys (the copy, the norms, the division and the dots of
     a block stay in the L2 cache)."""
@@ -997,7 +997,10 @@ def unit_rows(q, neg=None):
             break
         np.sqrt(s, out=s)
         if neg is not None:
-            np.negative(s, out=s, where=neg[s0:s1])
+            j0, j1 = np.searchsorted(neg, (s0, s1))
+            if j1 > j0:
+                r = neg[j0:j1] - s0
+                s[r] = -s[r]
         Cb /= s
         # the dots of keys k, k + 1 for k + 1 in this block (key s0 - 1 is done)
         a0 = max(s0 - 1, 0)
