@@ -19,6 +19,7 @@ import math
 import numpy as np
 
 from .core.reduce import Reduction, reduce_keys, repair_keys
+from .core.sampling import strictly_increasing
 from .core.problems import NOT_RESAMPLED, Problem
 from .model import CUBICSPLINE, EULER, LINEAR, QUAT, STEP, KeyPatch, RotationChannel
 from .options import CleanOptions
@@ -35,7 +36,7 @@ def not_reducible(ch: RotationChannel) -> str:
         return f"{ch.representation} channels"
     if ch.meta.get("fixed_times"):
         return "keys at fixed times (value clips, splines)"
-    if ch.num_keys > 1 and not (np.diff(ch.times) > 0).all():
+    if ch.num_keys > 1 and not strictly_increasing(ch.times):
         return "channels with equal key times"
     return ""
 
@@ -47,6 +48,15 @@ def _model(ch: RotationChannel) -> dict:
 
 def _ro(a):
     a = np.ascontiguousarray(a, dtype=np.float64)
+    a.setflags(write=False)
+    return a
+
+
+def _ro_kept(a):
+    """Kept keys' values in their stored precision (a reader's float32 stays float32: they
+    are some of its keys, maybe negated; other dtypes become float64), read-only."""
+    a = np.ascontiguousarray(a, dtype=a.dtype if a.dtype in (np.float32, np.float64)
+                             else np.float64)
     a.setflags(write=False)
     return a
 
@@ -82,7 +92,7 @@ def _apply(ch: RotationChannel, r: Reduction, cubic: bool) -> RotationChannel:
     # (np.take of rows: the same array as ch.values[k], several times faster on (N, 4))
     tin = _ro(np.take(ch.in_tangents, k, axis=0)) if ch.in_tangents is not None else None
     tout = _ro(np.take(ch.out_tangents, k, axis=0)) if ch.out_tangents is not None else None
-    return ch.replace(times=_ro(ch.times[k]), values=_ro(np.take(ch.values, k, axis=0)),
+    return ch.replace(times=_ro(ch.times[k]), values=_ro_kept(np.take(ch.values, k, axis=0)),
                       in_tangents=tin, out_tangents=tout)
 
 
@@ -136,15 +146,15 @@ def reduce_fixed(new: RotationChannel | KeyPatch, report: ChannelReport,
     if k.shape[0] == src.num_keys:
         out = new.channel()
     else:
-        v = np.take(src.values, k, axis=0).astype(np.float64)
+        v = np.take(src.values, k, axis=0)
         # the kept keys among the negated ones (both sorted)
         rows = new.rows
         at = np.searchsorted(k, rows)
         inside = at < k.shape[0]
         at = at[inside]
         at = at[k[at] == rows[inside]]
-        v[at] *= -1.0                                   # (exact, as the fix's negation)
-        out = src.replace(times=_ro(src.times[k]), values=_ro(v))
+        v[at] *= v.dtype.type(-1)                       # (exact, as the fix's negation)
+        out = src.replace(times=_ro(src.times[k]), values=_ro_kept(v))
     _record(report, out, r)
     return out
 

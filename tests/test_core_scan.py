@@ -342,3 +342,56 @@ def test_flip_parity_of_sparse_runs_equals_the_xor_accumulate(rng):
             toggle = np.zeros(n, bool)
             toggle[flips] = True
             np.testing.assert_array_equal(flip_parity(s), np.logical_xor.accumulate(toggle))
+
+
+def test_time_checks_fast_path_and_the_known_increasing_times(rng):
+    """The one-pass check of increasing times gives what the full checks give on tracks with
+    and without NaN, inf, duplicates and decreases; an immutable array found increasing is
+    known to check_times / not_reducible, any other array (or a writeable one) is checked."""
+    from pipeline.core import sampling as S
+    from pipeline.reduce import not_reducible
+
+    def slow(t):
+        nan_t = ~np.isfinite(t)
+        bad = D.find_non_increasing_times(t, allow_pairs=True)
+        return nan_t, bad[~nan_t[bad]], D.find_duplicate_times(t)
+
+    for trial in range(60):
+        n = int(rng.integers(2, 40))
+        t = np.cumsum(rng.uniform(0.01, 1.0, n)) - 3.0
+        kind = trial % 6
+        if kind == 1:
+            t[rng.integers(n)] = np.nan
+        elif kind == 2:
+            t[rng.integers(n)] = (np.inf, -np.inf)[trial % 2]
+        elif kind == 3 and n > 2:
+            i = int(rng.integers(1, n))
+            t[i] = t[i - 1]
+        elif kind == 4 and n > 2:
+            i = int(rng.integers(1, n))
+            t[i] = t[i - 1] - 0.5
+        elif kind == 5:
+            t[:] = np.sort(t)[::-1] if trial % 2 else t
+        D._LAST_TIMES[:] = [None, None]
+        S._INCREASING[0] = None
+        want = slow(t)
+        got = D._time_problems(t, "x", n)
+        assert all(np.array_equal(a, b) and a.dtype == b.dtype for a, b in zip(got, want))
+        ok = bool(np.isfinite(t).all() and (np.diff(t) > 0).all())
+        assert S.known_increasing(t) is False          # writeable: never known
+        t.setflags(write=False)
+        D._time_problems(t, "x", n)
+        assert S.known_increasing(t) is ok
+        if ok:
+            assert S.check_times(t) is t
+        else:
+            with pytest.raises(ValueError, match="finite|strictly increasing"):
+                S.check_times(t)
+        ch = RotationChannel("r", t, _walk(rng, n))
+        assert (not_reducible(ch) == "") == bool((np.diff(t) > 0).all())
+    # a view of a writeable array is never known
+    w = np.arange(10.0)
+    v = w[:]
+    v.setflags(write=False)
+    S.mark_increasing(v)
+    assert not S.known_increasing(v)

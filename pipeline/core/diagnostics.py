@@ -15,6 +15,7 @@ import numpy as np
 from . import problems as P
 from .euler import validate_order
 from .euler_auto import filter_euler
+from .sampling import mark_increasing
 from .scan import QuatScan, scan_quats, sorted_union
 
 __all__ = ["find_sign_flips", "count_sign_flips", "find_ambiguous_180", "check_quats",
@@ -191,10 +192,18 @@ def _time_problems(times, target, n_values):
         raise ValueError(f"{target}: {t.shape} times for {n_values} values")
     if t is _LAST_TIMES[0]:
         return _LAST_TIMES[1]
-    nan_t = ~np.isfinite(t)
-    bad = find_non_increasing_times(t, allow_pairs=True)
-    bad = bad[~nan_t[bad]]
-    dup = find_duplicate_times(t)
+    n = t.shape[0]
+    if n > 1 and np.isfinite(t[0]) and np.isfinite(t[-1]) and bool((t[1:] > t[:-1]).all()):
+        # the usual track, in one pass: every step increases (a NaN fails its comparisons),
+        # so every time lies between the two finite ends: none non-finite, bad or duplicate
+        nan_t = np.zeros(n, dtype=bool)
+        bad = dup = np.zeros(0, dtype=np.intp)
+        mark_increasing(t)
+    else:
+        nan_t = ~np.isfinite(t)
+        bad = find_non_increasing_times(t, allow_pairs=True)
+        bad = bad[~nan_t[bad]]
+        dup = find_duplicate_times(t)
     if not t.flags.writeable and not _writeable_base(t):
         for a in (nan_t, bad, dup):
             a.setflags(write=False)

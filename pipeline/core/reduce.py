@@ -428,7 +428,10 @@ def _reduce_slerp_fast(times, values, lim, probes, negate=None) -> Reduction:
     # test) are within 2 h of each other, which most tracks fail at their fastest interval
     cmin = np.cos(min(0.5 * lim, 1.5)) - 1e-12
     h = float(np.arccos(min(1.0, max(-1.0, cmin))))
-    if (float(np.abs(c1).min()) >= np.cos(min(2.0 * h, np.pi)) - 1e-12
+    c1min = float(c1.min())
+    if c1min < 0.0:                                   # (after the sign fix: rare)
+        c1min = float(np.abs(c1).min())
+    if (c1min >= np.cos(min(2.0 * h, np.pi)) - 1e-12
             and float(np.abs(Q @ Q[0]).min()) >= cmin):
         # maybe: measure every probe exactly
         T = probe_times(t, probes)

@@ -249,6 +249,7 @@ class SlerpTrack:
             B = min(n - 1, _TAB_BLOCK)
             sb, bb = self._row(_R_SCRATCH, B), np.empty(B, dtype=bool)
             k1 = 1.0 + self.rel
+            fmax = -np.inf
             for s0 in range(0, n - 1, B):            # (blocks: the operands stay in L2)
                 s1 = min(s0 + B, n - 1)
                 m = s1 - s0
@@ -272,13 +273,25 @@ class SlerpTrack:
                 f *= k1
                 if big.any():
                     f[big] = np.inf
+                fmax = float(np.maximum(fmax, f.max()))          # (NaN stays)
                 # Fkey: the larger factor of the key's two intervals
                 lo = max(s0, 1)
                 np.maximum(fi[lo - 1:s1 - 1], fi[lo:s1], out=fk[lo:s1])
             fk[0] = fi[0]
             fk[-1] = fi[-1]
             self.Fint, self.Fkey = fi, fk
-            self.dt = np.subtract(t[1:], t[:-1], out=self._row(_R_DT, n - 1))
+            self._fmax = fmax
+
+    def __getattr__(self, name):
+        # (attributes not set) ``dt``, the interval lengths, on first use: the exact checks
+        # take t[K + 1] - t[K] of the few intervals they need themselves
+        if name == "dt" and "t" in self.__dict__:
+            t = self.t
+            buf = self.__dict__.get("_buf")
+            out = buf[_R_DT, :t.shape[0] - 1] if buf is not None else None
+            self.dt = np.subtract(t[1:], t[:-1], out=out)
+            return self.dt
+        raise AttributeError(name)
 
     def _row(self, r, m, dtype=None):
         """Row ``r`` of the track's buffer, its first ``m`` elements (as ``dtype``)."""
@@ -364,8 +377,9 @@ class SlerpTrack:
         C, t = self.columns(), self.t
         p1 = self.p1
         f = (np.arange(p1 + 1) / p1)[:, None]                    # 0, 1/p1, ..., 1
-        T = t[K] + f * self.dt[K]
-        T[-1] = t[K + 1]
+        tK, tK1 = t[K], t[K + 1]
+        T = tK + f * (tK1 - tK)                                  # (dt[K], as it was)
+        T[-1] = tK1
         tI = t[I]
         u = T
         u -= tI
@@ -834,13 +848,13 @@ class SlerpTrack:
             return self._measure_all(kept)
         a, b = kept[:-1], kept[1:]
         ln = b - a
-        multi = ln > 1
-        if not multi.any():
+        mi = np.flatnonzero(ln > 1)                         # the segments with inner keys
+        if not mi.size:
             return 0.0, None
         rel = self.rel
-        e = np.asarray(segE, dtype=np.float64)
-        ek = e[multi & ~np.isnan(e)]
-        lo = float(ek.max()) * (1.0 - rel) - _ABS if ek.size else 0.0
+        e = np.asarray(segE, dtype=np.float64)[mi]
+        mx = float(np.fmax.reduce(e))                       # (NaN: unknown, left out)
+        lo = mx * (1.0 - rel) - _ABS if mx == mx else 0.0
         thr_lb = max(0.0, min(self.L2lo, lo * (1.0 - rel) - _ABS))
         # ub = eu Fw, Fw the largest factor over the segment's intervals; the track's
         # largest factor first (eu Fmax >= eu Fw: rounding is monotone), so Fw is only
@@ -848,20 +862,20 @@ class SlerpTrack:
         eu = e * (1.0 + rel)
         eu += 2.0 * _ABS
         eu *= 1.0 + rel
-        cand = multi & ~(eu * float(self.Fint.max()) < thr_lb)     # (NaN: kept)
-        sel = np.flatnonzero(cand)
+        c = np.flatnonzero(~(eu * self._fmax < thr_lb))       # (NaN: kept)
+        sel = mi[c]
         if sel.size:
             Fw = _range_max(self.Fint, a[sel], b[sel])
-            sel = sel[~(eu[sel] * Fw < thr_lb)]                   # (NaN: selected)
+            sel = sel[~(eu[c] * Fw < thr_lb)]                   # (NaN: selected)
         sa, sb = a[sel], b[sel]
         owner, off = _ragged(ln[sel] - 1)
         k = sa[owner] + off + 1                             # their inner keys
         cs, ss, rs = self._chords(sa, sb)
-        if self._buf is not None:
-            E = self._row(_R_F2, n)                         # (free after the table)
-            E.fill(0.0)
-        else:
-            E = np.zeros(n)
+        # E at the keys the bounds below read: the selected segments' ends (0) and inner
+        # keys (a row free after the table)
+        E = self._row(_R_F2, n) if self._buf is not None else np.empty(n)
+        E[sa] = 0.0
+        E[sb] = 0.0
         emax = 0.0
         if k.size:
             E[k] = ek = self._inner_E(k, sa[owner], sb[owner], cs[owner], ss[owner], rs[owner])

@@ -41,10 +41,46 @@ _FEW = 8
 
 # ----------------------------------------------------------------------------- validation
 
+#: the last immutable times array found finite and strictly increasing (the channels of a
+#: glTF animation share one; a channel's clean checks its times in its report, its reduction
+#: and its track: one pass for all of them)
+_INCREASING = [None]
+
+
+def _immutable(t) -> bool:
+    """Whether no writeable array shares ``t``'s memory (its values cannot change)."""
+    b = t
+    while isinstance(b, np.ndarray):
+        if b.flags.writeable:
+            return False
+        b = b.base
+    return True
+
+
+def known_increasing(t) -> bool:
+    """Whether ``t`` is the last immutable times array found finite and strictly
+    increasing (:func:`mark_increasing`)."""
+    return t is _INCREASING[0]
+
+
+def mark_increasing(t) -> None:
+    """Record ``t`` (1-D float64, finite, strictly increasing: the caller checked) as
+    :func:`known_increasing` when it is immutable."""
+    if isinstance(t, np.ndarray) and t.dtype == np.float64 and t.ndim == 1 and _immutable(t):
+        _INCREASING[0] = t
+
+
+def strictly_increasing(t) -> bool:
+    """``(np.diff(t) > 0).all()`` (True for a known increasing ``t`` without a pass)."""
+    return known_increasing(t) or bool((t[1:] > t[:-1]).all())
+
+
 def check_times(times, name="times") -> np.ndarray:
     t = np.asarray(times, dtype=np.float64)
     if t.ndim != 1 or t.shape[0] == 0:
         raise ValueError(f"Expected `{name}` to have shape (N,) with N >= 1, got {t.shape}")
+    if known_increasing(t):
+        return t
     if not np.isfinite(t).all():
         i = int(np.argmax(~np.isfinite(t)))
         raise ValueError(f"Expected `{name}` to be finite, got {name}[{i}] = {t[i]}")
@@ -54,6 +90,7 @@ def check_times(times, name="times") -> np.ndarray:
             i = int(np.argmax(~(dt > 0))) + 1
             raise ValueError(f"Expected `{name}` to be strictly increasing, got {name}[{i}] = "
                              f"{float(t[i])!r} <= {name}[{i - 1}] = {float(t[i - 1])!r}")
+        mark_increasing(t)
     return t
 
 
