@@ -297,3 +297,20 @@ def test_reduce_keys_negate_is_the_negated_values(rng, monkeypatch):
     assert np.array_equal(got.indices, ref.indices) and got.max_error == ref.max_error
     with pytest.raises(ValueError, match="negate"):
         reduce_keys(t, q, 0.1 * DEG, negate=[3000])
+
+
+def test_unit_rows_factors_are_the_tracks(rng):
+    """unit_rows(..., lim) fills the factors SlerpTrack computes itself (bit for bit), also
+    when its own sign fix runs (flips left in the values)."""
+    n = 2 * rs._TAB_BLOCK + 5
+    tol = 0.02 * DEG
+    for flips in (0.0, 0.05):
+        t, q = _track(rng, n, 1e-3, 2.0, flips=flips)
+        Q, C, c1, buf, fmax = rs.unit_rows(q, None, tol)
+        fi, fk = buf[rs._R_FINT, :n - 1].copy(), buf[rs._R_FKEY, :n].copy()
+        tr = rs.SlerpTrack(t, Q.copy(), tol, 4, None, c1.copy())
+        assert np.array_equal(fi, tr.Fint) and np.array_equal(fk, tr.Fkey)
+        assert fmax == tr._fmax == tr.Fint.max()
+        given = rs.SlerpTrack(t, Q, tol, 4, C, c1, buf, fmax)
+        assert np.array_equal(given.Fint, tr.Fint) and given._fmax == fmax
+        rs._give_buffer(given)

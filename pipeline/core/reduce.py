@@ -422,7 +422,8 @@ def _reduce_slerp_fast(times, values, lim, probes, negate=None) -> Reduction:
         normalize(np.asarray(q, dtype=np.float64))    # (its errors for a bad key)
         return Reduction(np.array([0]), 0.0)
     # fix_sign_flips(normalize(q)) on component rows
-    Q, C, c1, buf = unit_rows(q, negate if negate is not None and negate.size else None)
+    Q, C, c1, buf, fmax = unit_rows(q, negate if negate is not None and negate.size else None,
+                                    lim)
     # constant within the bound? the keys' dots with the first key say no for most tracks;
     # before them, a necessary condition: keys within angle h of the first one (the dots'
     # test) are within 2 h of each other, which most tracks fail at their fastest interval
@@ -439,7 +440,7 @@ def _reduce_slerp_fast(times, values, lim, probes, negate=None) -> Reduction:
         if float(e1.max()) <= lim:
             release(buf)
             return Reduction(np.array([0]), float(e1.max()))
-    kept, err = reduce_slerp(t, Q, lim, probes, cols=C, c1=c1, buf=buf)
+    kept, err = reduce_slerp(t, Q, lim, probes, cols=C, c1=c1, buf=buf, factors=fmax)
     return Reduction(kept, float(err), bool(err <= lim))
 
 

@@ -217,14 +217,56 @@ def _ragged(lens):
     return owner, off
 
 
+def _half_bound(lim):
+    """``(L, L^2, rel)`` of bound ``lim``: the half angle (on S3), its square and the relative
+    margin of E vs theta^2 (and rounding)."""
+    L = 0.5 * lim
+    L2 = L * L
+    return L, L2, _REL + 4.0 * L2
+
+
+def _factor_block(c1, fi, fk, s0, s1, lim, sb, bb, fmax):
+    """The inner-probe factors ``fi`` (``(1 + kappa)^2 (1 + rel)``, module docstring; inf for
+    arcs ``a + 2 L > 0.5``) of intervals ``s0 .. s1 - 1`` from their keys' dots ``c1``, and
+    ``fk`` (the larger factor of a key's two intervals) of keys ``max(s0, 1) .. s1 - 1``;
+    ``sb``, ``bb``: float and bool scratch of the block's size. Returns the largest factor
+    so far (``fmax`` and the block's; NaN stays NaN)."""
+    L, L2, rel = _half_bound(lim)
+    m = s1 - s0
+    c, f = c1[s0:s1], fi[s0:s1]
+    # the arc of each interval (half its rotation angle); only its size matters
+    s = np.multiply(c, c, out=sb[:m])
+    np.subtract(1.0, s, out=s)
+    np.maximum(s, 0.0, out=s)
+    np.sqrt(s, out=s)
+    a = np.arctan2(s, np.abs(c, out=f), out=s)
+    # kap = 0.6 (a + 2 L) + a^2 + L^2; fi = (1 + kap)^2 (1 + rel)
+    np.multiply(a, a, out=f)
+    a += 2.0 * L
+    big = np.greater(a, 0.5, out=bb[:m])
+    a *= 0.6
+    f += a
+    f += L2
+    f += 1.0
+    f *= f
+    f *= 1.0 + rel
+    if big.any():
+        f[big] = np.inf
+    fmax = float(np.maximum(fmax, f.max()))
+    lo = max(s0, 1)
+    np.maximum(fi[lo - 1:s1 - 1], fi[lo:s1], out=fk[lo:s1])
+    return fmax
+
+
 class SlerpTrack:
     """Sign-fixed unit keys ``Q`` (N, 4) at times ``t`` of a slerp track, bound ``lim``
     (radians, rotation angle), ``probes`` points inside each interval."""
 
-    def __init__(self, t, Q, lim, probes=4, cols=None, c1=None, buf=None):
+    def __init__(self, t, Q, lim, probes=4, cols=None, c1=None, buf=None, factors=None):
         """``cols``: ``Q``'s component rows (4, N) if the caller has them; ``c1``: the dots
         of consecutive keys, summed as below; ``buf``: the track's buffer if the caller
-        took it (:func:`unit_rows`)."""
+        took it (:func:`unit_rows`); ``factors``: the largest inner-probe factor when
+        ``unit_rows(..., lim=lim)`` filled the factor rows of ``buf`` (None: computed here)."""
         self.t = t
         self.Q = Q
         self._cols = cols
@@ -232,9 +274,7 @@ class SlerpTrack:
         self.n = n = t.shape[0]
         self.p1 = probes + 1
         self.lim = lim
-        L = 0.5 * lim                                    # half angle (on S3)
-        self.L2 = L * L
-        self.rel = _REL + 4.0 * self.L2                  # E vs theta^2, rounding
+        L, self.L2, self.rel = _half_bound(lim)
         self.L2lo = self.L2 * (1.0 - self.rel) - _ABS
         self.L2hi = self.L2 * (1.0 + self.rel) + _ABS
         # per interval arc (half rotation angle) and the inner-probe factor (1 + kappa)^2
@@ -244,39 +284,18 @@ class SlerpTrack:
             # the per-key arrays of the track: rows of one pooled buffer (few page faults)
             if self._buf is None:
                 self._buf = _take_buffer(_ROWS, n)
+            if factors is not None:                  # (unit_rows(..., lim) filled them)
+                self.Fint, self.Fkey = self._row(_R_FINT, n - 1), self._row(_R_FKEY, n)
+                self._fmax = float(factors)
+                return
             fi = self._row(_R_FINT, n - 1)
             fk = self._row(_R_FKEY, n)
             B = min(n - 1, _TAB_BLOCK)
             sb, bb = self._row(_R_SCRATCH, B), np.empty(B, dtype=bool)
-            k1 = 1.0 + self.rel
             fmax = -np.inf
             for s0 in range(0, n - 1, B):            # (blocks: the operands stay in L2)
                 s1 = min(s0 + B, n - 1)
-                m = s1 - s0
-                c, f = c1[s0:s1], fi[s0:s1]
-                # the arc of each interval (half its rotation angle); only its size matters
-                s = np.multiply(c, c, out=sb[:m])
-                np.subtract(1.0, s, out=s)
-                np.maximum(s, 0.0, out=s)
-                np.sqrt(s, out=s)
-                a = np.arctan2(s, np.abs(c, out=f), out=s)
-                # kap = 0.6 (a + 2 L) + a^2 + L^2; fi = (1 + kap)^2 (1 + rel) (inf for big
-                # arcs: a + 2 L > 0.5)
-                np.multiply(a, a, out=f)
-                a += 2.0 * L
-                big = np.greater(a, 0.5, out=bb[:m])
-                a *= 0.6
-                f += a
-                f += self.L2
-                f += 1.0
-                f *= f
-                f *= k1
-                if big.any():
-                    f[big] = np.inf
-                fmax = float(np.maximum(fmax, f.max()))          # (NaN stays)
-                # Fkey: the larger factor of the key's two intervals
-                lo = max(s0, 1)
-                np.maximum(fi[lo - 1:s1 - 1], fi[lo:s1], out=fk[lo:s1])
+                fmax = _factor_block(c1, fi, fk, s0, s1, lim, sb, bb, fmax)
             fk[0] = fi[0]
             fk[-1] = fi[-1]
             self.Fint, self.Fkey = fi, fk
@@ -971,7 +990,7 @@ def release(buf):
         _POOL.append(buf)
 
 
-def unit_rows(q, neg=None):
+def unit_rows(q, neg=None, lim=None):
     """``fix_sign_flips(normalize(q))`` of quaternions ``q`` (N >= 2, 4) float64 or float32
     (converted exactly) as ``(Q, C, c1, buf)``: ``Q`` (N, 4) (a view of ``C``), its component
     rows ``C`` (4, N), the consecutive dots ``c1`` (as :func:`consecutive_dots`) and the
@@ -984,6 +1003,10 @@ def unit_rows(q, neg=None):
     fix, not applied to ``q`` yet): the result is that of ``q`` with those rows negated, bit
     for bit (such a key is divided by its negated norm: ``x / -s == -(x / s)`` exactly).
 
+    ``lim`` (or None): also the inner-probe factors of :class:`SlerpTrack` with that bound,
+    in the buffer's rows, each block's from its dots while they are in cache; then a fifth
+    item, the largest factor (``SlerpTrack``'s ``factors``).
+
     In blocks of :data:`_TAB_BLOCK` keys (the copy, the norms, the division and the dots of
     a block stay in the L2 cache)."""
     n = q.shape[0]
@@ -994,6 +1017,10 @@ def unit_rows(q, neg=None):
     u, v = buf[_R_P, :B], buf[_R_X, :B]
     bad = False
     cmin = np.inf
+    fmax = -np.inf
+    if lim is not None:
+        fi, fk = buf[_R_FINT, :n - 1], buf[_R_FKEY, :n]
+        sb, bb = buf[_R_SCRATCH, :B], np.empty(B, dtype=bool)
     for s0 in range(0, n, B):
         s1 = min(s0 + B, n)
         m = s1 - s0
@@ -1022,13 +1049,23 @@ def unit_rows(q, neg=None):
         if d.size:
             _consecutive(C[:, a0:s1], d, v[:d.size])
             cmin = min(cmin, float(d.min()))
+            if lim is not None:
+                fmax = _factor_block(c1, fi, fk, a0, s1 - 1, lim, sb, bb, fmax)
     if bad:
         release(buf)
         normalize(np.asarray(q, dtype=np.float64))    # raises, naming the key
     if not cmin > 1e-6:
         np.copyto(C, fix_sign_flips(C.T).T)
         _consecutive(C, c1, buf[_R_X, :n - 1])
-    return C.T, C, c1, buf
+        if lim is not None:                           # (the new dots' factors)
+            fmax = -np.inf
+            for s0 in range(0, n - 1, B):
+                fmax = _factor_block(c1, fi, fk, s0, min(s0 + B, n - 1), lim, sb, bb, fmax)
+    if lim is None:
+        return C.T, C, c1, buf
+    fk[0] = fi[0]
+    fk[-1] = fi[-1]
+    return C.T, C, c1, buf, fmax
 
 
 def _consecutive(C, out, tmp):
@@ -1083,11 +1120,11 @@ def repair(tr: SlerpTrack, kept, segE=None):
         kept = np.union1d(kept, np.array(add, dtype=kept.dtype))
 
 
-def reduce_slerp(t, Q, lim, probes=4, cols=None, c1=None, buf=None):
+def reduce_slerp(t, Q, lim, probes=4, cols=None, c1=None, buf=None, factors=None):
     """Kept keys and measured max error of greedy farthest reach on a sign-fixed unit
-    slerp track (``n >= 2``; the caller handled constant tracks). ``cols``, ``c1``, ``buf``:
-    see :class:`SlerpTrack` (the buffer is released at the end)."""
-    tr = SlerpTrack(t, Q, lim, probes, cols, c1, buf)
+    slerp track (``n >= 2``; the caller handled constant tracks). ``cols``, ``c1``, ``buf``,
+    ``factors``: see :class:`SlerpTrack` (the buffer is released at the end)."""
+    tr = SlerpTrack(t, Q, lim, probes, cols, c1, buf, factors)
     kept = tr.walk()
     segE = tr.segE[kept[:-1]] if getattr(tr, "segE", None) is not None else None
     out = repair(tr, kept, segE)
