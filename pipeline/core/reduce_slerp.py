@@ -197,14 +197,12 @@ def _key_E(al, be, tm, rate):
 
 
 def _range_max(x, a, b):
-    """``x[a_i:b_i].max()`` for sorted disjoint ranges (``a_i < b_i <= a_{i+1}``, ``b_i <=
-    len(x)``): one ``reduceat`` over the ends of the ranges and the gaps between them."""
-    idx = np.empty(2 * a.shape[0], dtype=np.intp)
-    idx[0::2] = a
-    idx[1::2] = b
-    if idx[-1] == x.shape[0]:                 # (the last range ends with x)
-        idx = idx[:-1]
-    return np.maximum.reduceat(x, idx)[0::2]
+    """``x[a_i:b_i].max()`` for ranges ``a_i < b_i <= len(x)``: their elements gathered one
+    after the other (ragged), one ``reduceat`` (the gaps between them are not read)."""
+    lens = b - a
+    owner, off = _ragged(lens)
+    off += a[owner]
+    return np.maximum.reduceat(x.take(off), np.cumsum(lens) - lens)
 
 
 def _ragged(lens):
