@@ -262,6 +262,9 @@ def test_track_factors_in_blocks(rng):
     fi = (1.0 + (0.6 * (a + 2.0 * L) + a * a + L * L)) ** 2 * (1.0 + tr.rel)
     fi[a + 2.0 * L > 0.5] = np.inf
     assert np.isinf(fi).sum() >= 5
+    assert tr._fmax == tr.Fint.max() == np.inf
+    ok = rs.SlerpTrack(t[:900], Q[:900], tol)                 # (no big arc)
+    assert np.isfinite(ok.Fint).all() and ok._fmax == ok.Fint.max()
     np.testing.assert_allclose(tr.Fint, fi, rtol=1e-15)
     want = np.concatenate([fi[:1], np.maximum(fi[:-1], fi[1:]), fi[-1:]])
     np.testing.assert_allclose(tr.Fkey, want, rtol=1e-15)

@@ -223,12 +223,18 @@ def _half_bound(lim):
     return L, L2, _REL + 4.0 * L2
 
 
-def _factor_block(c1, fi, fk, s0, s1, lim, sb, bb, fmax):
+def _factor_block(c1, fi, fk, s0, s1, lim, sb, fmax, positive=False):
     """The inner-probe factors ``fi`` (``(1 + kappa)^2 (1 + rel)``, module docstring; inf for
     arcs ``a + 2 L > 0.5``) of intervals ``s0 .. s1 - 1`` from their keys' dots ``c1``, and
     ``fk`` (the larger factor of a key's two intervals) of keys ``max(s0, 1) .. s1 - 1``;
-    ``sb``, ``bb``: float and bool scratch of the block's size. Returns the largest factor
-    so far (``fmax`` and the block's; NaN stays NaN)."""
+    ``sb``: float scratch of the block's size; ``positive``: every dot of the block is > 0
+    (then ``|c| = c``). Returns the largest factor so far (``fmax`` and the block's).
+
+    The block's largest factor is that of its largest arc ``amax``, computed by the same
+    operations: each is non-decreasing in ``a >= 0`` (a product or sum of non-decreasing
+    terms, rounded), so the largest arc gives the largest factor; an arc with ``a + 2 L >
+    0.5`` exists iff ``amax + 2 L > 0.5`` (a NaN arc: neither, as ``NaN > 0.5`` is False
+    element by element; ``amax`` is then NaN, and so is the result)."""
     L, L2, rel = _half_bound(lim)
     m = s1 - s0
     c, f = c1[s0:s1], fi[s0:s1]
@@ -237,20 +243,29 @@ def _factor_block(c1, fi, fk, s0, s1, lim, sb, bb, fmax):
     np.subtract(1.0, s, out=s)
     np.maximum(s, 0.0, out=s)
     np.sqrt(s, out=s)
-    a = np.arctan2(s, np.abs(c, out=f), out=s)
+    a = np.arctan2(s, c if positive else np.abs(c, out=f), out=s)
+    amax = float(a.max())
+    big = a + 2.0 * L > 0.5 if amax + 2.0 * L > 0.5 else None      # (rare)
     # kap = 0.6 (a + 2 L) + a^2 + L^2; fi = (1 + kap)^2 (1 + rel)
     np.multiply(a, a, out=f)
     a += 2.0 * L
-    big = np.greater(a, 0.5, out=bb[:m])
     a *= 0.6
     f += a
     f += L2
     f += 1.0
     f *= f
     f *= 1.0 + rel
-    if big.any():
+    if big is not None:
         f[big] = np.inf
-    fmax = float(np.maximum(fmax, f.max()))
+        top = np.inf
+    else:                                   # (the same operations on the largest arc)
+        top = amax * amax
+        top += (amax + 2.0 * L) * 0.6
+        top += L2
+        top += 1.0
+        top *= top
+        top *= 1.0 + rel
+    fmax = float(np.maximum(fmax, top))                      # (NaN stays)
     lo = max(s0, 1)
     np.maximum(fi[lo - 1:s1 - 1], fi[lo:s1], out=fk[lo:s1])
     return fmax
@@ -289,11 +304,11 @@ class SlerpTrack:
             fi = self._row(_R_FINT, n - 1)
             fk = self._row(_R_FKEY, n)
             B = min(n - 1, _TAB_BLOCK)
-            sb, bb = self._row(_R_SCRATCH, B), np.empty(B, dtype=bool)
+            sb = self._row(_R_SCRATCH, B)
             fmax = -np.inf
             for s0 in range(0, n - 1, B):            # (blocks: the operands stay in L2)
                 s1 = min(s0 + B, n - 1)
-                fmax = _factor_block(c1, fi, fk, s0, s1, lim, sb, bb, fmax)
+                fmax = _factor_block(c1, fi, fk, s0, s1, lim, sb, fmax)
             fk[0] = fi[0]
             fk[-1] = fi[-1]
             self.Fint, self.Fkey = fi, fk
@@ -1018,7 +1033,7 @@ def unit_rows(q, neg=None, lim=None):
     fmax = -np.inf
     if lim is not None:
         fi, fk = buf[_R_FINT, :n - 1], buf[_R_FKEY, :n]
-        sb, bb = buf[_R_SCRATCH, :B], np.empty(B, dtype=bool)
+        sb = buf[_R_SCRATCH, :B]
     for s0 in range(0, n, B):
         s1 = min(s0 + B, n)
         m = s1 - s0
@@ -1046,9 +1061,10 @@ def unit_rows(q, neg=None, lim=None):
         d = c1[a0:s1 - 1]
         if d.size:
             _consecutive(C[:, a0:s1], d, v[:d.size])
-            cmin = min(cmin, float(d.min()))
+            dmin = float(d.min())
+            cmin = min(cmin, dmin)
             if lim is not None:
-                fmax = _factor_block(c1, fi, fk, a0, s1 - 1, lim, sb, bb, fmax)
+                fmax = _factor_block(c1, fi, fk, a0, s1 - 1, lim, sb, fmax, dmin > 0.0)
     if bad:
         release(buf)
         normalize(np.asarray(q, dtype=np.float64))    # raises, naming the key
@@ -1058,7 +1074,7 @@ def unit_rows(q, neg=None, lim=None):
         if lim is not None:                           # (the new dots' factors)
             fmax = -np.inf
             for s0 in range(0, n - 1, B):
-                fmax = _factor_block(c1, fi, fk, s0, min(s0 + B, n - 1), lim, sb, bb, fmax)
+                fmax = _factor_block(c1, fi, fk, s0, min(s0 + B, n - 1), lim, sb, fmax)
     if lim is None:
         return C.T, C, c1, buf
     fk[0] = fi[0]
