@@ -317,3 +317,53 @@ def test_unit_rows_factors_are_the_tracks(rng):
         given = rs.SlerpTrack(t, Q, tol, 4, C, c1, buf, fmax)
         assert np.array_equal(given.Fint, tr.Fint) and given._fmax == fmax
         rs._give_buffer(given)
+
+
+def _path_by_doubling(nxt):
+    n = nxt.shape[0]
+    jump, path = nxt.copy(), np.array([0])
+    while path[-1] != n - 1:
+        path = np.concatenate([path, jump[path]])
+        jump = jump[jump]
+    return path[:int(np.searchsorted(path, n - 1)) + 1]
+
+
+def test_path_read_off_the_image_of_the_jump_is_the_doubling_path(rng, monkeypatch):
+    """_path (the path read off the prefix and the image of f^32 after pruning, or plain
+    doubling when pruning does not settle) is the path of plain pointer doubling: random
+    greedy-like pointers (chains merge), interleaved chains that never merge (pruning gives
+    up: the doubling goes on), short paths, long jumps."""
+    cases = []
+    for n in (2, 3, 40, 70, 1000, 20000):
+        for kind in range(4):
+            i = np.arange(n)
+            if kind == 0:
+                step = rng.integers(1, 9, n)
+            elif kind == 1:
+                step = np.where(rng.random(n) < 0.02, rng.integers(9, 200, n), rng.integers(1, 4, n))
+            elif kind == 2:
+                step = np.full(n, 2)                         # even and odd chains never merge
+            else:
+                step = np.ones(n, dtype=np.intp)
+            nxt = np.minimum(i + step, n - 1)
+            nxt[-1] = n - 1
+            cases.append(nxt)
+    used = []
+    real = rs._path_in
+    monkeypatch.setattr(rs, "_path_in", lambda *a: used.append(real(*a)) or used[-1])
+    for nxt in cases:
+        got = rs._path(nxt.copy())
+        assert np.array_equal(got, _path_by_doubling(nxt)) and got.dtype == np.intp
+    assert sum(u is not None for u in used) >= 6             # (the image reading was used)
+    assert any(u is None for u in used)                      # (and gave up on some)
+    monkeypatch.undo()
+    assert rs._path_in(np.minimum(np.arange(500) + 2, 499), *_jump_prefix(500)) is None
+
+
+def _jump_prefix(n):
+    """f^32 and the first 32 path keys of the interleaved chains i -> i + 2."""
+    nxt = np.minimum(np.arange(n) + 2, n - 1)
+    J = nxt.copy()
+    for _ in range(5):
+        J = J[J]
+    return J, np.arange(0, 64, 2)

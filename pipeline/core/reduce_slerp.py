@@ -1090,22 +1090,66 @@ def _consecutive(C, out, tmp):
     return out
 
 
+#: squarings of the path's doubling before the path is read off the image of the jump
+_PATH_SQUARINGS = 5
+#: pruning passes of that reading before the doubling goes on instead
+_PATH_PRUNE = 4
+
+
 def _path(nxt, a=None, b=None):
     """Keys visited from 0 following ``nxt`` (nxt[i] > i, nxt[-1] = n - 1), by doubling
-    (``a``, ``b``: two int scratch arrays of ``nxt``'s size for the jumps, or None)."""
+    (``a``, ``b``: two int scratch arrays of ``nxt``'s size for the jumps, or None).
+
+    After :data:`_PATH_SQUARINGS` squarings the jump is ``f^m`` (``m = 2^5``, ``f`` =
+    ``nxt``) and the path's first ``m`` keys are known; every later key is ``f^m`` of an
+    earlier one, so the path lies in the prefix and the image of ``f^m``, where the greedy's
+    chains from other starts have (nearly always) merged into it: :func:`_path_in` reads it
+    off there; else the doubling goes on."""
     n = nxt.shape[0]
     if a is None:
         a, b = np.empty(n, dtype=np.intp), np.empty(n, dtype=np.intp)
     jump = a
     jump[:] = nxt
     path = np.array([0], dtype=np.intp)
+    rounds = 0
     while True:
         path = np.concatenate([path, jump.take(path)])
         if path[-1] == n - 1:                       # (the next jump is not needed)
             break
         np.take(jump, jump, out=b, mode="wrap")     # (valid indices; unbuffered)
         jump, b = b, jump
+        rounds += 1
+        if rounds == _PATH_SQUARINGS:
+            got = _path_in(nxt, jump, path)
+            if got is not None:
+                return got
     return path[:int(np.searchsorted(path, n - 1)) + 1]
+
+
+def _path_in(nxt, jump, prefix):
+    """The path of :func:`_path` from its first keys ``prefix`` (``p_0 = 0 .. p_{m-1}``) and
+    ``jump = f^m``, or None if not found in :data:`_PATH_PRUNE` passes.
+
+    Candidates ``S``: the prefix and the image of ``jump`` (they hold the path: ``p_k =
+    f^m(p_{k-m})``). A pass keeps the prefix and every key of ``S`` that is ``f`` of a key
+    of ``S``; every path key stays (by induction from ``p_0``). When a pass keeps all, ``S``
+    is the path: from a kept key other than ``n - 1`` and the prefix, a key of ``S`` leads
+    to it, a smaller one, and so on down (strictly decreasing: ``f(i) > i``) to a prefix
+    key, so it is reached from 0; ``n - 1`` is (the path ends there). Sorted, as the path."""
+    n = nxt.shape[0]
+    mark = np.zeros(n, dtype=bool)
+    mark[jump] = True
+    mark[prefix] = True
+    S = np.flatnonzero(mark)
+    for _ in range(_PATH_PRUNE):
+        pred = np.zeros(n, dtype=bool)
+        pred[nxt.take(S)] = True
+        pred[prefix] = True
+        keep = pred.take(S)
+        if keep.all():
+            return S
+        S = S[keep]
+    return None
 
 
 def repair(tr: SlerpTrack, kept, segE=None):
