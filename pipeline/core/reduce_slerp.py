@@ -29,9 +29,13 @@ length at once, each start's longest candidate is checked in full, then all the 
 candidates of the starts left at once), beyond by galloping + bisection per segment. The
 table screens each length's middle key by its distance from the chord's great circle first
 (a lower bound of its error, no ``atan2``, no division: on slices of tabulated dots, for
-every start at once). The path is then read off by pointer doubling. No Python loop per key
-or per kept segment (except segments longer than 64 intervals, which are few by
-construction). A track's per-key arrays are rows of one buffer, pooled between tracks.
+every start at once). The path is then read off by pointer doubling: a few squarings, then
+the keys of the image of the last jump that a kept key leads to (the greedy's chains from
+other starts have merged into the path there; else the doubling goes on). No Python loop
+per key or per kept segment (except segments longer than 64 intervals, which are few by
+construction). A track's per-key arrays are rows of one buffer, pooled between tracks; the
+keys' unit component rows, their consecutive dots and the inner-probe factors are computed
+in one pass of L2-sized blocks (:func:`unit_rows`).
 
 The final measurement: errors at every key, the interval bound, and exact evaluation of
 every probe of each interval whose bound reaches the largest key error or the limit; so the
