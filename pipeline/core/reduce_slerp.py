@@ -1038,6 +1038,8 @@ def unit_rows(q, neg=None, lim=None):
     if lim is not None:
         fi, fk = buf[_R_FINT, :n - 1], buf[_R_FKEY, :n]
         sb = buf[_R_SCRATCH, :B]
+    if neg is not None:                           # (the negated keys of each block)
+        nb = np.searchsorted(neg, np.arange(0, n + B, B)).tolist()
     for s0 in range(0, n, B):
         s1 = min(s0 + B, n)
         m = s1 - s0
@@ -1055,7 +1057,7 @@ def unit_rows(q, neg=None, lim=None):
             break
         np.sqrt(s, out=s)
         if neg is not None:
-            j0, j1 = np.searchsorted(neg, (s0, s1))
+            j0, j1 = nb[s0 // B], nb[s0 // B + 1]
             if j1 > j0:
                 r = neg[j0:j1] - s0
                 s[r] = -s[r]
