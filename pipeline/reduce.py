@@ -19,12 +19,13 @@ import math
 import numpy as np
 
 from .core.reduce import Reduction, reduce_keys, repair_keys
+from .core.sampling import strictly_increasing
 from .core.problems import NOT_RESAMPLED, Problem
-from .model import CUBICSPLINE, EULER, LINEAR, QUAT, STEP, RotationChannel
+from .model import CUBICSPLINE, EULER, LINEAR, QUAT, STEP, KeyPatch, RotationChannel
 from .options import CleanOptions
 from .report import ChannelReport
 
-__all__ = ["reduce_channel", "reduce_channels"]
+__all__ = ["reduce_channel", "reduce_channels", "reduce_fixed"]
 
 
 def not_reducible(ch: RotationChannel) -> str:
@@ -35,7 +36,7 @@ def not_reducible(ch: RotationChannel) -> str:
         return f"{ch.representation} channels"
     if ch.meta.get("fixed_times"):
         return "keys at fixed times (value clips, splines)"
-    if ch.num_keys > 1 and not (np.diff(ch.times) > 0).all():
+    if ch.num_keys > 1 and not strictly_increasing(ch.times):
         return "channels with equal key times"
     return ""
 
@@ -47,6 +48,15 @@ def _model(ch: RotationChannel) -> dict:
 
 def _ro(a):
     a = np.ascontiguousarray(a, dtype=np.float64)
+    a.setflags(write=False)
+    return a
+
+
+def _ro_kept(a):
+    """Kept keys' values in their stored precision (a reader's float32 stays float32: they
+    are some of its keys, maybe negated; other dtypes become float64), read-only."""
+    a = np.ascontiguousarray(a, dtype=a.dtype if a.dtype in (np.float32, np.float64)
+                             else np.float64)
     a.setflags(write=False)
     return a
 
@@ -79,10 +89,11 @@ def _apply(ch: RotationChannel, r: Reduction, cubic: bool) -> RotationChannel:
                           in_tangents=_ro(r.tangents[0]), out_tangents=_ro(r.tangents[1]))
     if k.shape[0] == ch.num_keys:
         return ch
-    tin = _ro(ch.in_tangents[k]) if ch.in_tangents is not None else None
-    tout = _ro(ch.out_tangents[k]) if ch.out_tangents is not None else None
-    return ch.replace(times=_ro(ch.times[k]), values=_ro(ch.values[k]), in_tangents=tin,
-                      out_tangents=tout)
+    # (np.take of rows: the same array as ch.values[k], several times faster on (N, 4))
+    tin = _ro(np.take(ch.in_tangents, k, axis=0)) if ch.in_tangents is not None else None
+    tout = _ro(np.take(ch.out_tangents, k, axis=0)) if ch.out_tangents is not None else None
+    return ch.replace(times=_ro(ch.times[k]), values=_ro_kept(np.take(ch.values, k, axis=0)),
+                      in_tangents=tin, out_tangents=tout)
 
 
 def _record(report: ChannelReport, new: RotationChannel, r: Reduction) -> None:
@@ -111,6 +122,41 @@ def reduce_channel(ch: RotationChannel, report: ChannelReport,
     new = _apply(ch, r, cubic)
     _record(report, new, r)
     return new
+
+
+def reduce_fixed(new: RotationChannel | KeyPatch, report: ChannelReport,
+                 options: CleanOptions) -> RotationChannel:
+    """:func:`reduce_channel` of what ``fix_channel(..., patch=True)`` returned: the same
+    channel and report as ``reduce_channel(new.channel(), report, options)`` for a
+    :class:`KeyPatch` ``new``. When the patch only negates keys (a sign fix, no key
+    normalized) of a LINEAR quaternion channel reduced in its own interpolation, the
+    reduction takes the negated rows from the patch (:func:`reduce_keys`'s ``negate``) and
+    only the kept keys are built: no fixed copy of the whole track."""
+    if not isinstance(new, KeyPatch):
+        return reduce_channel(new, report, options)
+    src = new.source
+    tol = options.reduce_tol
+    if (tol is None or options.cubic or report.non_unit_fixed or not src.is_quat
+            or src.interpolation != LINEAR or src.num_keys < 2 or src.in_tangents is not None
+            or src.out_tangents is not None or new.keys.dtype != src.values.dtype
+            or not_reducible(src)):
+        return reduce_channel(new.channel(), report, options)
+    r = reduce_keys(src.times, src.values, tol, negate=new.rows, **_model(src))
+    k = r.indices
+    if k.shape[0] == src.num_keys:
+        out = new.channel()
+    else:
+        v = np.take(src.values, k, axis=0)
+        # the kept keys among the negated ones (both sorted)
+        rows = new.rows
+        at = np.searchsorted(k, rows)
+        inside = at < k.shape[0]
+        at = at[inside]
+        at = at[k[at] == rows[inside]]
+        v[at] *= v.dtype.type(-1)                       # (exact, as the fix's negation)
+        out = src.replace(times=_ro(src.times[k]), values=_ro_kept(v))
+    _record(report, out, r)
+    return out
 
 
 def reduce_channels(channels: list[RotationChannel], reports: list[ChannelReport],

@@ -346,3 +346,148 @@ def test_table_of_short_tracks_is_exact(rng):
             ok = [d for d in range(2, min(rs._TABLE, n - 1 - k) + 1)
                   if tr.ok(np.array([k]), np.array([d]))[0]]
             assert best[k] == (max(ok) if ok else 1), (n, k)
+
+
+def test_unit_rows_in_blocks_from_float32_and_negated_rows(rng):
+    """unit_rows (blocks of _TAB_BLOCK keys) is fix_sign_flips(normalize(q)) bit for bit, from
+    float64 or float32 values, and with ``neg`` that of the values with those rows negated."""
+    n = 2 * rs._TAB_BLOCK + 123
+    t, q = _track(rng, n, 1e-4, 0.5, flips=0.0)
+    q *= rng.uniform(0.999, 1.001, (n, 1))                     # not unit
+    for v in (q, q.astype(np.float32)):
+        neg = np.sort(rng.choice(n, 500, replace=False))
+        v2 = np.array(v, dtype=np.float64)
+        v2[neg] *= -1.0
+        want = fix_sign_flips(normalize(v2))
+        Q, C, c1, buf = rs.unit_rows(v, neg)
+        assert np.array_equal(Q, want)
+        assert np.array_equal(c1, rs.consecutive_dots(np.ascontiguousarray(want.T)))
+        rs.release(buf)
+        Q, C, c1, buf = rs.unit_rows(v2)                     # (flips: the sign fix runs)
+        assert np.array_equal(Q, want)
+        rs.release(buf)
+    bad = q.copy()
+    bad[n - 5] = np.nan                                        # in the last block
+    with pytest.raises(ValueError, match=f"index {n - 5}"):
+        rs.unit_rows(bad)
+
+
+def test_track_factors_in_blocks(rng):
+    """SlerpTrack's per-interval factors (computed in blocks) are the whole-array formula's."""
+    n = 2 * rs._TAB_BLOCK + 77
+    t, q = _track(rng, n, 1e-3, 3.0)
+    q[1000:1010] = quat_from_euler(rng.uniform(-3, 3, (10, 3)), "xyz")     # big arcs: inf
+    Q = fix_sign_flips(normalize(q))
+    tol = 0.05 * DEG
+    tr = rs.SlerpTrack(t, Q, tol)
+    c1 = rs.consecutive_dots(np.ascontiguousarray(Q.T))
+    L = 0.5 * tol
+    a = np.arctan2(np.sqrt(np.maximum(1.0 - c1 * c1, 0.0)), np.abs(c1))
+    fi = (1.0 + (0.6 * (a + 2.0 * L) + a * a + L * L)) ** 2 * (1.0 + tr.rel)
+    fi[a + 2.0 * L > 0.5] = np.inf
+    assert np.isinf(fi).sum() >= 5
+    assert tr._fmax == tr.Fint.max() == np.inf
+    ok = rs.SlerpTrack(t[:900], Q[:900], tol)                 # (no big arc)
+    assert np.isfinite(ok.Fint).all() and ok._fmax == ok.Fint.max()
+    np.testing.assert_allclose(tr.Fint, fi, rtol=1e-15)
+    want = np.concatenate([fi[:1], np.maximum(fi[:-1], fi[1:]), fi[-1:]])
+    np.testing.assert_allclose(tr.Fkey, want, rtol=1e-15)
+    assert np.array_equal(tr.dt, np.diff(t))
+
+
+def test_range_max(rng):
+    x = rng.random(1000)
+    cut = np.unique(np.concatenate([[0, 1000], rng.choice(np.arange(1, 1000), 80)]))
+    a, b = cut[:-1], cut[1:]
+    pick = rng.random(a.shape[0]) < 0.5
+    pick[-1] = True                                            # a range ending with x
+    got = rs._range_max(x, a[pick], b[pick])
+    assert np.array_equal(got, [x[i:j].max() for i, j in zip(a[pick], b[pick])])
+
+
+def test_reduce_keys_negate_is_the_negated_values(rng, monkeypatch):
+    """``negate``: the reduction of the values with those rows negated, bit for bit, on the
+    slerp path and the generic one."""
+    t, q = _track(rng, 3000, 1e-4, 0.5, flips=0.0)
+    neg = np.flatnonzero(rng.random(3000) < 0.05)
+    q2 = q.copy()
+    q2[neg] *= -1.0
+    for v, v2 in ((q, q2), (q.astype(np.float32), q2.astype(np.float32))):
+        for tol in (0.01 * DEG, 0.5 * DEG):
+            a = reduce_keys(t, v, tol, negate=neg)
+            b = reduce_keys(t, v2, tol)
+            assert np.array_equal(a.indices, b.indices) and a.max_error == b.max_error
+    ref = _reference(monkeypatch, t, q2, 0.1 * DEG)
+    with monkeypatch.context() as m:
+        m.setattr(red, "_FAST_MIN", np.inf)
+        got = reduce_keys(t, q, 0.1 * DEG, negate=neg[::-1])         # (any order)
+    assert np.array_equal(got.indices, ref.indices) and got.max_error == ref.max_error
+    with pytest.raises(ValueError, match="negate"):
+        reduce_keys(t, q, 0.1 * DEG, negate=[3000])
+
+
+def test_unit_rows_factors_are_the_tracks(rng):
+    """unit_rows(..., lim) fills the factors SlerpTrack computes itself (bit for bit), also
+    when its own sign fix runs (flips left in the values)."""
+    n = 2 * rs._TAB_BLOCK + 5
+    tol = 0.02 * DEG
+    for flips in (0.0, 0.05):
+        t, q = _track(rng, n, 1e-3, 2.0, flips=flips)
+        Q, C, c1, buf, fmax = rs.unit_rows(q, None, tol)
+        fi, fk = buf[rs._R_FINT, :n - 1].copy(), buf[rs._R_FKEY, :n].copy()
+        tr = rs.SlerpTrack(t, Q.copy(), tol, 4, None, c1.copy())
+        assert np.array_equal(fi, tr.Fint) and np.array_equal(fk, tr.Fkey)
+        assert fmax == tr._fmax == tr.Fint.max()
+        given = rs.SlerpTrack(t, Q, tol, 4, C, c1, buf, fmax)
+        assert np.array_equal(given.Fint, tr.Fint) and given._fmax == fmax
+        rs._give_buffer(given)
+
+
+def _path_by_doubling(nxt):
+    n = nxt.shape[0]
+    jump, path = nxt.copy(), np.array([0])
+    while path[-1] != n - 1:
+        path = np.concatenate([path, jump[path]])
+        jump = jump[jump]
+    return path[:int(np.searchsorted(path, n - 1)) + 1]
+
+
+def test_path_read_off_the_image_of_the_jump_is_the_doubling_path(rng, monkeypatch):
+    """_path (the path read off the prefix and the image of f^32 after pruning, or plain
+    doubling when pruning does not settle) is the path of plain pointer doubling: random
+    greedy-like pointers (chains merge), interleaved chains that never merge (pruning gives
+    up: the doubling goes on), short paths, long jumps."""
+    cases = []
+    for n in (2, 3, 40, 70, 1000, 20000):
+        for kind in range(4):
+            i = np.arange(n)
+            if kind == 0:
+                step = rng.integers(1, 9, n)
+            elif kind == 1:
+                step = np.where(rng.random(n) < 0.02, rng.integers(9, 200, n), rng.integers(1, 4, n))
+            elif kind == 2:
+                step = np.full(n, 2)                         # even and odd chains never merge
+            else:
+                step = np.ones(n, dtype=np.intp)
+            nxt = np.minimum(i + step, n - 1)
+            nxt[-1] = n - 1
+            cases.append(nxt)
+    used = []
+    real = rs._path_in
+    monkeypatch.setattr(rs, "_path_in", lambda *a: used.append(real(*a)) or used[-1])
+    for nxt in cases:
+        got = rs._path(nxt.copy())
+        assert np.array_equal(got, _path_by_doubling(nxt)) and got.dtype == np.intp
+    assert sum(u is not None for u in used) >= 6             # (the image reading was used)
+    assert any(u is None for u in used)                      # (and gave up on some)
+    monkeypatch.undo()
+    assert rs._path_in(np.minimum(np.arange(500) + 2, 499), *_jump_prefix(500)) is None
+
+
+def _jump_prefix(n):
+    """f^32 and the first 32 path keys of the interleaved chains i -> i + 2."""
+    nxt = np.minimum(np.arange(n) + 2, n - 1)
+    J = nxt.copy()
+    for _ in range(5):
+        J = J[J]
+    return J, np.arange(0, 64, 2)

@@ -39,9 +39,13 @@ length at once, each start's longest candidate is checked in full, then all the 
 candidates of the starts left at once), beyond by galloping + bisection per segment. The
 table screens each length's middle key by its distance from the chord's great circle first
 (a lower bound of its error, no ``atan2``, no division: on slices of tabulated dots, for
-every start at once). The path is then read off by pointer doubling. No Python loop per key
-or per kept segment (except segments longer than 64 intervals, which are few by
-construction). A track's per-key arrays are rows of one buffer, pooled between tracks.
+every start at once). The path is then read off by pointer doubling: a few squarings, then
+the keys of the image of the last jump that a kept key leads to (the greedy's chains from
+other starts have merged into the path there; else the doubling goes on). No Python loop
+per key or per kept segment (except segments longer than 64 intervals, which are few by
+construction). A track's per-key arrays are rows of one buffer, pooled between tracks; the
+keys' unit component rows, their consecutive dots and the inner-probe factors are computed
+in one pass of L2-sized blocks (:func:`unit_rows`).
 
 The final measurement: errors at every key, the interval bound, and exact evaluation of
 every probe of each interval whose bound reaches the largest key error or the limit; so the
@@ -209,6 +213,15 @@ def _key_E(al, be, tm, rate):
     return dl
 
 
+def _range_max(x, a, b):
+    """``x[a_i:b_i].max()`` for ranges ``a_i < b_i <= len(x)``: their elements gathered one
+    after the other (ragged), one ``reduceat`` (the gaps between them are not read)."""
+    lens = b - a
+    owner, off = _ragged(lens)
+    off += a[owner]
+    return np.maximum.reduceat(x.take(off), np.cumsum(lens) - lens)
+
+
 def _ragged(lens):
     """(owner, offset) of every element of consecutive runs of the given lengths."""
     lens = np.asarray(lens, dtype=np.intp)
@@ -219,14 +232,71 @@ def _ragged(lens):
     return owner, off
 
 
+def _half_bound(lim):
+    """``(L, L^2, rel)`` of bound ``lim``: the half angle (on S3), its square and the relative
+    margin of E vs theta^2 (and rounding)."""
+    L = 0.5 * lim
+    L2 = L * L
+    return L, L2, _REL + 4.0 * L2
+
+
+def _factor_block(c1, fi, fk, s0, s1, lim, sb, fmax, positive=False):
+    """The inner-probe factors ``fi`` (``(1 + kappa)^2 (1 + rel)``, module docstring; inf for
+    arcs ``a + 2 L > 0.5``) of intervals ``s0 .. s1 - 1`` from their keys' dots ``c1``, and
+    ``fk`` (the larger factor of a key's two intervals) of keys ``max(s0, 1) .. s1 - 1``;
+    ``sb``: float scratch of the block's size; ``positive``: every dot of the block is > 0
+    (then ``|c| = c``). Returns the largest factor so far (``fmax`` and the block's).
+
+    The block's largest factor is that of its largest arc ``amax``, computed by the same
+    operations: each is non-decreasing in ``a >= 0`` (a product or sum of non-decreasing
+    terms, rounded), so the largest arc gives the largest factor; an arc with ``a + 2 L >
+    0.5`` exists iff ``amax + 2 L > 0.5`` (a NaN arc: neither, as ``NaN > 0.5`` is False
+    element by element; ``amax`` is then NaN, and so is the result)."""
+    L, L2, rel = _half_bound(lim)
+    m = s1 - s0
+    c, f = c1[s0:s1], fi[s0:s1]
+    # the arc of each interval (half its rotation angle); only its size matters
+    s = np.multiply(c, c, out=sb[:m])
+    np.subtract(1.0, s, out=s)
+    np.maximum(s, 0.0, out=s)
+    np.sqrt(s, out=s)
+    a = np.arctan2(s, c if positive else np.abs(c, out=f), out=s)
+    amax = float(a.max())
+    big = a + 2.0 * L > 0.5 if amax + 2.0 * L > 0.5 else None      # (rare)
+    # kap = 0.6 (a + 2 L) + a^2 + L^2; fi = (1 + kap)^2 (1 + rel)
+    np.multiply(a, a, out=f)
+    a += 2.0 * L
+    a *= 0.6
+    f += a
+    f += L2
+    f += 1.0
+    f *= f
+    f *= 1.0 + rel
+    if big is not None:
+        f[big] = np.inf
+        top = np.inf
+    else:                                   # (the same operations on the largest arc)
+        top = amax * amax
+        top += (amax + 2.0 * L) * 0.6
+        top += L2
+        top += 1.0
+        top *= top
+        top *= 1.0 + rel
+    fmax = float(np.maximum(fmax, top))                      # (NaN stays)
+    lo = max(s0, 1)
+    np.maximum(fi[lo - 1:s1 - 1], fi[lo:s1], out=fk[lo:s1])
+    return fmax
+
+
 class SlerpTrack:
     """Sign-fixed unit keys ``Q`` (N, 4) at times ``t`` of a slerp track, bound ``lim``
     (radians, rotation angle), ``probes`` points inside each interval."""
 
-    def __init__(self, t, Q, lim, probes=4, cols=None, c1=None, buf=None):
+    def __init__(self, t, Q, lim, probes=4, cols=None, c1=None, buf=None, factors=None):
         """``cols``: ``Q``'s component rows (4, N) if the caller has them; ``c1``: the dots
         of consecutive keys, summed as below; ``buf``: the track's buffer if the caller
-        took it (:func:`unit_rows`)."""
+        took it (:func:`unit_rows`); ``factors``: the largest inner-probe factor when
+        ``unit_rows(..., lim=lim)`` filled the factor rows of ``buf`` (None: computed here)."""
         self.t = t
         self.Q = Q
         self._cols = cols
@@ -234,9 +304,7 @@ class SlerpTrack:
         self.n = n = t.shape[0]
         self.p1 = probes + 1
         self.lim = lim
-        L = 0.5 * lim                                    # half angle (on S3)
-        self.L2 = L * L
-        self.rel = _REL + 4.0 * self.L2                  # E vs theta^2, rounding
+        L, self.L2, self.rel = _half_bound(lim)
         self.L2lo = self.L2 * (1.0 - self.rel) - _ABS
         self.L2hi = self.L2 * (1.0 + self.rel) + _ABS
         # per interval arc (half rotation angle) and the inner-probe factor (1 + kappa)^2
@@ -246,29 +314,33 @@ class SlerpTrack:
             # the per-key arrays of the track: rows of one pooled buffer (few page faults)
             if self._buf is None:
                 self._buf = _take_buffer(_ROWS, n)
-            # the arc of each interval (half its rotation angle); only its size matters here
-            s = np.multiply(c1, c1, out=self._row(_R_SCRATCH, n - 1))
-            np.subtract(1.0, s, out=s)
-            np.maximum(s, 0.0, out=s)
-            np.sqrt(s, out=s)
-            a = np.arctan2(s, np.abs(c1), out=s)
-            big = a + 2.0 * L > 0.5
-            # kap = 0.6 (a + 2 L) + a^2 + L^2; fi = (1 + kap)^2 (1 + rel) (inf for big arcs)
-            fi = np.multiply(a, a, out=self._row(_R_FINT, n - 1))
-            a += 2.0 * L
-            a *= 0.6
-            fi += a
-            fi += self.L2
-            fi += 1.0
-            fi *= fi
-            fi *= 1.0 + self.rel
-            fi[big] = np.inf
+            if factors is not None:                  # (unit_rows(..., lim) filled them)
+                self.Fint, self.Fkey = self._row(_R_FINT, n - 1), self._row(_R_FKEY, n)
+                self._fmax = float(factors)
+                return
+            fi = self._row(_R_FINT, n - 1)
             fk = self._row(_R_FKEY, n)
+            B = min(n - 1, _TAB_BLOCK)
+            sb = self._row(_R_SCRATCH, B)
+            fmax = -np.inf
+            for s0 in range(0, n - 1, B):            # (blocks: the operands stay in L2)
+                s1 = min(s0 + B, n - 1)
+                fmax = _factor_block(c1, fi, fk, s0, s1, lim, sb, fmax)
             fk[0] = fi[0]
             fk[-1] = fi[-1]
-            np.maximum(fi[:-1], fi[1:], out=fk[1:-1])
             self.Fint, self.Fkey = fi, fk
-            self.dt = np.subtract(t[1:], t[:-1], out=self._row(_R_DT, n - 1))
+            self._fmax = fmax
+
+    def __getattr__(self, name):
+        # (attributes not set) ``dt``, the interval lengths, on first use: the exact checks
+        # take t[K + 1] - t[K] of the few intervals they need themselves
+        if name == "dt" and "t" in self.__dict__:
+            t = self.t
+            buf = self.__dict__.get("_buf")
+            out = buf[_R_DT, :t.shape[0] - 1] if buf is not None else None
+            self.dt = np.subtract(t[1:], t[:-1], out=out)
+            return self.dt
+        raise AttributeError(name)
 
     def _row(self, r, m, dtype=None):
         """Row ``r`` of the track's buffer, its first ``m`` elements (as ``dtype``)."""
@@ -354,8 +426,9 @@ class SlerpTrack:
         C, t = self.columns(), self.t
         p1 = self.p1
         f = (np.arange(p1 + 1) / p1)[:, None]                    # 0, 1/p1, ..., 1
-        T = t[K] + f * self.dt[K]
-        T[-1] = t[K + 1]
+        tK, tK1 = t[K], t[K + 1]
+        T = tK + f * (tK1 - tK)                                  # (dt[K], as it was)
+        T[-1] = tK1
         tI = t[I]
         u = T
         u -= tI
@@ -1030,26 +1103,34 @@ class SlerpTrack:
             return self._measure_all(kept)
         a, b = kept[:-1], kept[1:]
         ln = b - a
-        multi = ln > 1
-        if not multi.any():
+        mi = np.flatnonzero(ln > 1)                         # the segments with inner keys
+        if not mi.size:
             return 0.0, None
         rel = self.rel
-        Fw = np.maximum.reduceat(self.Fint, a)             # per segment, over its intervals
-        e = np.asarray(segE, dtype=np.float64)
-        ek = e[multi & ~np.isnan(e)]
-        lo = float(ek.max()) * (1.0 - rel) - _ABS if ek.size else 0.0
+        e = np.asarray(segE, dtype=np.float64)[mi]
+        mx = float(np.fmax.reduce(e))                       # (NaN: unknown, left out)
+        lo = mx * (1.0 - rel) - _ABS if mx == mx else 0.0
         thr_lb = max(0.0, min(self.L2lo, lo * (1.0 - rel) - _ABS))
-        ub = (e * (1.0 + rel) + 2.0 * _ABS) * (1.0 + rel) * Fw
-        sel = np.flatnonzero(multi & ~(ub < thr_lb))        # (NaN: selected)
+        # ub = eu Fw, Fw the largest factor over the segment's intervals; the track's
+        # largest factor first (eu Fmax >= eu Fw: rounding is monotone), so Fw is only
+        # needed for the few segments that test keeps (the same selection)
+        eu = e * (1.0 + rel)
+        eu += 2.0 * _ABS
+        eu *= 1.0 + rel
+        c = np.flatnonzero(~(eu * self._fmax < thr_lb))       # (NaN: kept)
+        sel = mi[c]
+        if sel.size:
+            Fw = _range_max(self.Fint, a[sel], b[sel])
+            sel = sel[~(eu[c] * Fw < thr_lb)]                   # (NaN: selected)
         sa, sb = a[sel], b[sel]
         owner, off = _ragged(ln[sel] - 1)
         k = sa[owner] + off + 1                             # their inner keys
         cs, ss, rs = self._chords(sa, sb)
-        if self._buf is not None:
-            E = self._row(_R_F2, n)                         # (free after the table)
-            E.fill(0.0)
-        else:
-            E = np.zeros(n)
+        # E at the keys the bounds below read: the selected segments' ends (0) and inner
+        # keys (a row free after the table)
+        E = self._row(_R_F2, n) if self._buf is not None else np.empty(n)
+        E[sa] = 0.0
+        E[sb] = 0.0
         emax = 0.0
         if k.size:
             E[k] = ek = self._inner_E(k, sa[owner], sb[owner], cs[owner], ss[owner], rs[owner])
@@ -1145,35 +1226,85 @@ def release(buf):
         _POOL.append(buf)
 
 
-def unit_rows(q):
-    """``fix_sign_flips(normalize(q))`` of quaternions ``q`` (N >= 2, 4) float64 as
-    ``(Q, C, c1, buf)``: ``Q`` (N, 4) (a view of ``C``), its component rows ``C`` (4, N),
-    the consecutive dots ``c1`` (as :func:`consecutive_dots`) and the pooled buffer holding
-    them (for :class:`SlerpTrack`, or :func:`release`). The squares are summed as
-    ``normalize``'s einsum does on numpy's SIMD builds (``(x0 + x2) + (x1 + x3)``: the same
-    bits); the sign fix is the identity when every consecutive dot is clearly positive (a
-    channel the caller already sign-fixed)."""
+def unit_rows(q, neg=None, lim=None):
+    """``fix_sign_flips(normalize(q))`` of quaternions ``q`` (N >= 2, 4) float64 or float32
+    (converted exactly) as ``(Q, C, c1, buf)``: ``Q`` (N, 4) (a view of ``C``), its component
+    rows ``C`` (4, N), the consecutive dots ``c1`` (as :func:`consecutive_dots`) and the
+    pooled buffer holding them (for :class:`SlerpTrack`, or :func:`release`). The squares are
+    summed as ``normalize``'s einsum does on numpy's SIMD builds (``(x0 + x2) + (x1 + x3)``:
+    the same bits); the sign fix is the identity when every consecutive dot is clearly
+    positive (a channel the caller already sign-fixed).
+
+    ``neg`` (sorted distinct key indices, or None): keys to negate first (the caller's sign
+    fix, not applied to ``q`` yet): the result is that of ``q`` with those rows negated, bit
+    for bit (such a key is divided by its negated norm: ``x / -s == -(x / s)`` exactly).
+
+    ``lim`` (or None): also the inner-probe factors of :class:`SlerpTrack` with that bound,
+    in the buffer's rows, each block's from its dots while they are in cache; then a fifth
+    item, the largest factor (``SlerpTrack``'s ``factors``).
+
+    In blocks of :data:`_TAB_BLOCK` keys (the copy, the norms, the division and the dots of
+    a block stay in the L2 cache)."""
     n = q.shape[0]
     buf = _take_buffer(_ROWS, n)
     C = buf[_R_C:_R_C + 4]
-    np.copyto(C, q.T)
-    s, u, v = buf[_R_S2], buf[_R_P], buf[_R_X]
-    np.multiply(C[0], C[0], out=s)                # (x0 + x2) + (x1 + x3), as einsum
-    s += np.multiply(C[2], C[2], out=u)
-    np.multiply(C[1], C[1], out=u)
-    u += np.multiply(C[3], C[3], out=v)
-    s += u
-    if not (np.isfinite(s).all() and s.min() > 0):
-        release(buf)
-        normalize(q)                                  # raises, naming the key
-    np.sqrt(s, out=s)
-    C /= s
     c1 = buf[_R_C1, :n - 1]
-    _consecutive(C, c1, buf[_R_X, :n - 1])
-    if not c1.min() > 1e-6:
+    B = min(n, _TAB_BLOCK)
+    u, v = buf[_R_P, :B], buf[_R_X, :B]
+    bad = False
+    cmin = np.inf
+    fmax = -np.inf
+    if lim is not None:
+        fi, fk = buf[_R_FINT, :n - 1], buf[_R_FKEY, :n]
+        sb = buf[_R_SCRATCH, :B]
+    if neg is not None:                           # (the negated keys of each block)
+        nb = np.searchsorted(neg, np.arange(0, n + B, B)).tolist()
+    for s0 in range(0, n, B):
+        s1 = min(s0 + B, n)
+        m = s1 - s0
+        Cb = C[:, s0:s1]
+        np.copyto(Cb, q[s0:s1].T)
+        s = buf[_R_S2, s0:s1]
+        np.multiply(Cb[0], Cb[0], out=s)               # (x0 + x2) + (x1 + x3), as einsum
+        s += np.multiply(Cb[2], Cb[2], out=u[:m])
+        np.multiply(Cb[1], Cb[1], out=u[:m])
+        u[:m] += np.multiply(Cb[3], Cb[3], out=v[:m])
+        s += u[:m]
+        # finite and > 0 (a NaN makes the min NaN, an inf the max inf)
+        if not (s.min() > 0 and s.max() < np.inf):
+            bad = True
+            break
+        np.sqrt(s, out=s)
+        if neg is not None:
+            j0, j1 = nb[s0 // B], nb[s0 // B + 1]
+            if j1 > j0:
+                r = neg[j0:j1] - s0
+                s[r] = -s[r]
+        Cb /= s
+        # the dots of keys k, k + 1 for k + 1 in this block (key s0 - 1 is done)
+        a0 = max(s0 - 1, 0)
+        d = c1[a0:s1 - 1]
+        if d.size:
+            _consecutive(C[:, a0:s1], d, v[:d.size])
+            dmin = float(d.min())
+            cmin = min(cmin, dmin)
+            if lim is not None:
+                fmax = _factor_block(c1, fi, fk, a0, s1 - 1, lim, sb, fmax, dmin > 0.0)
+    if bad:
+        release(buf)
+        normalize(np.asarray(q, dtype=np.float64))    # raises, naming the key
+    if not cmin > 1e-6:
         np.copyto(C, fix_sign_flips(C.T).T)
         _consecutive(C, c1, buf[_R_X, :n - 1])
-    return C.T, C, c1, buf
+        if lim is not None:                           # (the new dots' factors)
+            fmax = -np.inf
+            for s0 in range(0, n - 1, B):
+                fmax = _factor_block(c1, fi, fk, s0, min(s0 + B, n - 1), lim, sb, fmax)
+    if lim is None:
+        return C.T, C, c1, buf
+    fk[0] = fi[0]
+    fk[-1] = fi[-1]
+    return C.T, C, c1, buf, fmax
 
 
 def _consecutive(C, out, tmp):
@@ -1184,20 +1315,66 @@ def _consecutive(C, out, tmp):
     return out
 
 
+#: squarings of the path's doubling before the path is read off the image of the jump
+_PATH_SQUARINGS = 5
+#: pruning passes of that reading before the doubling goes on instead
+_PATH_PRUNE = 4
+
+
 def _path(nxt, a=None, b=None):
     """Keys visited from 0 following ``nxt`` (nxt[i] > i, nxt[-1] = n - 1), by doubling
-    (``a``, ``b``: two int scratch arrays of ``nxt``'s size for the jumps, or None)."""
+    (``a``, ``b``: two int scratch arrays of ``nxt``'s size for the jumps, or None).
+
+    After :data:`_PATH_SQUARINGS` squarings the jump is ``f^m`` (``m = 2^5``, ``f`` =
+    ``nxt``) and the path's first ``m`` keys are known; every later key is ``f^m`` of an
+    earlier one, so the path lies in the prefix and the image of ``f^m``, where the greedy's
+    chains from other starts have (nearly always) merged into it: :func:`_path_in` reads it
+    off there; else the doubling goes on."""
     n = nxt.shape[0]
     if a is None:
         a, b = np.empty(n, dtype=np.intp), np.empty(n, dtype=np.intp)
     jump = a
     jump[:] = nxt
     path = np.array([0], dtype=np.intp)
-    while path[-1] != n - 1:
-        path = np.concatenate([path, jump[path]])
-        np.take(jump, jump, out=b, mode="clip")     # (valid indices; unbuffered)
+    rounds = 0
+    while True:
+        path = np.concatenate([path, jump.take(path)])
+        if path[-1] == n - 1:                       # (the next jump is not needed)
+            break
+        np.take(jump, jump, out=b, mode="wrap")     # (valid indices; unbuffered)
         jump, b = b, jump
+        rounds += 1
+        if rounds == _PATH_SQUARINGS:
+            got = _path_in(nxt, jump, path)
+            if got is not None:
+                return got
     return path[:int(np.searchsorted(path, n - 1)) + 1]
+
+
+def _path_in(nxt, jump, prefix):
+    """The path of :func:`_path` from its first keys ``prefix`` (``p_0 = 0 .. p_{m-1}``) and
+    ``jump = f^m``, or None if not found in :data:`_PATH_PRUNE` passes.
+
+    Candidates ``S``: the prefix and the image of ``jump`` (they hold the path: ``p_k =
+    f^m(p_{k-m})``). A pass keeps the prefix and every key of ``S`` that is ``f`` of a key
+    of ``S``; every path key stays (by induction from ``p_0``). When a pass keeps all, ``S``
+    is the path: from a kept key other than ``n - 1`` and the prefix, a key of ``S`` leads
+    to it, a smaller one, and so on down (strictly decreasing: ``f(i) > i``) to a prefix
+    key, so it is reached from 0; ``n - 1`` is (the path ends there). Sorted, as the path."""
+    n = nxt.shape[0]
+    mark = np.zeros(n, dtype=bool)
+    mark[jump] = True
+    mark[prefix] = True
+    S = np.flatnonzero(mark)
+    for _ in range(_PATH_PRUNE):
+        pred = np.zeros(n, dtype=bool)
+        pred[nxt.take(S)] = True
+        pred[prefix] = True
+        keep = pred.take(S)
+        if keep.all():
+            return S
+        S = S[keep]
+    return None
 
 
 def repair(tr: SlerpTrack, kept, segE=None):
@@ -1226,11 +1403,11 @@ def repair(tr: SlerpTrack, kept, segE=None):
         kept = np.union1d(kept, np.array(add, dtype=kept.dtype))
 
 
-def reduce_slerp(t, Q, lim, probes=4, cols=None, c1=None, buf=None):
+def reduce_slerp(t, Q, lim, probes=4, cols=None, c1=None, buf=None, factors=None):
     """Kept keys and measured max error of greedy farthest reach on a sign-fixed unit
-    slerp track (``n >= 2``; the caller handled constant tracks). ``cols``, ``c1``, ``buf``:
-    see :class:`SlerpTrack` (the buffer is released at the end)."""
-    tr = SlerpTrack(t, Q, lim, probes, cols, c1, buf)
+    slerp track (``n >= 2``; the caller handled constant tracks). ``cols``, ``c1``, ``buf``,
+    ``factors``: see :class:`SlerpTrack` (the buffer is released at the end)."""
+    tr = SlerpTrack(t, Q, lim, probes, cols, c1, buf, factors)
     kept = tr.walk()
     segE = tr.segE[kept[:-1]] if getattr(tr, "segE", None) is not None else None
     out = repair(tr, kept, segE)
