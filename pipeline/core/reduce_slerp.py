@@ -82,6 +82,8 @@ def _windows(table):
 #: starts per block of the table's dot products and screens (a block's (8, B) operands fit
 #: in the L2 cache)
 _SCREEN_BLOCK = 8192
+#: keys per block of unit_rows' passes (the operands of a block fit in the L2 cache)
+_TAB_BLOCK = 16384
 #: tracks shorter than this: the table's dots and screens row by row
 _SCREEN_MIN = 2048
 #: elements per chunk of the ragged evaluations (bounds temporaries to a few MB)
