@@ -55,6 +55,11 @@ _SCAN = 3
 _DESCEND = 64
 #: longest segment found by windows (longer ones: galloping + bisection per segment)
 _WINDOW_MAX = 64
+#: longest-candidate steps of a window (on its rows) before the remaining candidates are
+#: checked all at once (ragged)
+_DENSE = 3
+#: key offsets in a window
+_KEYS = np.arange(_WINDOW_MAX + 2)
 
 
 def _windows(table):
@@ -586,10 +591,12 @@ class SlerpTrack:
     def _window_top(self, S, d0, d1, gram, tb, fk):
         """:meth:`_window` by candidates: the middle key of every (start, length) pair at
         once; then, per start, its longest pair the middle key does not rule out, checked
-        at every interior key (all starts at once, ragged), until one passes or none is
-        left. The ambiguous pairs met on the way (a start goes on below them) are checked
-        exactly at the end, all at once: each start's farthest passing length is the
-        larger of its screened pass and its exactly passing ambiguous lengths."""
+        at every interior key (all starts at once, on the window's rows:
+        :meth:`_window_longest`), until one passes or none is left (after ``_DENSE`` such
+        steps, all the remaining candidates of the few starts left at once, ragged). The
+        ambiguous pairs met on the way (a start goes on below them) are checked exactly at
+        the end, all at once: each start's farthest passing length is the larger of its
+        screened pass and its exactly passing ambiguous lengths."""
         n = self.n
         L = S.shape[0]
         D, c, inv, rate, em, odd = _middle_screen(gram, tb, d0, d1)
@@ -599,12 +606,17 @@ class SlerpTrack:
         efar = np.full(L, np.nan)
         amb_r, amb_d, amb_e = [], [], []
         rows = np.flatnonzero(cand.any(axis=1))
-        if rows.size:
+        fkc = None
+        for _ in range(_DENSE):
+            if rows.size == 0:
+                break
+            if fkc is None:             # fkc[:, m - 1]: the largest Fkey of keys 1 .. m
+                fkc = np.maximum.accumulate(fk[:, 1:], axis=1)
             top = nd - 1 - np.argmax(cand[rows, ::-1], axis=1)           # longest candidate
             cand[rows, top] = False
-            st, ep = self._window_pairs(gram, tb, fk, rows, D[top], c[rows, top],
-                                        inv[rows, top], rate[rows, top], em[rows, top],
-                                        odd[rows, top])
+            st, ep = self._window_longest(gram, tb, fkc, rows, D[top], c[rows, top],
+                                          inv[rows, top], rate[rows, top], em[rows, top],
+                                          odd[rows, top])
             won = st == 1
             far[rows[won]] = D[top[won]]
             efar[rows[won]] = ep[won]
@@ -640,6 +652,52 @@ class SlerpTrack:
                 far[r[up]] = d[up]
                 efar[r[up]] = e[up]
         return far, efar
+
+    def _window_longest(self, gram, tb, fkc, rows, dd, c, inv, rate, em, odd):
+        """:meth:`_window_pairs` for one length ``dd`` per distinct window row ``rows``
+        (sorted): on the rows' keys 1 .. max(dd) - 1 as (rows, keys) blocks (no ragged
+        indexing; the keys past a row's end are masked), the same arithmetic in the same
+        order (the same bits). ``fkc``: the running maxima of the window's ``Fkey`` from key
+        1 on."""
+        Cw, r0 = gram.Cw, gram.r0
+        w = int(dd.max())
+        if rows.shape[0] == r0.shape[0]:                  # every row (rows is 0 .. L - 1)
+            Cr = [x[:, 1:w] for x in Cw]
+            al = r0[:, 1:w].copy()
+            tm = tb[:, 1:w]
+        else:
+            Cr = [x[rows, 1:w] for x in Cw]
+            al = r0[rows, 1:w]
+            tm = tb[rows, 1:w]
+        qd = [x[rows, dd][:, None] for x in Cw]
+        pd = _dot4(Cr, qd)                                # Q_m . Q_d (as _Win.pair)
+        be = c[:, None] * al
+        np.subtract(pd, be, out=be)
+        be *= inv[:, None]
+        dl = np.arctan2(be, al)
+        dl -= tm * rate[:, None]
+        al *= al
+        E = np.subtract(1.0, al, out=al)
+        be *= be
+        E -= be
+        dl *= dl
+        E += dl                                           # 1 - al^2 - be^2 + dl^2
+        inside = _KEYS[1:w] < dd[:, None]                 # keys 1 .. dd - 1
+        bad = ~(E <= 2.0)                                 # near-antipodal or not finite
+        bad &= inside
+        bad = bad.any(axis=1)
+        E[~inside] = -np.inf
+        emax = E.max(axis=1)
+        np.maximum(emax, em, out=emax)
+        fwin = fkc[rows, dd - 2]
+        st = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
+        st = st.astype(np.int8)
+        st[bad] = 2
+        emax[bad] = np.nan
+        st[odd] = 2
+        emax[odd] = np.nan
+        st[c < 0] = 0
+        return st, emax
 
     def _window_pairs(self, gram, tb, fk, rows, dd, c, inv, rate, em, odd):
         """Status (1 pass, 0 fail, 2 ambiguous) of one length ``dd`` per window row
@@ -1033,7 +1091,9 @@ def _middle_screen(gram, tb, d0, d1):
         inv = 1.0 / np.where(tiny, 1.0, sn)
         mid = D // 2
         al = gram.r0[:, mid]
-        be = (gram.pair(np.arange(c.shape[0])[:, None], mid, D) - c * al) * inv
+        # the middle keys' dots with the ends (:meth:`_Win.pair`'s operands: column slices)
+        pd = _dot4([x[:, mid] for x in gram.Cw], [x[:, d0:d1 + 1] for x in gram.Cw])
+        be = (pd - c * al) * inv
         dl = np.arctan2(be, al) - tb[:, mid] * rate
         em = 1.0 - al * al - be * be + dl * dl
         odd = tiny | (em > 2.0) | ~np.isfinite(em)
