@@ -57,7 +57,7 @@ _DESCEND = 64
 _WINDOW_MAX = 64
 #: longest-candidate steps of a window (on its rows) before the remaining candidates are
 #: checked all at once (ragged)
-_DENSE = 3
+_DENSE = 2
 #: key offsets in a window
 _KEYS = np.arange(_WINDOW_MAX + 2)
 
@@ -199,6 +199,40 @@ def _key_E(al, be, tm, rate):
     dl -= al
     dl += 1.0
     return dl
+
+
+def _settle_window(far, efar, r, d, e):
+    """A window's farthest passing ends ``far`` (and their ``efar``) from its screened ones
+    and its exactly passing ambiguous pairs (rows ``r``, lengths ``d``, their E ``e``)."""
+    if r.size:
+        r, d, e = _row_max(r, d, e)
+        up = d > far[r]
+        far[r[up]] = d[up]
+        efar[r[up]] = e[up]
+
+
+class _Round:
+    """One closure round of the walk's long starts (:meth:`SlerpTrack._long_round`): the
+    starts ``S``, per window looked at (rows of ``S``, screened farthest ends, their E), the
+    ambiguous pairs (window, rows of it, lengths, E), the last window's edge, whether every
+    window was looked at; ``best``/``ebest`` once settled."""
+
+    def __init__(self, S, wins, amb, edge, full):
+        self.S, self.wins, self.amb, self.edge, self.full = S, wins, amb, edge, full
+        self.best = self.ebest = None
+
+
+_NONE = np.zeros(0, dtype=np.intp)
+_AR = np.arange(0)
+
+
+def _arange(n):
+    """``np.arange(n)`` (read-only: a view of a cached one)."""
+    global _AR
+    if _AR.shape[0] < n:
+        _AR = np.arange(n)
+        _AR.flags.writeable = False
+    return _AR[:n]
 
 
 def _ragged(lens):
@@ -543,39 +577,125 @@ class SlerpTrack:
     def reach_long(self, starts):
         """Farthest ends of ``starts`` (their table end is ``_TABLE``), see the module, and
         the largest key E of each one's segment (NaN: not known)."""
+        rnd, _ = self._long_round(starts)
+        return self._long_settle([rnd])[0]
+
+    def _long_round(self, starts):
+        """The windows of ``starts`` (their table end is ``_TABLE``) by the screen alone, the
+        ambiguous pairs left for one exact check later (:meth:`_long_settle`). A start's
+        next window is looked at when its farthest end so far *can* be within ``_SCAN`` of
+        the edge, whatever the ambiguous pairs give (a window's screened outcome does not
+        depend on the others': the settled ends are the ones of looking window by window).
+        Returns (the round, the possible ends: each start's end if none of its ambiguous
+        pairs passes, and, for the starts with ambiguous pairs, every end they can give)."""
         n = self.n
-        starts = np.asarray(starts, dtype=np.intp)
-        best = np.full(starts.shape[0], _TABLE, dtype=np.intp)
-        ebest = self.segE[starts]
-        alive = np.arange(starts.shape[0])
+        S = np.asarray(starts, dtype=np.intp)
+        L = S.shape[0]
+        hi = np.full(L, _TABLE, dtype=np.intp)      # the largest end each start can reach
+        low = np.full(L, _TABLE, dtype=np.intp)     # its end if no ambiguous pair passes
+        wins, amb = [], []
+        alive = np.arange(L)
         edge = _TABLE
-        for d0, d1 in _windows(_TABLE):
-            alive = alive[(best[alive] >= edge - _SCAN) & (starts[alive] + d0 <= n - 1)]
+        for w, (d0, d1) in enumerate(_windows(_TABLE)):
+            alive = alive[(hi[alive] >= edge - _SCAN) & (S[alive] + d0 <= n - 1)]
             if alive.size == 0:
-                return starts + best, ebest
-            far, ef = self._window(starts[alive], d0, d1)
-            upd = far > best[alive]
-            best[alive[upd]] = far[upd]
-            ebest[alive[upd]] = ef[upd]
+                break
+            far, efar, r, d, e = self._window_screened(S[alive], d0, d1)
+            wins.append((alive, far, efar))
+            up = (low[alive] >= edge - _SCAN) & (far > low[alive])
+            low[alive[up]] = far[up]
+            hi[alive] = np.maximum(hi[alive], far)
+            if r.size:
+                amb.append((w, r, d, e))
+                np.maximum.at(hi, alive[r], d)
             edge = d1
-        # beyond the last window: galloping + bisection, one segment at a time
-        for a in alive[(best[alive] >= edge - _SCAN)]:
-            i = int(starts[a])
-            if i + edge + 1 > n - 1:
-                continue
-            best[a] = reach(self._ok1, i, self.n, i + int(best[a])) - i
-            ebest[a] = np.nan
-        return starts + best, ebest
+        rnd = _Round(S, wins, amb, edge, len(wins) == len(_windows(_TABLE)))
+        ends = [S + low]
+        if amb:                               # (the few starts with ambiguous pairs)
+            mark = np.zeros(L, dtype=bool)
+            for w, r, d, e in amb:
+                ends.append(S[wins[w][0][r]] + d)
+                mark[wins[w][0][r]] = True
+            for alive, far, _ in wins:
+                sel = mark[alive]
+                ends.append(S[alive[sel]] + np.maximum(far[sel], _TABLE))
+        ends = np.concatenate(ends) if len(ends) > 1 else ends[0]
+        if rnd.full and (hi >= edge - _SCAN).any():
+            # beyond the last window (galloping from the settled end): settle now
+            self._long_settle([rnd])
+            ends = S + rnd.best
+        return rnd, ends
+
+    def _long_settle(self, rounds):
+        """Settle rounds of :meth:`_long_round`: one exact check of all their ambiguous
+        pairs, then each start's end window by window (and galloping + bisection beyond
+        the last window, one segment at a time). Returns (ends, largest key E of each
+        segment: NaN where not known) per round."""
+        n = self.n
+        I, J = [], []
+        for rnd in rounds:
+            if rnd.best is None:
+                for w, r, d, e in rnd.amb:
+                    i = rnd.S[rnd.wins[w][0][r]]
+                    I.append(i)
+                    J.append(i + d)
+        good = None
+        if I:
+            I = np.concatenate(I)
+            good = self.seg_errors(I, np.concatenate(J)) <= self.lim
+        out, g0 = [], 0
+        for rnd in rounds:
+            S = rnd.S
+            if rnd.best is None:
+                best = np.full(S.shape[0], _TABLE, dtype=np.intp)
+                ebest = self.segE[S]
+                edge = _TABLE
+                passing = [[] for _ in rnd.wins]
+                for w, r, d, e in rnd.amb:
+                    g = good[g0:g0 + r.shape[0]]
+                    g0 += r.shape[0]
+                    passing[w].append((r[g], d[g], e[g]))
+                for w, (alive, far, efar) in enumerate(rnd.wins):
+                    if passing[w]:
+                        far, efar = far.copy(), efar.copy()
+                        for r, d, e in passing[w]:
+                            _settle_window(far, efar, r, d, e)
+                    upd = (best[alive] >= edge - _SCAN) & (far > best[alive])
+                    best[alive[upd]] = far[upd]
+                    ebest[alive[upd]] = efar[upd]
+                    edge = _windows(_TABLE)[w][1]
+                if rnd.full:
+                    # beyond the last window: galloping + bisection, one segment at a time
+                    for a in np.flatnonzero(best >= edge - _SCAN):
+                        i = int(S[a])
+                        if i + edge + 1 > n - 1:
+                            continue
+                        best[a] = reach(self._ok1, i, self.n, i + int(best[a])) - i
+                        ebest[a] = np.nan
+                rnd.best, rnd.ebest = best, ebest
+            out.append((S + rnd.best, rnd.ebest))
+        return out
 
     def _window(self, S, d0, d1):
-        """Farthest passing end d in [d0, d1] (-1: none) of each start in ``S``, exact: the
+        """Farthest passing end d in [d0, d1] (-1: none) of each start in ``S``, exact
+        (:meth:`_window_screened`, then the exact check of its ambiguous pairs)."""
+        far, efar, r, d, e = self._window_screened(S, d0, d1)
+        if r.size:
+            good = self.seg_errors(S[r], S[r] + d) <= self.lim
+            _settle_window(far, efar, r[good], d[good], e[good])
+        return far, efar
+
+    def _window_screened(self, S, d0, d1):
+        """Farthest end d in [d0, d1] (-1: none) of each start in ``S`` the screen passes,
+        its largest key E, and the ambiguous pairs (rows, lengths, E) longer than that (the
+        exact check decides them; the farthest passing end is the larger of the two): the
         keys of each start's window (component rows, :class:`_Win`: the dots with the start
         at once, the other dots a segment check needs on demand); then :meth:`_window_top`
-        (or :meth:`_window_all` for wide windows)."""
+        (or :meth:`_window_all` for wide windows: no ambiguous pairs left)."""
         n = self.n
         W = d1 + 1
         C, t = self.columns(), self.t
-        w = S[:, None] + np.arange(W)                                    # (L, W)
+        w = S[:, None] + _KEYS[:W]                                       # (L, W)
         if int(S.max()) + d1 > n - 1:            # (the track's end: last key repeated)
             np.minimum(w, n - 1, out=w)
         Cw = [C[k].take(w) for k in range(4)]
@@ -584,7 +704,8 @@ class SlerpTrack:
         fk = self.Fkey.take(w)
         gram = _Win(Cw)
         if d1 - d0 >= _DESCEND:
-            return self._window_all(S, d0, d1, fk, gram, tb)
+            far, efar = self._window_all(S, d0, d1, fk, gram, tb)
+            return far, efar, _NONE, _NONE, _NONE.astype(np.float64)
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             return self._window_top(S, d0, d1, gram, tb, fk)
 
@@ -642,16 +763,9 @@ class SlerpTrack:
             amb_d.append(D[ci[amb]])
             amb_e.append(ep[amb])
         if amb_r:
-            r = np.concatenate(amb_r)
-            if r.size:
-                d = np.concatenate(amb_d)
-                e = np.concatenate(amb_e)
-                good = self.seg_errors(S[r], S[r] + d) <= self.lim
-                r, d, e = _row_max(r[good], d[good], e[good])
-                up = d > far[r]
-                far[r[up]] = d[up]
-                efar[r[up]] = e[up]
-        return far, efar
+            return far, efar, np.concatenate(amb_r), np.concatenate(amb_d), \
+                np.concatenate(amb_e)
+        return far, efar, _NONE, _NONE, _NONE.astype(np.float64)
 
     def _window_longest(self, gram, tb, fkc, rows, dd, c, inv, rate, em, odd):
         """:meth:`_window_pairs` for one length ``dd`` per distinct window row ``rows``
@@ -768,24 +882,30 @@ class SlerpTrack:
             return np.arange(n)
         r = self.reach_table()
         nxt = self._row(_R_NXT, n, np.intp)
-        nxt[:] = np.arange(n)
-        nxt += r
+        np.add(r, _arange(n), out=nxt)
         nxt[-1] = n - 1
-        long = (r == _TABLE) & (np.arange(n) + _TABLE < n - 1)
-        done = np.zeros(n, dtype=bool)
-        # closure: starts the walk can reach (key 0, ends of short and of resolved segments)
-        short = ~long
-        short[-1] = False
+        long = r == _TABLE
+        long[max(0, n - 1 - _TABLE):] = False               # (i + _TABLE < n - 1)
+        # closure: starts the walk can reach (key 0, ends of short and of resolved segments);
+        # each round's ambiguous pairs are left to one exact check at the end (the rounds go
+        # on from every end they can give)
         into = np.zeros(n, dtype=bool)
-        into[nxt[short]] = True
+        into[nxt[~long]] = True
         into[0] = True
-        todo = np.flatnonzero(long & into)
+        todo = np.flatnonzero(np.logical_and(long, into, out=into))
+        done = np.zeros(n, dtype=bool)
+        rounds = []
         while todo.size:
-            nxt[todo], self.segE[todo] = self.reach_long(todo)
+            rnd, ends = self._long_round(todo)
+            rounds.append(rnd)
             done[todo] = True
-            tgt = np.zeros(n, dtype=bool)
-            tgt[nxt[todo]] = True
-            todo = np.flatnonzero(long & tgt & ~done)
+            ends = np.sort(ends[long[ends]])
+            keep = ~done[ends]
+            keep[1:] &= ends[1:] != ends[:-1]                # (distinct)
+            todo = ends[keep]
+        for rnd, (e, eb) in zip(rounds, self._long_settle(rounds)):
+            nxt[rnd.S] = e
+            self.segE[rnd.S] = eb
         return _path(nxt, self._row(_R_S2, n, np.intp), self._row(_R_P, n, np.intp))
 
     # ------------------------------------------------------------------ final check
