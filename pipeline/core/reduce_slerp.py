@@ -170,20 +170,22 @@ def _row_max(r, d, e):
 
 
 class _Win:
-    """Dot products of the keys of windows (rows of ``Cw``: 4 component arrays (L, W), key
-    ``m`` of row ``r`` the input key ``S_r + m``): ``r0`` (L, W) with the window's first key,
-    :meth:`pair` any others."""
+    """Dot products of the keys of windows (``Cw``: 4 component arrays (W, L), keys-major:
+    key ``m`` of the window of start ``r`` the input key ``S_r + m``, so the per-start
+    operands broadcast along long contiguous rows): ``r0`` (W, L) with the window's first
+    key, :meth:`pair` any others."""
 
     def __init__(self, Cw):
         self.Cw = Cw
-        self.W = Cw[0].shape[1]
+        self.L = Cw[0].shape[1]
         self.flat = [x.reshape(-1) for x in Cw]
-        self.r0 = _dot4(Cw, [x[:, :1] for x in Cw])
+        self.r0 = _dot4(Cw, [x[:1] for x in Cw])
 
     def pair(self, r, a, b):
-        """Dots of keys ``a`` and ``b`` of rows ``r`` (index arrays, broadcast)."""
-        fa = r * self.W + a
-        fb = r * self.W + b
+        """Dots of keys ``a`` and ``b`` of the windows of starts ``r`` (index arrays,
+        broadcast)."""
+        fa = a * self.L + r
+        fb = b * self.L + r
         return _dot4([x.take(fa) for x in self.flat], [x.take(fb) for x in self.flat])
 
 
@@ -600,7 +602,7 @@ class SlerpTrack:
             alive = alive[(hi[alive] >= edge - _SCAN) & (S[alive] + d0 <= n - 1)]
             if alive.size == 0:
                 break
-            far, efar, r, d, e = self._window_screened(S[alive], d0, d1)
+            far, efar, r, d, e = self._window_screened(S[alive], ((d0, d1),))[0]
             wins.append((alive, far, efar))
             up = (low[alive] >= edge - _SCAN) & (far > low[alive])
             low[alive[up]] = far[up]
@@ -679,65 +681,73 @@ class SlerpTrack:
     def _window(self, S, d0, d1):
         """Farthest passing end d in [d0, d1] (-1: none) of each start in ``S``, exact
         (:meth:`_window_screened`, then the exact check of its ambiguous pairs)."""
-        far, efar, r, d, e = self._window_screened(S, d0, d1)
+        far, efar, r, d, e = self._window_screened(S, ((d0, d1),))[0]
         if r.size:
             good = self.seg_errors(S[r], S[r] + d) <= self.lim
             _settle_window(far, efar, r[good], d[good], e[good])
         return far, efar
 
-    def _window_screened(self, S, d0, d1):
-        """Farthest end d in [d0, d1] (-1: none) of each start in ``S`` the screen passes,
-        its largest key E, and the ambiguous pairs (rows, lengths, E) longer than that (the
-        exact check decides them; the farthest passing end is the larger of the two): the
-        keys of each start's window (component rows, :class:`_Win`: the dots with the start
-        at once, the other dots a segment check needs on demand); then :meth:`_window_top`
-        (or :meth:`_window_all` for wide windows: no ambiguous pairs left)."""
+    def _window_screened(self, S, subs):
+        """Per window ``(d0, d1)`` of ``subs`` (consecutive windows, looked at together for
+        every start in ``S``): the farthest end d in [d0, d1] (-1: none) of each start the
+        screen passes, its largest key E, and the ambiguous pairs (rows, lengths, E) longer
+        than that (the exact check decides them; the farthest passing end is the larger of
+        the two). The keys of each start's windows (component rows, :class:`_Win`: the dots
+        with the start at once, the other dots a segment check needs on demand); then
+        :meth:`_window_top` (or :meth:`_window_all` for a wide window: no ambiguous pairs
+        left)."""
         n = self.n
+        d0, d1 = subs[0][0], subs[-1][1]
         W = d1 + 1
-        C, t = self.columns(), self.t
-        w = S[:, None] + _KEYS[:W]                                       # (L, W)
+        C, t, fk = self.columns(), self.t, self.Fkey
+        w = _KEYS[:W, None] + S                                          # (W, L)
         if int(S.max()) + d1 > n - 1:            # (the track's end: last key repeated)
             np.minimum(w, n - 1, out=w)
-        Cw = [C[k].take(w) for k in range(4)]
+        Cw = C.take(w, axis=1)
         tb = t.take(w)
-        tb -= tb[:, :1]
-        fk = self.Fkey.take(w)
-        gram = _Win(Cw)
-        if d1 - d0 >= _DESCEND:
+        fk = fk.take(w)
+        tb -= tb[:1]
+        gram = _Win(list(Cw))
+        if len(subs) == 1 and d1 - d0 >= _DESCEND:
             far, efar = self._window_all(S, d0, d1, fk, gram, tb)
-            return far, efar, _NONE, _NONE, _NONE.astype(np.float64)
+            return [(far, efar, _NONE, _NONE, _NONE.astype(np.float64))]
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            return self._window_top(S, d0, d1, gram, tb, fk)
+            return self._window_top(S, subs, gram, tb, fk)
 
-    def _window_top(self, S, d0, d1, gram, tb, fk):
-        """:meth:`_window` by candidates: the middle key of every (start, length) pair at
-        once; then, per start, its longest pair the middle key does not rule out, checked
-        at every interior key (all starts at once, on the window's rows:
+    def _window_top(self, S, subs, gram, tb, fk):
+        """:meth:`_window_screened` by candidates: the middle key of every (start, length)
+        pair at once; then per window, per start, its longest pair the middle key does not
+        rule out, checked at every interior key (all starts at once, on the window's rows:
         :meth:`_window_longest`), until one passes or none is left (after ``_DENSE`` such
         steps, all the remaining candidates of the few starts left at once, ragged). The
-        ambiguous pairs met on the way (a start goes on below them) are checked exactly at
-        the end, all at once: each start's farthest passing length is the larger of its
-        screened pass and its exactly passing ambiguous lengths."""
+        ambiguous pairs met on the way (a start goes on below them) are returned."""
         n = self.n
         L = S.shape[0]
-        D, c, inv, rate, em, odd = _middle_screen(gram, tb, d0, d1)
+        D, c, inv, rate, em, odd = _middle_screen(gram, tb, subs[0][0], subs[-1][1])
+        cand = (odd | (em <= self.L2hi)) & (c >= 0) & (S + D[:, None] <= n - 1)
+        fkc = np.maximum.accumulate(fk[1:], axis=0)     # [m - 1]: max Fkey of keys 1 .. m
+        out = []
+        for d0, d1 in subs:
+            j = slice(d0 - D[0], d1 - D[0] + 1)
+            out.append(self._window_down(gram, tb, fk, fkc, D[j], cand[j], c[j], inv[j],
+                                         rate[j], em[j], odd[j], L))
+        return out
+
+    def _window_down(self, gram, tb, fk, fkc, D, cand, c, inv, rate, em, odd, L):
+        """One window of :meth:`_window_top` (``cand``, ``c``, ...: its columns)."""
         nd = D.shape[0]
-        cand = (odd | (em <= self.L2hi)) & (c >= 0) & (S[:, None] + D <= n - 1)
         far = np.full(L, -1)
         efar = np.full(L, np.nan)
         amb_r, amb_d, amb_e = [], [], []
-        rows = np.flatnonzero(cand.any(axis=1))
-        fkc = None
+        rows = np.flatnonzero(cand.any(axis=0))
         for _ in range(_DENSE):
             if rows.size == 0:
                 break
-            if fkc is None:             # fkc[:, m - 1]: the largest Fkey of keys 1 .. m
-                fkc = np.maximum.accumulate(fk[:, 1:], axis=1)
-            top = nd - 1 - np.argmax(cand[rows, ::-1], axis=1)           # longest candidate
-            cand[rows, top] = False
-            st, ep = self._window_longest(gram, tb, fkc, rows, D[top], c[rows, top],
-                                          inv[rows, top], rate[rows, top], em[rows, top],
-                                          odd[rows, top])
+            top = nd - 1 - np.argmax(cand[::-1, rows], axis=0)           # longest candidate
+            cand[top, rows] = False
+            st, ep = self._window_longest(gram, tb, fkc, rows, D[top], c[top, rows],
+                                          inv[top, rows], rate[top, rows], em[top, rows],
+                                          odd[top, rows])
             won = st == 1
             far[rows[won]] = D[top[won]]
             efar[rows[won]] = ep[won]
@@ -746,14 +756,14 @@ class SlerpTrack:
             amb_d.append(D[top[amb]])
             amb_e.append(ep[amb])
             rows = rows[~won]
-            rows = rows[cand[rows].any(axis=1)]
+            rows = rows[cand[:, rows].any(axis=0)]
         if rows.size:
             # the few rows left: all their remaining candidates at once (the farthest truly
             # passing one is the same as going down one by one)
-            ri, ci = np.nonzero(cand[rows])
+            ri, ci = np.nonzero(cand[:, rows].T)
             rr = rows[ri]
-            st, ep = self._window_pairs(gram, tb, fk, rr, D[ci], c[rr, ci], inv[rr, ci],
-                                        rate[rr, ci], em[rr, ci], odd[rr, ci])
+            st, ep = self._window_pairs(gram, tb, fk, rr, D[ci], c[ci, rr], inv[ci, rr],
+                                        rate[ci, rr], em[ci, rr], odd[ci, rr])
             won = st == 1
             r, d, e = _row_max(rr[won], D[ci[won]], ep[won])
             far[r] = d
@@ -768,42 +778,42 @@ class SlerpTrack:
         return far, efar, _NONE, _NONE, _NONE.astype(np.float64)
 
     def _window_longest(self, gram, tb, fkc, rows, dd, c, inv, rate, em, odd):
-        """:meth:`_window_pairs` for one length ``dd`` per distinct window row ``rows``
-        (sorted): on the rows' keys 1 .. max(dd) - 1 as (rows, keys) blocks (no ragged
+        """:meth:`_window_pairs` for one length ``dd`` per distinct window ``rows``
+        (sorted): on their keys 1 .. max(dd) - 1 as (keys, rows) blocks (no ragged
         indexing; the keys past a row's end are masked), the same arithmetic in the same
-        order (the same bits). ``fkc``: the running maxima of the window's ``Fkey`` from key
-        1 on."""
+        order (the same bits). ``fkc``: the running maxima of the windows' ``Fkey`` from
+        key 1 on."""
         Cw, r0 = gram.Cw, gram.r0
         w = int(dd.max())
-        if rows.shape[0] == r0.shape[0]:                  # every row (rows is 0 .. L - 1)
-            Cr = [x[:, 1:w] for x in Cw]
-            al = r0[:, 1:w].copy()
-            tm = tb[:, 1:w]
+        if rows.shape[0] == r0.shape[1]:                  # every row (rows is 0 .. L - 1)
+            Cr = [x[1:w] for x in Cw]
+            al = r0[1:w].copy()
+            tm = tb[1:w]
         else:
-            Cr = [x[rows, 1:w] for x in Cw]
-            al = r0[rows, 1:w]
-            tm = tb[rows, 1:w]
-        qd = [x[rows, dd][:, None] for x in Cw]
+            Cr = [x[1:w, rows] for x in Cw]
+            al = r0[1:w, rows]
+            tm = tb[1:w, rows]
+        qd = [x[dd, rows] for x in Cw]
         pd = _dot4(Cr, qd)                                # Q_m . Q_d (as _Win.pair)
-        be = c[:, None] * al
+        be = c * al
         np.subtract(pd, be, out=be)
-        be *= inv[:, None]
+        be *= inv
         dl = np.arctan2(be, al)
-        dl -= tm * rate[:, None]
+        dl -= tm * rate
         al *= al
         E = np.subtract(1.0, al, out=al)
         be *= be
         E -= be
         dl *= dl
         E += dl                                           # 1 - al^2 - be^2 + dl^2
-        inside = _KEYS[1:w] < dd[:, None]                 # keys 1 .. dd - 1
+        inside = _KEYS[1:w, None] < dd                    # keys 1 .. dd - 1
         bad = ~(E <= 2.0)                                 # near-antipodal or not finite
         bad &= inside
-        bad = bad.any(axis=1)
+        bad = bad.any(axis=0)
         E[~inside] = -np.inf
-        emax = E.max(axis=1)
+        emax = E.max(axis=0)
         np.maximum(emax, em, out=emax)
-        fwin = fkc[rows, dd - 2]
+        fwin = fkc[dd - 2, rows]
         st = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
         st = st.astype(np.int8)
         st[bad] = 2
@@ -824,14 +834,14 @@ class SlerpTrack:
             lens = dd[k] - 1
             owner, off = _ragged(lens)
             ro, mo, do = rows[k][owner], off + 1, dd[k][owner]
-            al = gram.r0[ro, mo]
+            al = gram.r0[mo, ro]
             be = (gram.pair(ro, mo, do) - c[k][owner] * al) * inv[k][owner]
-            dl = np.arctan2(be, al) - tb[ro, mo] * rate[k][owner]
+            dl = np.arctan2(be, al) - tb[mo, ro] * rate[k][owner]
             E = 1.0 - al * al - be * be + dl * dl
             first = np.cumsum(lens) - lens
             emax = np.maximum(np.maximum.reduceat(E, first), em[k])
             bad = np.logical_or.reduceat((E > 2.0) | ~np.isfinite(E), first)
-            fwin = np.maximum.reduceat(fk[ro, mo], first)
+            fwin = np.maximum.reduceat(fk[mo, ro], first)
             sub = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
             sub[bad] = 2
             st[k] = sub
@@ -845,6 +855,8 @@ class SlerpTrack:
         the other keys of the (start, length) pairs they pass, ragged)."""
         n = self.n
         D, c, inv, rate, em, odd = _middle_screen(gram, tb, d0, d1)
+        c, inv, rate, em, odd = c.T, inv.T, rate.T, em.T, odd.T        # (L, nd) views
+        r0, tb, fk = gram.r0.T, tb.T, fk.T                             # (L, W) views
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             st = np.zeros(c.shape, dtype=np.int8)
             st[odd] = 2
@@ -854,7 +866,7 @@ class SlerpTrack:
                 owner, off = _ragged(lens)
                 lo, do, mo = li[owner], D[di][owner], off + 1
                 cc = c[li, di][owner]
-                al = gram.r0[lo, mo]
+                al = r0[lo, mo]
                 be = (gram.pair(lo, mo, do) - cc * al) * inv[li, di][owner]
                 dl = np.arctan2(be, al) - tb[lo, mo] * rate[li, di][owner]
                 E = 1.0 - al * al - be * be + dl * dl
@@ -1198,23 +1210,24 @@ def reduce_slerp(t, Q, lim, probes=4, cols=None, c1=None, buf=None):
 
 
 def _middle_screen(gram, tb, d0, d1):
-    """The middle-key screen of every window length ``d0..d1`` of each start (rows of the
-    Gram matrices ``gram`` and time steps ``tb``): ``(D, c, inv, rate, em, odd)``, the lengths,
+    """The middle-key screen of every window length ``d0..d1`` of each start (columns of
+    the windows' dots ``gram`` and time steps ``tb``): ``(D, c, inv, rate, em, odd)`` (each
+    (nd, L) but ``D``), the lengths,
     the end dots, 1/sin of the end angles, the chord's angular rate, the middle key's squared
     error measure and the windows the screen cannot judge (short chords, non-finite)."""
     D = np.arange(d0, d1 + 1)
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        c = gram.r0[:, d0:d1 + 1]                                       # (L, nd)
+        c = gram.r0[d0:d1 + 1]                                          # (nd, L)
         sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
         tiny = sn < _SHORT
-        rate = np.arctan2(sn, c) / tb[:, d0:d1 + 1]
+        rate = np.arctan2(sn, c) / tb[d0:d1 + 1]
         inv = 1.0 / np.where(tiny, 1.0, sn)
         mid = D // 2
-        al = gram.r0[:, mid]
-        # the middle keys' dots with the ends (:meth:`_Win.pair`'s operands: column slices)
-        pd = _dot4([x[:, mid] for x in gram.Cw], [x[:, d0:d1 + 1] for x in gram.Cw])
+        al = gram.r0[mid]
+        # the middle keys' dots with the ends (:meth:`_Win.pair`'s operands: rows)
+        pd = _dot4([x[mid] for x in gram.Cw], [x[d0:d1 + 1] for x in gram.Cw])
         be = (pd - c * al) * inv
-        dl = np.arctan2(be, al) - tb[:, mid] * rate
+        dl = np.arctan2(be, al) - tb[mid] * rate
         em = 1.0 - al * al - be * be + dl * dl
         odd = tiny | (em > 2.0) | ~np.isfinite(em)
     return D, c, inv, rate, em, odd
