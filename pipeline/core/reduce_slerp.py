@@ -723,18 +723,19 @@ class SlerpTrack:
         ambiguous pairs met on the way (a start goes on below them) are returned."""
         n = self.n
         L = S.shape[0]
-        D, c, inv, rate, em, odd = _middle_screen(gram, tb, subs[0][0], subs[-1][1])
-        cand = (odd | (em <= self.L2hi)) & (c >= 0) & (S + D[:, None] <= n - 1)
+        D, P, _ = _middle_screen(gram, tb, subs[0][0], subs[-1][1])
+        cand = ~(P[3] > self.L2hi)                      # (the odd ones: NaN, kept)
+        cand &= P[0] >= 0
+        cand &= S <= n - 1 - D[:, None]
         fkc = np.maximum.accumulate(fk[1:], axis=0)     # [m - 1]: max Fkey of keys 1 .. m
         out = []
         for d0, d1 in subs:
             j = slice(d0 - D[0], d1 - D[0] + 1)
-            out.append(self._window_down(gram, tb, fk, fkc, D[j], cand[j], c[j], inv[j],
-                                         rate[j], em[j], odd[j], L))
+            out.append(self._window_down(gram, tb, fk, fkc, D[j], cand[j], P[:, j], L))
         return out
 
-    def _window_down(self, gram, tb, fk, fkc, D, cand, c, inv, rate, em, odd, L):
-        """One window of :meth:`_window_top` (``cand``, ``c``, ...: its columns)."""
+    def _window_down(self, gram, tb, fk, fkc, D, cand, P, L):
+        """One window of :meth:`_window_top` (``cand``, ``P``: its lengths)."""
         nd = D.shape[0]
         far = np.full(L, -1)
         efar = np.full(L, np.nan)
@@ -745,15 +746,14 @@ class SlerpTrack:
                 break
             top = nd - 1 - np.argmax(cand[::-1, rows], axis=0)           # longest candidate
             cand[top, rows] = False
-            st, ep = self._window_longest(gram, tb, fkc, rows, D[top], c[top, rows],
-                                          inv[top, rows], rate[top, rows], em[top, rows],
-                                          odd[top, rows])
+            dd = D[top]
+            st, ep = self._window_longest(gram, tb, fkc, rows, dd, P[:, top, rows])
             won = st == 1
-            far[rows[won]] = D[top[won]]
+            far[rows[won]] = dd[won]
             efar[rows[won]] = ep[won]
             amb = st == 2
             amb_r.append(rows[amb])
-            amb_d.append(D[top[amb]])
+            amb_d.append(dd[amb])
             amb_e.append(ep[amb])
             rows = rows[~won]
             rows = rows[cand[:, rows].any(axis=0)]
@@ -762,8 +762,9 @@ class SlerpTrack:
             # passing one is the same as going down one by one)
             ri, ci = np.nonzero(cand[:, rows].T)
             rr = rows[ri]
-            st, ep = self._window_pairs(gram, tb, fk, rr, D[ci], c[ci, rr], inv[ci, rr],
-                                        rate[ci, rr], em[ci, rr], odd[ci, rr])
+            p = P[:, ci, rr]
+            st, ep = self._window_pairs(gram, tb, fk, rr, D[ci], p[0], p[1], p[2], p[3],
+                                        np.isnan(p[3]))
             won = st == 1
             r, d, e = _row_max(rr[won], D[ci[won]], ep[won])
             far[r] = d
@@ -777,15 +778,18 @@ class SlerpTrack:
                 np.concatenate(amb_e)
         return far, efar, _NONE, _NONE, _NONE.astype(np.float64)
 
-    def _window_longest(self, gram, tb, fkc, rows, dd, c, inv, rate, em, odd):
+    def _window_longest(self, gram, tb, fkc, rows, dd, p):
         """:meth:`_window_pairs` for one length ``dd`` per distinct window ``rows``
-        (sorted): on their keys 1 .. max(dd) - 1 as (keys, rows) blocks (no ragged
-        indexing; the keys past a row's end are masked), the same arithmetic in the same
-        order (the same bits). ``fkc``: the running maxima of the windows' ``Fkey`` from
-        key 1 on."""
+        (sorted; ``p``: their ``c``, ``inv``, ``rate``, ``em`` from :func:`_middle_screen`):
+        on their keys 1 .. max(dd) - 1 as (keys, rows) blocks (no ragged indexing), the
+        same arithmetic in the same order (the same bits); each row's largest E over its
+        keys 1 .. dd - 1 from the running maxima down the keys. ``fkc``: the running maxima
+        of the windows' ``Fkey`` from key 1 on."""
         Cw, r0 = gram.Cw, gram.r0
+        c, inv, rate, em = p
         w = int(dd.max())
-        if rows.shape[0] == r0.shape[1]:                  # every row (rows is 0 .. L - 1)
+        nr = rows.shape[0]
+        if nr == r0.shape[1]:                             # every row (rows is 0 .. L - 1)
             Cr = [x[1:w] for x in Cw]
             al = r0[1:w].copy()
             tm = tb[1:w]
@@ -806,20 +810,16 @@ class SlerpTrack:
         E -= be
         dl *= dl
         E += dl                                           # 1 - al^2 - be^2 + dl^2
-        inside = _KEYS[1:w, None] < dd                    # keys 1 .. dd - 1
-        bad = ~(E <= 2.0)                                 # near-antipodal or not finite
-        bad &= inside
-        bad = bad.any(axis=0)
-        E[~inside] = -np.inf
-        emax = E.max(axis=0)
-        np.maximum(emax, em, out=emax)
-        fwin = fkc[dd - 2, rows]
-        st = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
-        st = st.astype(np.int8)
+        np.maximum.accumulate(E, axis=0, out=E)           # (NaN: carried down)
+        emax = E.reshape(-1).take((dd - 2) * nr + _arange(nr))   # keys 1 .. dd - 1
+        np.maximum(emax, em, out=emax)                    # (em: NaN where odd)
+        bad = ~(emax <= 2.0)                 # near-antipodal, not finite, odd: exact check
+        ok = emax * fkc[dd - 2, rows] <= self.L2lo
+        st = (emax <= self.L2hi).astype(np.int8)
+        st *= 2
+        st -= ok                                          # 1 pass, 2 ambiguous, 0 fail
         st[bad] = 2
         emax[bad] = np.nan
-        st[odd] = 2
-        emax[odd] = np.nan
         st[c < 0] = 0
         return st, emax
 
@@ -854,8 +854,8 @@ class SlerpTrack:
         """:meth:`_window` for wide windows: every length at once (middle keys first, then
         the other keys of the (start, length) pairs they pass, ragged)."""
         n = self.n
-        D, c, inv, rate, em, odd = _middle_screen(gram, tb, d0, d1)
-        c, inv, rate, em, odd = c.T, inv.T, rate.T, em.T, odd.T        # (L, nd) views
+        D, P, odd = _middle_screen(gram, tb, d0, d1)
+        c, inv, rate, em, odd = P[0].T, P[1].T, P[2].T, P[3].T, odd.T   # (L, nd) views
         r0, tb, fk = gram.r0.T, tb.T, fk.T                             # (L, W) views
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             st = np.zeros(c.shape, dtype=np.int8)
@@ -1211,26 +1211,31 @@ def reduce_slerp(t, Q, lim, probes=4, cols=None, c1=None, buf=None):
 
 def _middle_screen(gram, tb, d0, d1):
     """The middle-key screen of every window length ``d0..d1`` of each start (columns of
-    the windows' dots ``gram`` and time steps ``tb``): ``(D, c, inv, rate, em, odd)`` (each
-    (nd, L) but ``D``), the lengths,
-    the end dots, 1/sin of the end angles, the chord's angular rate, the middle key's squared
-    error measure and the windows the screen cannot judge (short chords, non-finite)."""
-    D = np.arange(d0, d1 + 1)
+    the windows' dots ``gram`` and time steps ``tb``): ``(D, P, odd)``, the lengths, and
+    stacked in ``P`` (4, nd, L) the end dots ``c``, 1/sin of the end angles ``inv``, the
+    chord's angular rate ``rate`` and the middle key's squared error measure ``em`` (NaN
+    where the screen cannot judge: short chords, non-finite; ``odd`` marks them)."""
+    D = _KEYS[d0:d1 + 1]
+    P = np.empty((4, D.shape[0], gram.L))
+    c, inv, rate, em = P
+    np.copyto(c, gram.r0[d0:d1 + 1])
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        c = gram.r0[d0:d1 + 1]                                          # (nd, L)
         sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
         tiny = sn < _SHORT
-        rate = np.arctan2(sn, c) / tb[d0:d1 + 1]
-        inv = 1.0 / np.where(tiny, 1.0, sn)
+        np.divide(np.arctan2(sn, c), tb[d0:d1 + 1], out=rate)
+        np.divide(1.0, np.where(tiny, 1.0, sn), out=inv)
         mid = D // 2
         al = gram.r0[mid]
         # the middle keys' dots with the ends (:meth:`_Win.pair`'s operands: rows)
         pd = _dot4([x[mid] for x in gram.Cw], [x[d0:d1 + 1] for x in gram.Cw])
         be = (pd - c * al) * inv
         dl = np.arctan2(be, al) - tb[mid] * rate
-        em = 1.0 - al * al - be * be + dl * dl
+        np.subtract(1.0, al * al, out=em)
+        em -= be * be
+        em += dl * dl                                   # 1 - al^2 - be^2 + dl^2
         odd = tiny | (em > 2.0) | ~np.isfinite(em)
-    return D, c, inv, rate, em, odd
+        em[odd] = np.nan
+    return D, P, odd
 
 
 def reach(ok, i, n, guess):
