@@ -222,3 +222,136 @@ def test_measure_from_the_walks_segment_maxima_is_the_full_measure():
         w0, b0 = tr.measure(few)
         w1, b1 = tr.measure(few, np.full(few.shape[0] - 1, np.nan))
         assert w0 == w1 > tol and np.array_equal(b0[0], b1[0]) and np.array_equal(b0[1], b1[1])
+
+
+def _reach_long_window_by_window(tr, starts):
+    """The long starts' ends looked up window by window, each window's ambiguous pairs
+    checked exactly before the next (the walk's rule, without deferring the exact checks)."""
+    n = tr.n
+    best = np.full(starts.shape[0], rs._TABLE)
+    alive = np.arange(starts.shape[0])
+    edge = rs._TABLE
+    for d0, d1 in rs._windows(rs._TABLE):
+        alive = alive[(best[alive] >= edge - rs._SCAN) & (starts[alive] + d0 <= n - 1)]
+        if alive.size == 0:
+            return starts + best
+        far, _ = tr._window(starts[alive], d0, d1)
+        upd = far > best[alive]
+        best[alive[upd]] = far[upd]
+        edge = d1
+    for a in alive[best[alive] >= edge - rs._SCAN]:
+        i = int(starts[a])
+        if i + edge + 1 <= n - 1:
+            best[a] = rs.reach(tr._ok1, i, n, i + int(best[a])) - i
+    return starts + best
+
+
+def _walk_round_by_round(tr):
+    n = tr.n
+    r = tr.reach_table().copy()
+    nxt = np.arange(n) + r
+    nxt[-1] = n - 1
+    long = (r == rs._TABLE) & (np.arange(n) + rs._TABLE < n - 1)
+    into = np.zeros(n, dtype=bool)
+    into[nxt[~long]] = True
+    into[0] = True
+    todo = np.flatnonzero(long & into)
+    done = np.zeros(n, dtype=bool)
+    while todo.size:
+        nxt[todo] = _reach_long_window_by_window(tr, todo)
+        done[todo] = True
+        tgt = np.zeros(n, dtype=bool)
+        tgt[nxt[todo]] = True
+        todo = np.flatnonzero(long & tgt & ~done)
+    return rs._path(nxt)
+
+
+def test_deferred_exact_checks_give_the_window_by_window_walk(monkeypatch):
+    """The walk leaves the long windows' ambiguous pairs to one exact check at the end and
+    goes on from every end they can give: the same kept keys as checking them window by
+    window (on tracks with long segments, ambiguous pairs, and segments past the windows)."""
+    pending = []
+    settle = rs.SlerpTrack._long_settle
+
+    def counting(self, rounds):
+        pending.append(sum(r.shape[0] for rnd in rounds if rnd.best is None
+                           for _, r, _, _ in rnd.amb))
+        return settle(self, rounds)
+    monkeypatch.setattr(rs.SlerpTrack, "_long_settle", counting)
+    rng = np.random.default_rng(11)
+    tracks = [(_track(rng, 4000, 1e-6, 0.05, uniform=True), 0.02 * DEG)]
+    # spins with a slight wobble: long segments, errors near the bound over wide intervals
+    # (many ambiguous pairs), one with segments past the windows
+    for rate, amp, f, tol in ((1.5, 3e-3, 0.3, 0.1), (3.0, 2e-3, 0.5, 0.1),
+                              (0.6, 1e-3, 0.7, 0.05)):
+        t = np.cumsum(rng.uniform(0.02, 0.05, 4000))
+        q = np.stack([amp * np.sin(f * t), np.sin(rate * t / 2), amp * np.cos(1.3 * f * t),
+                      np.cos(rate * t / 2)], 1)
+        tracks.append(((t, q), tol * DEG))
+    longest = 0
+
+    def walks():
+        nonlocal longest
+        for (t, q), tol in tracks:
+            tr = rs.SlerpTrack(t, fix_sign_flips(normalize(q)), tol)
+            kept = tr.walk()
+            seg = tr.segE[kept[:-1]].copy()
+            ref = rs.SlerpTrack(t, fix_sign_flips(normalize(q)), tol)
+            want = _walk_round_by_round(ref)
+            assert np.array_equal(kept, want)
+            longest = max(longest, int(np.diff(kept).max()))
+            # the segment maxima handed to the measure: those of the chosen windows
+            assert tr.measure(kept, seg) == ref.measure(want)
+    walks()
+    assert sum(pending) > 200                            # ambiguous pairs were deferred
+    assert longest > rs._WINDOW_MAX                      # and galloping met
+    # a screen that leaves most longest candidates to the exact check (sound:
+    # the exact check decides them) gives the same walk: every deferred outcome is followed
+    coin = np.random.default_rng(1)
+
+    def unsure(f):
+        def g(self, gram, tb, fkc, rows, dd, *p):
+            st, ep = f(self, gram, tb, fkc, rows, dd, *p)
+            flip = coin.random(rows.shape[0]) < 0.75
+            st[flip & (st != 2)] = 2
+            ep[flip] = np.nan
+            return st, ep
+        return g
+    for name in ("_window_longest", "_window_pairs"):
+        monkeypatch.setattr(rs.SlerpTrack, name, unsure(getattr(rs.SlerpTrack, name)))
+    pending.clear()
+    walks()
+    assert sum(pending) > 2000
+
+
+def test_longest_candidate_steps_match_the_ragged_checks():
+    """A window's longest-candidate step on the window's rows gives the ragged check's
+    statuses and key maxima bit for bit."""
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(0.02, 0.05, 1500))        # a spin with a slight wobble
+    q = np.stack([3e-3 * np.sin(0.3 * t), np.sin(0.75 * t), 3e-3 * np.cos(0.4 * t),
+                  np.cos(0.75 * t)], 1)
+    tr = rs.SlerpTrack(t, fix_sign_flips(normalize(q)), 0.1 * DEG)
+    S = np.sort(rng.choice(1400, 300, replace=False))
+    seen = set()
+    for d0, d1 in rs._windows(rs._TABLE):
+        W = d1 + 1
+        w = rs._KEYS[:W, None] + S
+        Cw = tr.columns().take(w, axis=1)
+        tb = tr.t.take(w)
+        tb -= tb[:1]
+        fk = tr.Fkey.take(w)
+        gram = rs._Win(list(Cw))
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            D, P, odd = rs._middle_screen(gram, tb, d0, d1)
+            fkc = np.maximum.accumulate(fk[1:], axis=0)
+            for sub in (np.arange(S.shape[0]), np.sort(rng.choice(S.shape[0], 80, False))):
+                top = rng.integers(0, D.shape[0], sub.shape[0])
+                p = P[:, top, sub]
+                a, ea = tr._window_longest(gram, tb, fkc, sub, D[top], p)
+                b, eb = tr._window_pairs(gram, tb, fk, sub, D[top], p[0], p[1], p[2], p[3],
+                                         odd[top, sub])
+                assert np.array_equal(a, b)
+                assert np.array_equal(ea, eb, equal_nan=True)
+                seen |= set(a.tolist())
+    assert seen == {0, 1, 2}                             # every status met

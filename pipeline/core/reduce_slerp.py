@@ -576,11 +576,33 @@ class SlerpTrack:
         emax[amb | odd] = np.nan                         # (its E: not a bound there)
         return st, emax
 
-    def reach_long(self, starts):
+    def reach_long(self, starts, long=None):
         """Farthest ends of ``starts`` (their table end is ``_TABLE``), see the module, and
-        the largest key E of each one's segment (NaN: not known)."""
-        rnd, _ = self._long_round(starts)
-        return self._long_settle([rnd])[0]
+        the largest key E of each one's segment (NaN: not known): ``(S, ends, E)`` with
+        ``S`` the starts resolved, ``starts`` and, with ``long`` (mask of every key whose
+        table end is ``_TABLE``), every long start their ends lead to (the walk's closure).
+        In rounds (one per step along the chains of long segments); each round's ambiguous
+        pairs are left to one exact check at the end, the rounds going on from every end
+        they can give."""
+        todo = np.asarray(starts, dtype=np.intp)
+        rounds = []
+        if long is not None:
+            done = np.zeros(long.shape[0], dtype=bool)
+        while todo.size:
+            rnd, ends = self._long_round(todo)
+            rounds.append(rnd)
+            if long is None:
+                break
+            done[todo] = True
+            ends = np.sort(ends[long[ends]])
+            keep = ~done[ends]
+            keep[1:] &= ends[1:] != ends[:-1]                # (distinct)
+            todo = ends[keep]
+        if not rounds:
+            return todo, todo, np.zeros(0)
+        out = self._long_settle(rounds)
+        S = np.concatenate([rnd.S for rnd in rounds])
+        return S, np.concatenate([e for e, _ in out]), np.concatenate([e for _, e in out])
 
     def _long_round(self, starts):
         """The windows of ``starts`` (their table end is ``_TABLE``) by the screen alone, the
@@ -898,26 +920,14 @@ class SlerpTrack:
         nxt[-1] = n - 1
         long = r == _TABLE
         long[max(0, n - 1 - _TABLE):] = False               # (i + _TABLE < n - 1)
-        # closure: starts the walk can reach (key 0, ends of short and of resolved segments);
-        # each round's ambiguous pairs are left to one exact check at the end (the rounds go
-        # on from every end they can give)
+        # closure: starts the walk can reach (key 0, ends of short and of resolved segments)
         into = np.zeros(n, dtype=bool)
         into[nxt[~long]] = True
         into[0] = True
         todo = np.flatnonzero(np.logical_and(long, into, out=into))
-        done = np.zeros(n, dtype=bool)
-        rounds = []
-        while todo.size:
-            rnd, ends = self._long_round(todo)
-            rounds.append(rnd)
-            done[todo] = True
-            ends = np.sort(ends[long[ends]])
-            keep = ~done[ends]
-            keep[1:] &= ends[1:] != ends[:-1]                # (distinct)
-            todo = ends[keep]
-        for rnd, (e, eb) in zip(rounds, self._long_settle(rounds)):
-            nxt[rnd.S] = e
-            self.segE[rnd.S] = eb
+        S, e, eb = self.reach_long(todo, long)
+        nxt[S] = e
+        self.segE[S] = eb
         return _path(nxt, self._row(_R_S2, n, np.intp), self._row(_R_P, n, np.intp))
 
     # ------------------------------------------------------------------ final check
