@@ -722,12 +722,21 @@ class SlerpTrack:
         d0, d1 = subs[0][0], subs[-1][1]
         W = d1 + 1
         C, t, fk = self.columns(), self.t, self.Fkey
-        w = _KEYS[:W, None] + S                                          # (W, L)
-        if int(S.max()) + d1 > n - 1:            # (the track's end: last key repeated)
+        if int(S.max()) + d1 <= n - 1:
+            # rows of sliding-window views (contiguous copies along the keys), turned
+            # keys-major
+            m = n - W + 1
+            s1 = C.strides[1]
+            Cw = np.ndarray((4, m, W), C.dtype, C, 0, (C.strides[0], s1, s1))[:, S]
+            Cw = Cw.transpose(0, 2, 1).copy()
+            tb = np.ndarray((m, W), t.dtype, t, 0, (t.strides[0],) * 2)[S].T.copy()
+            fk = np.ndarray((m, W), fk.dtype, fk, 0, (fk.strides[0],) * 2)[S].T.copy()
+        else:                                    # (the track's end: last key repeated)
+            w = _KEYS[:W, None] + S                                      # (W, L)
             np.minimum(w, n - 1, out=w)
-        Cw = C.take(w, axis=1)
-        tb = t.take(w)
-        fk = fk.take(w)
+            Cw = C.take(w, axis=1)
+            tb = t.take(w)
+            fk = fk.take(w)
         tb -= tb[:1]
         gram = _Win(list(Cw))
         if len(subs) == 1 and d1 - d0 >= _DESCEND:
