@@ -267,9 +267,10 @@ def _walk_round_by_round(tr):
 
 
 def test_deferred_exact_checks_give_the_window_by_window_walk(monkeypatch):
-    """The walk leaves the long windows' ambiguous pairs to one exact check at the end and
-    goes on from every end they can give: the same kept keys as checking them window by
-    window (on tracks with long segments, ambiguous pairs, and segments past the windows)."""
+    """The walk takes the long windows' ambiguous pairs as passing, checks them exactly at
+    the end and goes on from the settled ends it did not follow: the same kept keys as
+    checking them window by window (on tracks with long segments, ambiguous pairs, and
+    segments past the windows)."""
     pending = []
     settle = rs.SlerpTrack._long_settle
 
@@ -303,10 +304,10 @@ def test_deferred_exact_checks_give_the_window_by_window_walk(monkeypatch):
             # the segment maxima handed to the measure: those of the chosen windows
             assert tr.measure(kept, seg) == ref.measure(want)
     walks()
-    assert sum(pending) > 200                            # ambiguous pairs were deferred
+    assert sum(pending) > 30                             # ambiguous pairs were deferred
     assert longest > rs._WINDOW_MAX                      # and galloping met
-    # a screen that leaves most longest candidates to the exact check (sound:
-    # the exact check decides them) gives the same walk: every deferred outcome is followed
+    # a screen that leaves most candidates to the exact check (sound: the exact check
+    # decides them; many fail) gives the same walk
     coin = np.random.default_rng(1)
 
     def unsure(f):
@@ -322,6 +323,7 @@ def test_deferred_exact_checks_give_the_window_by_window_walk(monkeypatch):
     pending.clear()
     walks()
     assert sum(pending) > 2000
+    assert len(pending) > 2 * len(tracks)    # failing ones: the closure went on (settled again)
 
 
 def test_longest_candidate_steps_match_the_ragged_checks():

@@ -203,6 +203,14 @@ def _key_E(al, be, tm, rate):
     return dl
 
 
+def _unseen(ends, long, done):
+    """The distinct long starts among ``ends`` not resolved yet (sorted)."""
+    ends = np.sort(ends[long[ends]])
+    keep = ~done[ends]
+    keep[1:] &= ends[1:] != ends[:-1]
+    return ends[keep]
+
+
 def _settle_window(far, efar, r, d, e):
     """A window's farthest passing ends ``far`` (and their ``efar``) from its screened ones
     and its exactly passing ambiguous pairs (rows ``r``, lengths ``d``, their E ``e``)."""
@@ -581,42 +589,46 @@ class SlerpTrack:
         the largest key E of each one's segment (NaN: not known): ``(S, ends, E)`` with
         ``S`` the starts resolved, ``starts`` and, with ``long`` (mask of every key whose
         table end is ``_TABLE``), every long start their ends lead to (the walk's closure).
-        In rounds (one per step along the chains of long segments); each round's ambiguous
-        pairs are left to one exact check at the end, the rounds going on from every end
-        they can give."""
+
+        In rounds (one per step along the chains of long segments), each taking the
+        ambiguous pairs of its windows as passing (they nearly always do); one exact check
+        of all of them at the end settles every start's end window by window, and the
+        closure goes on (more rounds) from the settled ends the rounds did not follow."""
         todo = np.asarray(starts, dtype=np.intp)
-        rounds = []
+        rounds, out = [], []
         if long is not None:
             done = np.zeros(long.shape[0], dtype=bool)
         while todo.size:
-            rnd, ends = self._long_round(todo)
-            rounds.append(rnd)
-            if long is None:
-                break
-            done[todo] = True
-            ends = np.sort(ends[long[ends]])
-            keep = ~done[ends]
-            keep[1:] &= ends[1:] != ends[:-1]                # (distinct)
-            todo = ends[keep]
+            new = []
+            while todo.size:
+                rnd, ends = self._long_round(todo)
+                new.append(rnd)
+                if long is None:
+                    break
+                done[todo] = True
+                todo = _unseen(ends, long, done)
+            rounds += new
+            got = self._long_settle(new)
+            out += got
+            if long is not None:
+                todo = _unseen(np.concatenate([e for e, _ in got]), long, done)
         if not rounds:
             return todo, todo, np.zeros(0)
-        out = self._long_settle(rounds)
         S = np.concatenate([rnd.S for rnd in rounds])
         return S, np.concatenate([e for e, _ in out]), np.concatenate([e for _, e in out])
 
     def _long_round(self, starts):
         """The windows of ``starts`` (their table end is ``_TABLE``) by the screen alone, the
-        ambiguous pairs left for one exact check later (:meth:`_long_settle`). A start's
-        next window is looked at when its farthest end so far *can* be within ``_SCAN`` of
-        the edge, whatever the ambiguous pairs give (a window's screened outcome does not
-        depend on the others': the settled ends are the ones of looking window by window).
-        Returns (the round, the possible ends: each start's end if none of its ambiguous
-        pairs passes, and, for the starts with ambiguous pairs, every end they can give)."""
+        ambiguous pairs taken as passing and left for one exact check later
+        (:meth:`_long_settle`). A start's next window is looked at when its farthest end so
+        far (so taken) is within ``_SCAN`` of the edge: a superset of the windows the exact
+        outcomes need (a window's screened outcome does not depend on the others'; taking
+        ambiguous pairs as passing only lengthens the ends). Returns (the round, the ends
+        so taken)."""
         n = self.n
         S = np.asarray(starts, dtype=np.intp)
         L = S.shape[0]
-        hi = np.full(L, _TABLE, dtype=np.intp)      # the largest end each start can reach
-        low = np.full(L, _TABLE, dtype=np.intp)     # its end if no ambiguous pair passes
+        hi = np.full(L, _TABLE, dtype=np.intp)      # the end, ambiguous pairs passing
         wins, amb = [], []
         alive = np.arange(L)
         edge = _TABLE
@@ -626,29 +638,17 @@ class SlerpTrack:
                 break
             far, efar, r, d, e = self._window_screened(S[alive], ((d0, d1),))[0]
             wins.append((alive, far, efar))
-            up = (low[alive] >= edge - _SCAN) & (far > low[alive])
-            low[alive[up]] = far[up]
             hi[alive] = np.maximum(hi[alive], far)
             if r.size:
                 amb.append((w, r, d, e))
                 np.maximum.at(hi, alive[r], d)
             edge = d1
         rnd = _Round(S, wins, amb, edge, len(wins) == len(_windows(_TABLE)))
-        ends = [S + low]
-        if amb:                               # (the few starts with ambiguous pairs)
-            mark = np.zeros(L, dtype=bool)
-            for w, r, d, e in amb:
-                ends.append(S[wins[w][0][r]] + d)
-                mark[wins[w][0][r]] = True
-            for alive, far, _ in wins:
-                sel = mark[alive]
-                ends.append(S[alive[sel]] + np.maximum(far[sel], _TABLE))
-        ends = np.concatenate(ends) if len(ends) > 1 else ends[0]
         if rnd.full and (hi >= edge - _SCAN).any():
             # beyond the last window (galloping from the settled end): settle now
             self._long_settle([rnd])
-            ends = S + rnd.best
-        return rnd, ends
+            return rnd, S + rnd.best
+        return rnd, S + hi
 
     def _long_settle(self, rounds):
         """Settle rounds of :meth:`_long_round`: one exact check of all their ambiguous
