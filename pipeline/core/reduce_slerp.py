@@ -813,9 +813,8 @@ class SlerpTrack:
         """:meth:`_window_pairs` for one length ``dd`` per distinct window ``rows``
         (sorted; ``p``: their ``c``, ``inv``, ``rate``, ``em`` from :func:`_middle_screen`):
         on their keys 1 .. max(dd) - 1 as (keys, rows) blocks (no ragged indexing), the
-        same arithmetic in the same order (the same bits); each row's largest E over its
-        keys 1 .. dd - 1 from the running maxima down the keys. ``fkc``: the running maxima
-        of the windows' ``Fkey`` from key 1 on."""
+        same arithmetic in the same order (the same bits). ``fkc``: the running maxima of
+        the windows' ``Fkey`` from key 1 on."""
         Cw, r0 = gram.Cw, gram.r0
         c, inv, rate, em = p
         w = int(dd.max())
@@ -825,9 +824,9 @@ class SlerpTrack:
             al = r0[1:w].copy()
             tm = tb[1:w]
         else:
-            Cr = [x[1:w, rows] for x in Cw]
-            al = r0[1:w, rows]
-            tm = tb[1:w, rows]
+            Cr = [x[1:w].take(rows, axis=1) for x in Cw]   # (C order, unlike x[1:w, rows])
+            al = r0[1:w].take(rows, axis=1)
+            tm = tb[1:w].take(rows, axis=1)
         qd = [x[dd, rows] for x in Cw]
         pd = _dot4(Cr, qd)                                # Q_m . Q_d (as _Win.pair)
         be = c * al
@@ -841,8 +840,8 @@ class SlerpTrack:
         E -= be
         dl *= dl
         E += dl                                           # 1 - al^2 - be^2 + dl^2
-        np.maximum.accumulate(E, axis=0, out=E)           # (NaN: carried down)
-        emax = E.reshape(-1).take((dd - 2) * nr + _arange(nr))   # keys 1 .. dd - 1
+        E[_KEYS[1:w, None] >= dd] = -np.inf               # keys 1 .. dd - 1 only
+        emax = E.max(axis=0)
         np.maximum(emax, em, out=emax)                    # (em: NaN where odd)
         bad = ~(emax <= 2.0)                 # near-antipodal, not finite, odd: exact check
         ok = emax * fkc[dd - 2, rows] <= self.L2lo
