@@ -211,6 +211,17 @@ def _unseen(ends, long, done):
     return ends[keep]
 
 
+def _running_max(x):
+    """``np.maximum.accumulate(x, axis=0)`` by doubling (a few long operations instead of
+    one per row)."""
+    y = x.copy()
+    k = 1
+    while k < y.shape[0]:
+        y[k:] = np.maximum(y[k:], y[:-k])
+        k *= 2
+    return y
+
+
 def _settle_window(far, efar, r, d, e):
     """A window's farthest passing ends ``far`` (and their ``efar``) from its screened ones
     and its exactly passing ambiguous pairs (rows ``r``, lengths ``d``, their E ``e``)."""
@@ -758,7 +769,7 @@ class SlerpTrack:
         cand = ~(P[3] > self.L2hi)                      # (the odd ones: NaN, kept)
         cand &= P[0] >= 0
         cand &= S <= n - 1 - D[:, None]
-        fkc = np.maximum.accumulate(fk[1:], axis=0)     # [m - 1]: max Fkey of keys 1 .. m
+        fkc = _running_max(fk[1:])                      # [m - 1]: max Fkey of keys 1 .. m
         out = []
         for d0, d1 in subs:
             j = slice(d0 - D[0], d1 - D[0] + 1)
@@ -778,7 +789,8 @@ class SlerpTrack:
             top = nd - 1 - np.argmax(cand[::-1, rows], axis=0)           # longest candidate
             cand[top, rows] = False
             dd = D[top]
-            st, ep = self._window_longest(gram, tb, fkc, rows, dd, P[:, top, rows])
+            p = P.reshape(4, -1).take(top * L + rows, axis=1)          # (C order)
+            st, ep = self._window_longest(gram, tb, fkc, rows, dd, p)
             won = st == 1
             far[rows[won]] = dd[won]
             efar[rows[won]] = ep[won]
