@@ -357,3 +357,24 @@ def test_longest_candidate_steps_match_the_ragged_checks():
                 assert np.array_equal(ea, eb, equal_nan=True)
                 seen |= set(a.tolist())
     assert seen == {0, 1, 2}                             # every status met
+
+
+def test_exact_check_of_the_flagged_intervals_is_the_full_one(rng):
+    """The walk's exact check of ambiguous segments evaluates only the intervals whose
+    bound does not keep them within the limit: the same verdict as every probe's."""
+    met = set()
+    for noise, speed, tol, n in ((1e-6, 0.1, 0.01 * DEG, 800), (1e-5, 0.3, 0.1 * DEG, 800),
+                                 (1e-4, 1.0, 1.0 * DEG, 600), (0.02, 2.0, 3.0 * DEG, 400)):
+        t, q = _track(rng, n, noise, speed)
+        tr = rs.SlerpTrack(t, fix_sign_flips(normalize(q)), tol)
+        best = tr.reach_table()                   # (the tabulated dots, as in the walk)
+        i = rng.integers(0, n - 70, 3000)
+        j = i + rng.integers(1, 66, 3000)
+        # and the borderline ones: the table's farthest ends and one past them
+        k = np.arange(n - 10)
+        i = np.concatenate([i, k, k])
+        j = np.concatenate([j, k + best[k], k + best[k] + 1])
+        want = tr.seg_errors(i, j) <= tol
+        assert np.array_equal(tr._exact_ok(i, j), want)
+        met |= set(want.tolist())
+    assert met == {False, True}

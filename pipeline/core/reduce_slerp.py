@@ -677,7 +677,7 @@ class SlerpTrack:
         good = None
         if I:
             I = np.concatenate(I)
-            good = self.seg_errors(I, np.concatenate(J)) <= self.lim
+            good = self._exact_ok(I, np.concatenate(J))
         out, g0 = [], 0
         for rnd in rounds:
             S = rnd.S
@@ -710,6 +710,38 @@ class SlerpTrack:
                 rnd.best, rnd.ebest = best, ebest
             out.append((S + rnd.best, rnd.ebest))
         return out
+
+    def _exact_ok(self, I, J):
+        """``seg_errors(I, J) <= lim`` (bool per segment ``I -> J``, J > I) evaluating
+        exactly only the intervals whose bound (as :meth:`measure`'s: the larger key error E
+        at its two keys, :meth:`_inner_E`, times ``Fint``) does not keep all their probes
+        within the bound: the others' probes are within it (the screen's and the measure's
+        interval bound), so the largest error is over the bound iff one of the evaluated
+        probes is."""
+        lens = J - I
+        ns = I.shape[0]
+        owner, off = _ragged(lens - 1)
+        k = I[owner] + off + 1                             # inner keys
+        cs, ss, rt = self._chords(I, J)
+        base = np.cumsum(lens + 1) - (lens + 1)            # keys 0 .. len of each segment
+        Ek = np.zeros(int(base[-1] + lens[-1] + 1))
+        if k.size:
+            with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+                Ek[base[owner] + off + 1] = self._inner_E(k, I[owner], J[owner], cs[owner],
+                                                          ss[owner], rt[owner])
+        owner, off = _ragged(lens)                         # intervals 0 .. len - 1
+        at = base[owner] + off
+        kk = I[owner] + off
+        bound = (np.maximum(Ek[at], Ek[at + 1]) * (1.0 + self.rel) + _ABS) * self.Fint[kk]
+        f = np.flatnonzero(~(bound < self.L2lo))
+        worst = np.zeros(ns)
+        step = max(1, _CHUNK // self.p1)
+        for s in range(0, f.size, step):
+            g = f[s:s + step]
+            o = owner[g]
+            e = self._interval_errors(I[o], J[o], kk[g]).max(axis=1)
+            np.maximum.at(worst, o, e)
+        return worst <= self.lim                           # (NaN: not within)
 
     def _window(self, S, d0, d1):
         """Farthest passing end d in [d0, d1] (-1: none) of each start in ``S``, exact
