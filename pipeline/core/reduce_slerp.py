@@ -647,7 +647,7 @@ class SlerpTrack:
             alive = alive[(hi[alive] >= edge - _SCAN) & (S[alive] + d0 <= n - 1)]
             if alive.size == 0:
                 break
-            far, efar, r, d, e = self._window_screened(S[alive], ((d0, d1),))[0]
+            far, efar, r, d, e = self._window_screened(S[alive], d0, d1)
             wins.append((alive, far, efar))
             hi[alive] = np.maximum(hi[alive], far)
             if r.size:
@@ -746,23 +746,22 @@ class SlerpTrack:
     def _window(self, S, d0, d1):
         """Farthest passing end d in [d0, d1] (-1: none) of each start in ``S``, exact
         (:meth:`_window_screened`, then the exact check of its ambiguous pairs)."""
-        far, efar, r, d, e = self._window_screened(S, ((d0, d1),))[0]
+        far, efar, r, d, e = self._window_screened(S, d0, d1)
         if r.size:
             good = self.seg_errors(S[r], S[r] + d) <= self.lim
             _settle_window(far, efar, r[good], d[good], e[good])
         return far, efar
 
-    def _window_screened(self, S, subs):
-        """Per window ``(d0, d1)`` of ``subs`` (consecutive windows, looked at together for
-        every start in ``S``): the farthest end d in [d0, d1] (-1: none) of each start the
-        screen passes, its largest key E, and the ambiguous pairs (rows, lengths, E) longer
-        than that (the exact check decides them; the farthest passing end is the larger of
-        the two). The keys of each start's windows (component rows, :class:`_Win`: the dots
-        with the start at once, the other dots a segment check needs on demand); then
-        :meth:`_window_top` (or :meth:`_window_all` for a wide window: no ambiguous pairs
-        left)."""
+    def _window_screened(self, S, d0, d1):
+        """The farthest end d in [d0, d1] (-1: none) of each start in ``S`` the screen
+        passes, its largest key E, and the ambiguous pairs (rows, lengths, E) longer than
+        that (the exact check decides them; the farthest passing end is the larger of the
+        two). The keys of each start's window (component rows, :class:`_Win`: the dots with
+        the start at once, the other dots a segment check needs on demand), the middle key
+        of every (start, length) pair at once; then by each start's longest candidate first
+        (:meth:`_window_down`), or, for wide windows, every candidate at once
+        (:meth:`_window_all`)."""
         n = self.n
-        d0, d1 = subs[0][0], subs[-1][1]
         W = d1 + 1
         C, t, fk = self.columns(), self.t, self.Fkey
         if int(S.max()) + d1 <= n - 1:
@@ -782,34 +781,24 @@ class SlerpTrack:
             fk = fk.take(w)
         tb -= tb[:1]
         gram = _Win(list(Cw))
-        if len(subs) == 1 and d1 - d0 >= _DESCEND:
-            far, efar = self._window_all(S, d0, d1, fk, gram, tb)
-            return [(far, efar, _NONE, _NONE, _NONE.astype(np.float64))]
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            return self._window_top(S, subs, gram, tb, fk)
-
-    def _window_top(self, S, subs, gram, tb, fk):
-        """:meth:`_window_screened` by candidates: the middle key of every (start, length)
-        pair at once; then per window, per start, its longest pair the middle key does not
-        rule out, checked at every interior key (all starts at once, on the window's rows:
-        :meth:`_window_longest`), until one passes or none is left (after ``_DENSE`` such
-        steps, all the remaining candidates of the few starts left at once, ragged). The
-        ambiguous pairs met on the way (a start goes on below them) are returned."""
-        n = self.n
-        L = S.shape[0]
-        D, P, _ = _middle_screen(gram, tb, subs[0][0], subs[-1][1])
-        cand = ~(P[3] > self.L2hi)                      # (the odd ones: NaN, kept)
-        cand &= P[0] >= 0
-        cand &= S <= n - 1 - D[:, None]
-        fkc = _running_max(fk[1:])                      # [m - 1]: max Fkey of keys 1 .. m
-        out = []
-        for d0, d1 in subs:
-            j = slice(d0 - D[0], d1 - D[0] + 1)
-            out.append(self._window_down(gram, tb, fk, fkc, D[j], cand[j], P[:, j], L))
-        return out
+            D, P, _ = _middle_screen(gram, tb, d0, d1)
+            cand = ~(P[3] > self.L2hi)                  # (the odd ones: NaN, kept)
+            cand &= P[0] >= 0
+            cand &= S <= n - 1 - D[:, None]
+            if d1 - d0 >= _DESCEND:
+                return self._window_all(S, D, P, cand, gram, tb, fk)
+            return self._window_down(gram, tb, fk, _running_max(fk[1:]), D, cand, P,
+                                     S.shape[0])
 
     def _window_down(self, gram, tb, fk, fkc, D, cand, P, L):
-        """One window of :meth:`_window_top` (``cand``, ``P``: its lengths)."""
+        """:meth:`_window_screened` by candidates (``cand``, ``P``: of the middle-key
+        screen, ``fkc``: the running maxima of ``fk`` from key 1 on): per start, its longest
+        pair the middle key does not rule out, checked at every interior key (all starts at
+        once, on the window's rows: :meth:`_window_longest`), until one passes or none is
+        left (after ``_DENSE`` such steps, all the remaining candidates of the few starts
+        left at once, ragged). The ambiguous pairs met on the way (a start goes on below
+        them) are returned."""
         nd = D.shape[0]
         far = np.full(L, -1)
         efar = np.full(L, np.nan)
@@ -924,39 +913,39 @@ class SlerpTrack:
         st[c < 0] = 0
         return st, ep
 
-    def _window_all(self, S, d0, d1, fk, gram, tb):
-        """:meth:`_window` for wide windows: every length at once (middle keys first, then
-        the other keys of the (start, length) pairs they pass, ragged)."""
-        n = self.n
-        D, P, odd = _middle_screen(gram, tb, d0, d1)
-        c, inv, rate, em, odd = P[0].T, P[1].T, P[2].T, P[3].T, odd.T   # (L, nd) views
-        r0, tb, fk = gram.r0.T, tb.T, fk.T                             # (L, W) views
-        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            st = np.zeros(c.shape, dtype=np.int8)
-            st[odd] = 2
-            li, di = np.nonzero((em <= self.L2hi) & ~odd & (c >= 0))
-            if li.size:
-                lens = D[di] - 1
-                owner, off = _ragged(lens)
-                lo, do, mo = li[owner], D[di][owner], off + 1
-                cc = c[li, di][owner]
-                al = r0[lo, mo]
-                be = (gram.pair(lo, mo, do) - cc * al) * inv[li, di][owner]
-                dl = np.arctan2(be, al) - tb[lo, mo] * rate[li, di][owner]
-                E = 1.0 - al * al - be * be + dl * dl
-                first = np.cumsum(lens) - lens
-                emax = np.maximum.reduceat(E, first)
-                fwin = np.maximum.reduceat(fk[lo, mo], first)
-                sub = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
-                sub[(emax > 2.0) | ~np.isfinite(emax)] = 2
-                st[li, di] = sub
-        st[c < 0] = 0
-        st[S[:, None] + D > n - 1] = 0
-        li, di = np.nonzero(st == 2)
-        if li.size:
-            e = self.seg_errors(S[li], S[li] + D[di])
-            st[li, di] = (e <= self.lim).astype(np.int8)
-        return np.where(st == 1, D, -1).max(axis=1), np.full(S.shape[0], np.nan)
+    def _window_all(self, S, D, P, cand, gram, tb, fk):
+        """:meth:`_window_screened` with every candidate length at once (the other keys of
+        the (start, length) pairs the middle key passes, ragged)."""
+        L = S.shape[0]
+        c, inv, rate, em = P
+        st = np.zeros(c.shape, dtype=np.int8)
+        st[cand] = 2                                    # (the odd ones stay ambiguous)
+        ep = np.full(c.shape, np.nan)
+        di, li = np.nonzero(cand & ~np.isnan(em))
+        if di.size:
+            lens = D[di] - 1
+            owner, off = _ragged(lens)
+            lo, do, mo = li[owner], D[di][owner], off + 1
+            cc = c[di, li][owner]
+            al = gram.r0[mo, lo]
+            be = (gram.pair(lo, mo, do) - cc * al) * inv[di, li][owner]
+            dl = np.arctan2(be, al) - tb[mo, lo] * rate[di, li][owner]
+            E = 1.0 - al * al - be * be + dl * dl
+            first = np.cumsum(lens) - lens
+            emax = np.maximum.reduceat(E, first)
+            fwin = np.maximum.reduceat(fk[mo, lo], first)
+            sub = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
+            bad = np.logical_or.reduceat((E > 2.0) | ~np.isfinite(E), first)
+            sub[bad] = 2
+            emax[bad] = np.nan
+            st[di, li] = sub
+            ep[di, li] = emax
+        far = np.where(st == 1, D[:, None], -1).max(axis=0)
+        efar = np.full(L, np.nan)
+        hit = np.flatnonzero(far >= 0)
+        efar[hit] = ep[far[hit] - D[0], hit]
+        ai, ar = np.nonzero((st == 2) & (D[:, None] > far))
+        return far, efar, ar, D[ai], ep[ai, ar]
 
     def _ok1(self, i, j):
         return bool(self.ok(np.array([i]), np.array([j - i]))[0])
