@@ -22,11 +22,17 @@ input intervals are only evaluated where a bound says they could matter:
 
 The greedy: ends up to ``_TABLE`` intervals from every key at once (exact farthest within it,
 no monotonicity assumed); the starts the walk can reach whose table end is ``_TABLE`` (found
-by closure: key 0, ends of short segments, ends of resolved long ones) are resolved together
-in windows of ends (9-16, 17-32, 33-64: exact farthest in each, the next window looked at
-when the farthest is within ``_SCAN`` of its edge; in a window, the middle key screens every
-length at once, each start's longest candidate is checked in full, then all the remaining
-candidates of the starts left at once), beyond by galloping + bisection per segment. The
+by closure: key 0, ends of short segments, ends of resolved long ones) are resolved together,
+one closure round per step along the chains of long segments, in windows of ends (9-16,
+17-32, 33-64: exact farthest in each, the next window looked at when the farthest is within
+``_SCAN`` of its edge; in a window, on its keys laid out keys-major, the middle key screens
+every length at once, each start's longest candidate is checked in full, twice going down,
+then all the remaining candidates of the starts left at once), beyond by galloping +
+bisection per segment. The segments the screen leaves ambiguous are taken as passing by the
+rounds (they nearly always do) and checked exactly once at the end, all rounds at once and
+only at the intervals their bound does not clear; every start's end is then settled window
+by window as above, and the closure goes on from the settled ends the rounds did not
+follow (so the ends are those of checking each window exactly before the next). The
 table screens each length's middle key by its distance from the chord's great circle first
 (a lower bound of its error, no ``atan2``, no division: on slices of tabulated dots, for
 every start at once). The path is then read off by pointer doubling. No Python loop per key
@@ -632,10 +638,11 @@ class SlerpTrack:
         """The windows of ``starts`` (their table end is ``_TABLE``) by the screen alone, the
         ambiguous pairs taken as passing and left for one exact check later
         (:meth:`_long_settle`). A start's next window is looked at when its farthest end so
-        far (so taken) is within ``_SCAN`` of the edge: a superset of the windows the exact
-        outcomes need (a window's screened outcome does not depend on the others'; taking
-        ambiguous pairs as passing only lengthens the ends). Returns (the round, the ends
-        so taken)."""
+        far (so taken) is within ``_SCAN`` of the edge: every window the exact outcomes
+        look at is looked at (a window's screened outcome does not depend on the others';
+        its exact farthest end, the larger of its screened pass and its exactly passing
+        ambiguous lengths, is at most the one so taken, so a start's exact end so far never
+        exceeds the one so taken). Returns (the round, the ends so taken)."""
         n = self.n
         S = np.asarray(starts, dtype=np.intp)
         L = S.shape[0]
