@@ -826,8 +826,9 @@ class SlerpTrack:
             amb_r.append(rows[amb])
             amb_d.append(dd[amb])
             amb_e.append(ep[amb])
-            rows = rows[~won]
-            rows = rows[cand[:, rows].any(axis=0)]
+            keep = cand[:, rows].any(axis=0)
+            keep &= ~won
+            rows = rows[keep]
         if rows.size:
             # the few rows left: all their remaining candidates at once (the farthest truly
             # passing one is the same as going down one by one)
@@ -836,10 +837,14 @@ class SlerpTrack:
             p = P[:, ci, rr]
             st, ep = self._window_pairs(gram, tb, fk, rr, D[ci], p[0], p[1], p[2], p[3],
                                         np.isnan(p[3]))
-            won = st == 1
-            r, d, e = _row_max(rr[won], D[ci[won]], ep[won])
-            far[r] = d
-            efar[r] = e
+            won = np.flatnonzero(st == 1)
+            if won.size:              # (pairs by row, then length: each row's last is its
+                r = rr[won]           # farthest)
+                last = np.ones(won.shape[0], dtype=bool)
+                np.not_equal(r[1:], r[:-1], out=last[:-1])
+                won = won[last]
+                far[rr[won]] = D[ci[won]]
+                efar[rr[won]] = ep[won]
             amb = (st == 2) & (D[ci] > far[rr])
             amb_r.append(rr[amb])
             amb_d.append(D[ci[amb]])
