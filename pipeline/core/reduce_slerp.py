@@ -1283,19 +1283,32 @@ def _middle_screen(gram, tb, d0, d1):
     c, inv, rate, em = P
     np.copyto(c, gram.r0[d0:d1 + 1])
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
+        sn = np.multiply(c, c)                          # sqrt(max(1 - c^2, 0)), in place
+        np.subtract(1.0, sn, out=sn)
+        np.maximum(sn, 0.0, out=sn)
+        np.sqrt(sn, out=sn)
         tiny = sn < _SHORT
-        np.divide(np.arctan2(sn, c), tb[d0:d1 + 1], out=rate)
-        np.divide(1.0, np.where(tiny, 1.0, sn), out=inv)
+        np.arctan2(sn, c, out=rate)
+        rate /= tb[d0:d1 + 1]
+        np.divide(1.0, sn, out=inv)
+        np.copyto(inv, 1.0, where=tiny)                 # (1 / where(tiny, 1, sn))
         mid = D // 2
         al = gram.r0[mid]
         # the middle keys' dots with the ends (:meth:`_Win.pair`'s operands: rows)
-        pd = _dot4([x[mid] for x in gram.Cw], [x[d0:d1 + 1] for x in gram.Cw])
-        be = (pd - c * al) * inv
-        dl = np.arctan2(be, al) - tb[mid] * rate
-        np.subtract(1.0, al * al, out=em)
-        em -= be * be
-        em += dl * dl                                   # 1 - al^2 - be^2 + dl^2
+        be = _dot4([x[mid] for x in gram.Cw], [x[d0:d1 + 1] for x in gram.Cw])
+        ca = np.multiply(c, al, out=sn)
+        be -= ca
+        be *= inv                                       # (pd - c al) inv
+        dl = np.arctan2(be, al)
+        tm = tb[mid]
+        tm *= rate
+        dl -= tm                                        # atan2(be, al) - tm rate
+        np.multiply(al, al, out=em)
+        np.subtract(1.0, em, out=em)
+        be *= be
+        em -= be
+        dl *= dl
+        em += dl                                        # 1 - al^2 - be^2 + dl^2
         odd = tiny | (em > 2.0) | ~np.isfinite(em)
         em[odd] = np.nan
     return D, P, odd
