@@ -727,6 +727,8 @@ class SlerpTrack:
         probes is."""
         lens = J - I
         ns = I.shape[0]
+        if ns == 0:
+            return np.ones(0, dtype=bool)
         owner, off = _ragged(lens - 1)
         k = I[owner] + off + 1                             # inner keys
         cs, ss, rt = self._chords(I, J)
