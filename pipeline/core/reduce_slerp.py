@@ -32,11 +32,17 @@ The greedy: ends up to ``_TABLE`` intervals from every key at once (exact farthe
 no monotonicity assumed; the dots and the middle-key screens of every length in blocks of
 starts, the ambiguous segments of every length checked at the end, a start staying
 undecided below them); the starts the walk can reach whose table end is ``_TABLE`` (found
-by closure: key 0, ends of short segments, ends of resolved long ones) are resolved together
-in windows of ends (9-16, 17-32, 33-64: exact farthest in each, the next window looked at
-when the farthest is within ``_SCAN`` of its edge; in a window, the middle key screens every
-length at once, each start's longest candidate is checked in full, then all the remaining
-candidates of the starts left at once), beyond by galloping + bisection per segment. The
+by closure: key 0, ends of short segments, ends of resolved long ones) are resolved together,
+one closure round per step along the chains of long segments, in windows of ends (9-16,
+17-32, 33-64: exact farthest in each, the next window looked at when the farthest is within
+``_SCAN`` of its edge; in a window, on its keys laid out keys-major, the middle key screens
+every length at once, each start's longest candidate is checked in full, twice going down,
+then all the remaining candidates of the starts left at once), beyond by galloping +
+bisection per segment. The segments the screen leaves ambiguous are taken as passing by the
+rounds (they nearly always do) and checked exactly once at the end, all rounds at once and
+only at the intervals their bound does not clear; every start's end is then settled window
+by window as above, and the closure goes on from the settled ends the rounds did not
+follow (so the ends are those of checking each window exactly before the next). The
 table screens each length's middle key by its distance from the chord's great circle first
 (a lower bound of its error, no ``atan2``, no division: on slices of tabulated dots, for
 every start at once). The path is then read off by pointer doubling: a few squarings, then
@@ -69,6 +75,11 @@ _SCAN = 3
 _DESCEND = 64
 #: longest segment found by windows (longer ones: galloping + bisection per segment)
 _WINDOW_MAX = 64
+#: longest-candidate steps of a window (on its rows) before the remaining candidates are
+#: checked all at once (ragged)
+_DENSE = 2
+#: key offsets in a window
+_KEYS = np.arange(_WINDOW_MAX + 2)
 
 
 def _windows(table):
@@ -184,20 +195,22 @@ def _row_max(r, d, e):
 
 
 class _Win:
-    """Dot products of the keys of windows (rows of ``Cw``: 4 component arrays (L, W), key
-    ``m`` of row ``r`` the input key ``S_r + m``): ``r0`` (L, W) with the window's first key,
-    :meth:`pair` any others."""
+    """Dot products of the keys of windows (``Cw``: 4 component arrays (W, L), keys-major:
+    key ``m`` of the window of start ``r`` the input key ``S_r + m``, so the per-start
+    operands broadcast along long contiguous rows): ``r0`` (W, L) with the window's first
+    key, :meth:`pair` any others."""
 
     def __init__(self, Cw):
         self.Cw = Cw
-        self.W = Cw[0].shape[1]
+        self.L = Cw[0].shape[1]
         self.flat = [x.reshape(-1) for x in Cw]
-        self.r0 = _dot4(Cw, [x[:, :1] for x in Cw])
+        self.r0 = _dot4(Cw, [x[:1] for x in Cw])
 
     def pair(self, r, a, b):
-        """Dots of keys ``a`` and ``b`` of rows ``r`` (index arrays, broadcast)."""
-        fa = r * self.W + a
-        fb = r * self.W + b
+        """Dots of keys ``a`` and ``b`` of the windows of starts ``r`` (index arrays,
+        broadcast)."""
+        fa = a * self.L + r
+        fb = b * self.L + r
         return _dot4([x.take(fa) for x in self.flat], [x.take(fb) for x in self.flat])
 
 
@@ -222,6 +235,59 @@ def _range_max(x, a, b):
     owner, off = _ragged(lens)
     off += a[owner]
     return np.maximum.reduceat(x.take(off), np.cumsum(lens) - lens)
+
+
+def _unseen(ends, long, done):
+    """The distinct long starts among ``ends`` not resolved yet (sorted)."""
+    ends = np.sort(ends[long[ends]])
+    keep = ~done[ends]
+    keep[1:] &= ends[1:] != ends[:-1]
+    return ends[keep]
+
+
+def _running_max(x):
+    """``np.maximum.accumulate(x, axis=0)`` by doubling (a few long operations instead of
+    one per row)."""
+    y = x.copy()
+    k = 1
+    while k < y.shape[0]:
+        y[k:] = np.maximum(y[k:], y[:-k])
+        k *= 2
+    return y
+
+
+def _settle_window(far, efar, r, d, e):
+    """A window's farthest passing ends ``far`` (and their ``efar``) from its screened ones
+    and its exactly passing ambiguous pairs (rows ``r``, lengths ``d``, their E ``e``)."""
+    if r.size:
+        r, d, e = _row_max(r, d, e)
+        up = d > far[r]
+        far[r[up]] = d[up]
+        efar[r[up]] = e[up]
+
+
+class _Round:
+    """One closure round of the walk's long starts (:meth:`SlerpTrack._long_round`): the
+    starts ``S``, per window looked at (rows of ``S``, screened farthest ends, their E), the
+    ambiguous pairs (window, rows of it, lengths, E), the last window's edge, whether every
+    window was looked at; ``best``/``ebest`` once settled."""
+
+    def __init__(self, S, wins, amb, edge, full):
+        self.S, self.wins, self.amb, self.edge, self.full = S, wins, amb, edge, full
+        self.best = self.ebest = None
+
+
+_NONE = np.zeros(0, dtype=np.intp)
+_AR = np.arange(0)
+
+
+def _arange(n):
+    """``np.arange(n)`` (read-only: a view of a cached one)."""
+    global _AR
+    if _AR.shape[0] < n:
+        _AR = np.arange(n)
+        _AR.flags.writeable = False
+    return _AR[:n]
 
 
 def _ragged(lens):
@@ -829,111 +895,304 @@ class SlerpTrack:
         emax[amb | odd] = np.nan                         # (its E: not a bound there)
         return st, emax
 
-    def reach_long(self, starts):
+    def reach_long(self, starts, long=None):
         """Farthest ends of ``starts`` (their table end is ``_TABLE``), see the module, and
-        the largest key E of each one's segment (NaN: not known)."""
+        the largest key E of each one's segment (NaN: not known): ``(S, ends, E)`` with
+        ``S`` the starts resolved, ``starts`` and, with ``long`` (mask of every key whose
+        table end is ``_TABLE``), every long start their ends lead to (the walk's closure).
+
+        In rounds (one per step along the chains of long segments), each taking the
+        ambiguous pairs of its windows as passing (they nearly always do); one exact check
+        of all of them at the end settles every start's end window by window, and the
+        closure goes on (more rounds) from the settled ends the rounds did not follow."""
+        todo = np.asarray(starts, dtype=np.intp)
+        rounds, out = [], []
+        if long is not None:
+            done = np.zeros(long.shape[0], dtype=bool)
+        while todo.size:
+            new = []
+            while todo.size:
+                rnd, ends = self._long_round(todo)
+                new.append(rnd)
+                if long is None:
+                    break
+                done[todo] = True
+                todo = _unseen(ends, long, done)
+            rounds += new
+            got = self._long_settle(new)
+            out += got
+            if long is not None:
+                todo = _unseen(np.concatenate([e for e, _ in got]), long, done)
+        if not rounds:
+            return todo, todo, np.zeros(0)
+        S = np.concatenate([rnd.S for rnd in rounds])
+        return S, np.concatenate([e for e, _ in out]), np.concatenate([e for _, e in out])
+
+    def _long_round(self, starts):
+        """The windows of ``starts`` (their table end is ``_TABLE``) by the screen alone, the
+        ambiguous pairs taken as passing and left for one exact check later
+        (:meth:`_long_settle`). A start's next window is looked at when its farthest end so
+        far (so taken) is within ``_SCAN`` of the edge: every window the exact outcomes
+        look at is looked at (a window's screened outcome does not depend on the others';
+        its exact farthest end, the larger of its screened pass and its exactly passing
+        ambiguous lengths, is at most the one so taken, so a start's exact end so far never
+        exceeds the one so taken). Returns (the round, the ends so taken)."""
         n = self.n
-        starts = np.asarray(starts, dtype=np.intp)
-        best = np.full(starts.shape[0], _TABLE, dtype=np.intp)
-        ebest = self.segE[starts]
-        alive = np.arange(starts.shape[0])
+        S = np.asarray(starts, dtype=np.intp)
+        L = S.shape[0]
+        hi = np.full(L, _TABLE, dtype=np.intp)      # the end, ambiguous pairs passing
+        wins, amb = [], []
+        alive = np.arange(L)
         edge = _TABLE
-        for d0, d1 in _windows(_TABLE):
-            alive = alive[(best[alive] >= edge - _SCAN) & (starts[alive] + d0 <= n - 1)]
+        for w, (d0, d1) in enumerate(_windows(_TABLE)):
+            alive = alive[(hi[alive] >= edge - _SCAN) & (S[alive] + d0 <= n - 1)]
             if alive.size == 0:
-                return starts + best, ebest
-            far, ef = self._window(starts[alive], d0, d1)
-            upd = far > best[alive]
-            best[alive[upd]] = far[upd]
-            ebest[alive[upd]] = ef[upd]
+                break
+            far, efar, r, d, e = self._window_screened(S[alive], d0, d1)
+            wins.append((alive, far, efar))
+            hi[alive] = np.maximum(hi[alive], far)
+            if r.size:
+                amb.append((w, r, d, e))
+                np.maximum.at(hi, alive[r], d)
             edge = d1
-        # beyond the last window: galloping + bisection, one segment at a time
-        for a in alive[(best[alive] >= edge - _SCAN)]:
-            i = int(starts[a])
-            if i + edge + 1 > n - 1:
-                continue
-            best[a] = reach(self._ok1, i, self.n, i + int(best[a])) - i
-            ebest[a] = np.nan
-        return starts + best, ebest
+        rnd = _Round(S, wins, amb, edge, len(wins) == len(_windows(_TABLE)))
+        if rnd.full and (hi >= edge - _SCAN).any():
+            # beyond the last window (galloping from the settled end): settle now
+            self._long_settle([rnd])
+            return rnd, S + rnd.best
+        return rnd, S + hi
+
+    def _long_settle(self, rounds):
+        """Settle rounds of :meth:`_long_round`: one exact check of all their ambiguous
+        pairs, then each start's end window by window (and galloping + bisection beyond
+        the last window, one segment at a time). Returns (ends, largest key E of each
+        segment: NaN where not known) per round."""
+        n = self.n
+        I, J = [], []
+        for rnd in rounds:
+            if rnd.best is None:
+                for w, r, d, e in rnd.amb:
+                    i = rnd.S[rnd.wins[w][0][r]]
+                    I.append(i)
+                    J.append(i + d)
+        good = None
+        if I:
+            I = np.concatenate(I)
+            good = self._exact_ok(I, np.concatenate(J))
+        out, g0 = [], 0
+        for rnd in rounds:
+            S = rnd.S
+            if rnd.best is None:
+                best = np.full(S.shape[0], _TABLE, dtype=np.intp)
+                ebest = self.segE[S]
+                edge = _TABLE
+                passing = [[] for _ in rnd.wins]
+                for w, r, d, e in rnd.amb:
+                    g = good[g0:g0 + r.shape[0]]
+                    g0 += r.shape[0]
+                    passing[w].append((r[g], d[g], e[g]))
+                for w, (alive, far, efar) in enumerate(rnd.wins):
+                    if passing[w]:
+                        far, efar = far.copy(), efar.copy()
+                        for r, d, e in passing[w]:
+                            _settle_window(far, efar, r, d, e)
+                    upd = (best[alive] >= edge - _SCAN) & (far > best[alive])
+                    best[alive[upd]] = far[upd]
+                    ebest[alive[upd]] = efar[upd]
+                    edge = _windows(_TABLE)[w][1]
+                if rnd.full:
+                    # beyond the last window: galloping + bisection, one segment at a time
+                    for a in np.flatnonzero(best >= edge - _SCAN):
+                        i = int(S[a])
+                        if i + edge + 1 > n - 1:
+                            continue
+                        best[a] = reach(self._ok1, i, self.n, i + int(best[a])) - i
+                        ebest[a] = np.nan
+                rnd.best, rnd.ebest = best, ebest
+            out.append((S + rnd.best, rnd.ebest))
+        return out
+
+    def _exact_ok(self, I, J):
+        """``seg_errors(I, J) <= lim`` (bool per segment ``I -> J``, J > I) evaluating
+        exactly only the intervals whose bound (as :meth:`measure`'s: the larger key error E
+        at its two keys, :meth:`_inner_E`, times ``Fint``) does not keep all their probes
+        within the bound: the others' probes are within it (the screen's and the measure's
+        interval bound), so the largest error is over the bound iff one of the evaluated
+        probes is."""
+        lens = J - I
+        ns = I.shape[0]
+        if ns == 0:
+            return np.ones(0, dtype=bool)
+        owner, off = _ragged(lens - 1)
+        k = I[owner] + off + 1                             # inner keys
+        cs, ss, rt = self._chords(I, J)
+        base = np.cumsum(lens + 1) - (lens + 1)            # keys 0 .. len of each segment
+        Ek = np.zeros(int(base[-1] + lens[-1] + 1))
+        if k.size:
+            with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+                Ek[base[owner] + off + 1] = self._inner_E(k, I[owner], J[owner], cs[owner],
+                                                          ss[owner], rt[owner])
+        owner, off = _ragged(lens)                         # intervals 0 .. len - 1
+        at = base[owner] + off
+        kk = I[owner] + off
+        bound = (np.maximum(Ek[at], Ek[at + 1]) * (1.0 + self.rel) + _ABS) * self.Fint[kk]
+        f = np.flatnonzero(~(bound < self.L2lo))
+        worst = np.zeros(ns)
+        step = max(1, _CHUNK // self.p1)
+        for s in range(0, f.size, step):
+            g = f[s:s + step]
+            o = owner[g]
+            e = self._interval_errors(I[o], J[o], kk[g]).max(axis=1)
+            np.maximum.at(worst, o, e)
+        return worst <= self.lim                           # (NaN: not within)
 
     def _window(self, S, d0, d1):
-        """Farthest passing end d in [d0, d1] (-1: none) of each start in ``S``, exact: the
-        keys of each start's window (component rows, :class:`_Win`: the dots with the start
-        at once, the other dots a segment check needs on demand); then :meth:`_window_top`
-        (or :meth:`_window_all` for wide windows)."""
+        """Farthest passing end d in [d0, d1] (-1: none) of each start in ``S``, exact
+        (:meth:`_window_screened`, then the exact check of its ambiguous pairs)."""
+        far, efar, r, d, e = self._window_screened(S, d0, d1)
+        if r.size:
+            good = self.seg_errors(S[r], S[r] + d) <= self.lim
+            _settle_window(far, efar, r[good], d[good], e[good])
+        return far, efar
+
+    def _window_screened(self, S, d0, d1):
+        """The farthest end d in [d0, d1] (-1: none) of each start in ``S`` the screen
+        passes, its largest key E, and the ambiguous pairs (rows, lengths, E) longer than
+        that (the exact check decides them; the farthest passing end is the larger of the
+        two). The keys of each start's window (component rows, :class:`_Win`: the dots with
+        the start at once, the other dots a segment check needs on demand), the middle key
+        of every (start, length) pair at once; then by each start's longest candidate first
+        (:meth:`_window_down`), or, for wide windows, every candidate at once
+        (:meth:`_window_all`)."""
         n = self.n
         W = d1 + 1
-        C, t = self.columns(), self.t
-        w = S[:, None] + np.arange(W)                                    # (L, W)
-        if int(S.max()) + d1 > n - 1:            # (the track's end: last key repeated)
+        C, t, fk = self.columns(), self.t, self.Fkey
+        if int(S.max()) + d1 <= n - 1:
+            # rows of sliding-window views (contiguous copies along the keys), turned
+            # keys-major
+            m = n - W + 1
+            s1 = C.strides[1]
+            Cw = np.ndarray((4, m, W), C.dtype, C, 0, (C.strides[0], s1, s1))[:, S]
+            Cw = Cw.transpose(0, 2, 1).copy()
+            tb = np.ndarray((m, W), t.dtype, t, 0, (t.strides[0],) * 2)[S].T.copy()
+            fk = np.ndarray((m, W), fk.dtype, fk, 0, (fk.strides[0],) * 2)[S].T.copy()
+        else:                                    # (the track's end: last key repeated)
+            w = _KEYS[:W, None] + S                                      # (W, L)
             np.minimum(w, n - 1, out=w)
-        Cw = [C[k].take(w) for k in range(4)]
-        tb = t.take(w)
-        tb -= tb[:, :1]
-        fk = self.Fkey.take(w)
-        gram = _Win(Cw)
-        if d1 - d0 >= _DESCEND:
-            return self._window_all(S, d0, d1, fk, gram, tb)
+            Cw = C.take(w, axis=1)
+            tb = t.take(w)
+            fk = fk.take(w)
+        tb -= tb[:1]
+        gram = _Win(list(Cw))
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            return self._window_top(S, d0, d1, gram, tb, fk)
+            D, P, _ = _middle_screen(gram, tb, d0, d1)
+            cand = ~(P[3] > self.L2hi)                  # (the odd ones: NaN, kept)
+            cand &= P[0] >= 0
+            cand &= S <= n - 1 - D[:, None]
+            if d1 - d0 >= _DESCEND:
+                return self._window_all(S, D, P, cand, gram, tb, fk)
+            return self._window_down(gram, tb, fk, _running_max(fk[1:]), D, cand, P,
+                                     S.shape[0])
 
-    def _window_top(self, S, d0, d1, gram, tb, fk):
-        """:meth:`_window` by candidates: the middle key of every (start, length) pair at
-        once; then, per start, its longest pair the middle key does not rule out, checked
-        at every interior key (all starts at once, ragged), until one passes or none is
-        left. The ambiguous pairs met on the way (a start goes on below them) are checked
-        exactly at the end, all at once: each start's farthest passing length is the
-        larger of its screened pass and its exactly passing ambiguous lengths."""
-        n = self.n
-        L = S.shape[0]
-        D, c, inv, rate, em, odd = _middle_screen(gram, tb, d0, d1)
+    def _window_down(self, gram, tb, fk, fkc, D, cand, P, L):
+        """:meth:`_window_screened` by candidates (``cand``, ``P``: of the middle-key
+        screen, ``fkc``: the running maxima of ``fk`` from key 1 on): per start, its longest
+        pair the middle key does not rule out, checked at every interior key (all starts at
+        once, on the window's rows: :meth:`_window_longest`), until one passes or none is
+        left (after ``_DENSE`` such steps, all the remaining candidates of the few starts
+        left at once, ragged). The ambiguous pairs met on the way (a start goes on below
+        them) are returned."""
         nd = D.shape[0]
-        cand = (odd | (em <= self.L2hi)) & (c >= 0) & (S[:, None] + D <= n - 1)
         far = np.full(L, -1)
         efar = np.full(L, np.nan)
         amb_r, amb_d, amb_e = [], [], []
-        rows = np.flatnonzero(cand.any(axis=1))
-        if rows.size:
-            top = nd - 1 - np.argmax(cand[rows, ::-1], axis=1)           # longest candidate
-            cand[rows, top] = False
-            st, ep = self._window_pairs(gram, tb, fk, rows, D[top], c[rows, top],
-                                        inv[rows, top], rate[rows, top], em[rows, top],
-                                        odd[rows, top])
+        rows = np.flatnonzero(cand.any(axis=0))
+        for _ in range(_DENSE):
+            if rows.size == 0:
+                break
+            top = nd - 1 - np.argmax(cand[::-1, rows], axis=0)           # longest candidate
+            cand[top, rows] = False
+            dd = D[top]
+            p = P.reshape(4, -1).take(top * L + rows, axis=1)          # (C order)
+            st, ep = self._window_longest(gram, tb, fkc, rows, dd, p)
             won = st == 1
-            far[rows[won]] = D[top[won]]
+            far[rows[won]] = dd[won]
             efar[rows[won]] = ep[won]
             amb = st == 2
             amb_r.append(rows[amb])
-            amb_d.append(D[top[amb]])
+            amb_d.append(dd[amb])
             amb_e.append(ep[amb])
-            rows = rows[~won]
-            rows = rows[cand[rows].any(axis=1)]
+            keep = cand[:, rows].any(axis=0)
+            keep &= ~won
+            rows = rows[keep]
         if rows.size:
             # the few rows left: all their remaining candidates at once (the farthest truly
             # passing one is the same as going down one by one)
-            ri, ci = np.nonzero(cand[rows])
+            ri, ci = np.nonzero(cand[:, rows].T)
             rr = rows[ri]
-            st, ep = self._window_pairs(gram, tb, fk, rr, D[ci], c[rr, ci], inv[rr, ci],
-                                        rate[rr, ci], em[rr, ci], odd[rr, ci])
-            won = st == 1
-            r, d, e = _row_max(rr[won], D[ci[won]], ep[won])
-            far[r] = d
-            efar[r] = e
+            p = P[:, ci, rr]
+            st, ep = self._window_pairs(gram, tb, fk, rr, D[ci], p[0], p[1], p[2], p[3],
+                                        np.isnan(p[3]))
+            won = np.flatnonzero(st == 1)
+            if won.size:              # (pairs by row, then length: each row's last is its
+                r = rr[won]           # farthest)
+                last = np.ones(won.shape[0], dtype=bool)
+                np.not_equal(r[1:], r[:-1], out=last[:-1])
+                won = won[last]
+                far[rr[won]] = D[ci[won]]
+                efar[rr[won]] = ep[won]
             amb = (st == 2) & (D[ci] > far[rr])
             amb_r.append(rr[amb])
             amb_d.append(D[ci[amb]])
             amb_e.append(ep[amb])
         if amb_r:
-            r = np.concatenate(amb_r)
-            if r.size:
-                d = np.concatenate(amb_d)
-                e = np.concatenate(amb_e)
-                good = self.seg_errors(S[r], S[r] + d) <= self.lim
-                r, d, e = _row_max(r[good], d[good], e[good])
-                up = d > far[r]
-                far[r[up]] = d[up]
-                efar[r[up]] = e[up]
-        return far, efar
+            return far, efar, np.concatenate(amb_r), np.concatenate(amb_d), \
+                np.concatenate(amb_e)
+        return far, efar, _NONE, _NONE, _NONE.astype(np.float64)
+
+    def _window_longest(self, gram, tb, fkc, rows, dd, p):
+        """:meth:`_window_pairs` for one length ``dd`` per distinct window ``rows``
+        (sorted; ``p``: their ``c``, ``inv``, ``rate``, ``em`` from :func:`_middle_screen`):
+        on their keys 1 .. max(dd) - 1 as (keys, rows) blocks (no ragged indexing), the
+        same arithmetic in the same order (the same bits). ``fkc``: the running maxima of
+        the windows' ``Fkey`` from key 1 on."""
+        Cw, r0 = gram.Cw, gram.r0
+        c, inv, rate, em = p
+        w = int(dd.max())
+        nr = rows.shape[0]
+        if nr == r0.shape[1]:                             # every row (rows is 0 .. L - 1)
+            Cr = [x[1:w] for x in Cw]
+            al = r0[1:w].copy()
+            tm = tb[1:w]
+        else:
+            Cr = [x[1:w].take(rows, axis=1) for x in Cw]   # (C order, unlike x[1:w, rows])
+            al = r0[1:w].take(rows, axis=1)
+            tm = tb[1:w].take(rows, axis=1)
+        qd = [x[dd, rows] for x in Cw]
+        pd = _dot4(Cr, qd)                                # Q_m . Q_d (as _Win.pair)
+        be = c * al
+        np.subtract(pd, be, out=be)
+        be *= inv
+        dl = np.arctan2(be, al)
+        dl -= tm * rate
+        al *= al
+        E = np.subtract(1.0, al, out=al)
+        be *= be
+        E -= be
+        dl *= dl
+        E += dl                                           # 1 - al^2 - be^2 + dl^2
+        E[_KEYS[1:w, None] >= dd] = -np.inf               # keys 1 .. dd - 1 only
+        emax = E.max(axis=0)
+        np.maximum(emax, em, out=emax)                    # (em: NaN where odd)
+        bad = ~(emax <= 2.0)                 # near-antipodal, not finite, odd: exact check
+        ok = emax * fkc[dd - 2, rows] <= self.L2lo
+        st = (emax <= self.L2hi).astype(np.int8)
+        st *= 2
+        st -= ok                                          # 1 pass, 2 ambiguous, 0 fail
+        st[bad] = 2
+        emax[bad] = np.nan
+        st[c < 0] = 0
+        return st, emax
 
     def _window_pairs(self, gram, tb, fk, rows, dd, c, inv, rate, em, odd):
         """Status (1 pass, 0 fail, 2 ambiguous) of one length ``dd`` per window row
@@ -946,14 +1205,14 @@ class SlerpTrack:
             lens = dd[k] - 1
             owner, off = _ragged(lens)
             ro, mo, do = rows[k][owner], off + 1, dd[k][owner]
-            al = gram.r0[ro, mo]
+            al = gram.r0[mo, ro]
             be = (gram.pair(ro, mo, do) - c[k][owner] * al) * inv[k][owner]
-            dl = np.arctan2(be, al) - tb[ro, mo] * rate[k][owner]
+            dl = np.arctan2(be, al) - tb[mo, ro] * rate[k][owner]
             E = 1.0 - al * al - be * be + dl * dl
             first = np.cumsum(lens) - lens
             emax = np.maximum(np.maximum.reduceat(E, first), em[k])
             bad = np.logical_or.reduceat((E > 2.0) | ~np.isfinite(E), first)
-            fwin = np.maximum.reduceat(fk[ro, mo], first)
+            fwin = np.maximum.reduceat(fk[mo, ro], first)
             sub = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
             sub[bad] = 2
             st[k] = sub
@@ -962,37 +1221,39 @@ class SlerpTrack:
         st[c < 0] = 0
         return st, ep
 
-    def _window_all(self, S, d0, d1, fk, gram, tb):
-        """:meth:`_window` for wide windows: every length at once (middle keys first, then
-        the other keys of the (start, length) pairs they pass, ragged)."""
-        n = self.n
-        D, c, inv, rate, em, odd = _middle_screen(gram, tb, d0, d1)
-        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            st = np.zeros(c.shape, dtype=np.int8)
-            st[odd] = 2
-            li, di = np.nonzero((em <= self.L2hi) & ~odd & (c >= 0))
-            if li.size:
-                lens = D[di] - 1
-                owner, off = _ragged(lens)
-                lo, do, mo = li[owner], D[di][owner], off + 1
-                cc = c[li, di][owner]
-                al = gram.r0[lo, mo]
-                be = (gram.pair(lo, mo, do) - cc * al) * inv[li, di][owner]
-                dl = np.arctan2(be, al) - tb[lo, mo] * rate[li, di][owner]
-                E = 1.0 - al * al - be * be + dl * dl
-                first = np.cumsum(lens) - lens
-                emax = np.maximum.reduceat(E, first)
-                fwin = np.maximum.reduceat(fk[lo, mo], first)
-                sub = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
-                sub[(emax > 2.0) | ~np.isfinite(emax)] = 2
-                st[li, di] = sub
-        st[c < 0] = 0
-        st[S[:, None] + D > n - 1] = 0
-        li, di = np.nonzero(st == 2)
-        if li.size:
-            e = self.seg_errors(S[li], S[li] + D[di])
-            st[li, di] = (e <= self.lim).astype(np.int8)
-        return np.where(st == 1, D, -1).max(axis=1), np.full(S.shape[0], np.nan)
+    def _window_all(self, S, D, P, cand, gram, tb, fk):
+        """:meth:`_window_screened` with every candidate length at once (the other keys of
+        the (start, length) pairs the middle key passes, ragged)."""
+        L = S.shape[0]
+        c, inv, rate, em = P
+        st = np.zeros(c.shape, dtype=np.int8)
+        st[cand] = 2                                    # (the odd ones stay ambiguous)
+        ep = np.full(c.shape, np.nan)
+        di, li = np.nonzero(cand & ~np.isnan(em))
+        if di.size:
+            lens = D[di] - 1
+            owner, off = _ragged(lens)
+            lo, do, mo = li[owner], D[di][owner], off + 1
+            cc = c[di, li][owner]
+            al = gram.r0[mo, lo]
+            be = (gram.pair(lo, mo, do) - cc * al) * inv[di, li][owner]
+            dl = np.arctan2(be, al) - tb[mo, lo] * rate[di, li][owner]
+            E = 1.0 - al * al - be * be + dl * dl
+            first = np.cumsum(lens) - lens
+            emax = np.maximum.reduceat(E, first)
+            fwin = np.maximum.reduceat(fk[mo, lo], first)
+            sub = np.where(emax * fwin <= self.L2lo, 1, np.where(emax <= self.L2hi, 2, 0))
+            bad = np.logical_or.reduceat((E > 2.0) | ~np.isfinite(E), first)
+            sub[bad] = 2
+            emax[bad] = np.nan
+            st[di, li] = sub
+            ep[di, li] = emax
+        far = np.where(st == 1, D[:, None], -1).max(axis=0)
+        efar = np.full(L, np.nan)
+        hit = np.flatnonzero(far >= 0)
+        efar[hit] = ep[far[hit] - D[0], hit]
+        ai, ar = np.nonzero((st == 2) & (D[:, None] > far))
+        return far, efar, ar, D[ai], ep[ai, ar]
 
     def _ok1(self, i, j):
         return bool(self.ok(np.array([i]), np.array([j - i]))[0])
@@ -1004,24 +1265,18 @@ class SlerpTrack:
             return np.arange(n)
         r = self.reach_table()
         nxt = self._row(_R_NXT, n, np.intp)
-        nxt[:] = np.arange(n)
-        nxt += r
+        np.add(r, _arange(n), out=nxt)
         nxt[-1] = n - 1
-        long = (r == _TABLE) & (np.arange(n) + _TABLE < n - 1)
-        done = np.zeros(n, dtype=bool)
+        long = r == _TABLE
+        long[max(0, n - 1 - _TABLE):] = False               # (i + _TABLE < n - 1)
         # closure: starts the walk can reach (key 0, ends of short and of resolved segments)
-        short = ~long
-        short[-1] = False
         into = np.zeros(n, dtype=bool)
-        into[nxt[short]] = True
+        into[nxt[~long]] = True
         into[0] = True
-        todo = np.flatnonzero(long & into)
-        while todo.size:
-            nxt[todo], self.segE[todo] = self.reach_long(todo)
-            done[todo] = True
-            tgt = np.zeros(n, dtype=bool)
-            tgt[nxt[todo]] = True
-            todo = np.flatnonzero(long & tgt & ~done)
+        todo = np.flatnonzero(np.logical_and(long, into, out=into))
+        S, e, eb = self.reach_long(todo, long)
+        nxt[S] = e
+        self.segE[S] = eb
         return _path(nxt, self._row(_R_S2, n, np.intp), self._row(_R_P, n, np.intp))
 
     # ------------------------------------------------------------------ final check
@@ -1418,24 +1673,45 @@ def reduce_slerp(t, Q, lim, probes=4, cols=None, c1=None, buf=None, factors=None
 
 
 def _middle_screen(gram, tb, d0, d1):
-    """The middle-key screen of every window length ``d0..d1`` of each start (rows of the
-    Gram matrices ``gram`` and time steps ``tb``): ``(D, c, inv, rate, em, odd)``, the lengths,
-    the end dots, 1/sin of the end angles, the chord's angular rate, the middle key's squared
-    error measure and the windows the screen cannot judge (short chords, non-finite)."""
-    D = np.arange(d0, d1 + 1)
+    """The middle-key screen of every window length ``d0..d1`` of each start (columns of
+    the windows' dots ``gram`` and time steps ``tb``): ``(D, P, odd)``, the lengths, and
+    stacked in ``P`` (4, nd, L) the end dots ``c``, 1/sin of the end angles ``inv``, the
+    chord's angular rate ``rate`` and the middle key's squared error measure ``em`` (NaN
+    where the screen cannot judge: short chords, non-finite; ``odd`` marks them)."""
+    D = _KEYS[d0:d1 + 1]
+    P = np.empty((4, D.shape[0], gram.L))
+    c, inv, rate, em = P
+    np.copyto(c, gram.r0[d0:d1 + 1])
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        c = gram.r0[:, d0:d1 + 1]                                       # (L, nd)
-        sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
+        sn = np.multiply(c, c)                          # sqrt(max(1 - c^2, 0)), in place
+        np.subtract(1.0, sn, out=sn)
+        np.maximum(sn, 0.0, out=sn)
+        np.sqrt(sn, out=sn)
         tiny = sn < _SHORT
-        rate = np.arctan2(sn, c) / tb[:, d0:d1 + 1]
-        inv = 1.0 / np.where(tiny, 1.0, sn)
+        np.arctan2(sn, c, out=rate)
+        rate /= tb[d0:d1 + 1]
+        np.divide(1.0, sn, out=inv)
+        np.copyto(inv, 1.0, where=tiny)                 # (1 / where(tiny, 1, sn))
         mid = D // 2
-        al = gram.r0[:, mid]
-        be = (gram.pair(np.arange(c.shape[0])[:, None], mid, D) - c * al) * inv
-        dl = np.arctan2(be, al) - tb[:, mid] * rate
-        em = 1.0 - al * al - be * be + dl * dl
+        al = gram.r0[mid]
+        # the middle keys' dots with the ends (:meth:`_Win.pair`'s operands: rows)
+        be = _dot4([x[mid] for x in gram.Cw], [x[d0:d1 + 1] for x in gram.Cw])
+        ca = np.multiply(c, al, out=sn)
+        be -= ca
+        be *= inv                                       # (pd - c al) inv
+        dl = np.arctan2(be, al)
+        tm = tb[mid]
+        tm *= rate
+        dl -= tm                                        # atan2(be, al) - tm rate
+        np.multiply(al, al, out=em)
+        np.subtract(1.0, em, out=em)
+        be *= be
+        em -= be
+        dl *= dl
+        em += dl                                        # 1 - al^2 - be^2 + dl^2
         odd = tiny | (em > 2.0) | ~np.isfinite(em)
-    return D, c, inv, rate, em, odd
+        em[odd] = np.nan
+    return D, P, odd
 
 
 def reach(ok, i, n, guess):
