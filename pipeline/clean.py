@@ -478,12 +478,23 @@ def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
     changed), not as a new channel: ``patch.channel()`` is that channel, the report is the
     same."""
     if options.reduce is not None:
-        patch = False
-    new, report = fix_channel(ch, options, default_fps=default_fps, patch=patch)
-    if options.reduce is not None:
-        from .reduce import reduce_channel
-        new = reduce_channel(new, report, options)
-    return new, report
+        return reduce_parts(ch, options, default_fps=default_fps)[:2]
+    return fix_channel(ch, options, default_fps=default_fps, patch=patch)
+
+
+def reduce_parts(ch: RotationChannel, options: CleanOptions, *,
+                 default_fps: float | None = None):
+    """:func:`clean_channel` with ``options.reduce``, and what its result is made of:
+    ``(new, report, fix, kept)``. ``fix``: the fixed ``ch`` as ``fix_channel(...,
+    patch=True)`` gives it (``ch``, a :class:`KeyPatch` of it or a new channel), ``kept``:
+    the indices of the fixed channel's keys ``new`` keeps when ``new`` is
+    ``reduce.take_keys(fixed, kept)``, else ``None``. (A worker process sends ``kept`` and
+    the patch back instead of the keys: :mod:`pipeline.offload`.)"""
+    from .reduce import reduce_kept
+    fix, report = fix_channel(ch, options, default_fps=default_fps, patch=True)
+    fixed = fix.channel() if isinstance(fix, KeyPatch) else fix
+    new, kept = reduce_kept(fixed, report, options)
+    return new, report, fix, kept
 
 
 def fix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,

@@ -24,7 +24,10 @@ The pool starts with the first big file (forked from this process when that is s
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import threading
+
+import numpy as np
 
 __all__ = ["allowed", "workers_for", "active", "clean_channel"]
 
@@ -87,9 +90,10 @@ def workers_for(file_bytes: int | None, options) -> int:
 def active(workers: int):
     """Channels cleaned in this block by :func:`clean_channel` go to ``workers`` processes
     (``workers <= 1``: all here). The workers are started now, in the calling thread."""
-    global _active
+    global _active, _ship_mapped
     before = _active
     _active = workers if workers > 1 else 0
+    _ship_mapped = True
     try:
         if _active:
             _start()
@@ -175,37 +179,114 @@ def shutdown() -> None:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _remote(ch, options, default_fps, patch=False):
-    """:func:`pipeline.clean.clean_channel` in a worker: ``None`` for an unchanged channel
-    (the caller's own object then stands for it, as ``clean_channel`` returns ``ch``), and
-    a :class:`~pipeline.model.KeyPatch` as its rows and keys (its source is the caller's)."""
-    from .clean import clean_channel as clean
+#: fields of a channel that hold arrays (sent by name when they lie in a mapped input)
+_ARRAYS = ("times", "values", "in_tangents", "out_tangents")
+_ship_mapped = True   # False once a worker could not map an input again (then arrays travel)
+
+
+def _ship(ch):
+    """What travels to a worker for ``ch``: its fields, each array that lies in a mapped
+    input file (or its key times decoded from one) as its name (:mod:`pipeline.io.mapped`:
+    the worker maps the file itself; no copy of the keys goes through the pipe)."""
+    from .io import mapped
+    f = {k.name: getattr(ch, k.name) for k in dataclasses.fields(ch)}
+    f["meta"] = dict(ch.meta)
+    named = {}
+    if _ship_mapped:
+        for name in _ARRAYS:
+            d = mapped.describe(f[name])
+            if d is not None:
+                named[name], f[name] = d, None
+    return f, named
+
+
+def _unship(shipped):
+    from .io import mapped
+    from .model import _rebuild
+    f, named = shipped
+    for name, d in named.items():
+        f[name] = mapped.load(d)
+    return _rebuild(f)
+
+
+def _remote(shipped, options, default_fps, patch=False):
+    """:func:`pipeline.clean.clean_channel` in a worker, its result in the fewest bytes the
+    caller rebuilds it from with its own channel ``ch`` (:func:`_rebuilt`): ``None`` for
+    ``ch`` itself, ``("patch", rows, keys)`` for a :class:`~pipeline.model.KeyPatch` of it,
+    ``("take", kept, at, keys)`` for a reduction that keeps the keys ``kept`` of the fixed
+    ``ch`` (:func:`pipeline.reduce.take_keys`; ``at``, ``keys``: the kept keys the fix
+    changed, positions in ``kept`` and new values), else the new channel.
+    ``("stale", None)``: the input could not be mapped again (the caller cleans ``ch``)."""
+    from .clean import clean_channel, reduce_parts
+    from .io import mapped
     from .model import KeyPatch
-    new, report = clean(ch, options, default_fps=default_fps, patch=patch)
+    try:
+        ch = _unship(shipped)
+    except mapped.StaleFile:
+        return "stale", None
+    fix = kept = None
+    if options.reduce is None:
+        new, report = clean_channel(ch, options, default_fps=default_fps, patch=patch)
+    else:
+        new, report, fix, kept = reduce_parts(ch, options, default_fps=default_fps)
+    _release(ch, shipped[1])
     if new is ch:
         return None, report
     if isinstance(new, KeyPatch):
         return ("patch", new.rows, new.keys), report
-    return new, report
+    if kept is None or not (fix is ch or (isinstance(fix, KeyPatch) and fix.source is ch)):
+        return new, report
+    if fix is ch:
+        return ("take", kept, None, None), report
+    at = np.searchsorted(kept, fix.rows)           # the fixed rows among the kept ones
+    hit = at < kept.shape[0]
+    hit[hit] = kept[at[hit]] == fix.rows[hit]
+    return ("take", kept, at[hit], fix.keys[hit]), report
+
+
+#: a worker drops the resident pages of the inputs it mapped after about this many bytes
+_RELEASE_EVERY = 32 << 20
+_loaded = 0
+
+
+def _release(ch, named) -> None:
+    global _loaded
+    from .io import mapped
+    _loaded += sum(getattr(ch, name).nbytes for name, d in named.items() if d[0] == "view")
+    if _loaded >= _RELEASE_EVERY:
+        _loaded = 0
+        mapped.release()
+
+
+def _rebuilt(ch, new):
+    """The result :func:`_remote` sent, rebuilt with the caller's own ``ch``."""
+    if new is None:
+        return ch
+    if isinstance(new, tuple):
+        if new[0] == "patch":
+            from .model import KeyPatch
+            return KeyPatch(ch, new[1], new[2])
+        from .reduce import take_keys
+        return take_keys(ch, new[1], new[2], new[3])
+    return new
 
 
 def clean_channel(ch, options, *, default_fps=None, patch=False):
     """:func:`pipeline.clean.clean_channel`, in a worker process when an :func:`active`
     block is on and ``ch`` is big; same result either way."""
-    global _active
+    global _active, _ship_mapped
     from .clean import clean_channel as clean
     if not _active or ch.num_keys < MIN_KEYS:
         return clean(ch, options, default_fps=default_fps, patch=patch)
     from concurrent.futures.process import BrokenProcessPool
     try:
-        new, report = _executor().submit(_remote, ch, options, default_fps, patch).result()
+        new, report = _executor().submit(_remote, _ship(ch), options, default_fps,
+                                         patch).result()
     except BrokenProcessPool:
         _active = 0              # a worker died: this channel and the next ones here
         shutdown()
         return clean(ch, options, default_fps=default_fps, patch=patch)
-    if new is None:
-        return ch, report
-    if isinstance(new, tuple):
-        from .model import KeyPatch
-        return KeyPatch(ch, new[1], new[2]), report
-    return new, report
+    if isinstance(new, str):     # "stale": the worker could not map the input: arrays travel
+        _ship_mapped = False
+        return clean(ch, options, default_fps=default_fps, patch=patch)
+    return _rebuilt(ch, new), report

@@ -24,7 +24,7 @@ from .model import CUBICSPLINE, EULER, LINEAR, QUAT, STEP, RotationChannel
 from .options import CleanOptions
 from .report import ChannelReport
 
-__all__ = ["reduce_channel", "reduce_channels"]
+__all__ = ["reduce_channel", "reduce_channels", "reduce_kept", "take_keys"]
 
 
 def not_reducible(ch: RotationChannel) -> str:
@@ -79,9 +79,20 @@ def _apply(ch: RotationChannel, r: Reduction, cubic: bool) -> RotationChannel:
                           in_tangents=_ro(r.tangents[0]), out_tangents=_ro(r.tangents[1]))
     if k.shape[0] == ch.num_keys:
         return ch
+    return take_keys(ch, k)
+
+
+def take_keys(ch: RotationChannel, k: np.ndarray, at=None, keys=None) -> RotationChannel:
+    """``ch`` with only its keys ``k`` (sorted indices; same interpolation), as the reduction
+    writes them (float64). ``at``, ``keys``: the kept keys ``at`` (positions in ``k``) are
+    ``keys`` instead of ``ch``'s (a worker process's fixed keys over the input's own:
+    :mod:`pipeline.offload`)."""
+    v = ch.values[k]
+    if at is not None:
+        v[at] = keys
     tin = _ro(ch.in_tangents[k]) if ch.in_tangents is not None else None
     tout = _ro(ch.out_tangents[k]) if ch.out_tangents is not None else None
-    return ch.replace(times=_ro(ch.times[k]), values=_ro(ch.values[k]), in_tangents=tin,
+    return ch.replace(times=_ro(ch.times[k]), values=_ro(v), in_tangents=tin,
                       out_tangents=tout)
 
 
@@ -96,21 +107,29 @@ def reduce_channel(ch: RotationChannel, report: ChannelReport,
     """``ch`` (cleaned) with the fewest keys meeting ``options.reduce``; updates ``report``
     (``keys_out``, ``reduced``, ``reduce_error_deg``). Returns ``ch`` itself when every key
     is needed and the interpolation stays."""
+    return reduce_kept(ch, report, options)[0]
+
+
+def reduce_kept(ch: RotationChannel, report: ChannelReport,
+                options: CleanOptions) -> tuple[RotationChannel, np.ndarray | None]:
+    """``(reduce_channel(ch, report, options), k)``: ``k`` the indices of the keys kept when
+    the result is ``take_keys(ch, k)``, else ``None`` (``ch`` itself, a CUBICSPLINE form)."""
     tol = options.reduce_tol
     if tol is None or ch.num_keys == 0:
-        return ch
+        return ch, None
     why = not_reducible(ch)
     if why:
         report.problems.append(Problem(code=NOT_RESAMPLED, target=ch.target, count=ch.num_keys,
                                        message=f"keys kept: `reduce` does not apply to {why}"))
-        return ch
+        return ch, None
     if ch.num_keys == 1:
         report.reduced, report.reduce_error_deg = ch.interpolation, 0.0
-        return ch
+        return ch, None
     r, cubic = _reduction(ch, tol, options.cubic)
     new = _apply(ch, r, cubic)
     _record(report, new, r)
-    return new
+    taken = not cubic and new is not ch and new.interpolation == ch.interpolation
+    return new, (r.indices if taken else None)
 
 
 def reduce_channels(channels: list[RotationChannel], reports: list[ChannelReport],

@@ -33,6 +33,7 @@ from urllib.parse import unquote
 import numpy as np
 
 from ...errors import FormatError, RotcleanIOError, UnsafePathError, UnsupportedError
+from .. import mapped
 
 GLB_MAGIC = b"glTF"
 CHUNK_JSON = 0x4E4F534A
@@ -158,7 +159,7 @@ def map_file(full: Path, path, what: str):
             size = os.fstat(f.fileno()).st_size
             if size == 0:
                 return b""
-            mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+            mm = mapped.map_file(f)      # (named for worker processes: pipeline.offload)
     except FileNotFoundError:
         raise RotcleanIOError(f"{what}: file {os.fspath(full)!r} not found", path=path) from None
     except (OSError, ValueError) as exc:

@@ -14,7 +14,7 @@ from ...core.problems import UNSUPPORTED, Problem
 from ...errors import ChannelDataError, FormatError, UnsupportedError, context
 from ...model import CUBICSPLINE, EULER, INTERPOLATIONS, LINEAR, RotationChannel
 from ...model import QUAT as QUAT_REPR
-from .. import by_name
+from .. import by_name, mapped
 from ..paths import check_input
 from . import binary as gb
 from . import meshopt
@@ -243,6 +243,7 @@ class _AccessorCache:
         if entry[2] is None:
             t = entry[0][:, 0].astype(np.float64)
             t.setflags(write=False)
+            mapped.note_copy(t, entry[0][:, 0])   # (worker processes decode it themselves)
             entry[2] = t
         return entry[2]
 
