@@ -483,17 +483,18 @@ def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
 
 
 def reduce_parts(ch: RotationChannel, options: CleanOptions, *,
-                 default_fps: float | None = None):
+                 default_fps: float | None = None, build: bool = True):
     """:func:`clean_channel` with ``options.reduce``, and what its result is made of:
     ``(new, report, fix, kept)``. ``fix``: the fixed ``ch`` as ``fix_channel(...,
     patch=True)`` gives it (``ch``, a :class:`KeyPatch` of it or a new channel), ``kept``:
     the indices of the fixed channel's keys ``new`` keeps when ``new`` is
     ``reduce.take_keys(fixed, kept)``, else ``None``. (A worker process sends ``kept`` and
-    the patch back instead of the keys: :mod:`pipeline.offload`.)"""
+    the patch back instead of the keys, with ``build=False``: ``new`` is then ``None``
+    whenever ``kept`` is not: :mod:`pipeline.offload`.)"""
     from .reduce import reduce_kept
     fix, report = fix_channel(ch, options, default_fps=default_fps, patch=True)
     fixed = fix.channel() if isinstance(fix, KeyPatch) else fix
-    new, kept = reduce_kept(fixed, report, options)
+    new, kept = reduce_kept(fixed, report, options, build=build)
     return new, report, fix, kept
 
 

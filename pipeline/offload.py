@@ -126,6 +126,7 @@ def _context():
     import multiprocessing
     methods = multiprocessing.get_all_start_methods()
     if "fork" in methods and threading.active_count() == 1 and not _usd_loaded():
+        _preload()   # once here, not once per forked worker at its first channel
         return multiprocessing.get_context("fork")
     if "forkserver" in methods:
         from multiprocessing import forkserver
@@ -134,6 +135,15 @@ def _context():
         forkserver.ensure_running()
         return ctx
     return multiprocessing.get_context("spawn")
+
+
+def _preload() -> None:
+    """Import :data:`PRELOAD` (but ``__main__``) here: the reducer's modules are imported
+    lazily, and a forked worker would otherwise import them itself (about 80 ms each)."""
+    import importlib
+    for name in PRELOAD:
+        if name != "__main__":
+            importlib.import_module(name)
 
 
 def _usd_loaded() -> bool:
@@ -228,20 +238,25 @@ def _remote(shipped, options, default_fps, patch=False):
     if options.reduce is None:
         new, report = clean_channel(ch, options, default_fps=default_fps, patch=patch)
     else:
-        new, report, fix, kept = reduce_parts(ch, options, default_fps=default_fps)
+        new, report, fix, kept = reduce_parts(ch, options, default_fps=default_fps,
+                                              build=False)
     _release(ch, shipped[1])
     if new is ch:
         return None, report
     if isinstance(new, KeyPatch):
         return ("patch", new.rows, new.keys), report
-    if kept is None or not (fix is ch or (isinstance(fix, KeyPatch) and fix.source is ch)):
+    if kept is None:
         return new, report
+    if not (fix is ch or (isinstance(fix, KeyPatch) and fix.source is ch)):
+        from .reduce import take_keys         # (a fix that is not a patch: its new keys)
+        return take_keys(fix, kept), report
+    sent = kept.astype(np.int32) if ch.num_keys <= np.iinfo(np.int32).max else kept
     if fix is ch:
-        return ("take", kept, None, None), report
+        return ("take", sent, None, None), report
     at = np.searchsorted(kept, fix.rows)           # the fixed rows among the kept ones
     hit = at < kept.shape[0]
     hit[hit] = kept[at[hit]] == fix.rows[hit]
-    return ("take", kept, at[hit], fix.keys[hit]), report
+    return ("take", sent, at[hit], fix.keys[hit]), report
 
 
 #: a worker drops the resident pages of the inputs it mapped after about this many bytes

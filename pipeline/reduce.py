@@ -64,8 +64,17 @@ def _reduction(ch: RotationChannel, tol: float, cubic: bool) -> tuple[Reduction,
     return own, False
 
 
+def _taken(ch: RotationChannel, r: Reduction, cubic: bool) -> bool:
+    """Whether :func:`_apply` gives ``take_keys(ch, r.indices)`` (some keys of ``ch`` in its
+    own interpolation)."""
+    n = r.indices.shape[0]
+    return not cubic and n != ch.num_keys and not (n == 1 and ch.interpolation == CUBICSPLINE)
+
+
 def _apply(ch: RotationChannel, r: Reduction, cubic: bool) -> RotationChannel:
     k = r.indices
+    if _taken(ch, r, cubic):
+        return take_keys(ch, k)
     if k.shape[0] == 1 and (cubic or ch.interpolation == CUBICSPLINE):
         # one key plays a constant whatever the interpolation; glTF wants >= 2 keys for
         # CUBICSPLINE, so a constant is written LINEAR
@@ -77,28 +86,33 @@ def _apply(ch: RotationChannel, r: Reduction, cubic: bool) -> RotationChannel:
     if cubic:
         return ch.replace(times=_ro(ch.times[k]), values=_ro(r.quats), interpolation=CUBICSPLINE,
                           in_tangents=_ro(r.tangents[0]), out_tangents=_ro(r.tangents[1]))
-    if k.shape[0] == ch.num_keys:
-        return ch
-    return take_keys(ch, k)
+    return ch                                   # every key kept
 
 
 def take_keys(ch: RotationChannel, k: np.ndarray, at=None, keys=None) -> RotationChannel:
     """``ch`` with only its keys ``k`` (sorted indices; same interpolation), as the reduction
-    writes them (float64). ``at``, ``keys``: the kept keys ``at`` (positions in ``k``) are
-    ``keys`` instead of ``ch``'s (a worker process's fixed keys over the input's own:
-    :mod:`pipeline.offload`)."""
-    v = ch.values[k]
+    writes them: times float64, values float64 or the stored float32 ones (a reader's
+    read-only float32 array: the kept keys are those keys, no precision is lost).
+    ``at``, ``keys``: the kept keys ``at`` (positions in ``k``) are ``keys`` instead of
+    ``ch``'s (a worker process's fixed keys over the input's own: :mod:`pipeline.offload`).
+    (``np.take`` along axis 0: a gather of rows, several times faster than ``values[k]``.)"""
+    v = np.take(ch.values, k, axis=0)
     if at is not None:
         v[at] = keys
-    tin = _ro(ch.in_tangents[k]) if ch.in_tangents is not None else None
-    tout = _ro(ch.out_tangents[k]) if ch.out_tangents is not None else None
-    return ch.replace(times=_ro(ch.times[k]), values=_ro(v), in_tangents=tin,
-                      out_tangents=tout)
+    if v.dtype == np.float32:
+        v.setflags(write=False)
+    else:
+        v = _ro(v)
+
+    def tangents(t):
+        return None if t is None else _ro(np.take(t, k, axis=0))
+    return ch.replace(times=_ro(np.take(ch.times, k)), values=v,
+                      in_tangents=tangents(ch.in_tangents), out_tangents=tangents(ch.out_tangents))
 
 
-def _record(report: ChannelReport, new: RotationChannel, r: Reduction) -> None:
-    report.keys_out = new.num_keys
-    report.reduced = new.interpolation
+def _record(report: ChannelReport, num_keys: int, interpolation: str, r: Reduction) -> None:
+    report.keys_out = num_keys
+    report.reduced = interpolation
     report.reduce_error_deg = float(math.degrees(r.max_error))
 
 
@@ -110,10 +124,11 @@ def reduce_channel(ch: RotationChannel, report: ChannelReport,
     return reduce_kept(ch, report, options)[0]
 
 
-def reduce_kept(ch: RotationChannel, report: ChannelReport,
-                options: CleanOptions) -> tuple[RotationChannel, np.ndarray | None]:
+def reduce_kept(ch: RotationChannel, report: ChannelReport, options: CleanOptions, *,
+                build: bool = True) -> tuple[RotationChannel | None, np.ndarray | None]:
     """``(reduce_channel(ch, report, options), k)``: ``k`` the indices of the keys kept when
-    the result is ``take_keys(ch, k)``, else ``None`` (``ch`` itself, a CUBICSPLINE form)."""
+    the result is ``take_keys(ch, k)``, else ``None`` (``ch`` itself, a CUBICSPLINE form).
+    ``build=False``: that result is not made (``(None, k)``; the report is the same)."""
     tol = options.reduce_tol
     if tol is None or ch.num_keys == 0:
         return ch, None
@@ -126,10 +141,12 @@ def reduce_kept(ch: RotationChannel, report: ChannelReport,
         report.reduced, report.reduce_error_deg = ch.interpolation, 0.0
         return ch, None
     r, cubic = _reduction(ch, tol, options.cubic)
+    if _taken(ch, r, cubic):
+        _record(report, r.indices.shape[0], ch.interpolation, r)
+        return (take_keys(ch, r.indices) if build else None), r.indices
     new = _apply(ch, r, cubic)
-    _record(report, new, r)
-    taken = not cubic and new is not ch and new.interpolation == ch.interpolation
-    return new, (r.indices if taken else None)
+    _record(report, new.num_keys, new.interpolation, r)
+    return new, None
 
 
 def reduce_channels(channels: list[RotationChannel], reports: list[ChannelReport],
@@ -162,7 +179,7 @@ def reduce_channels(channels: list[RotationChannel], reports: list[ChannelReport
             union = grown
         for i, c, r, mine in zip(members, chs, rs, own):
             new = _apply(c, r, False)
-            _record(reports[i], new, r)
+            _record(reports[i], new.num_keys, new.interpolation, r)
             reports[i].keys_needed = mine.num_keys
             out[i] = new
     return out
