@@ -251,3 +251,110 @@ def test_a_fix_patch_from_a_worker_is_the_local_one(chain, small_limits):
     assert np.array_equal(got.rows, local.rows) and np.array_equal(got.keys, local.keys)
     assert got.keys.dtype == local.keys.dtype
     assert rep_w.to_dict() == rep_l.to_dict()
+
+
+# --- what travels: a mapped channel by name, its reduction as kept indices ---------------
+
+def _mapped_channels(path):
+    from pipeline.io.gltf.reader import iter_channels, open_gltf
+    doc, buffers, _, _ = open_gltf(path, mapped=True)
+    return list(iter_channels(doc, buffers, path, [], stored_float=True)), buffers
+
+
+def test_a_mapped_array_is_named_and_loaded_as_the_same_bytes(chain):
+    from pipeline.io import mapped
+    chs, _ = _mapped_channels(chain)
+    ch = chs[1]
+    dv, dt = mapped.describe(ch.values), mapped.describe(ch.times)
+    assert dv[0] == "view" and dt[0] == "copy"       # keys in the file, times decoded from it
+    for d, a in ((dv, ch.values), (dt, ch.times)):
+        back = mapped.load(pickle.loads(pickle.dumps(d)))
+        assert back.dtype == a.dtype and back.shape == a.shape
+        assert back.tobytes() == a.tobytes() and not back.flags.writeable
+    assert mapped.load(dt) is mapped.load(dt)          # decoded once per process
+    assert mapped.describe(np.array(ch.values)) is None          # a copy in memory
+    view = ch.values[::-1]
+    assert mapped.describe(view) is None                          # negative strides
+    assert mapped.describe(ch.values[3:7, 1:3])[4] == (4, 2)      # a sub-view of the file
+    assert mapped.load(mapped.describe(ch.values[3:7, 1:3])).tobytes() == \
+        ch.values[3:7, 1:3].tobytes()
+
+
+def test_a_changed_file_is_not_mapped_again(tmp_path, chain):
+    import shutil
+    from pipeline.io import mapped
+    src = tmp_path / "copy.glb"
+    shutil.copy(chain, src)
+    chs, _ = _mapped_channels(src)
+    d = mapped.describe(chs[0].values)
+    _poison(src)                                      # rewritten: another size or time
+    import os
+    os.utime(src, ns=(1, 1))
+    mapped._OPENED.clear()
+    with pytest.raises(mapped.StaleFile):
+        mapped.load(d)
+
+
+def test_a_reduced_channel_travels_as_its_kept_keys(chain):
+    """The call names the channel's arrays (no keys through the pipe), the answer is the
+    kept indices and the fix's kept rows, and the channel rebuilt from them here is, bit for
+    bit, the one clean_channel gives in this process."""
+    from pipeline.clean import clean_channel
+    opts = CleanOptions(reduce="0.05deg")
+    chs, _ = _mapped_channels(chain)
+    took = 0
+    for ch in chs:
+        shipped = offload._ship(ch)
+        call = pickle.dumps((shipped, opts, 30.0, True))
+        assert len(call) < 2000 and ch.values.nbytes > 4000
+        new, rep = pickle.loads(pickle.dumps(offload._remote(*pickle.loads(call))))
+        local, rep_l = clean_channel(ch, opts, default_fps=30.0, patch=True)
+        assert rep.to_dict() == rep_l.to_dict()
+        got = offload._rebuilt(ch, new)
+        if isinstance(new, tuple) and new[0] == "take":
+            took += 1
+            assert len(pickle.dumps(new)) < local.values.nbytes
+        for name in ("times", "values"):
+            a, b = getattr(got, name), getattr(local, name)
+            assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
+        assert got.interpolation == local.interpolation and got.meta == local.meta
+    assert took == len(chs)
+    assert any(offload._remote(offload._ship(ch), opts, 30.0)[0][2] is not None
+               for ch in chs)                          # some kept keys were sign-fixed
+
+
+def test_a_worker_that_cannot_map_the_input_gets_the_keys(tmp_path, chain, small_limits,
+                                                          monkeypatch):
+    """A file a worker cannot map again (changed meanwhile): that channel is cleaned here,
+    the next ones travel with their keys; same file and report."""
+    one = _clean(chain, tmp_path / "one.glb", OPTIONS["reduce"], 1)
+    real, sent = offload._ship, []
+
+    def stale(ch):
+        f, named = real(ch)
+        named = {k: (d if d[0] != "view" else (d[0], d[1][:-1] + (d[1][-1] + 1,), *d[2:]))
+                 for k, d in named.items()}
+        sent.append(sorted(named))
+        return f, named
+    monkeypatch.setattr(offload, "_ship", stale)
+    two = _clean(chain, tmp_path / "two.glb", OPTIONS["reduce"], 2)
+    assert (tmp_path / "two.glb").read_bytes() == (tmp_path / "one.glb").read_bytes()
+    assert _channels(two) == _channels(one)
+    assert sent[0] == ["times", "values"] and sent[-1] == []    # then the arrays travel
+
+
+def test_reduce_kept_without_building_reports_the_same(chain):
+    from pipeline.reduce import reduce_kept, take_keys
+    from pipeline.report import ChannelReport
+    opts = CleanOptions(reduce="0.05deg")
+    chs, _ = _mapped_channels(chain)
+    for ch in chs:
+        r1, r2 = (ChannelReport(target=ch.target, representation="quat", order=None,
+                                interpolation=ch.interpolation, keys_in=ch.num_keys,
+                                keys_out=ch.num_keys) for _ in range(2))
+        new, k = reduce_kept(ch, r1, opts)
+        none, k2 = reduce_kept(ch, r2, opts, build=False)
+        assert none is None and np.array_equal(k, k2) and r1.to_dict() == r2.to_dict()
+        assert new.values.dtype == np.float32 and not new.values.flags.writeable
+        assert new.values.tobytes() == ch.values[k].tobytes()     # the stored keys
+        assert take_keys(ch, k).times.tobytes() == ch.times[k].tobytes()
