@@ -231,9 +231,10 @@ def _clean_streamed(fmt: _io.Format, src: Path, dst, opts: CleanOptions, *,
         reps.append((ch.key, rep))
         return new
     with _file_context(src), offload.active(workers):
-        # (one thread more than workers: a channel is decoded while the others are cleaned)
+        # (threads: one cleans here, two per worker process keep it fed: one channel being
+        # cleaned there, the next one already sent)
         report.warnings = list(fmt.stream_file(p, dst, one, overwrite=overwrite, options=opts,
-                                               workers=workers + 1 if workers > 1 else 1))
+                                               workers=2 * workers - 1 if workers > 1 else 1))
     if workers > 1:              # threads finish in any order; channels are in document order
         reps.sort(key=lambda kr: kr[0])
     report.channels.extend(rep for _, rep in reps)

@@ -3,13 +3,22 @@ streamed glTF).
 
 A batch of many files is spread over processes file by file (:mod:`pipeline.batch`); one big
 file would still run on one core, and reducing 100 channels of 10^5 keys costs seconds.
-While such a file is cleaned, its big channels are cleaned in worker processes
-(:func:`clean_channel` itself, so the channels and reports are the same as in this process)
-and the others here; results are taken in the channels' order, so the output bytes and the
-report do not depend on the number of workers.
+While such a file is cleaned, its big channels are shared by this process (one at a time)
+and worker processes (:func:`clean_channel` itself, so the channels and reports are the same
+as in this process), the small ones cleaned here; results are taken in the channels' order,
+so the output bytes and the report do not depend on the number of workers. ``N`` processes
+are this one and ``N - 1`` workers: two busy processes on two cores, not three.
 
-Off unless allowed: the CLI allows as many workers as the run has CPUs (``-j N``: N; ``-j 1``:
-none), an API caller with :func:`allowed`. Inside a batch's or a cluster's worker process
+What travels is small (:func:`_ship`, :func:`_remote`): a channel whose keys lie in the
+memory-mapped input goes as the names of its arrays (:mod:`pipeline.io.mapped`: the worker
+maps the file itself; the key times shared by the channels are decoded once per worker),
+and a reduction comes back as the indices of the keys kept and the fix's changes among them,
+the channel being rebuilt here from this process's own keys (:func:`pipeline.reduce.take_keys`,
+the same arrays bit for bit). Sending the arrays and the reduced channels instead cost about
+0.5 s of CPU for 100 channels of 10^5 keys (pickling, pipes, fresh pages).
+
+Off unless allowed: the CLI allows as many processes as the run has CPUs (``-j N``: N;
+``-j 1``: none), an API caller with :func:`allowed`. Inside a batch's or a cluster's worker process
 nothing is offloaded (the batch already uses the CPUs), and a file smaller than
 :data:`MIN_FILE_BYTES` or not reduced runs in this process (the pool's start-up would cost
 more than it saves). Resampling is not offloaded: it costs about 7 ms per 10^5-key channel,
@@ -45,7 +54,10 @@ _LOCK = threading.Lock()
 _allowed = 1          # workers allowed by the innermost allowed() block
 _depth = 0            # nesting of allowed() blocks (the pool ends with the outermost)
 _pool = None          # the ProcessPoolExecutor, started at the first big channel
-_active = 0           # workers of the file being cleaned (active() block), 0: none
+_active = 0           # processes of the file being cleaned (active() block), 0: one
+#: this process's share: while the workers clean channels, one at a time is cleaned here
+#: (by the thread that holds this lock), so ``N`` processes clean with ``N - 1`` workers
+_HERE = threading.Lock()
 
 
 @contextlib.contextmanager
@@ -88,8 +100,10 @@ def workers_for(file_bytes: int | None, options) -> int:
 
 @contextlib.contextmanager
 def active(workers: int):
-    """Channels cleaned in this block by :func:`clean_channel` go to ``workers`` processes
-    (``workers <= 1``: all here). The workers are started now, in the calling thread."""
+    """Channels cleaned in this block by :func:`clean_channel` are shared by ``workers``
+    processes: this one (one channel at a time, whichever thread calls first) and ``workers
+    - 1`` worker processes (``workers <= 1``: all here). The workers are started now, in
+    the calling thread."""
     global _active, _ship_mapped
     before = _active
     _active = workers if workers > 1 else 0
@@ -156,7 +170,7 @@ def _executor():
     with _LOCK:
         if _pool is None:
             from concurrent.futures import ProcessPoolExecutor
-            _pool = ProcessPoolExecutor(max_workers=_active, mp_context=_context(),
+            _pool = ProcessPoolExecutor(max_workers=max(1, _active - 1), mp_context=_context(),
                                         initializer=_init_worker)
         return _pool
 
@@ -293,6 +307,11 @@ def clean_channel(ch, options, *, default_fps=None, patch=False):
     from .clean import clean_channel as clean
     if not _active or ch.num_keys < MIN_KEYS:
         return clean(ch, options, default_fps=default_fps, patch=patch)
+    if _HERE.acquire(blocking=False):       # this process's share of the channels
+        try:
+            return clean(ch, options, default_fps=default_fps, patch=patch)
+        finally:
+            _HERE.release()
     from concurrent.futures.process import BrokenProcessPool
     try:
         new, report = _executor().submit(_remote, _ship(ch), options, default_fps,

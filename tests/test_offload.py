@@ -31,6 +31,13 @@ def small_limits(monkeypatch):
 
 
 @pytest.fixture
+def remote_only():
+    """Every big channel goes to a worker (this process's own share is taken)."""
+    with offload._HERE:
+        yield
+
+
+@pytest.fixture
 def chain(tmp_path):
     (tmp_path / "in").mkdir()
     return synth_gltf.mocap_chain(tmp_path / "in" / "chain.glb", joints=7, keys=400,
@@ -61,13 +68,17 @@ def test_a_pickled_channel_is_the_same_channel():
     assert not back.values.flags.writeable
 
 
+@pytest.mark.parametrize("share", ["shared", "remote"])
 @pytest.mark.parametrize("opt", sorted(OPTIONS))
-def test_workers_write_the_same_file_and_report(tmp_path, chain, small_limits, opt,
-                                                monkeypatch):
+def test_workers_write_the_same_file_and_report(tmp_path, chain, small_limits, opt, share,
+                                                monkeypatch, request):
     monkeypatch.setattr(offload, "_usd_loaded", lambda: True)   # the forkserver (pytest
     one = _clean(chain, tmp_path / "one.glb", OPTIONS[opt], 1)  # may hold USD's threads)
+    if share == "remote":
+        request.getfixturevalue("remote_only")
     used = []
-    two = _clean(chain, tmp_path / "two.glb", OPTIONS[opt], 2, used)
+    two = _clean(chain, tmp_path / "two.glb", OPTIONS[opt], 3 if share == "shared" else 2,
+                 used)
     assert used == [True]                            # the channels went to worker processes
     assert offload._pool is None                     # ... which stop with the block
     assert (tmp_path / "two.glb").read_bytes() == (tmp_path / "one.glb").read_bytes()
@@ -199,7 +210,7 @@ def _die(ch, options, default_fps, patch=False):
 
 
 def test_a_dead_worker_leaves_the_channel_to_this_process(tmp_path, chain, small_limits,
-                                                           monkeypatch):
+                                                           monkeypatch, remote_only):
     one = _clean(chain, tmp_path / "one.glb", OPTIONS["reduce"], 1)
     monkeypatch.setattr(offload, "_remote", _die)
     two = _clean(chain, tmp_path / "two.glb", OPTIONS["reduce"], 2)
@@ -234,7 +245,7 @@ def test_an_error_in_a_worker_reads_as_in_this_process(tmp_path, chain, small_li
     assert "channels[3]" in msgs[0][0] and str(chain) in msgs[0][0]
 
 
-def test_a_fix_patch_from_a_worker_is_the_local_one(chain, small_limits):
+def test_a_fix_patch_from_a_worker_is_the_local_one(chain, small_limits, remote_only):
     """(fix-only cleans are not sent to workers, but clean_channel's every result travels)"""
     from pipeline.model import KeyPatch
     asset = pipeline.read(chain)
@@ -324,7 +335,7 @@ def test_a_reduced_channel_travels_as_its_kept_keys(chain):
 
 
 def test_a_worker_that_cannot_map_the_input_gets_the_keys(tmp_path, chain, small_limits,
-                                                          monkeypatch):
+                                                          monkeypatch, remote_only):
     """A file a worker cannot map again (changed meanwhile): that channel is cleaned here,
     the next ones travel with their keys; same file and report."""
     one = _clean(chain, tmp_path / "one.glb", OPTIONS["reduce"], 1)
@@ -358,3 +369,23 @@ def test_reduce_kept_without_building_reports_the_same(chain):
         assert new.values.dtype == np.float32 and not new.values.flags.writeable
         assert new.values.tobytes() == ch.values[k].tobytes()     # the stored keys
         assert take_keys(ch, k).times.tobytes() == ch.times[k].tobytes()
+
+
+def test_this_process_cleans_its_share(tmp_path, chain, small_limits, monkeypatch):
+    """``N`` processes: this one and ``N - 1`` workers (-j 2: one worker); the first big
+    channel is cleaned here, whatever the workers do."""
+    from concurrent import futures
+    real, sent, sizes = offload._ship, [], []
+    monkeypatch.setattr(offload, "_ship", lambda ch: sent.append(ch.key) or real(ch))
+
+    class Sized(futures.ProcessPoolExecutor):
+        def __init__(self, max_workers=None, **kw):
+            sizes.append(max_workers)
+            super().__init__(max_workers=max_workers, **kw)
+    monkeypatch.setattr(futures, "ProcessPoolExecutor", Sized)
+    one = _clean(chain, tmp_path / "one.glb", OPTIONS["reduce"], 1)
+    two = _clean(chain, tmp_path / "two.glb", OPTIONS["reduce"], 2)
+    assert sizes == [1]                                 # one worker process
+    assert (tmp_path / "two.glb").read_bytes() == (tmp_path / "one.glb").read_bytes()
+    assert _channels(two) == _channels(one)
+    assert len(two.channels) == 7 and (0, 0) not in sent   # the first channel: here

@@ -85,7 +85,9 @@ def _patched(orig, new, payload):
 
 def _results(channels, fn, workers: int):
     """(channel, fn(channel)) in the channels' order; with ``workers > 1`` the calls run in
-    that many threads (numpy releases the GIL in its loops), at most ``workers`` ahead."""
+    that many threads (numpy releases the GIL in its loops), at most ``2 * workers`` channels
+    ahead of the one taken (so that one slow channel does not leave the others' threads
+    idle; a channel waiting here is a few views of the mapped input)."""
     if workers <= 1:
         for ch in channels:
             yield ch, fn(ch)
@@ -97,7 +99,7 @@ def _results(channels, fn, workers: int):
         try:
             for ch in channels:
                 pending.append((ch, pool.submit(fn, ch)))
-                if len(pending) > workers:
+                if len(pending) > 2 * workers:
                     c, f = pending.popleft()
                     yield c, f.result()
             while pending:
