@@ -121,11 +121,12 @@ def _noop() -> None:
 
 
 def _start() -> None:
-    """Start the pool's processes (a no-op task each way): with ``fork`` they are forked
-    here, while this thread is the only one."""
+    """Start the pool's processes (by a no-op task): with ``fork`` they are forked here,
+    while this thread is the only one (the first ``submit`` forks them all before it starts
+    the pool's own thread). Not waited for: this process cleans its first channel meanwhile."""
     from concurrent.futures.process import BrokenProcessPool
     try:
-        _executor().submit(_noop).result()
+        _executor().submit(_noop)
     except BrokenProcessPool:
         global _active
         _active = 0
