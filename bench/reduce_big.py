@@ -22,6 +22,12 @@ input (``bench/reduce.py``'s evaluator: every input key time and 4 points inside
 interval, plus the output's key times), over the first ``--error-channels`` channels
 (0: all; the error of 100 channels takes a while).
 
+``--jobs`` compares rotclean ``-j 2`` with ``-j 1`` instead (the cost of the worker process,
+:mod:`pipeline.offload`), interleaved, best of ``--repeat``, and checks the outputs are the
+same bytes. Goals: the process tree's CPU with ``-j 2`` within 5% of ``-j 1``'s, and the
+``-j 2`` wall <= ``-j 1`` CPU / 2 + 0.25 s (the two cores share the work; about 0.25 s
+of start-up and writing is serial).
+
 ``--cpu N`` measures only the reducer itself, in this process: CPU time of
 ``core.reduce_keys`` (the quaternion LINEAR fast path) per channel on the first N channels
 of the big file after ``fix_channel``, against the floor of ``fix_channel`` (the lossless
@@ -99,6 +105,38 @@ def _cpu(src, channels: int, tol: str, repeat: int) -> None:
     print(f"  keys kept: {sum(kept):,} ({sum(kept) / (n * len(chs)):.1%})")
 
 
+def _jobs(src: Path, out: Path, tol: str, repeat: int) -> None:
+    """rotclean ``-j 2`` against ``-j 1``: CPU of the process tree, wall, same bytes."""
+    outs = {j: out / f"reduce_j{j}.glb" for j in (1, 2)}
+    cmds = {j: [*gbench.rotclean(), "clean", str(src), "-o", str(outs[j]), "--overwrite",
+                "--reduce", tol, "-j", str(j)] for j in (1, 2)}
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    print(f"input: {src.name}, {src.stat().st_size / 1e6:.1f} MB; rotclean --reduce {tol}, "
+          f"best of {repeat} interleaved run(s) (CPU: the fastest CPU run, wall: the fastest)")
+    cpu: dict[int, dict] = {}
+    wall: dict[int, dict] = {}
+    for _ in range(max(1, repeat)):
+        for j in (1, 2):
+            r = gbench.measure(cmds[j])
+            if j not in cpu or r["cpu"] < cpu[j]["cpu"]:
+                cpu[j] = r
+            if j not in wall or r["wall"] < wall[j]["wall"]:
+                wall[j] = r
+    print(f"\n  {'command':10s} {'wall':>8s} {'CPU':>8s} {'peak RSS':>10s}")
+    for j in (1, 2):
+        print(f"  -j {j:<7d} {wall[j]['wall']:6.2f} s {cpu[j]['cpu']:6.2f} s "
+              f"{max(wall[j]['rss'], cpu[j]['rss']) / 1e6:7.0f} MB")
+    same = outs[1].read_bytes() == outs[2].read_bytes()
+    print("\ngoals (the offload of one big file):")
+    ratio = cpu[2]["cpu"] / cpu[1]["cpu"]
+    print(f"  CPU -j 2 / -j 1: {cpu[2]['cpu']:.2f} s / {cpu[1]['cpu']:.2f} s = {ratio:.3f} "
+          f"(<= 1.05)  {'PASS' if ratio <= 1.05 else 'FAIL'}")
+    bound = cpu[1]["cpu"] / 2 + 0.25
+    print(f"  wall -j 2: {wall[2]['wall']:.2f} s (<= CPU -j 1 / 2 + 0.25 s = {bound:.2f} s)  "
+          f"{'PASS' if wall[2]['wall'] <= bound else 'FAIL'}")
+    print(f"  output -j 2 == -j 1 (bytes): {same}  {'PASS' if same else 'FAIL'}")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--big", action="store_true", help="(accepted for bench/reduce.py --big)")
@@ -108,6 +146,8 @@ def main(argv=None) -> None:
     ap.add_argument("--tol", default="0.01deg")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--error-channels", type=int, default=10)
+    ap.add_argument("--jobs", action="store_true",
+                    help="rotclean -j 2 against -j 1 (the offload's cost) instead")
     ap.add_argument("--cpu", type=int, default=0, metavar="N",
                     help="only the reducer's CPU per channel on the first N channels")
     args = ap.parse_args(argv)
@@ -117,6 +157,8 @@ def main(argv=None) -> None:
     size = src.stat().st_size
     out = gbench.DATA / "out"
     out.mkdir(exist_ok=True)
+    if args.jobs:
+        return _jobs(src, out, args.tol, args.repeat)
     gtr = gbench.tool("gltf-transform")
     if not gtr:
         raise SystemExit("gltf-transform is not installed: run `npm ci`")
