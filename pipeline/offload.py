@@ -18,8 +18,8 @@ the same arrays bit for bit). Sending the arrays and the reduced channels instea
 0.5 s of CPU for 100 channels of 10^5 keys (pickling, pipes, fresh pages).
 
 Off unless allowed: the CLI allows as many processes as the run has CPUs (``-j N``: N;
-``-j 1``: none), an API caller with :func:`allowed`. Inside a batch's or a cluster's worker process
-nothing is offloaded (the batch already uses the CPUs), and a file smaller than
+``-j 1``: none), an API caller with :func:`allowed`. Inside a batch's or a cluster's worker
+process nothing is offloaded (the batch already uses the CPUs), and a file smaller than
 :data:`MIN_FILE_BYTES` or not reduced runs in this process (the pool's start-up would cost
 more than it saves). Resampling is not offloaded: it costs about 7 ms per 10^5-key channel,
 and sending the channel to a worker and its samples back costs as much (measured:
@@ -51,7 +51,7 @@ PRELOAD = ("__main__", "numpy", "pipeline.clean", "pipeline.reduce",
            "pipeline.core.reduce_slerp")
 
 _LOCK = threading.Lock()
-_allowed = 1          # workers allowed by the innermost allowed() block
+_allowed = 1          # processes allowed by the innermost allowed() block
 _depth = 0            # nesting of allowed() blocks (the pool ends with the outermost)
 _pool = None          # the ProcessPoolExecutor, started at the first big channel
 _active = 0           # processes of the file being cleaned (active() block), 0: one
