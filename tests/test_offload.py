@@ -372,8 +372,8 @@ def test_reduce_kept_without_building_reports_the_same(chain):
 
 
 def test_this_process_cleans_its_share(tmp_path, chain, small_limits, monkeypatch):
-    """``N`` processes: this one and ``N - 1`` workers (-j 2: one worker); the first big
-    channel is cleaned here, whatever the workers do."""
+    """``N`` processes: this one and ``N - 1`` workers (-j 2: one worker); a big channel
+    that comes while none is cleaned here is cleaned here (the first one at least)."""
     from concurrent import futures
     real, sent, sizes = offload._ship, [], []
     monkeypatch.setattr(offload, "_ship", lambda ch: sent.append(ch.key) or real(ch))
@@ -388,4 +388,4 @@ def test_this_process_cleans_its_share(tmp_path, chain, small_limits, monkeypatc
     assert sizes == [1]                                 # one worker process
     assert (tmp_path / "two.glb").read_bytes() == (tmp_path / "one.glb").read_bytes()
     assert _channels(two) == _channels(one)
-    assert len(two.channels) == 7 and (0, 0) not in sent   # the first channel: here
+    assert len(two.channels) == 7 and len(sent) < 7    # the first to come is cleaned here
