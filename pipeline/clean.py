@@ -478,12 +478,28 @@ def clean_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,
     changed), not as a new channel: ``patch.channel()`` is that channel, the report is the
     same."""
     if options.reduce is not None:
-        # the fix as its changed keys: a sign fix is handed to the reduction as the negated
-        # rows (only the kept keys are built), anything else as the fixed channel
-        from .reduce import reduce_fixed
-        new, report = fix_channel(ch, options, default_fps=default_fps, patch=True)
-        return reduce_fixed(new, report, options), report
+        return reduce_parts(ch, options, default_fps=default_fps)[:2]
     return fix_channel(ch, options, default_fps=default_fps, patch=patch)
+
+
+def reduce_parts(ch: RotationChannel, options: CleanOptions, *,
+                 default_fps: float | None = None, build: bool = True):
+    """:func:`clean_channel` with ``options.reduce``, and what its result is made of:
+    ``(new, report, fix, kept)``. ``fix``: the fixed ``ch`` as ``fix_channel(...,
+    patch=True)`` gives it (``ch``, a :class:`KeyPatch` of it or a new channel), ``kept``:
+    the indices of the fixed channel's keys ``new`` keeps when ``new`` is
+    ``reduce.take_keys(fixed, kept)``, else ``None``. (A worker process sends ``kept`` and
+    the patch back instead of the keys, with ``build=False``: ``new`` is then ``None``
+    whenever ``kept`` is not: :mod:`pipeline.offload`.)"""
+    from .reduce import reduce_kept, reduce_negated
+    fix, report = fix_channel(ch, options, default_fps=default_fps, patch=True)
+    # a sign fix reaches the reduction as the patch's negated rows (no fixed copy of the
+    # whole track); anything else as the fixed channel
+    done = reduce_negated(fix, report, options, build=build)
+    if done is None:
+        fixed = fix.channel() if isinstance(fix, KeyPatch) else fix
+        done = reduce_kept(fixed, report, options, build=build)
+    return done[0], report, fix, done[1]
 
 
 def fix_channel(ch: RotationChannel, options: CleanOptions = DEFAULTS, *,

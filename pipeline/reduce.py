@@ -25,7 +25,7 @@ from .model import CUBICSPLINE, EULER, LINEAR, QUAT, STEP, KeyPatch, RotationCha
 from .options import CleanOptions
 from .report import ChannelReport
 
-__all__ = ["reduce_channel", "reduce_channels", "reduce_fixed"]
+__all__ = ["reduce_channel", "reduce_channels", "reduce_kept", "reduce_negated", "take_keys"]
 
 
 def not_reducible(ch: RotationChannel) -> str:
@@ -52,15 +52,6 @@ def _ro(a):
     return a
 
 
-def _ro_kept(a):
-    """Kept keys' values in their stored precision (a reader's float32 stays float32: they
-    are some of its keys, maybe negated; other dtypes become float64), read-only."""
-    a = np.ascontiguousarray(a, dtype=a.dtype if a.dtype in (np.float32, np.float64)
-                             else np.float64)
-    a.setflags(write=False)
-    return a
-
-
 def _reduction(ch: RotationChannel, tol: float, cubic: bool) -> tuple[Reduction, bool]:
     """(reduction, cubic used) of one channel. With ``cubic`` the CUBICSPLINE form is taken
     when it meets the bound with fewer keys than the reduction in the channel's own
@@ -74,8 +65,17 @@ def _reduction(ch: RotationChannel, tol: float, cubic: bool) -> tuple[Reduction,
     return own, False
 
 
+def _taken(ch: RotationChannel, r: Reduction, cubic: bool) -> bool:
+    """Whether :func:`_apply` gives ``take_keys(ch, r.indices)`` (some keys of ``ch`` in its
+    own interpolation)."""
+    n = r.indices.shape[0]
+    return not cubic and n != ch.num_keys and not (n == 1 and ch.interpolation == CUBICSPLINE)
+
+
 def _apply(ch: RotationChannel, r: Reduction, cubic: bool) -> RotationChannel:
     k = r.indices
+    if _taken(ch, r, cubic):
+        return take_keys(ch, k)
     if k.shape[0] == 1 and (cubic or ch.interpolation == CUBICSPLINE):
         # one key plays a constant whatever the interpolation; glTF wants >= 2 keys for
         # CUBICSPLINE, so a constant is written LINEAR
@@ -87,18 +87,33 @@ def _apply(ch: RotationChannel, r: Reduction, cubic: bool) -> RotationChannel:
     if cubic:
         return ch.replace(times=_ro(ch.times[k]), values=_ro(r.quats), interpolation=CUBICSPLINE,
                           in_tangents=_ro(r.tangents[0]), out_tangents=_ro(r.tangents[1]))
-    if k.shape[0] == ch.num_keys:
-        return ch
-    # (np.take of rows: the same array as ch.values[k], several times faster on (N, 4))
-    tin = _ro(np.take(ch.in_tangents, k, axis=0)) if ch.in_tangents is not None else None
-    tout = _ro(np.take(ch.out_tangents, k, axis=0)) if ch.out_tangents is not None else None
-    return ch.replace(times=_ro(ch.times[k]), values=_ro_kept(np.take(ch.values, k, axis=0)),
-                      in_tangents=tin, out_tangents=tout)
+    return ch                                   # every key kept
 
 
-def _record(report: ChannelReport, new: RotationChannel, r: Reduction) -> None:
-    report.keys_out = new.num_keys
-    report.reduced = new.interpolation
+def take_keys(ch: RotationChannel, k: np.ndarray, at=None, keys=None) -> RotationChannel:
+    """``ch`` with only its keys ``k`` (sorted indices; same interpolation), as the reduction
+    writes them: times float64, values float64 or the stored float32 ones (a reader's
+    read-only float32 array: the kept keys are those keys, no precision is lost).
+    ``at``, ``keys``: the kept keys ``at`` (positions in ``k``) are ``keys`` instead of
+    ``ch``'s (a worker process's fixed keys over the input's own: :mod:`pipeline.offload`).
+    (``np.take`` along axis 0: a gather of rows, several times faster than ``values[k]``.)"""
+    v = np.take(ch.values, k, axis=0)
+    if at is not None:
+        v[at] = keys
+    if v.dtype == np.float32:
+        v.setflags(write=False)
+    else:
+        v = _ro(v)
+
+    def tangents(t):
+        return None if t is None else _ro(np.take(t, k, axis=0))
+    return ch.replace(times=_ro(np.take(ch.times, k)), values=v,
+                      in_tangents=tangents(ch.in_tangents), out_tangents=tangents(ch.out_tangents))
+
+
+def _record(report: ChannelReport, num_keys: int, interpolation: str, r: Reduction) -> None:
+    report.keys_out = num_keys
+    report.reduced = interpolation
     report.reduce_error_deg = float(math.degrees(r.max_error))
 
 
@@ -107,56 +122,65 @@ def reduce_channel(ch: RotationChannel, report: ChannelReport,
     """``ch`` (cleaned) with the fewest keys meeting ``options.reduce``; updates ``report``
     (``keys_out``, ``reduced``, ``reduce_error_deg``). Returns ``ch`` itself when every key
     is needed and the interpolation stays."""
+    return reduce_kept(ch, report, options)[0]
+
+
+def reduce_kept(ch: RotationChannel, report: ChannelReport, options: CleanOptions, *,
+                build: bool = True) -> tuple[RotationChannel | None, np.ndarray | None]:
+    """``(reduce_channel(ch, report, options), k)``: ``k`` the indices of the keys kept when
+    the result is ``take_keys(ch, k)``, else ``None`` (``ch`` itself, a CUBICSPLINE form).
+    ``build=False``: that result is not made (``(None, k)``; the report is the same)."""
     tol = options.reduce_tol
     if tol is None or ch.num_keys == 0:
-        return ch
+        return ch, None
     why = not_reducible(ch)
     if why:
         report.problems.append(Problem(code=NOT_RESAMPLED, target=ch.target, count=ch.num_keys,
                                        message=f"keys kept: `reduce` does not apply to {why}"))
-        return ch
+        return ch, None
     if ch.num_keys == 1:
         report.reduced, report.reduce_error_deg = ch.interpolation, 0.0
-        return ch
+        return ch, None
     r, cubic = _reduction(ch, tol, options.cubic)
+    if _taken(ch, r, cubic):
+        _record(report, r.indices.shape[0], ch.interpolation, r)
+        return (take_keys(ch, r.indices) if build else None), r.indices
     new = _apply(ch, r, cubic)
-    _record(report, new, r)
-    return new
+    _record(report, new.num_keys, new.interpolation, r)
+    return new, None
 
 
-def reduce_fixed(new: RotationChannel | KeyPatch, report: ChannelReport,
-                 options: CleanOptions) -> RotationChannel:
-    """:func:`reduce_channel` of what ``fix_channel(..., patch=True)`` returned: the same
-    channel and report as ``reduce_channel(new.channel(), report, options)`` for a
-    :class:`KeyPatch` ``new``. When the patch only negates keys (a sign fix, no key
-    normalized) of a LINEAR quaternion channel reduced in its own interpolation, the
+def reduce_negated(fix: RotationChannel | KeyPatch, report: ChannelReport,
+                   options: CleanOptions, *, build: bool = True):
+    """:func:`reduce_kept` of ``fix.channel()`` for what ``fix_channel(..., patch=True)``
+    returned, without building that channel, when the patch only negates keys (a sign fix,
+    no key normalized) of a LINEAR quaternion channel reduced in its own interpolation: the
     reduction takes the negated rows from the patch (:func:`reduce_keys`'s ``negate``) and
-    only the kept keys are built: no fixed copy of the whole track."""
-    if not isinstance(new, KeyPatch):
-        return reduce_channel(new, report, options)
-    src = new.source
+    only the kept keys are built (:func:`take_keys` of the source with the patch's keys
+    among them: the same bits, the negation is exact). Same ``(new, kept)`` and report as
+    ``reduce_kept(fix.channel(), report, options, build=build)``; ``None`` when it does not
+    apply (the caller then builds the fixed channel)."""
+    if not isinstance(fix, KeyPatch):
+        return None
+    src = fix.source
     tol = options.reduce_tol
     if (tol is None or options.cubic or report.non_unit_fixed or not src.is_quat
             or src.interpolation != LINEAR or src.num_keys < 2 or src.in_tangents is not None
-            or src.out_tangents is not None or new.keys.dtype != src.values.dtype
+            or src.out_tangents is not None or fix.keys.dtype != src.values.dtype
             or not_reducible(src)):
-        return reduce_channel(new.channel(), report, options)
-    r = reduce_keys(src.times, src.values, tol, negate=new.rows, **_model(src))
+        return None
+    r = reduce_keys(src.times, src.values, tol, negate=fix.rows, **_model(src))
     k = r.indices
-    if k.shape[0] == src.num_keys:
-        out = new.channel()
-    else:
-        v = np.take(src.values, k, axis=0)
-        # the kept keys among the negated ones (both sorted)
-        rows = new.rows
-        at = np.searchsorted(k, rows)
-        inside = at < k.shape[0]
-        at = at[inside]
-        at = at[k[at] == rows[inside]]
-        v[at] *= v.dtype.type(-1)                       # (exact, as the fix's negation)
-        out = src.replace(times=_ro(src.times[k]), values=_ro_kept(v))
-    _record(report, out, r)
-    return out
+    _record(report, k.shape[0], LINEAR, r)
+    if k.shape[0] == src.num_keys:               # every key kept: the fixed channel
+        return fix.channel(), None
+    if not build:
+        return None, k
+    rows = fix.rows                               # the kept keys among the negated ones
+    at = np.searchsorted(k, rows)
+    hit = at < k.shape[0]
+    hit[hit] = k[at[hit]] == rows[hit]
+    return take_keys(src, k, at[hit], fix.keys[hit]), k
 
 
 def reduce_channels(channels: list[RotationChannel], reports: list[ChannelReport],
@@ -189,7 +213,7 @@ def reduce_channels(channels: list[RotationChannel], reports: list[ChannelReport
             union = grown
         for i, c, r, mine in zip(members, chs, rs, own):
             new = _apply(c, r, False)
-            _record(reports[i], new, r)
+            _record(reports[i], new.num_keys, new.interpolation, r)
             reports[i].keys_needed = mine.num_keys
             out[i] = new
     return out

@@ -311,7 +311,7 @@ def test_reduce_channels_groups_repair_the_union(rng):
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_clean_channel_reduce_from_the_fix_patch_is_reduce_of_the_fixed_channel(rng, dtype):
     """clean_channel with ``reduce`` hands a sign fix to the reduction as negated rows
-    (reduce_fixed): the same channel and report as reducing the fixed channel; a fix that
+    (reduce.reduce_negated): the same channel and report as reducing the fixed channel; a fix that
     normalizes keys, or none, goes the usual way."""
     from pipeline.clean import clean_channel
     from pipeline.model import KeyPatch
