@@ -278,6 +278,8 @@ class _Round:
 
 
 _NONE = np.zeros(0, dtype=np.intp)
+#: per table length d: the interior keys whose Fkey cover a segment's d intervals
+_FKEY_OFF = {d: np.array(sorted(set(range(1, d, 2)) | {d - 1})) for d in range(2, _TABLE + 1)}
 _AR = np.arange(0)
 
 
@@ -379,6 +381,7 @@ class SlerpTrack:
         if n > 1:
             if c1 is None:
                 c1 = consecutive_dots(self.columns())
+            self._c1 = c1
             # the per-key arrays of the track: rows of one pooled buffer (few page faults)
             if self._buf is None:
                 self._buf = _take_buffer(_ROWS, n)
@@ -675,7 +678,7 @@ class SlerpTrack:
                     continue
                 I = k.take(j)
                 st, em = self._table_level(G, I, d, cc.take(j), inv.take(j), rate.take(j),
-                                           dl.take(j), odd.take(j), Fmax)
+                                           dl.take(j), odd.take(j), Fmax, tk.take(j))
                 w = st == 1
                 won = I[w]
                 und[won] = False
@@ -701,8 +704,9 @@ class SlerpTrack:
         return best
 
     def _table_screen(self, dmax):
-        """Tabulate ``G[m][i] = Q_i . Q_{i+m}`` (rows 1 .. dmax of the buffer; an einsum
-        over the components, on numpy 2.4 the same bits as ``((x + y) + z) + w``: nothing
+        """Tabulate ``G[m][i] = Q_i . Q_{i+m}`` (rows 1 .. dmax of the buffer; row 1 the
+        consecutive dots ``c1``, the others an einsum over the components, on numpy 2.4 the
+        same bits as ``((x + y) + z) + w``: nothing
         depends on those bits beyond the screens' rounding margins) and screen every length ``d = 2 .. dmax`` of every start by its
         middle key ``m = d // 2``: ``(1 - L2hi - alpha^2) s2 > (Q_m . Q_d - c alpha)^2``
         (``1 - alpha^2 - beta^2 > L2hi`` times ``sin^2`` of the chord: no division) rules the
@@ -732,10 +736,15 @@ class SlerpTrack:
             # W[k, m - 1, i] = C[k, i + m]
             W = np.lib.stride_tricks.sliding_window_view(C, dmax + 1, axis=1)[:, :, 1:]
             W = W.transpose(0, 2, 1)
+        # row 1: the consecutive dots (the buffer's row itself when unit_rows made them)
+        g1, c1 = Gb[1, :n - 1], self._c1
+        if not (c1.__array_interface__["data"][0] == g1.__array_interface__["data"][0]
+                and c1.strides == g1.strides):
+            np.copyto(g1, c1)
         with np.errstate(invalid="ignore", over="ignore"):
             # the last starts (their rows end inside the blocks): row by row, first (the
             # blocks' last screens read them)
-            for m in range(1, dmax + 1):
+            for m in range(2, dmax + 1):
                 if nf < n - m:
                     g = Gb[m, nf:n - m]
                     np.multiply(C[0, nf:n - m], C[0, nf + m:], out=g)
@@ -745,7 +754,7 @@ class SlerpTrack:
             for s0 in range(0, nf, B):
                 s1 = min(s0 + B, nf)
                 w = s1 - s0
-                np.einsum("ki,kmi->mi", C[:, s0:s1], W[:, :, s0:s1], out=Gb[1:, s0:s1])
+                np.einsum("ki,kmi->mi", C[:, s0:s1], W[:, 1:, s0:s1], out=Gb[2:, s0:s1])
                 r1 = s1 if s1 == nf else s1 - dmax            # the starts screened now
                 w = r1 - r0
                 if w <= 0:
@@ -807,10 +816,11 @@ class SlerpTrack:
             st[r] = self.seg_errors(I.take(r), I.take(r) + D.take(r)) <= self.lim
         return st == 1
 
-    def _table_level(self, G, I, d, c, inv, rate, em, odd, F):
+    def _table_level(self, G, I, d, c, inv, rate, em, odd, F, tI):
         """Screening status (1 pass, 0 fail, 2 ambiguous) of segments ``I -> I + d`` whose
         middle key passed (``em``: its error; ``odd``: for the exact check; ``F``: the
-        track's largest ``Fint``): every other interior key of all of them at once (they mostly
+        track's largest ``Fint``; ``tI``: the starts' times): every other interior key of all
+        of them at once (they mostly
         pass). A key over the bound fails the segment; one the screen cannot judge (near
         antipodal, not finite) makes it ambiguous unless another key fails it. Returns
         (status, largest key E per segment: NaN where the screen could not judge).
@@ -820,7 +830,6 @@ class SlerpTrack:
         screen cannot judge, :meth:`_table_odd`) are judged key by key again."""
         t = self.t
         mid = d // 2
-        tI = t.take(I)
         emax = None
         # keys m and d - m read the same two rows of the table: one after the other (the
         # rows' lines are still in cache)
@@ -857,8 +866,10 @@ class SlerpTrack:
         st = np.where(emax * F <= self.L2lo, np.int8(1), np.int8(2))
         r = np.flatnonzero((st == 2) & (emax <= self.L2lo))
         if r.size:
+            # Fkey[I + k] = max(Fint[I + k - 1], Fint[I + k]) (interior keys 0 < k < d): the
+            # keys 1, 3, 5, .. (and d - 1) cover the intervals 0 .. d - 1, the same maximum
             Ir = I.take(r)
-            fwin = self.Fint.take(Ir[:, None] + np.arange(d)).max(axis=1)
+            fwin = self.Fkey.take(Ir[:, None] + _FKEY_OFF[d]).max(axis=1)
             fwin *= emax.take(r)
             st[r[fwin <= self.L2lo]] = 1
         st[emax > self.L2hi] = 0
@@ -1456,8 +1467,10 @@ _POOL_MAX = 1 << 22
 _R_TM = _TABLE + 1
 (_R_S2, _R_P, _R_X, _R_F2, _R_F4, _R_SEGE, _R_BEST, _R_NXT, _R_FINT, _R_FKEY, _R_DT,
  _R_SCRATCH) = range(2 * (_TABLE + 1), 2 * (_TABLE + 1) + 12)
-_R_C1 = 2 * (_TABLE + 1) + 12           # the consecutive dots
-_R_C = _R_C1 + 1                         # the unit keys' component rows (4)
+#: the consecutive dots: the table's row G[1] itself (Q_i . Q_i+1, the same bits), so the
+#: table does not compute that row again
+_R_C1 = 1
+_R_C = _R_SCRATCH + 1                    # the unit keys' component rows (4)
 _ROWS = _R_C + 4
 
 
