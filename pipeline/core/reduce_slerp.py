@@ -413,6 +413,10 @@ class SlerpTrack:
             return self.dt
         raise AttributeError(name)
 
+    def _scratch(self, rows, m):
+        """The first ``m`` elements of the buffer's rows ``rows`` (scratch arrays)."""
+        return [self._buf[r, :m] for r in rows]
+
     def _row(self, r, m, dtype=None):
         """Row ``r`` of the track's buffer, its first ``m`` elements (as ``dtype``)."""
         row = self._buf[r, :m]
@@ -654,21 +658,40 @@ class SlerpTrack:
                 k = np.flatnonzero(keep)
                 if k.size == 0:
                     continue
-                cc, alk = c.take(k), al.take(k)
-                sn = cc * cc
+                # (in scratch rows of the buffer: fresh arrays cost page faults; cc, inv, rate
+                # are read after _table_level, the others are dead by then)
+                cc, inv, rate = self._scratch(_R_MID, k.size)
+                alk, sn, be, tk, t2, dl = self._scratch(_R_LEVEL, k.size)
+                c.take(k, out=cc, mode="clip")                # (valid indices: no clipping)
+                al.take(k, out=alk, mode="clip")
+                np.multiply(cc, cc, out=sn)
                 np.subtract(1.0, sn, out=sn)
                 np.maximum(sn, 0.0, out=sn)
                 np.sqrt(sn, out=sn)
                 tiny = sn < _SHORT
-                be = cc * alk
-                np.subtract(g2.take(k), be, out=be)
-                inv = np.maximum(sn, _SHORT)
+                np.multiply(cc, alk, out=be)
+                g2.take(k, out=t2, mode="clip")
+                np.subtract(t2, be, out=be)
+                np.maximum(sn, _SHORT, out=inv)
                 np.divide(1.0, inv, out=inv)
                 be *= inv
-                rate = np.arctan2(sn, cc)
-                tk = t.take(k)
-                rate /= t.take(k + d) - tk
-                dl = _key_E(alk, be, t.take(k + m) - tk, rate)
+                np.arctan2(sn, cc, out=rate)
+                t.take(k, out=tk, mode="clip")
+                t[d:].take(k, out=t2, mode="clip")
+                t2 -= tk
+                rate /= t2
+                t[m:].take(k, out=t2, mode="clip")
+                t2 -= tk
+                # _key_E(alk, be, t2, rate) into dl (the same operations)
+                np.arctan2(be, alk, out=dl)
+                t2 *= rate
+                dl -= t2
+                dl *= dl
+                be *= be
+                dl -= be
+                alk *= alk
+                dl -= alk
+                dl += 1.0
                 odd = ~(dl <= 2.0)                         # near-antipodal or not finite
                 odd |= tiny
                 j = (dl <= self.L2hi) | odd
@@ -830,40 +853,43 @@ class SlerpTrack:
         screen cannot judge, :meth:`_table_odd`) are judged key by key again."""
         t = self.t
         mid = d // 2
-        emax = None
+        # the temporaries in scratch rows of the buffer (fresh arrays of this size cost page
+        # faults); emax too (the caller copies what it keeps before the next level)
+        al, be, x, dl, tm, emax = self._scratch(_R_LEVEL, I.shape[0])
+        first = True
         # keys m and d - m read the same two rows of the table: one after the other (the
         # rows' lines are still in cache)
         for m in sorted(range(1, d), key=lambda m: (min(m, d - m), m)):
             if m == mid:
                 continue
-            al = G[m].take(I)
-            be = G[d - m][m:].take(I)
-            x = c * al
+            G[m].take(I, out=al, mode="clip")                 # (valid indices: no clipping)
+            G[d - m][m:].take(I, out=be, mode="clip")
+            np.multiply(c, al, out=x)
             be -= x
             be *= inv
-            dl = np.arctan2(be, al)
-            tm = t[m:].take(I)
+            e = emax if first else dl
+            np.arctan2(be, al, out=e)
+            t[m:].take(I, out=tm, mode="clip")
             tm -= tI
             tm *= rate
-            dl -= tm
-            dl *= dl
+            e -= tm
+            e *= e
             be *= be
-            dl -= be
+            e -= be
             al *= al
-            dl -= al
-            if emax is None:
-                emax = dl
-            else:
+            e -= al
+            if not first:
                 np.maximum(emax, dl, out=emax)
-        if emax is None:
-            emax = em.copy()
+            first = False
+        if first:
+            np.copyto(emax, em)
         else:
             emax += 1.0
             np.maximum(emax, em, out=emax)
         # the inner-probe factor, the max of Fint over the segment's intervals: its largest
         # value over the track first (it decides the most; for the rest, near the bound, the
         # segment's own)
-        st = np.where(emax * F <= self.L2lo, np.int8(1), np.int8(2))
+        st = np.where(np.multiply(emax, F, out=x) <= self.L2lo, np.int8(1), np.int8(2))
         r = np.flatnonzero((st == 2) & (emax <= self.L2lo))
         if r.size:
             # Fkey[I + k] = max(Fint[I + k - 1], Fint[I + k]) (interior keys 0 < k < d): the
@@ -1471,6 +1497,11 @@ _R_TM = _TABLE + 1
 #: table does not compute that row again
 _R_C1 = 1
 _R_C = _R_SCRATCH + 1                    # the unit keys' component rows (4)
+#: scratch rows during the table's lengths (after its screen): the middle key's per-segment
+#: operands kept across a length (3), the temporaries of a length (6: _table_level's, or
+#: before it the middle key's)
+_R_MID = (_R_TM + 1, _R_TM + 2, _R_TM + 3)
+_R_LEVEL = (_R_TM + 4, _R_TM + 5, _R_TM + 6, _R_TM + 7, _R_TM + 8, _R_X)
 _ROWS = _R_C + 4
 
 
