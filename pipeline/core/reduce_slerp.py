@@ -649,13 +649,15 @@ class SlerpTrack:
         # the largest inner-probe factor (Fint) of the track
         Fmax = float(self.Fint.max())
         amb, wins = [], []
+        kb = self._row(_R_NXT, n, np.intp)
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             for d in range(dmax, 1, -1):
                 L = n - d
                 m = d // 2
                 c, al, g2 = G[d][:L], G[m][:L], G[d - m][m:m + L]
                 keep = np.greater(und[:L], bad[d - 2, :L], out=bad[d - 2, :L])
-                k = np.flatnonzero(keep)
+                # (into the walk's row, free until the table is done: no fresh array)
+                k = np.compress(keep, _arange(L), out=kb[:np.count_nonzero(keep)])
                 if k.size == 0:
                     continue
                 # (in scratch rows of the buffer: fresh arrays cost page faults; cc, inv, rate
@@ -700,8 +702,11 @@ class SlerpTrack:
                 if j.size == 0:
                     continue
                 I = k.take(j)
-                st, em = self._table_level(G, I, d, cc.take(j), inv.take(j), rate.take(j),
-                                           dl.take(j), odd.take(j), Fmax, tk.take(j))
+                # _table_level's operands (scratch rows too; only read there)
+                cj, ij, rj, ej, tj = self._scratch(_R_ARGS, j.size)
+                for x, y in ((cc, cj), (inv, ij), (rate, rj), (dl, ej), (tk, tj)):
+                    x.take(j, out=y, mode="clip")
+                st, em = self._table_level(G, I, d, cj, ij, rj, ej, odd.take(j), Fmax, tj)
                 w = st == 1
                 won = I[w]
                 und[won] = False
@@ -1502,6 +1507,8 @@ _R_C = _R_SCRATCH + 1                    # the unit keys' component rows (4)
 #: before it the middle key's)
 _R_MID = (_R_TM + 1, _R_TM + 2, _R_TM + 3)
 _R_LEVEL = (_R_TM + 4, _R_TM + 5, _R_TM + 6, _R_TM + 7, _R_TM + 8, _R_X)
+#: and _table_level's operands (rows the walk and measure use after the table)
+_R_ARGS = (_R_F4, _R_SCRATCH, _R_F2, _R_S2, _R_P)
 _ROWS = _R_C + 4
 
 
