@@ -587,7 +587,17 @@ class SlerpTrack:
             # S[k - 1] = sin(k a / p1), k = 1 .. p1; W1 = sin(f a) / sin a, W0 = sin((1-f) a)
             # / sin a at f = k / p1 (k = 1 .. p1 - 1): W0 is W1 reversed
             fr = (np.arange(1, p1 + 1) / p1)[:, None]
-            S = np.multiply(fr, a)
+            # the (p1, M) temporaries: scratch rows of the buffer when they fit (after the
+            # table's lengths: its rows are free; fresh arrays cost page faults)
+            M = K.shape[0]
+            if self._buf is not None and p1 * M <= n:
+                S, aq, be, tq, E, tmp = (x.reshape(p1, M) for x in
+                                         self._scratch(_R_LEVEL, p1 * M))
+                aq, be, tq, E, tmp = aq[:-1], be[:-1], tq[:-1], E[:-1], tmp[:-1]
+            else:
+                S = np.empty((p1, M))
+                aq, be, tq, E, tmp = (np.empty((p1 - 1, M)) for _ in range(5))
+            np.multiply(fr, a, out=S)
             np.sin(S, out=S)
             sa = S[-1]
             flat = sa == 0.0
@@ -596,17 +606,25 @@ class SlerpTrack:
                 sa = S[-1]
             S /= sa
             W1, W0 = S[:-1], S[-2::-1]
-            aq = W0 * a0
-            aq += W1 * a1
-            be = W0 * b0
-            be += W1 * b1
-            be -= co * aq
+            np.multiply(W0, a0, out=aq)                     # (the same operations as
+            aq += np.multiply(W1, a1, out=tmp)              # aq = W0 a0 + W1 a1, ...)
+            np.multiply(W0, b0, out=be)
+            be += np.multiply(W1, b1, out=tmp)
+            be -= np.multiply(co, aq, out=tmp)
             be *= io
             # time from I of each probe, times the chord's rate
-            tq = fr[:-1] * self.dt.take(K)
+            np.multiply(fr[:-1], self.dt.take(K), out=tq)
             tq += t.take(K) - t.take(Io)
             tq *= ro
-            E = _key_E(aq, be, tq, 1.0)
+            # _key_E(aq, be, tq, 1.0) into E (tq * 1.0 is tq)
+            np.arctan2(be, aq, out=E)
+            E -= tq
+            E *= E
+            be *= be
+            E -= be
+            aq *= aq
+            E -= aq
+            E += 1.0
             first = np.cumsum(D) - D
             emax = np.maximum.reduceat(E.max(axis=0), first)
             fail = np.logical_or.reduceat(((E > self.L2hi + _ABS) & (E <= 2.0)).any(axis=0),
