@@ -304,6 +304,40 @@ def test_probe_screen_is_sound(rng, table):
     assert nnear > 100 and namb <= 0.05 * nnear           # (a quantile is some error)
 
 
+def test_probe_status_in_scratch_rows_is_the_allocated_one(rng):
+    """probe_status's temporaries in the buffer's scratch rows (segments whose probes fit
+    in a row) give the statuses of the same segments evaluated in fresh arrays (too many
+    to fit), with and without the table's dots; the table's results are unchanged by it."""
+    t, q = _track(rng, 600, 3e-5, 1.0)
+    Q = fix_sign_flips(normalize(q))
+    i = rng.integers(0, 600 - 12, 4000)
+    d = rng.integers(2, rs._TABLE + 1, 4000)
+    tr1 = rs.SlerpTrack(t, Q, 1.0)
+    exact = tr1.seg_errors(i, i + d)
+    c, inv, rate, ekey = _probe_args(tr1, t, Q, i, d)
+    ok = (c >= 0) & (inv <= 1e6)
+    i, d, exact, c, inv, rate, ekey = (x[ok] for x in (i, d, exact, c, inv, rate, ekey))
+    for table in (True, False):
+        for lim in np.quantile(exact, [0.3, 0.7]):
+            tr = rs.SlerpTrack(t, Q, lim)
+            if table:
+                best = tr.reach_table().copy()
+            p1 = tr.p1
+            assert p1 * d.sum() > tr.n                        # all at once: allocated
+            st = tr.probe_status(i, i + d, c, inv, rate, ekey)
+            assert np.all(exact[st == 1] <= lim) and np.all(exact[st == 0] > lim)
+            assert (st == 1).any() and (st == 0).any()
+            step = 12                                         # a chunk: in scratch rows
+            for s0 in range(0, i.shape[0], step):
+                sl = slice(s0, s0 + step)
+                assert p1 * d[sl].sum() <= tr.n
+                got = tr.probe_status(i[sl], i[sl] + d[sl], c[sl], inv[sl], rate[sl],
+                                      ekey[sl])
+                assert np.array_equal(got, st[sl])
+            if table:
+                assert np.array_equal(tr.reach_table(), best)
+
+
 def test_table_blocks_agree_with_rows_and_exact(rng, monkeypatch):
     """The table's dots and screens in blocks of starts (long tracks) give the same farthest
     ends and key maxima as row by row, and the exact farthest end at the blocks' edges and

@@ -667,15 +667,13 @@ class SlerpTrack:
         # the largest inner-probe factor (Fint) of the track
         Fmax = float(self.Fint.max())
         amb, wins = [], []
-        kb = self._row(_R_NXT, n, np.intp)
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             for d in range(dmax, 1, -1):
                 L = n - d
                 m = d // 2
                 c, al, g2 = G[d][:L], G[m][:L], G[d - m][m:m + L]
                 keep = np.greater(und[:L], bad[d - 2, :L], out=bad[d - 2, :L])
-                # (into the walk's row, free until the table is done: no fresh array)
-                k = np.compress(keep, _arange(L), out=kb[:np.count_nonzero(keep)])
+                k = np.flatnonzero(keep)
                 if k.size == 0:
                     continue
                 # (in scratch rows of the buffer: fresh arrays cost page faults; cc, inv, rate
