@@ -910,7 +910,8 @@ class SlerpTrack:
         # the inner-probe factor, the max of Fint over the segment's intervals: its largest
         # value over the track first (it decides the most; for the rest, near the bound, the
         # segment's own)
-        st = np.where(np.multiply(emax, F, out=x) <= self.L2lo, np.int8(1), np.int8(2))
+        st = np.less_equal(np.multiply(emax, F, out=x), self.L2lo).view(np.int8)
+        st = 2 - st                                                # 1 pass, 2 ambiguous
         r = np.flatnonzero((st == 2) & (emax <= self.L2lo))
         if r.size:
             # Fkey[I + k] = max(Fint[I + k - 1], Fint[I + k]) (interior keys 0 < k < d): the
