@@ -50,8 +50,11 @@ the keys of the image of the last jump that a kept key leads to (the greedy's ch
 other starts have merged into the path there; else the doubling goes on). No Python loop
 per key or per kept segment (except segments longer than 64 intervals, which are few by
 construction). A track's per-key arrays are rows of one buffer, pooled between tracks; the
-keys' unit component rows, their consecutive dots and the inner-probe factors are computed
-in one pass of L2-sized blocks (:func:`unit_rows`).
+keys' unit component rows, their consecutive dots (the table's first row itself) and the
+inner-probe factors are computed in one pass of L2-sized blocks (:func:`unit_rows`); the
+table's per-length temporaries and its ambiguous segments' probe arrays live in rows of
+that buffer free at the time (fresh arrays of 10^4-10^5 elements cost page faults: about
+a thousand per 10^5-key track, some 2 us each).
 
 The final measurement: errors at every key, the interval bound, and exact evaluation of
 every probe of each interval whose bound reaches the largest key error or the limit; so the
