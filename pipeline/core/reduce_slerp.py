@@ -50,8 +50,11 @@ the keys of the image of the last jump that a kept key leads to (the greedy's ch
 other starts have merged into the path there; else the doubling goes on). No Python loop
 per key or per kept segment (except segments longer than 64 intervals, which are few by
 construction). A track's per-key arrays are rows of one buffer, pooled between tracks; the
-keys' unit component rows, their consecutive dots and the inner-probe factors are computed
-in one pass of L2-sized blocks (:func:`unit_rows`).
+keys' unit component rows, their consecutive dots (the table's first row itself) and the
+inner-probe factors are computed in one pass of L2-sized blocks (:func:`unit_rows`); the
+table's per-length temporaries and its ambiguous segments' probe arrays live in rows of
+that buffer free at the time (fresh arrays of 10^4-10^5 elements cost page faults: about
+a thousand per 10^5-key track, some 2 us each).
 
 The final measurement: errors at every key, the interval bound, and exact evaluation of
 every probe of each interval whose bound reaches the largest key error or the limit; so the
@@ -278,6 +281,8 @@ class _Round:
 
 
 _NONE = np.zeros(0, dtype=np.intp)
+#: per table length d: the interior keys whose Fkey cover a segment's d intervals
+_FKEY_OFF = {d: np.array(sorted(set(range(1, d, 2)) | {d - 1})) for d in range(2, _TABLE + 1)}
 _AR = np.arange(0)
 
 
@@ -379,6 +384,7 @@ class SlerpTrack:
         if n > 1:
             if c1 is None:
                 c1 = consecutive_dots(self.columns())
+            self._c1 = c1
             # the per-key arrays of the track: rows of one pooled buffer (few page faults)
             if self._buf is None:
                 self._buf = _take_buffer(_ROWS, n)
@@ -409,6 +415,10 @@ class SlerpTrack:
             self.dt = np.subtract(t[1:], t[:-1], out=out)
             return self.dt
         raise AttributeError(name)
+
+    def _scratch(self, rows, m):
+        """The first ``m`` elements of the buffer's rows ``rows`` (scratch arrays)."""
+        return [self._buf[r, :m] for r in rows]
 
     def _row(self, r, m, dtype=None):
         """Row ``r`` of the track's buffer, its first ``m`` elements (as ``dtype``)."""
@@ -580,7 +590,17 @@ class SlerpTrack:
             # S[k - 1] = sin(k a / p1), k = 1 .. p1; W1 = sin(f a) / sin a, W0 = sin((1-f) a)
             # / sin a at f = k / p1 (k = 1 .. p1 - 1): W0 is W1 reversed
             fr = (np.arange(1, p1 + 1) / p1)[:, None]
-            S = np.multiply(fr, a)
+            # the (p1, M) temporaries: scratch rows of the buffer when they fit (after the
+            # table's lengths: its rows are free; fresh arrays cost page faults)
+            M = K.shape[0]
+            if self._buf is not None and p1 * M <= n:
+                S, aq, be, tq, E, tmp = (x.reshape(p1, M) for x in
+                                         self._scratch(_R_LEVEL, p1 * M))
+                aq, be, tq, E, tmp = aq[:-1], be[:-1], tq[:-1], E[:-1], tmp[:-1]
+            else:
+                S = np.empty((p1, M))
+                aq, be, tq, E, tmp = (np.empty((p1 - 1, M)) for _ in range(5))
+            np.multiply(fr, a, out=S)
             np.sin(S, out=S)
             sa = S[-1]
             flat = sa == 0.0
@@ -589,17 +609,25 @@ class SlerpTrack:
                 sa = S[-1]
             S /= sa
             W1, W0 = S[:-1], S[-2::-1]
-            aq = W0 * a0
-            aq += W1 * a1
-            be = W0 * b0
-            be += W1 * b1
-            be -= co * aq
+            np.multiply(W0, a0, out=aq)                     # (the same operations as
+            aq += np.multiply(W1, a1, out=tmp)              # aq = W0 a0 + W1 a1, ...)
+            np.multiply(W0, b0, out=be)
+            be += np.multiply(W1, b1, out=tmp)
+            be -= np.multiply(co, aq, out=tmp)
             be *= io
             # time from I of each probe, times the chord's rate
-            tq = fr[:-1] * self.dt.take(K)
+            np.multiply(fr[:-1], self.dt.take(K), out=tq)
             tq += t.take(K) - t.take(Io)
             tq *= ro
-            E = _key_E(aq, be, tq, 1.0)
+            # _key_E(aq, be, tq, 1.0) into E (tq * 1.0 is tq)
+            np.arctan2(be, aq, out=E)
+            E -= tq
+            E *= E
+            be *= be
+            E -= be
+            aq *= aq
+            E -= aq
+            E += 1.0
             first = np.cumsum(D) - D
             emax = np.maximum.reduceat(E.max(axis=0), first)
             fail = np.logical_or.reduceat(((E > self.L2hi + _ABS) & (E <= 2.0)).any(axis=0),
@@ -651,21 +679,40 @@ class SlerpTrack:
                 k = np.flatnonzero(keep)
                 if k.size == 0:
                     continue
-                cc, alk = c.take(k), al.take(k)
-                sn = cc * cc
+                # (in scratch rows of the buffer: fresh arrays cost page faults; cc, inv, rate
+                # are read after _table_level, the others are dead by then)
+                cc, inv, rate = self._scratch(_R_MID, k.size)
+                alk, sn, be, tk, t2, dl = self._scratch(_R_LEVEL, k.size)
+                c.take(k, out=cc, mode="clip")                # (valid indices: no clipping)
+                al.take(k, out=alk, mode="clip")
+                np.multiply(cc, cc, out=sn)
                 np.subtract(1.0, sn, out=sn)
                 np.maximum(sn, 0.0, out=sn)
                 np.sqrt(sn, out=sn)
                 tiny = sn < _SHORT
-                be = cc * alk
-                np.subtract(g2.take(k), be, out=be)
-                inv = np.maximum(sn, _SHORT)
+                np.multiply(cc, alk, out=be)
+                g2.take(k, out=t2, mode="clip")
+                np.subtract(t2, be, out=be)
+                np.maximum(sn, _SHORT, out=inv)
                 np.divide(1.0, inv, out=inv)
                 be *= inv
-                rate = np.arctan2(sn, cc)
-                tk = t.take(k)
-                rate /= t.take(k + d) - tk
-                dl = _key_E(alk, be, t.take(k + m) - tk, rate)
+                np.arctan2(sn, cc, out=rate)
+                t.take(k, out=tk, mode="clip")
+                t[d:].take(k, out=t2, mode="clip")
+                t2 -= tk
+                rate /= t2
+                t[m:].take(k, out=t2, mode="clip")
+                t2 -= tk
+                # _key_E(alk, be, t2, rate) into dl (the same operations)
+                np.arctan2(be, alk, out=dl)
+                t2 *= rate
+                dl -= t2
+                dl *= dl
+                be *= be
+                dl -= be
+                alk *= alk
+                dl -= alk
+                dl += 1.0
                 odd = ~(dl <= 2.0)                         # near-antipodal or not finite
                 odd |= tiny
                 j = (dl <= self.L2hi) | odd
@@ -674,8 +721,11 @@ class SlerpTrack:
                 if j.size == 0:
                     continue
                 I = k.take(j)
-                st, em = self._table_level(G, I, d, cc.take(j), inv.take(j), rate.take(j),
-                                           dl.take(j), odd.take(j), Fmax)
+                # _table_level's operands (scratch rows too; only read there)
+                cj, ij, rj, ej, tj = self._scratch(_R_ARGS, j.size)
+                for x, y in ((cc, cj), (inv, ij), (rate, rj), (dl, ej), (tk, tj)):
+                    x.take(j, out=y, mode="clip")
+                st, em = self._table_level(G, I, d, cj, ij, rj, ej, odd.take(j), Fmax, tj)
                 w = st == 1
                 won = I[w]
                 und[won] = False
@@ -701,8 +751,9 @@ class SlerpTrack:
         return best
 
     def _table_screen(self, dmax):
-        """Tabulate ``G[m][i] = Q_i . Q_{i+m}`` (rows 1 .. dmax of the buffer; an einsum
-        over the components, on numpy 2.4 the same bits as ``((x + y) + z) + w``: nothing
+        """Tabulate ``G[m][i] = Q_i . Q_{i+m}`` (rows 1 .. dmax of the buffer; row 1 the
+        consecutive dots ``c1``, the others an einsum over the components, on numpy 2.4 the
+        same bits as ``((x + y) + z) + w``: nothing
         depends on those bits beyond the screens' rounding margins) and screen every length ``d = 2 .. dmax`` of every start by its
         middle key ``m = d // 2``: ``(1 - L2hi - alpha^2) s2 > (Q_m . Q_d - c alpha)^2``
         (``1 - alpha^2 - beta^2 > L2hi`` times ``sin^2`` of the chord: no division) rules the
@@ -732,10 +783,15 @@ class SlerpTrack:
             # W[k, m - 1, i] = C[k, i + m]
             W = np.lib.stride_tricks.sliding_window_view(C, dmax + 1, axis=1)[:, :, 1:]
             W = W.transpose(0, 2, 1)
+        # row 1: the consecutive dots (the buffer's row itself when unit_rows made them)
+        g1, c1 = Gb[1, :n - 1], self._c1
+        if not (c1.__array_interface__["data"][0] == g1.__array_interface__["data"][0]
+                and c1.strides == g1.strides):
+            np.copyto(g1, c1)
         with np.errstate(invalid="ignore", over="ignore"):
             # the last starts (their rows end inside the blocks): row by row, first (the
             # blocks' last screens read them)
-            for m in range(1, dmax + 1):
+            for m in range(2, dmax + 1):
                 if nf < n - m:
                     g = Gb[m, nf:n - m]
                     np.multiply(C[0, nf:n - m], C[0, nf + m:], out=g)
@@ -745,7 +801,7 @@ class SlerpTrack:
             for s0 in range(0, nf, B):
                 s1 = min(s0 + B, nf)
                 w = s1 - s0
-                np.einsum("ki,kmi->mi", C[:, s0:s1], W[:, :, s0:s1], out=Gb[1:, s0:s1])
+                np.einsum("ki,kmi->mi", C[:, s0:s1], W[:, 1:, s0:s1], out=Gb[2:, s0:s1])
                 r1 = s1 if s1 == nf else s1 - dmax            # the starts screened now
                 w = r1 - r0
                 if w <= 0:
@@ -807,10 +863,11 @@ class SlerpTrack:
             st[r] = self.seg_errors(I.take(r), I.take(r) + D.take(r)) <= self.lim
         return st == 1
 
-    def _table_level(self, G, I, d, c, inv, rate, em, odd, F):
+    def _table_level(self, G, I, d, c, inv, rate, em, odd, F, tI):
         """Screening status (1 pass, 0 fail, 2 ambiguous) of segments ``I -> I + d`` whose
         middle key passed (``em``: its error; ``odd``: for the exact check; ``F``: the
-        track's largest ``Fint``): every other interior key of all of them at once (they mostly
+        track's largest ``Fint``; ``tI``: the starts' times): every other interior key of all
+        of them at once (they mostly
         pass). A key over the bound fails the segment; one the screen cannot judge (near
         antipodal, not finite) makes it ambiguous unless another key fails it. Returns
         (status, largest key E per segment: NaN where the screen could not judge).
@@ -820,45 +877,50 @@ class SlerpTrack:
         screen cannot judge, :meth:`_table_odd`) are judged key by key again."""
         t = self.t
         mid = d // 2
-        tI = t.take(I)
-        emax = None
+        # the temporaries in scratch rows of the buffer (fresh arrays of this size cost page
+        # faults); emax too (the caller copies what it keeps before the next level)
+        al, be, x, dl, tm, emax = self._scratch(_R_LEVEL, I.shape[0])
+        first = True
         # keys m and d - m read the same two rows of the table: one after the other (the
         # rows' lines are still in cache)
         for m in sorted(range(1, d), key=lambda m: (min(m, d - m), m)):
             if m == mid:
                 continue
-            al = G[m].take(I)
-            be = G[d - m][m:].take(I)
-            x = c * al
+            G[m].take(I, out=al, mode="clip")                 # (valid indices: no clipping)
+            G[d - m][m:].take(I, out=be, mode="clip")
+            np.multiply(c, al, out=x)
             be -= x
             be *= inv
-            dl = np.arctan2(be, al)
-            tm = t[m:].take(I)
+            e = emax if first else dl
+            np.arctan2(be, al, out=e)
+            t[m:].take(I, out=tm, mode="clip")
             tm -= tI
             tm *= rate
-            dl -= tm
-            dl *= dl
+            e -= tm
+            e *= e
             be *= be
-            dl -= be
+            e -= be
             al *= al
-            dl -= al
-            if emax is None:
-                emax = dl
-            else:
+            e -= al
+            if not first:
                 np.maximum(emax, dl, out=emax)
-        if emax is None:
-            emax = em.copy()
+            first = False
+        if first:
+            np.copyto(emax, em)
         else:
             emax += 1.0
             np.maximum(emax, em, out=emax)
         # the inner-probe factor, the max of Fint over the segment's intervals: its largest
         # value over the track first (it decides the most; for the rest, near the bound, the
         # segment's own)
-        st = np.where(emax * F <= self.L2lo, np.int8(1), np.int8(2))
+        st = np.less_equal(np.multiply(emax, F, out=x), self.L2lo).view(np.int8)
+        st = 2 - st                                                # 1 pass, 2 ambiguous
         r = np.flatnonzero((st == 2) & (emax <= self.L2lo))
         if r.size:
+            # Fkey[I + k] = max(Fint[I + k - 1], Fint[I + k]) (interior keys 0 < k < d): the
+            # keys 1, 3, 5, .. (and d - 1) cover the intervals 0 .. d - 1, the same maximum
             Ir = I.take(r)
-            fwin = self.Fint.take(Ir[:, None] + np.arange(d)).max(axis=1)
+            fwin = self.Fkey.take(Ir[:, None] + _FKEY_OFF[d]).max(axis=1)
             fwin *= emax.take(r)
             st[r[fwin <= self.L2lo]] = 1
         st[emax > self.L2hi] = 0
@@ -1456,8 +1518,17 @@ _POOL_MAX = 1 << 22
 _R_TM = _TABLE + 1
 (_R_S2, _R_P, _R_X, _R_F2, _R_F4, _R_SEGE, _R_BEST, _R_NXT, _R_FINT, _R_FKEY, _R_DT,
  _R_SCRATCH) = range(2 * (_TABLE + 1), 2 * (_TABLE + 1) + 12)
-_R_C1 = 2 * (_TABLE + 1) + 12           # the consecutive dots
-_R_C = _R_C1 + 1                         # the unit keys' component rows (4)
+#: the consecutive dots: the table's row G[1] itself (Q_i . Q_i+1, the same bits), so the
+#: table does not compute that row again
+_R_C1 = 1
+_R_C = _R_SCRATCH + 1                    # the unit keys' component rows (4)
+#: scratch rows during the table's lengths (after its screen): the middle key's per-segment
+#: operands kept across a length (3), the temporaries of a length (6: _table_level's, or
+#: before it the middle key's)
+_R_MID = (_R_TM + 1, _R_TM + 2, _R_TM + 3)
+_R_LEVEL = (_R_TM + 4, _R_TM + 5, _R_TM + 6, _R_TM + 7, _R_TM + 8, _R_X)
+#: and _table_level's operands (rows the walk and measure use after the table)
+_R_ARGS = (_R_F4, _R_SCRATCH, _R_F2, _R_S2, _R_P)
 _ROWS = _R_C + 4
 
 
