@@ -1617,12 +1617,18 @@ def _path_in(nxt, jump, prefix):
     of ``S``; every path key stays (by induction from ``p_0``). When a pass keeps all, ``S``
     is the path: from a kept key other than ``n - 1`` and the prefix, a key of ``S`` leads
     to it, a smaller one, and so on down (strictly decreasing: ``f(i) > i``) to a prefix
-    key, so it is reached from 0; ``n - 1`` is (the path ends there). Sorted, as the path."""
+    key, so it is reached from 0; ``n - 1`` is (the path ends there). Sorted, as the path.
+
+    First, ``S`` itself is the path when it is a chain, ``S_0 = 0``, ``f(S_k) = S_{k+1}``,
+    ``S_last = n - 1`` (``S_k = p_k`` by induction, and the path ends at ``n - 1``): one
+    gather instead of a pass (the greedy's chains have nearly always merged by then)."""
     n = nxt.shape[0]
     mark = np.zeros(n, dtype=bool)
     mark[jump] = True
     mark[prefix] = True
     S = np.flatnonzero(mark)
+    if S[0] == 0 and S[-1] == n - 1 and (nxt.take(S[:-1]) == S[1:]).all():
+        return S
     for _ in range(_PATH_PRUNE):
         pred = np.zeros(n, dtype=bool)
         pred[nxt.take(S)] = True
