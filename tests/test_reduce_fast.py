@@ -484,6 +484,29 @@ def test_path_read_off_the_image_of_the_jump_is_the_doubling_path(rng, monkeypat
     assert rs._path_in(np.minimum(np.arange(500) + 2, 499), *_jump_prefix(500)) is None
 
 
+def test_path_in_takes_a_chain_of_candidates_as_the_path(rng, monkeypatch):
+    """When the prefix and the image of f^32 form a chain from 0 to the end, _path_in returns
+    them without a pruning pass (none allowed here); a candidate set that is no chain (keys
+    off the path) still goes to the passes (none: None)."""
+    monkeypatch.setattr(rs, "_PATH_PRUNE", 0)
+    for n in (40, 1000, 20000):
+        nxt = np.minimum(np.arange(n) + rng.integers(1, 9, n), n - 1)
+        path = _path_by_doubling(nxt)
+        if path.shape[0] <= 32:
+            continue
+        J = nxt.copy()
+        for _ in range(5):
+            J = J[J]
+        J = J[path]                                   # (only the path's chains)
+        J[0] = path[32]
+        got = rs._path_in(nxt, J, path[:32])
+        assert got is not None and np.array_equal(got, path)
+        extra = J.copy()
+        off = np.setdiff1d(np.arange(1, n - 1), path)
+        extra[1] = off[-1]                            # a key off the path
+        assert rs._path_in(nxt, extra, path[:32]) is None
+
+
 def _jump_prefix(n):
     """f^32 and the first 32 path keys of the interleaved chains i -> i + 2."""
     nxt = np.minimum(np.arange(n) + 2, n - 1)
