@@ -476,8 +476,10 @@ def test_path_read_off_the_image_of_the_jump_is_the_doubling_path(rng, monkeypat
     real = rs._path_in
     monkeypatch.setattr(rs, "_path_in", lambda *a: used.append(real(*a)) or used[-1])
     for nxt in cases:
-        got = rs._path(nxt.copy())
+        given = nxt.copy()
+        got = rs._path(given)
         assert np.array_equal(got, _path_by_doubling(nxt)) and got.dtype == np.intp
+        assert np.array_equal(given, nxt)                    # (nxt is only read)
     assert sum(u is not None for u in used) >= 6             # (the image reading was used)
     assert any(u is None for u in used)                      # (and gave up on some)
     monkeypatch.undo()

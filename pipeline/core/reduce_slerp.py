@@ -1590,8 +1590,7 @@ def _path(nxt, a=None, b=None):
     n = nxt.shape[0]
     if a is None:
         a, b = np.empty(n, dtype=np.intp), np.empty(n, dtype=np.intp)
-    jump = a
-    jump[:] = nxt
+    jump = nxt                                      # (read only: squarings into a, b)
     path = np.array([0], dtype=np.intp)
     rounds = 0
     while True:
@@ -1599,7 +1598,7 @@ def _path(nxt, a=None, b=None):
         if path[-1] == n - 1:                       # (the next jump is not needed)
             break
         np.take(jump, jump, out=b, mode="wrap")     # (valid indices; unbuffered)
-        jump, b = b, jump
+        jump, b = b, (a if jump is nxt else jump)
         rounds += 1
         if rounds == _PATH_SQUARINGS:
             got = _path_in(nxt, jump, path)
