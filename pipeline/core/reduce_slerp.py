@@ -768,8 +768,6 @@ class SlerpTrack:
         nd = dmax - 1
         bad = buf[_R_TM].view(bool)[:nd * n].reshape(nd, n)
         K1 = 1.0 - self.L2hi
-        D = np.arange(2, dmax + 1)
-        M = D // 2
         # starts [0, nf): every row's operands inside the track (the 2-D blocks); a block's
         # screen lags its dots by dmax starts (it needs the dots of keys i .. i + dmax)
         nf = n - dmax if dmax == _TABLE and n >= _SCREEN_MIN else 0
