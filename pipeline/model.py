@@ -31,6 +31,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from .core.sampling import immutable
+
 QUAT = "quat"
 EULER = "euler"
 #: 4x4 transform matrices (USD ``xformOp:transform``), values (N, 16) row-major, row vectors
@@ -46,14 +48,8 @@ __all__ = ["RotationChannel", "KeyPatch", "QUAT", "EULER", "MATRIX", "STEP", "LI
            "CUBICSPLINE", "REPRESENTATIONS", "INTERPOLATIONS"]
 
 
-def _owns_readonly(a: np.ndarray) -> bool:
-    """True when no writeable array shares ``a``'s memory (walk the base chain)."""
-    b = a
-    while isinstance(b, np.ndarray):
-        if b.flags.writeable:
-            return False
-        b = b.base
-    return True
+#: True when no writeable array shares an array's memory (walks the base chain)
+_owns_readonly = immutable
 
 
 def _frozen(a, ndim, name, stored=False):

@@ -217,11 +217,12 @@ class _Win:
         return _dot4([x.take(fa) for x in self.flat], [x.take(fb) for x in self.flat])
 
 
-def _key_E(al, be, tm, rate):
+def _key_E(al, be, tm, rate=None, out=None):
     """The key error measure ``E = 1 - alpha^2 - beta^2 + Delta^2`` (module docstring) with
-    ``Delta = atan2(beta, alpha) - tm * rate``; ``al`` and ``be`` are overwritten."""
-    dl = np.arctan2(be, al)
-    dl -= tm * rate
+    ``Delta = atan2(beta, alpha) - tm * rate`` (``rate`` None: ``tm`` is that product
+    already); ``al`` and ``be`` are overwritten, ``out``: where E goes (else a new array)."""
+    dl = np.arctan2(be, al, out=out)
+    dl -= tm if rate is None else tm * rate
     dl *= dl
     be *= be
     dl -= be
@@ -619,15 +620,7 @@ class SlerpTrack:
             np.multiply(fr[:-1], self.dt.take(K), out=tq)
             tq += t.take(K) - t.take(Io)
             tq *= ro
-            # _key_E(aq, be, tq, 1.0) into E (tq * 1.0 is tq)
-            np.arctan2(be, aq, out=E)
-            E -= tq
-            E *= E
-            be *= be
-            E -= be
-            aq *= aq
-            E -= aq
-            E += 1.0
+            _key_E(aq, be, tq, out=E)
             first = np.cumsum(D) - D
             emax = np.maximum.reduceat(E.max(axis=0), first)
             fail = np.logical_or.reduceat(((E > self.L2hi + _ABS) & (E <= 2.0)).any(axis=0),
@@ -703,16 +696,8 @@ class SlerpTrack:
                 rate /= t2
                 t[m:].take(k, out=t2, mode="clip")
                 t2 -= tk
-                # _key_E(alk, be, t2, rate) into dl (the same operations)
-                np.arctan2(be, alk, out=dl)
-                t2 *= rate
-                dl -= t2
-                dl *= dl
-                be *= be
-                dl -= be
-                alk *= alk
-                dl -= alk
-                dl += 1.0
+                t2 *= rate                                 # (tm * rate, in place)
+                _key_E(alk, be, t2, out=dl)
                 odd = ~(dl <= 2.0)                         # near-antipodal or not finite
                 odd |= tiny
                 j = (dl <= self.L2hi) | odd

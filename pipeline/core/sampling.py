@@ -47,7 +47,7 @@ _FEW = 8
 _INCREASING = [None]
 
 
-def _immutable(t) -> bool:
+def immutable(t) -> bool:
     """Whether no writeable array shares ``t``'s memory (its values cannot change)."""
     b = t
     while isinstance(b, np.ndarray):
@@ -66,7 +66,7 @@ def known_increasing(t) -> bool:
 def mark_increasing(t) -> None:
     """Record ``t`` (1-D float64, finite, strictly increasing: the caller checked) as
     :func:`known_increasing` when it is immutable."""
-    if isinstance(t, np.ndarray) and t.dtype == np.float64 and t.ndim == 1 and _immutable(t):
+    if isinstance(t, np.ndarray) and t.dtype == np.float64 and t.ndim == 1 and immutable(t):
         _INCREASING[0] = t
 
 
