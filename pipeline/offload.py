@@ -110,6 +110,7 @@ def active(workers: int):
     _ship_mapped = True
     try:
         if _active:
+            keep_freed_memory()          # (this process cleans its share in a thread)
             _start()
         yield
     finally:
@@ -183,16 +184,30 @@ def _executor():
 _MALLOPT = ((-3, 64 << 20), (-1, 256 << 20))        # M_MMAP_THRESHOLD, M_TRIM_THRESHOLD
 
 
+_kept_freed = False
+
+
+def keep_freed_memory() -> bool:
+    """Apply :data:`_MALLOPT` to this process (once; glibc only): True when it is in force.
+    Workers do it at their start; the calling process when it cleans its own share of a big
+    file's channels (:func:`active`): that share runs in a thread, whose glibc arena would
+    otherwise map and unmap each large temporary (measured: 38-44 ms per 10^5-key channel
+    there instead of 30-32)."""
+    global _kept_freed
+    if not _kept_freed:
+        try:
+            import ctypes
+            libc = ctypes.CDLL(None)
+            _kept_freed = all(libc.mallopt(param, value) == 1 for param, value in _MALLOPT)
+        except (OSError, AttributeError):        # not glibc: the defaults
+            pass
+    return _kept_freed
+
+
 def _init_worker() -> None:
     from .batch import _ignore_sigint
     _ignore_sigint()
-    try:
-        import ctypes
-        libc = ctypes.CDLL(None)
-        for param, value in _MALLOPT:
-            libc.mallopt(param, value)
-    except (OSError, AttributeError):        # not glibc: the defaults
-        pass
+    keep_freed_memory()
 
 
 def shutdown() -> None:

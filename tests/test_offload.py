@@ -389,3 +389,25 @@ def test_this_process_cleans_its_share(tmp_path, chain, small_limits, monkeypatc
     assert (tmp_path / "two.glb").read_bytes() == (tmp_path / "one.glb").read_bytes()
     assert _channels(two) == _channels(one)
     assert len(two.channels) == 7 and len(sent) < 7    # the first to come is cleaned here
+
+
+def test_this_process_keeps_freed_memory_when_it_cleans_a_share(tmp_path, chain, small_limits,
+                                                                 monkeypatch):
+    """With workers, this process cleans its share in a thread and takes the workers'
+    malloc settings first (glibc: ``mallopt`` of each of ``_MALLOPT``, once); without
+    workers it keeps its own."""
+    import ctypes
+    calls = []
+
+    class Libc:
+        def mallopt(self, param, value):
+            calls.append((param, value))
+            return 1
+    monkeypatch.setattr(ctypes, "CDLL", lambda name: Libc())
+    monkeypatch.setattr(offload, "_kept_freed", False)
+    _clean(chain, tmp_path / "one.glb", OPTIONS["reduce"], 1)
+    assert calls == []                                  # -j 1: no worker, nothing changed
+    _clean(chain, tmp_path / "two.glb", OPTIONS["reduce"], 2)
+    assert calls == list(offload._MALLOPT) and offload._kept_freed
+    _clean(chain, tmp_path / "three.glb", OPTIONS["reduce"], 2)
+    assert calls == list(offload._MALLOPT)              # once per process
