@@ -222,8 +222,9 @@ glob_opt = click.option("--glob", default=None, metavar="PATTERN",
                         help="In folders, only files matching PATTERN (e.g. '*.glb').")
 jobs_opt = click.option("-j", "--jobs", type=click.IntRange(min=1), default=None,
                         help="Worker processes (default: 1 when one process finishes the batch in about 3 s, "
-                             "else the number of CPUs; a big glTF reduced or resampled on "
-                             "its own uses them for its channels; see README).")
+                             "else the number of CPUs; a big glTF reduced on its own shares "
+                             "its channels among that many processes, this one included; "
+                             "see README).")
 report_opt = click.option(
     "--report", "report_html", type=click.Path(path_type=str), default=None,
     metavar="FILE.html",
