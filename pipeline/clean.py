@@ -37,8 +37,8 @@ from .core.problems import (REGISTRY, ERROR, SIGN_FLIPS, EULER_JUMPS, NON_UNIT, 
                             PRECISION_LOSS, NOT_RESAMPLED, RESAMPLE_ERROR, UNDERSAMPLED,
                             Problem)
 from .errors import ChannelDataError
-from .model import (KeyPatch, RotationChannel, EULER, MATRIX, STEP, LINEAR, CUBICSPLINE,
-                    _owns_readonly)
+from .core.sampling import immutable
+from .model import KeyPatch, RotationChannel, EULER, MATRIX, STEP, LINEAR, CUBICSPLINE
 from .options import CleanOptions, DEFAULTS
 from .report import ChannelReport
 
@@ -327,7 +327,7 @@ def _placed_grid(ch: RotationChannel, opts: CleanOptions, default_fps: float | N
     if last is not None and last[0]() is t and last[1] == fps:
         return last[2], last[3]
     grid, at = _grid(ch, opts, default_fps, placed=True)
-    if isinstance(t, np.ndarray) and _owns_readonly(t):    # (no writeable view can move it)
+    if isinstance(t, np.ndarray) and immutable(t):    # (no writeable view can move it)
         grid.setflags(write=False)
         at.setflags(write=False)
         _placed.last = (weakref.ref(t), fps, grid, at)
@@ -346,7 +346,7 @@ def _key_buffers(t: np.ndarray):
     pages, about 1,200 page faults per 10^5 keys). One pair per thread, for the last times
     seen, freed with them; None for writeable times. The keys of the previous channel of
     ``t`` in this thread are overwritten: callers drop them first."""
-    if not (isinstance(t, np.ndarray) and t.ndim == 1 and _owns_readonly(t)):
+    if not (isinstance(t, np.ndarray) and t.ndim == 1 and immutable(t)):
         return None
     tid = threading.get_ident()
     last = _key_bufs.get(tid)

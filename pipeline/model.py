@@ -48,15 +48,11 @@ __all__ = ["RotationChannel", "KeyPatch", "QUAT", "EULER", "MATRIX", "STEP", "LI
            "CUBICSPLINE", "REPRESENTATIONS", "INTERPOLATIONS"]
 
 
-#: True when no writeable array shares an array's memory (walks the base chain)
-_owns_readonly = immutable
-
-
 def _frozen(a, ndim, name, stored=False):
     if a is None:
         return None
     if (isinstance(a, np.ndarray) and (a.dtype == np.float64 or (stored and a.dtype == np.float32))
-            and _owns_readonly(a)):
+            and immutable(a)):
         # already an immutable float64 array: share it (no copy of big tracks); values may
         # also be an immutable float32 array, a reader's stored precision (see RotationChannel)
         arr = a

@@ -283,10 +283,8 @@ def _remote(shipped, options, default_fps, patch=False):
     sent = kept.astype(np.int32) if ch.num_keys <= np.iinfo(np.int32).max else kept
     if fix is ch:
         return ("take", sent, None, None), report
-    at = np.searchsorted(kept, fix.rows)           # the fixed rows among the kept ones
-    hit = at < kept.shape[0]
-    hit[hit] = kept[at[hit]] == fix.rows[hit]
-    return ("take", sent, at[hit], fix.keys[hit]), report
+    from .reduce import patched_kept              # the fixed rows among the kept ones
+    return ("take", sent, *patched_kept(kept, fix)), report
 
 
 #: a worker drops the resident pages of the inputs it mapped after about this many bytes

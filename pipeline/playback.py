@@ -21,7 +21,8 @@ import weakref
 import numpy as np
 
 from . import core
-from .model import CUBICSPLINE, STEP, _owns_readonly
+from .core.sampling import immutable
+from .model import CUBICSPLINE, STEP
 
 #: a grid step turning by more than this (degrees) is reported as ``undersampled``
 UNDERSAMPLED_DEG = 90.0
@@ -437,7 +438,7 @@ def _grid_plan(times, grid, key_at, t, g) -> _GridPlan:
     """:class:`_GridPlan` of ``(t, g, key_at)`` (``t``, ``g``: ``times``, ``grid`` as float64
     arrays), reused while ``times``, ``grid`` and ``key_at`` are the same immutable arrays
     (glTF channels sharing an input accessor and its placed grid)."""
-    frozen = all(a is None or (isinstance(a, np.ndarray) and _owns_readonly(a))
+    frozen = all(a is None or (isinstance(a, np.ndarray) and immutable(a))
                  for a in (times, grid, key_at))
     last = getattr(_plans, "last", None)
     if (frozen and last is not None and last[0]() is times and last[1]() is grid

@@ -25,7 +25,8 @@ from .model import CUBICSPLINE, EULER, LINEAR, QUAT, STEP, KeyPatch, RotationCha
 from .options import CleanOptions
 from .report import ChannelReport
 
-__all__ = ["reduce_channel", "reduce_channels", "reduce_kept", "reduce_negated", "take_keys"]
+__all__ = ["reduce_channel", "reduce_channels", "reduce_kept", "reduce_negated", "patched_kept",
+           "take_keys"]
 
 
 def not_reducible(ch: RotationChannel) -> str:
@@ -176,11 +177,17 @@ def reduce_negated(fix: RotationChannel | KeyPatch, report: ChannelReport,
         return fix.channel(), None
     if not build:
         return None, k
-    rows = fix.rows                               # the kept keys among the negated ones
+    return take_keys(src, k, *patched_kept(k, fix)), k
+
+
+def patched_kept(k: np.ndarray, patch: KeyPatch):
+    """``(at, keys)``: the positions in the kept indices ``k`` (sorted) of the rows ``patch``
+    changed that ``k`` keeps, and their new keys (:func:`take_keys`'s ``at``, ``keys``)."""
+    rows = patch.rows
     at = np.searchsorted(k, rows)
     hit = at < k.shape[0]
     hit[hit] = k[at[hit]] == rows[hit]
-    return take_keys(src, k, at[hit], fix.keys[hit]), k
+    return at[hit], patch.keys[hit]
 
 
 def reduce_channels(channels: list[RotationChannel], reports: list[ChannelReport],

@@ -15,7 +15,7 @@ import numpy as np
 from . import problems as P
 from .euler import validate_order
 from .euler_auto import filter_euler
-from .sampling import mark_increasing
+from .sampling import immutable, mark_increasing
 from .scan import QuatScan, scan_quats, sorted_union
 
 __all__ = ["find_sign_flips", "count_sign_flips", "find_ambiguous_180", "check_quats",
@@ -204,21 +204,11 @@ def _time_problems(times, target, n_values):
         bad = find_non_increasing_times(t, allow_pairs=True)
         bad = bad[~nan_t[bad]]
         dup = find_duplicate_times(t)
-    if not t.flags.writeable and not _writeable_base(t):
+    if immutable(t):
         for a in (nan_t, bad, dup):
             a.setflags(write=False)
         _LAST_TIMES[:] = [t, (nan_t, bad, dup)]
     return nan_t, bad, dup
-
-
-def _writeable_base(a) -> bool:
-    """Whether some array ``a`` views is writeable (its values could change under it)."""
-    b = a.base
-    while isinstance(b, np.ndarray):
-        if b.flags.writeable:
-            return True
-        b = b.base
-    return False
 
 
 def diagnose_quats(times, quats, target: str, *, non_unit_tol: float = NON_UNIT_TOL,

@@ -48,7 +48,7 @@ def as_quats(quats, name: str = "quats", *, ndim: int | None = 2) -> np.ndarray:
 def _aligned_empty(shape, dtype=np.float64) -> np.ndarray:
     """An uninitialized C-contiguous array whose data starts on a :data:`_ALIGN` boundary: a
     view into a buffer ``_ALIGN`` bytes longer, made read-only (the view stays writeable), so
-    that code walking ``.base`` for a writeable owner (``model._owns_readonly``) sees none."""
+    that code walking ``.base`` for a writeable owner (``sampling.immutable``) sees none."""
     dtype = np.dtype(dtype)
     shape = (shape,) if isinstance(shape, int) else tuple(shape)
     size = dtype.itemsize
