@@ -74,7 +74,8 @@ _TABLE = 8
 #: ends checked past the farthest passing one (non-interval feasibility)
 _SCAN = 3
 #: windows at least this wide are checked all lengths at once, narrower ones by each start's
-#: longest candidate (the middle key's screen) first
+#: longest candidate (the middle key's screen) first (the widest window, 33-64, is narrower:
+#: :meth:`SlerpTrack._window_all` is the all-at-once check the tests compare the walk with)
 _DESCEND = 64
 #: longest segment found by windows (longer ones: galloping + bisection per segment)
 _WINDOW_MAX = 64
@@ -142,10 +143,8 @@ def _cdot(C, a, b):
 
 def consecutive_dots(C):
     """``Q_k . Q_{k+1}`` (N - 1,) from component rows ``C``, summed ``((x + y) + z) + w``."""
-    c1 = C[0, :-1] * C[0, 1:]
-    for k in (1, 2, 3):
-        c1 += C[k, :-1] * C[k, 1:]
-    return c1
+    m = C.shape[1] - 1
+    return _consecutive(C, np.empty(m), np.empty(m))
 
 
 def _dot4(a, b):
@@ -273,11 +272,11 @@ def _settle_window(far, efar, r, d, e):
 class _Round:
     """One closure round of the walk's long starts (:meth:`SlerpTrack._long_round`): the
     starts ``S``, per window looked at (rows of ``S``, screened farthest ends, their E), the
-    ambiguous pairs (window, rows of it, lengths, E), the last window's edge, whether every
-    window was looked at; ``best``/``ebest`` once settled."""
+    ambiguous pairs (window, rows of it, lengths, E), whether every window was looked at;
+    ``best``/``ebest`` once settled."""
 
-    def __init__(self, S, wins, amb, edge, full):
-        self.S, self.wins, self.amb, self.edge, self.full = S, wins, amb, edge, full
+    def __init__(self, S, wins, amb, full):
+        self.S, self.wins, self.amb, self.full = S, wins, amb, full
         self.best = self.ebest = None
 
 
@@ -312,6 +311,18 @@ def _half_bound(lim):
     L = 0.5 * lim
     L2 = L * L
     return L, L2, _REL + 4.0 * L2
+
+
+def _factors(c1, fi, fk, lim, sb, B):
+    """:func:`_factor_block` of every interval of the dots ``c1``, in blocks of ``B`` (the
+    operands stay in L2), and the track's ends of ``fk``; returns the largest factor."""
+    m = c1.shape[0]
+    fmax = -np.inf
+    for s0 in range(0, m, B):
+        fmax = _factor_block(c1, fi, fk, s0, min(s0 + B, m), lim, sb, fmax)
+    fk[0] = fi[0]
+    fk[-1] = fi[-1]
+    return fmax
 
 
 def _factor_block(c1, fi, fk, s0, s1, lim, sb, fmax, positive=False):
@@ -396,15 +407,8 @@ class SlerpTrack:
             fi = self._row(_R_FINT, n - 1)
             fk = self._row(_R_FKEY, n)
             B = min(n - 1, _TAB_BLOCK)
-            sb = self._row(_R_SCRATCH, B)
-            fmax = -np.inf
-            for s0 in range(0, n - 1, B):            # (blocks: the operands stay in L2)
-                s1 = min(s0 + B, n - 1)
-                fmax = _factor_block(c1, fi, fk, s0, s1, lim, sb, fmax)
-            fk[0] = fi[0]
-            fk[-1] = fi[-1]
+            self._fmax = _factors(c1, fi, fk, lim, self._row(_R_SCRATCH, B), B)
             self.Fint, self.Fkey = fi, fk
-            self._fmax = fmax
 
     def __getattr__(self, name):
         # (attributes not set) ``dt``, the interval lengths, on first use: the exact checks
@@ -729,10 +733,7 @@ class SlerpTrack:
             # longest of its screened pass and its ambiguous lengths that pass
             I, D, c, inv, rate, em, odd = (np.concatenate(x) for x in zip(*amb))
             good = self._table_exact(I, D, c, inv, rate, em, odd)
-            r, d, e = _row_max(I[good], D[good], em[good])
-            up = d > best[r]
-            best[r[up]] = d[up]
-            self.segE[r[up]] = e[up]
+            _settle_window(best, self.segE, I[good], D[good], em[good])
         return best
 
     def _table_screen(self, dmax):
@@ -828,7 +829,7 @@ class SlerpTrack:
     def _screen_fix(bad, c):
         """The screen's exception on ``bad`` (rows of lengths, ``c`` their chords' dots):
         tiny chords kept (the exact check judges them; a no-op unless some ``1 - c^2 <
-        4 _SHORT^2``: callers skip it then). (Segments with ``c < 0`` are ruled out with the
+        4 _SHORT^2``: the blocks call it only then). (Segments with ``c < 0`` are ruled out with the
         middle key's ``E``.)"""
         bad &= ~(np.sqrt(np.maximum(1.0 - c * c, 0.0)) < _SHORT)       # tiny chords: kept
 
@@ -1000,7 +1001,7 @@ class SlerpTrack:
                 amb.append((w, r, d, e))
                 np.maximum.at(hi, alive[r], d)
             edge = d1
-        rnd = _Round(S, wins, amb, edge, len(wins) == len(_windows(_TABLE)))
+        rnd = _Round(S, wins, amb, len(wins) == len(_windows(_TABLE)))
         if rnd.full and (hi >= edge - _SCAN).any():
             # beyond the last window (galloping from the settled end): settle now
             self._long_settle([rnd])
@@ -1475,22 +1476,6 @@ class SlerpTrack:
         return self._flagged(flag, I[flag], J[flag])
 
 
-_PAIRS = {}
-
-
-def _pairs(d0, d1):
-    """(end d, interior m) of every pair with d0 <= d <= d1, 1 <= m < d, grouped by d; and
-    where each group starts."""
-    key = (d0, d1)
-    if key not in _PAIRS:
-        D = np.arange(d0, d1 + 1)
-        dd = np.repeat(D, D - 1)
-        first = np.cumsum(D - 1) - (D - 1)
-        mm = np.arange(dd.shape[0]) - np.repeat(first, D - 1) + 1
-        _PAIRS[key] = (dd, mm, first)
-    return _PAIRS[key]
-
-
 #: the buffers ((_ROWS, N) float64: the table, the per-key arrays, the scratch) of finished
 #: tracks, reused by the next track of the same size: fresh ones cost a page fault per 4 kB
 #: (about 2-3 ms per 10^5 keys); at most _POOL_KEEP of them, each at most _POOL_MAX elements
@@ -1608,9 +1593,7 @@ def unit_rows(q, neg=None, lim=None):
         np.copyto(C, fix_sign_flips(C.T).T)
         _consecutive(C, c1, buf[_R_X, :n - 1])
         if lim is not None:                           # (the new dots' factors)
-            fmax = -np.inf
-            for s0 in range(0, n - 1, B):
-                fmax = _factor_block(c1, fi, fk, s0, min(s0 + B, n - 1), lim, sb, fmax)
+            fmax = _factors(c1, fi, fk, lim, sb, B)
     if lim is None:
         return C.T, C, c1, buf
     fk[0] = fi[0]

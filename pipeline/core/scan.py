@@ -97,16 +97,12 @@ def _screen_arrays(n: int, dt):
     return got[0][:n], got[1][:m], got[2][:m], got[3]
 
 
-def _norms2_and_dots(q, n2=None, d=None, buf=None):
+def _norms2_and_dots(q, n2, d, buf):
     """Squared norms (N,) and raw step dots (N-1,) in ``q``'s dtype, as ``(q*q) @ 1`` and
-    ``(q[:-1]*q[1:]) @ 1`` chunk by chunk (a chunk-sized product buffer, reused), into
-    ``n2``, ``d`` and ``buf`` when given."""
+    ``(q[:-1]*q[1:]) @ 1`` chunk by chunk, into ``n2`` and ``d`` (``buf``: a chunk-sized
+    product buffer, reused)."""
     n = q.shape[0]
     ones = np.ones(4, q.dtype)
-    if n2 is None:
-        n2 = np.empty(n, q.dtype)
-        d = np.empty(max(n - 1, 0), q.dtype)
-        buf = np.empty((min(_CHUNK, n), 4), q.dtype)
     for s in range(0, n, _CHUNK):
         e = min(s + _CHUNK, n)
         b = buf[:e - s]

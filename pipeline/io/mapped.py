@@ -19,7 +19,7 @@ import weakref
 
 import numpy as np
 
-__all__ = ["map_file", "describe", "note_copy", "load", "release", "StaleFile"]
+__all__ = ["map_file", "describe", "note_copy", "load", "release", "drop_pages", "StaleFile"]
 
 
 class StaleFile(OSError):
@@ -144,12 +144,18 @@ def load(desc: tuple) -> np.ndarray:
     return a
 
 
+def drop_pages(mm: mmap.mmap) -> None:
+    """Drop the resident pages of the mapping ``mm`` (re-read from the page cache if touched
+    again; a no-op where ``madvise`` is missing)."""
+    if hasattr(mmap, "MADV_DONTNEED"):
+        try:
+            mm.madvise(mmap.MADV_DONTNEED)
+        except (OSError, ValueError):
+            pass
+
+
 def release() -> None:
     """Drop the resident pages of the files :func:`load` mapped (they are read again from
     the page cache when touched)."""
     for mm in list(_OPENED.values()):
-        if hasattr(mmap, "MADV_DONTNEED"):
-            try:
-                mm.madvise(mmap.MADV_DONTNEED)
-            except (OSError, ValueError):
-                pass
+        drop_pages(mm)

@@ -172,11 +172,8 @@ def release_pages(view) -> None:
     """Drop the resident pages of a memory-mapped ``view`` (from :func:`map_file`): they are
     re-read from the page cache if touched again. A no-op for in-memory buffers."""
     obj = getattr(view, "obj", None)
-    if isinstance(obj, mmap.mmap) and hasattr(mmap, "MADV_DONTNEED"):
-        try:
-            obj.madvise(mmap.MADV_DONTNEED)
-        except (OSError, ValueError):
-            pass
+    if isinstance(obj, mmap.mmap):
+        mapped.drop_pages(obj)
 
 
 # ----------------------------------------------------------------------------- JSON checks
